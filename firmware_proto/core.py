@@ -1,0 +1,276 @@
+"""The trigger board's hardware-free core state machine.
+
+The same class runs in the RP2040 firmware and in the mock board. It knows no
+hardware: bytes come in through ``receive``, the hardware reports each strobe
+edge through ``strobe``, time passes through ``tick``; the core answers with
+bytes (``take_output``) and with commands for the hardware (``take_commands``).
+
+Commands are tuples:
+
+    ("start", config, at_us)   start strobing with config (dict) at board time at_us (0 = now)
+    ("stop",)                  stop strobing now
+    ("reset",)                 the host asked for a reset; stop, clear outputs
+
+Runs unchanged on CPython and MicroPython: no dataclasses, typing or numpy.
+"""
+
+from firmware_proto import protocol as P
+
+FW_VERSION = (0, 1, 0)
+
+# Shortest period the firmware accepts (50 kHz) and shortest pulse: the PIO can
+# go faster, but the strobe event stream and the cameras cannot.
+MIN_PERIOD_NS = 20000
+MIN_PULSE_NS = 1000
+
+
+class WrapExtender:
+    """Extends a wrapping counter (e.g. ``time.ticks_us()``, 2**30) to 64 bits.
+
+    Must be fed at least once per half wrap period, which the firmware's main
+    loop does many times over.
+    """
+
+    def __init__(self, bits):
+        self.modulus = 1 << bits
+        self.half = self.modulus >> 1
+        self.high = 0
+        self.last = None
+
+    def extend(self, raw):
+        raw = raw % self.modulus
+        if self.last is not None and raw < self.last and self.last - raw > self.half:
+            self.high += self.modulus
+        elif self.last is not None and raw > self.last and raw - self.last > self.half:
+            # A late sample from before the last wrap: place it in the old epoch.
+            return self.high - self.modulus + raw
+        self.last = raw
+        return self.high + raw
+
+
+class BoardCore:
+    """Protocol handling, strobe bookkeeping and event batching for one board."""
+
+    def __init__(self, board_id=b"mocap-rig", channels=P.MAX_CHANNELS, clock_hz=125000000,
+                 max_events=2048, max_output=4096, batch_latency_us=1000, clock=None):
+        self.board_id = board_id if isinstance(board_id, bytes) else board_id.encode()
+        self.channels = channels
+        self.clock_hz = clock_hz
+        self.max_events = max_events
+        self.max_output = max_output  # bytes queued for the host before events back up
+        self.batch_latency_us = batch_latency_us
+        self.clock = clock  # optional 64-bit µs clock, for exact PONG transmit times
+        self._decoder = P.Decoder(on_error=self._on_bad_frame)
+        self._boot_us = None
+        self._now_us = 0
+        self._reset_state()
+
+    def _reset_state(self):
+        self.config = None
+        self.state = P.STATE_IDLE
+        self.seq = 0  # next strobe's sequence number in this run
+        self.pending = []  # (seq, t_us) strobes not yet sent
+        self.events_sent = 0
+        self.events_lost = 0
+        self.overruns = 0
+        self.bad_frames = 0
+        self.rx_frames = 0
+        self._out = bytearray()
+        self._commands = []
+
+    # ------------------------------------------------------------ inputs
+
+    def receive(self, data, now_us):
+        """Bytes from the host that arrived at board time now_us."""
+        self._advance(now_us)
+        for msg in self._decoder.feed(data):
+            self.rx_frames += 1
+            self._handle(msg, now_us)
+
+    def strobe(self, t_us):
+        """The hardware fired a strobe at board time t_us (64-bit µs)."""
+        if self.state == P.STATE_IDLE:
+            return  # an edge that raced a STOP
+        cfg = self.config
+        if cfg["mode"] == P.MODE_COUNT and self.seq >= cfg["count"]:
+            return
+        self.state = P.STATE_RUNNING
+        if len(self.pending) >= self.max_events:
+            self.events_lost += 1
+        else:
+            self.pending.append((self.seq, t_us))
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        if cfg["mode"] == P.MODE_COUNT and self.seq >= cfg["count"]:
+            self._commands.append(("stop",))
+            self.state = P.STATE_IDLE
+            self._flush_events()
+
+    def overrun(self):
+        """The hardware missed timestamping an edge (e.g. a full PIO FIFO)."""
+        self.overruns += 1
+
+    def tick(self, now_us):
+        """Time passes: send strobe batches that are full or old enough."""
+        self._advance(now_us)
+        if self.pending:
+            full = len(self.pending) >= P.MAX_STROBE_BATCH
+            old = now_us - self.pending[0][1] >= self.batch_latency_us
+            if full or old or self.state == P.STATE_IDLE:
+                self._flush_events()
+
+    # ------------------------------------------------------------ outputs
+
+    def take_output(self):
+        """Bytes for the host, in order; the caller must send all of them."""
+        out = bytes(self._out)
+        self._out = bytearray()
+        return out
+
+    def take_commands(self):
+        cmds = self._commands
+        self._commands = []
+        return cmds
+
+    def announce(self):
+        """Queue an unsolicited INFO (req 0), e.g. after boot."""
+        self._send(self._info(0))
+
+    # ------------------------------------------------------------ internals
+
+    def _advance(self, now_us):
+        if self._boot_us is None:
+            self._boot_us = now_us
+        self._now_us = now_us
+
+    def _send(self, frame):
+        self._out.extend(frame)
+
+    def _ack(self, msg):
+        self._send(P.make("ACK", msg.req, op=msg.opcode))
+
+    def _nack(self, opcode, req, code, reason):
+        self._send(P.make("NACK", req, op=opcode, code=code, reason=reason.encode()[:200]))
+
+    def _on_bad_frame(self, exc):
+        self.bad_frames += 1
+        if exc.req is not None:
+            self._nack(exc.opcode, exc.req, P.ERR_BAD_PAYLOAD if exc.opcode in P.SPECS else P.ERR_UNKNOWN_OPCODE, str(exc))
+
+    def _info(self, req):
+        return P.make("INFO", req, major=P.PROTOCOL_MAJOR, minor=P.PROTOCOL_MINOR,
+                      fw_major=FW_VERSION[0], fw_minor=FW_VERSION[1], fw_patch=FW_VERSION[2],
+                      channels=self.channels, clock_hz=self.clock_hz, board_id=self.board_id)
+
+    def _flush_events(self):
+        """Pending strobes -> STROBES frames, as far as the output budget allows."""
+        pending = self.pending
+        i = 0
+        n = len(pending)
+        while i < n and len(self._out) < self.max_output:
+            seq0, t0 = pending[i]
+            deltas = []
+            j = i + 1
+            prev_seq, prev_t = seq0, t0
+            while j < n and len(deltas) < P.MAX_STROBE_BATCH - 1:
+                s, t = pending[j]
+                d = t - prev_t
+                if s != ((prev_seq + 1) & 0xFFFFFFFF) or d < 0 or d > 0xFFFFFFFF:
+                    break
+                deltas.append(d)
+                prev_seq, prev_t = s, t
+                j += 1
+            self._send(P.make("STROBES", 0, seq=seq0, t_us=t0, deltas_us=deltas))
+            self.events_sent += j - i
+            i = j
+        self.pending = pending[i:]
+
+    def _handle(self, msg, now_us):
+        op = msg.opcode
+        if op == P.HELLO:
+            self._send(self._info(msg.req))
+        elif op == P.CONFIGURE:
+            self._configure(msg)
+        elif op == P.START:
+            self._start(msg, now_us)
+        elif op == P.STOP:
+            if self.state != P.STATE_IDLE:
+                self._commands.append(("stop",))
+                self.state = P.STATE_IDLE
+            self._flush_events()  # every event of the run precedes the ACK
+            self._ack(msg)
+        elif op == P.PING:
+            tx = self.clock() if self.clock is not None else now_us
+            self._send(P.make("PONG", msg.req, host_time=msg.host_time, board_rx_us=now_us, board_tx_us=tx))
+        elif op == P.GET_STATUS:
+            self._send(P.make("STATUS", msg.req, **self.status_fields()))
+        elif op == P.RESET:
+            self._reset_state()
+            self._commands.append(("reset",))
+            self._ack(msg)
+        else:
+            self._nack(op, msg.req, P.ERR_UNKNOWN_OPCODE, "%s is not a host request" % msg.name)
+
+    def status_fields(self):
+        uptime = self._now_us - self._boot_us if self._boot_us is not None else 0
+        return {
+            "state": self.state, "configured": 1 if self.config else 0,
+            "strobes": self.seq, "events_sent": self.events_sent & 0xFFFFFFFF,
+            "events_lost": self.events_lost & 0xFFFFFFFF, "overruns": self.overruns & 0xFFFFFFFF,
+            "bad_frames": self.bad_frames & 0xFFFFFFFF, "rx_frames": self.rx_frames & 0xFFFFFFFF,
+            "uptime_us": uptime,
+        }
+
+    def _configure(self, msg):
+        if self.state != P.STATE_IDLE:
+            self._nack(msg.opcode, msg.req, P.ERR_BAD_STATE, "cannot configure while strobing; send STOP first")
+            return
+        f = msg.fields
+        why = validate_config(f, self.channels)
+        if why:
+            self._nack(msg.opcode, msg.req, P.ERR_BAD_VALUE, why)
+            return
+        delays = list(f["delays_ns"]) + [0] * (self.channels - len(f["delays_ns"]))
+        self.config = {
+            "period_ns": f["period_ns"], "pulse_ns": f["pulse_ns"], "channel_mask": f["channel_mask"],
+            "mode": f["mode"], "count": f["count"], "timecode": f["timecode"], "delays_ns": delays,
+        }
+        self._ack(msg)
+
+    def _start(self, msg, now_us):
+        if self.config is None:
+            self._nack(msg.opcode, msg.req, P.ERR_NOT_CONFIGURED, "send CONFIGURE before START")
+            return
+        if self.state != P.STATE_IDLE:
+            self._nack(msg.opcode, msg.req, P.ERR_BAD_STATE, "already strobing; send STOP first")
+            return
+        at = msg.at_us
+        if at and at <= now_us:
+            self._nack(msg.opcode, msg.req, P.ERR_BAD_VALUE,
+                       "start time %d us is %d us in the past" % (at, now_us - at))
+            return
+        self.seq = 0
+        self.pending = []
+        self.state = P.STATE_ARMED
+        self._commands.append(("start", dict(self.config), at))
+        self._ack(msg)
+
+
+def validate_config(f, channels):
+    """CONFIGURE fields -> None if sound, else the reason."""
+    period, pulse = f["period_ns"], f["pulse_ns"]
+    if period < MIN_PERIOD_NS:
+        return "period %d ns is below the %d ns minimum" % (period, MIN_PERIOD_NS)
+    if pulse < MIN_PULSE_NS or pulse >= period:
+        return "pulse %d ns must be at least %d ns and shorter than the period %d ns" % (pulse, MIN_PULSE_NS, period)
+    if f["channel_mask"] == 0 or f["channel_mask"] >> channels:
+        return "channel mask 0x%02x must name channels among the board's %d" % (f["channel_mask"], channels)
+    if f["mode"] not in (P.MODE_CONTINUOUS, P.MODE_COUNT):
+        return "mode %d is neither continuous (0) nor count (1)" % f["mode"]
+    if f["mode"] == P.MODE_COUNT and f["count"] == 0:
+        return "count mode needs a count of at least 1"
+    if len(f["delays_ns"]) > channels:
+        return "%d channel delays for a %d-channel board" % (len(f["delays_ns"]), channels)
+    for d in f["delays_ns"]:
+        if d + pulse >= period:
+            return "delay %d ns plus pulse %d ns does not fit in the period %d ns" % (d, pulse, period)
+    return None
