@@ -28,6 +28,21 @@ MAX_PAYLOAD = MAX_FRAME - 5
 MAX_STROBE_BATCH = 60
 MAX_CHANNELS = 8
 
+# USB identity. The vendor interface (bulk endpoints, same byte stream as CDC)
+# uses the open-hardware VID 0x1209 with a PID that is a placeholder until one
+# is allocated by pid.codes; a stock MicroPython board enumerates as CDC with
+# Raspberry Pi's MicroPython VID:PID.
+USB_VID = 0x1209
+USB_PID = 0x4D52
+MICROPYTHON_VID = 0x2E8A
+MICROPYTHON_PID = 0x0005
+USB_INTERFACE_CLASS = 0xFF  # vendor specific
+USB_INTERFACE_SUBCLASS = 0x4D  # "M"
+USB_INTERFACE_PROTOCOL = 0x01  # this protocol's major version
+USB_EP_OUT = 0x01
+USB_EP_IN = 0x81
+USB_MAX_PACKET = 64  # full speed bulk
+
 # Tail kinds: a message may end in a variable-length part after its fixed fields.
 TAIL_NONE = 0
 TAIL_BYTES = 1  # raw bytes (UTF-8 text: board id, NACK reason)

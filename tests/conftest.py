@@ -1,0 +1,23 @@
+"""Shared test options: long runs are opt-in."""
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SHARED_DATA = ROOT.parent / "shared" / "data"
+
+
+def pytest_addoption(parser):
+    parser.addoption("--run-long", action="store_true", default=False,
+                     help="also run long soaks and large fuzz runs (marker 'long')")
+
+
+def pytest_collection_modifyitems(config, items):
+    if config.getoption("--run-long") or os.environ.get("MOCAP_RIG_LONG") == "1":
+        return
+    skip = pytest.mark.skip(reason="long run: opt in with --run-long or MOCAP_RIG_LONG=1")
+    for item in items:
+        if "long" in item.keywords:
+            item.add_marker(skip)
