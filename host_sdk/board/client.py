@@ -1,0 +1,443 @@
+"""The trigger board client: requests, replies and the strobe event stream.
+
+    with TriggerBoard.open("sim://") as board:
+        board.configure(rate_hz=1000, count=5000)
+        board.start()
+        for strobe in board.strobes(timeout=1.0):
+            ...
+
+One reader thread per board decodes everything that arrives; replies are matched
+to requests by request id, strobe events go into a bounded buffer (or to a
+callback). Nothing already received is lost when the link fails: the buffer
+drains first, then the failure is raised.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterable, Iterator, NamedTuple
+
+from firmware_proto import protocol as P
+from firmware_proto.core import WrapExtender
+from sync.types import Strobe
+
+from .errors import (BoardDisconnected, BoardError, BoardNack, BoardProtocolError, BoardTimeout,
+                     BoardVersionError, StrobeOverflow)
+from .transports import Transport, open_transport
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class BoardInfo:
+    protocol: tuple[int, int]
+    firmware: tuple[int, int, int]
+    board_id: str
+    channels: int
+    clock_hz: int
+
+
+@dataclass(frozen=True)
+class BoardStatus:
+    state: str
+    configured: bool
+    strobes: int
+    events_sent: int
+    events_lost: int
+    overruns: int
+    bad_frames: int
+    rx_frames: int
+    uptime_us: int
+
+
+class Pong(NamedTuple):
+    """One ping exchange: host monotonic ns around it, board µs inside it."""
+
+    host_send_ns: int
+    host_recv_ns: int
+    board_rx_us: int
+    board_tx_us: int
+
+    @property
+    def rtt_us(self) -> float:
+        """Round trip less the board's own turnaround."""
+        return (self.host_recv_ns - self.host_send_ns) / 1e3 - (self.board_tx_us - self.board_rx_us)
+
+    @property
+    def offset_us(self) -> float:
+        """board − host clock in µs, assuming a symmetric path."""
+        host_mid_us = (self.host_send_ns + self.host_recv_ns) / 2e3
+        return (self.board_rx_us + self.board_tx_us) / 2 - host_mid_us
+
+
+@dataclass
+class LinkStats:
+    """Counters for what the host saw on the link."""
+
+    strobes_received: int = 0
+    strobes_missing: int = 0  # sequence gaps: lost on the board or on the link
+    strobes_dropped: int = 0  # dropped by the host because its buffer was full
+    bad_frames: int = 0
+    unexpected: int = 0
+
+
+class _Gap:
+    """Marks where the host buffer overflowed, so the loss surfaces in order."""
+
+    def __init__(self, dropped: int):
+        self.dropped = dropped
+
+
+_END_OF_RUN = object()  # the run ended (STOP acknowledged or count reached)
+
+
+class _Waiter:
+    __slots__ = ("event", "msg", "t_recv_ns")
+
+    def __init__(self):
+        self.event = threading.Event()
+        self.msg = None
+        self.t_recv_ns = 0
+
+
+class TriggerBoard:
+    """A connected trigger board."""
+
+    def __init__(self, transport: Transport, *, timeout: float = 1.0, retries: int = 2,
+                 event_buffer: int = 1 << 16, check_version: bool = True):
+        self.transport = transport
+        self.timeout = timeout
+        self.retries = retries
+        self.stats = LinkStats()
+        self._capacity = event_buffer
+        self._decoder = P.Decoder()
+        self._req_ids = itertools.cycle(range(1, 0x10000))
+        self._waiters: dict[int, _Waiter] = {}
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self._buf: collections.deque = collections.deque()
+        self._n_buffered = 0
+        self._pending_gap = 0
+        self._callback: Callable[[Strobe], None] | None = None
+        self._seq = WrapExtender(32)
+        self._next_seq: int | None = None
+        self._run_count: int | None = None
+        self._error: BoardError | None = None
+        self._closing = False
+        self.config: dict | None = None
+        self.info: BoardInfo | None = None
+        self._reader = threading.Thread(target=self._read_loop, name=f"board-reader {transport.description}", daemon=True)
+        self._reader.start()
+        try:
+            self.info = self.hello()
+            if check_version and self.info.protocol[0] != P.PROTOCOL_MAJOR:
+                raise BoardVersionError(
+                    f"board speaks protocol {self.info.protocol[0]}.{self.info.protocol[1]}, this SDK speaks "
+                    f"{P.PROTOCOL_MAJOR}.{P.PROTOCOL_MINOR}; flash matching firmware (firmware_proto/firmware/README.md) "
+                    "or install a matching mocap-rig")
+        except BaseException:
+            self.close()
+            raise
+
+    @classmethod
+    def open(cls, url: str, *, timeout: float = 1.0, retries: int = 2, event_buffer: int = 1 << 16,
+             check_version: bool = True, **transport_kw) -> "TriggerBoard":
+        """Open a board by URL (serial:///dev/ttyACM0, a device path, usb://VID:PID[/SERIAL], sim://)."""
+        transport = open_transport(url, **transport_kw)
+        try:
+            return cls(transport, timeout=timeout, retries=retries, event_buffer=event_buffer, check_version=check_version)
+        except BaseException:
+            transport.close()
+            raise
+
+    def __enter__(self) -> "TriggerBoard":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- requests
+
+    def hello(self) -> BoardInfo:
+        m = self._request("HELLO", major=P.PROTOCOL_MAJOR, minor=P.PROTOCOL_MINOR)
+        return BoardInfo((m.major, m.minor), (m.fw_major, m.fw_minor, m.fw_patch),
+                         m.board_id.decode(errors="replace"), m.channels, m.clock_hz)
+
+    def configure(self, *, rate_hz: float | None = None, period_s: float | None = None,
+                  pulse_s: float | None = None, channels: Iterable[int] | None = None,
+                  delays_s: Iterable[float] | None = None, count: int | None = None,
+                  timecode: bool = False) -> dict:
+        """Set the strobe timing. Give rate_hz or period_s; count=None strobes until stop()."""
+        if (rate_hz is None) == (period_s is None):
+            raise ValueError("give exactly one of rate_hz or period_s")
+        if rate_hz is not None and not rate_hz > 0:
+            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        period_ns = round(1e9 / rate_hz) if rate_hz is not None else round(period_s * 1e9)
+        pulse_ns = round(pulse_s * 1e9) if pulse_s is not None else min(100_000, period_ns // 2)
+        n_ch = self.info.channels if self.info else P.MAX_CHANNELS
+        chans = range(n_ch) if channels is None else list(channels)
+        mask = 0
+        for c in chans:
+            if not 0 <= c < n_ch:
+                raise ValueError(f"channel {c} is not among the board's {n_ch} channels (0..{n_ch - 1})")
+            mask |= 1 << c
+        delays = [round(d * 1e9) for d in (delays_s or ())]
+        if count is not None and count < 1:
+            raise ValueError(f"count must be at least 1, got {count}")
+        fields = dict(period_ns=period_ns, pulse_ns=pulse_ns, channel_mask=mask,
+                      mode=P.MODE_COUNT if count else P.MODE_CONTINUOUS, count=count or 0,
+                      timecode=1 if timecode else 0, delays_ns=delays)
+        self._request("CONFIGURE", **fields)
+        self.config = fields
+        return fields
+
+    def start(self, at_board_us: int | None = None) -> None:
+        """Start strobing now, or at a board time (µs)."""
+        with self._lock:
+            self._seq = WrapExtender(32)
+            self._next_seq = 0
+            self._run_count = self.config["count"] if self.config and self.config["mode"] == P.MODE_COUNT else None
+            # An end-of-run left from the previous run must not end this one.
+            self._buf = collections.deque(x for x in self._buf if x is not _END_OF_RUN)
+        try:
+            self._request("START", retry=False, at_us=at_board_us or 0)
+        except BoardTimeout:
+            # The ACK may have been lost while the START took effect: ask before retrying.
+            if self.status().state == "IDLE":
+                self._request("START", at_us=at_board_us or 0)
+
+    def stop(self) -> None:
+        """Stop strobing. Every strobe of the run has arrived when this returns."""
+        self._request("STOP")
+        with self._lock:
+            self._push(_END_OF_RUN)
+
+    def status(self) -> BoardStatus:
+        m = self._request("GET_STATUS")
+        state = P.STATE_NAMES[m.state] if m.state < len(P.STATE_NAMES) else f"state {m.state}"
+        return BoardStatus(state, bool(m.configured), m.strobes, m.events_sent, m.events_lost, m.overruns,
+                           m.bad_frames, m.rx_frames, m.uptime_us)
+
+    def ping(self) -> Pong:
+        t0 = time.monotonic_ns()
+        waiter = self._exchange("PING", host_time=t0)
+        m = waiter.msg
+        return Pong(m.host_time, waiter.t_recv_ns, m.board_rx_us, m.board_tx_us)
+
+    def reset(self) -> None:
+        self._request("RESET")
+        self.config = None
+
+    # ---------------------------------------------------------------- strobes
+
+    def on_strobe(self, callback: Callable[[Strobe], None] | None) -> None:
+        """Deliver strobes to callback (on the reader thread) instead of the buffer."""
+        self._callback = callback
+
+    def read_strobes(self, max_n: int | None = None, timeout: float = 0.0) -> list[Strobe]:
+        """Strobes received so far (up to max_n), waiting up to timeout for the first.
+
+        Raises StrobeOverflow where the buffer overflowed, and the link's error once
+        everything received before it has been read.
+        """
+        deadline = time.monotonic() + timeout
+        out: list[Strobe] = []
+        with self._cond:
+            while True:
+                while self._buf and (max_n is None or len(out) < max_n):
+                    item = self._buf[0]
+                    if isinstance(item, Strobe):
+                        out.append(self._buf.popleft())
+                        self._n_buffered -= 1
+                    elif out:
+                        return out
+                    elif isinstance(item, _Gap):
+                        self._buf.popleft()
+                        raise StrobeOverflow(item.dropped, self._capacity)
+                    else:  # end of run: nothing to hand out in a list
+                        self._buf.popleft()
+                if out or timeout <= 0:
+                    if not out and self._error is not None:
+                        raise self._error
+                    return out
+                if self._error is not None:
+                    raise self._error
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return out
+                self._cond.wait(remaining)
+
+    def strobes(self, timeout: float = 1.0) -> Iterator[Strobe]:
+        """Iterate strobes until the run ends (count reached or stop()).
+
+        Raises BoardTimeout if none arrives for timeout seconds, StrobeOverflow
+        where the host buffer overflowed, BoardDisconnected after the last strobe
+        received before the link failed.
+        """
+        while True:
+            with self._cond:
+                deadline = time.monotonic() + timeout
+                while not self._buf:
+                    if self._error is not None:
+                        raise self._error
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        raise BoardTimeout(f"no strobe from {self.transport.description} for {timeout:.3g} s; is it started?")
+                    self._cond.wait(remaining)
+                item = self._buf.popleft()
+                if isinstance(item, Strobe):
+                    self._n_buffered -= 1
+            if item is _END_OF_RUN:
+                return
+            if isinstance(item, _Gap):
+                raise StrobeOverflow(item.dropped, self._capacity)
+            yield item
+
+    # ---------------------------------------------------------------- plumbing
+
+    def _exchange(self, name: str, retry: bool = True, **fields) -> _Waiter:
+        spec = P.SPEC_BY_NAME[name]
+        attempts = 1 + (self.retries if retry else 0)
+        for attempt in range(attempts):
+            waiter = _Waiter()
+            with self._lock:
+                if self._error is not None:
+                    raise self._error
+                req = next(self._req_ids)
+                self._waiters[req] = waiter
+            try:
+                self.transport.write(P.encode(P.Message(spec.opcode, req, **fields)))
+            except BoardDisconnected as exc:
+                self._fail(exc)
+                raise
+            got = waiter.event.wait(self.timeout)
+            with self._lock:
+                self._waiters.pop(req, None)
+                if self._error is not None and waiter.msg is None:
+                    raise self._error
+            if got and waiter.msg is not None:
+                m = waiter.msg
+                if m.opcode == P.NACK:
+                    raise BoardNack(name, m.code, P.error_name(m.code), m.reason.decode(errors="replace"))
+                return waiter
+            log.warning("%s: no answer to %s within %.3g s (attempt %d of %d)",
+                        self.transport.description, name, self.timeout, attempt + 1, attempts)
+        raise BoardTimeout(f"{self.transport.description} did not answer {name} in {attempts} tries of "
+                           f"{self.timeout:.3g} s; check the link, or power-cycle the board")
+
+    def _request(self, name: str, retry: bool = True, **fields) -> P.Message:
+        return self._exchange(name, retry=retry, **fields).msg
+
+    def _read_loop(self) -> None:
+        while not self._closing:
+            try:
+                data = self.transport.read(0.05)
+            except BoardDisconnected as exc:
+                if not self._closing:
+                    self._fail(exc)
+                return
+            except Exception as exc:  # a transport bug must still end the stream visibly
+                if not self._closing:
+                    self._fail(BoardDisconnected(f"{self.transport.description}: link failed: {exc!r}"))
+                return
+            if not data:
+                continue
+            t_recv = time.monotonic_ns()
+            bad_before = self._decoder.bad_frames
+            msgs = self._decoder.feed(data)
+            if self._decoder.bad_frames != bad_before:
+                self.stats.bad_frames = self._decoder.bad_frames
+                log.warning("%s: dropped a bad frame (%s)", self.transport.description, self._decoder.last_error)
+            for m in msgs:
+                self._dispatch(m, t_recv)
+
+    def _dispatch(self, m: P.Message, t_recv_ns: int) -> None:
+        if m.opcode == P.STROBES:
+            self._on_strobes(m)
+            return
+        if m.req:
+            with self._lock:
+                waiter = self._waiters.get(m.req)
+            if waiter is not None:
+                waiter.msg = m
+                waiter.t_recv_ns = t_recv_ns
+                waiter.event.set()
+                return
+        if m.opcode == P.INFO:
+            log.warning("%s announced itself (board %s): it has rebooted; configure it again",
+                        self.transport.description, m.board_id.decode(errors="replace"))
+        else:
+            self.stats.unexpected += 1
+            log.debug("unexpected %r", m)
+
+    def _on_strobes(self, m: P.Message) -> None:
+        strobes = []
+        with self._lock:
+            for seq32, t in P.strobe_list(m):
+                seq = self._seq.extend(seq32)
+                if self._next_seq is not None and seq != self._next_seq:
+                    if seq > self._next_seq:
+                        self.stats.strobes_missing += seq - self._next_seq
+                        log.warning("%s: strobes %d..%d missing", self.transport.description, self._next_seq, seq - 1)
+                    else:
+                        log.warning("%s: strobe %d repeated or out of order", self.transport.description, seq)
+                self._next_seq = seq + 1
+                self.stats.strobes_received += 1
+                strobes.append(Strobe(seq, t))
+            callback = self._callback
+            if callback is None:
+                for s in strobes:
+                    self._push(s)
+                if self._run_count is not None and self._next_seq is not None and self._next_seq >= self._run_count:
+                    self._push(_END_OF_RUN)
+                    self._run_count = None
+        if callback is not None:
+            for s in strobes:
+                try:
+                    callback(s)
+                except Exception:
+                    log.exception("strobe callback failed on %s", s)
+
+    def _push(self, item) -> None:
+        """Append to the buffer (lock held); strobes beyond capacity are counted, not kept."""
+        if isinstance(item, Strobe):
+            if self._n_buffered >= self._capacity:
+                self._pending_gap += 1
+                self.stats.strobes_dropped += 1
+                return
+            if self._pending_gap:
+                self._buf.append(_Gap(self._pending_gap))
+                self._pending_gap = 0
+            self._n_buffered += 1
+        self._buf.append(item)
+        self._cond.notify_all()
+
+    def _fail(self, exc: BoardError) -> None:
+        with self._lock:
+            if self._error is None:
+                self._error = exc
+                log.error("%s", exc)
+            if self._pending_gap:
+                self._buf.append(_Gap(self._pending_gap))
+                self._pending_gap = 0
+            for w in self._waiters.values():
+                w.event.set()
+            self._cond.notify_all()
+
+    def close(self) -> None:
+        """Stop the reader and release the link. Strobes already buffered stay readable."""
+        if self._closing:
+            return
+        self._closing = True
+        self.transport.close()
+        if self._reader.is_alive() and threading.current_thread() is not self._reader:
+            self._reader.join(timeout=2.0)
+        with self._lock:
+            if self._error is None:
+                self._error = BoardDisconnected(f"{self.transport.description} was closed")
+            self._cond.notify_all()

@@ -1,0 +1,27 @@
+"""Small helpers shared by the command modules."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from typing import Any
+
+DEFAULT_BOARD = "sim://"
+
+
+def add_board_arg(p) -> None:
+    p.add_argument("--board", default=os.environ.get("MOCAP_RIG_BOARD", DEFAULT_BOARD),
+                   help="board URL: serial:///dev/ttyACM0, usb://VID:PID[/SERIAL] or sim:// "
+                        "(default: $MOCAP_RIG_BOARD, else sim://)")
+
+
+def emit(obj: Any, as_json: bool, lines: list[str]) -> None:
+    """Print one JSON object, or human-readable lines."""
+    if as_json:
+        json.dump(obj, sys.stdout, indent=2, sort_keys=False)
+        sys.stdout.write("\n")
+    else:
+        for line in lines:
+            print(line)
+    sys.stdout.flush()

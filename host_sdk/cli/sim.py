@@ -1,0 +1,37 @@
+"""`mocap-rig sim ...`: simulated hardware as its own process."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("sim", help="run simulated hardware")
+    simsub = p.add_subparsers(dest="sim_command", metavar="DEVICE")
+    simsub.required = True
+    b = simsub.add_parser("board", help="serve a mock trigger board on a pseudo-terminal until stopped")
+    b.add_argument("--link", metavar="PATH", help="also make PATH a symlink to the pty (e.g. /tmp/ttyMOCAP)")
+    b.add_argument("--ppm", type=float, default=0.0, help="board clock drift against the host, ppm")
+    b.add_argument("--jitter-us", type=float, default=0.0, help="strobe timestamp interrupt jitter, µs")
+    b.add_argument("--seed", type=int, default=None, help="random seed for jitter and faults")
+    b.add_argument("--board-id", default="sim-0001", help="board id reported in INFO")
+    b.set_defaults(func=run_board)
+
+
+def run_board(args) -> int:
+    from hw_mocks.board import MockTriggerBoard
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with MockTriggerBoard(ppm=args.ppm, jitter_us=args.jitter_us, seed=args.seed, board_id=args.board_id) as board:
+        path = board.open_pty(link=args.link)
+        # The path on stdout is this command's output: scripts read its first line.
+        print(path, flush=True)
+        if args.link:
+            print(f"linked at {args.link}", file=sys.stderr, flush=True)
+        print("serving a mock trigger board; Ctrl-C to stop", file=sys.stderr, flush=True)
+        stop.wait()
+    return 0
