@@ -1,0 +1,164 @@
+"""PIO cycle arithmetic: hand-computed cases, error bounds, rejections."""
+
+from fractions import Fraction
+
+import pytest
+from hypothesis import given, strategies as st
+
+from firmware_proto import pio_timing as T
+
+F125 = 125_000_000  # RP2040 default: 8 ns per cycle
+
+
+def test_program_overhead_constants():
+    # The cycle budget documented in the module docstring.
+    assert T.HIGH_OVERHEAD == 4 and T.LOW_OVERHEAD == 5 and T.PERIOD_OVERHEAD == 9
+    assert T.MIN_HIGH_CYCLES == 4 and T.MIN_LOW_CYCLES == 8
+
+
+def test_1khz_100us_at_125mhz():
+    t = T.plan(F125, 1_000_000, 100_000)
+    assert (t.period_cycles, t.high_cycles, t.low_cycles) == (125_000, 12_500, 112_500)
+    # H + 4 high cycles, L + 5 low cycles.
+    assert (t.high_count, t.low_count) == (12_496, 112_495)
+    assert t.high_count + t.low_count + T.PERIOD_OVERHEAD == t.period_cycles
+    assert (t.period_ps, t.pulse_ps) == (1_000_000_000, 100_000_000)
+    assert (t.period_error_ps, t.pulse_error_ps) == (0, 0)
+    assert t.achieved_ns() == (1_000_000, 100_000)
+
+
+def test_240hz_rounds_to_nearest_cycle():
+    # 4 166 667 ns * 0.125 cycles/ns = 520 833.375 -> 520 833 cycles = 4 166 664 ns.
+    t = T.plan(F125, 4_166_667, 1_000_000)
+    assert t.period_cycles == 520_833
+    assert t.period_ps == 4_166_664_000 and t.period_error_ps == -3_000
+    assert (t.high_count, t.low_count) == (124_996, 520_833 - 125_000 - 5)
+
+
+def test_30hz_rounds_up():
+    # 33 333 333 ns * 0.125 = 4 166 666.625 -> 4 166 667 cycles = 33 333 336 ns.
+    t = T.plan(F125, 33_333_333, 2_000_000)
+    assert t.period_cycles == 4_166_667
+    assert t.period_ps == 33_333_336_000 and t.period_error_ps == 3_000
+    assert t.achieved_ns() == (33_333_336, 2_000_000)
+
+
+def test_half_cycle_rounds_up():
+    # 1 000 004 ns = 125 000.5 cycles.
+    assert T.plan(F125, 1_000_004, 100_000).period_cycles == 125_001
+    assert T.ns_to_cycles(4, F125) == 1 and T.ns_to_cycles(3, F125) == 0
+
+
+def test_non_integer_ns_per_cycle():
+    # 133 MHz: 1 ms is exact, 240 Hz is not; 1 cycle = 7518.796... ps.
+    t = T.plan(133_000_000, 4_166_667, 1_000_000)
+    assert t.period_cycles == 554_167  # 554 166.711
+    assert t.period_ps == 4_166_669_173  # 554167e12 / 133e6 = 4 166 669 172.9 ps
+    assert t.pulse_ps == 1_000_000_000 and t.high_cycles == 133_000
+
+
+def test_delays():
+    t = T.plan(F125, 1_000_000, 100_000, [0, 8, 1000, 3, 4])
+    assert t.delay_counts == [0, 1, 125, 0, 1]
+    assert t.delays_ps == [0, 8_000, 1_000_000, 0, 8_000]
+    assert t.delay_errors_ps == [0, 0, 0, -3_000, 4_000]
+    assert t.delay_us(2) == 1 and t.delay_us(1) == 0
+
+
+def test_fifo_words_order_and_count():
+    t = T.plan(F125, 1_000_000, 100_000, [16, 0])
+    # D, L, N, H: the order the program pulls them.
+    assert t.fifo_words(0) == [2, 112_495, 0, 12_496]
+    assert t.fifo_words(1, count=10) == [0, 112_495, 9, 12_496]
+    assert t.fifo_words(1, count=1)[2] == 0
+    assert t.fifo_words(1, count=2 ** 32)[2] == 0xFFFFFFFF
+    with pytest.raises(ValueError, match="32-bit strobe counter"):
+        t.fifo_words(1, count=2 ** 32 + 1)
+    with pytest.raises(ValueError, match="count"):
+        t.fifo_words(1, count=-1)
+
+
+def test_reference_line():
+    t = T.plan(F125, 1_000_000, 100_000, [500, 40, 40, 0])
+    assert t.reference_line(0b0111) == 1  # smallest delay, lowest index on ties
+    assert t.reference_line(0b1111) == 3
+    assert t.reference_line(0b0001) == 0
+    with pytest.raises(ValueError, match="names none"):
+        t.reference_line(0b10000)
+
+
+def test_minimum_sizes_accepted():
+    # 4 high + 8 low cycles = 12 cycles = 96 ns at 125 MHz.
+    t = T.plan(F125, 96, 32)
+    assert (t.high_count, t.low_count) == (0, T.MIN_LOW_COUNT)
+
+
+@pytest.mark.parametrize("period, pulse, match", [
+    (88, 32, "period 88 ns is 11 cycles"),
+    (1000, 24, "pulse 24 ns is 3 cycles"),
+    (1000, 940, "leaves 7 low cycles"),
+    (1000, 0, "pulse_ns must be an integer >= 1"),
+    (0, 10, "period_ns must be an integer >= 1"),
+    (1000.0, 100, "period_ns must be an integer"),
+])
+def test_rejections(period, pulse, match):
+    with pytest.raises(ValueError, match=match):
+        T.plan(F125, period, pulse)
+
+
+def test_rejects_bad_clock_and_delays():
+    with pytest.raises(ValueError, match="system clock"):
+        T.plan(0, 1_000_000, 1000)
+    with pytest.raises(ValueError, match=r"delays_ns\[1\]"):
+        T.plan(F125, 1_000_000, 1000, [0, -5])
+
+
+def test_rejects_32bit_overflow():
+    # 40 s at 125 MHz is 5e9 cycles; the 32-bit counters stop at 4 294 967 295.
+    with pytest.raises(ValueError, match="32-bit"):
+        T.plan(F125, 40_000_000_000, 1000)
+    with pytest.raises(ValueError, match="32-bit"):
+        T.plan(F125, 80_000_000_000, 40_000_000_000)
+    with pytest.raises(ValueError, match="delay .* 32-bit"):
+        T.plan(F125, 1_000_000, 1000, [40_000_000_000])
+    # The largest u32 period (4.29 s) fits even at a 420 MHz overclock.
+    T.plan(420_000_000, 0xFFFFFFFF, 1000)
+
+
+@given(sys_hz=st.integers(10_000_000, 420_000_000),
+       period=st.integers(20_000, 0xFFFFFFFF),
+       frac=st.floats(0.0001, 0.9999))
+def test_achieved_within_half_a_cycle(sys_hz, period, frac):
+    pulse = max(1000, int(period * frac))
+    try:
+        t = T.plan(sys_hz, period, pulse, [period - pulse - 1])
+    except ValueError as exc:
+        assert "low cycles" in str(exc)  # only a pulse crowding the period out
+        return
+    # Exact: |cycles / f - requested| <= half a cycle.
+    cycle = Fraction(10 ** 9, sys_hz)
+    assert abs(t.period_cycles * cycle - period) <= cycle / 2
+    assert abs(t.high_cycles * cycle - pulse) <= cycle / 2
+    assert abs(t.delay_counts[0] * cycle - (period - pulse - 1)) <= cycle / 2
+    # The ps figures are the exact durations rounded to 1 ps.
+    assert abs(t.period_ps - t.period_cycles * cycle * 1000) <= Fraction(1, 2)
+    assert abs(t.period_error_ps) <= cycle * 1000 / 2 + 1
+    assert t.high_count + t.low_count + T.PERIOD_OVERHEAD == t.period_cycles
+    assert t.high_count >= 0 and t.low_count >= T.MIN_LOW_COUNT
+
+
+def test_missed_edge_times():
+    p = 1_000_000_000  # 1 ms in ps
+    assert T.missed_edge_times(5_000, 6_000, p) == []
+    assert T.missed_edge_times(5_000, 6_490, p) == []  # latency jitter under half a period
+    assert T.missed_edge_times(5_000, 6_510, p) == [6_000]
+    assert T.missed_edge_times(5_000, 9_020, p) == [6_000, 7_000, 8_000]
+    assert T.missed_edge_times(5_000, 4_000, p) == []  # out of order: nothing to fill
+    # 240 Hz at 125 MHz: fills land on the exact schedule, rounded to µs.
+    p240 = T.plan(F125, 4_166_667, 1_000_000).period_ps
+    assert T.missed_edge_times(0, 12_500, p240) == [4_167, 8_333]
+
+
+def test_following_edge_times():
+    assert T.following_edge_times(100, 3, 2_500_000) == [103, 105, 108]
+    assert T.following_edge_times(100, 0, 2_500_000) == []
