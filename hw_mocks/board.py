@@ -1,0 +1,403 @@
+"""The mock trigger board: the firmware's own BoardCore on a simulated clock.
+
+One serving thread per board plays the firmware's main loop and the strobe hardware: it
+stamps host bytes with their board arrival time for ``core.receive``, fires due strobes into
+``core.strobe``, ticks the core and hands ``core.take_output()`` to the host link. Links: a
+real pseudo-terminal (``open_pty``; pyserial opens it like /dev/ttyACM0) and a pyusb backend
+(``usb_backend``). Board output goes to the link that last heard from the host.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import logging
+import os
+import random
+import select
+import threading
+import tty
+from typing import Callable
+
+from firmware_proto import core as fw_core
+from firmware_proto import protocol as P
+from hw_mocks.clock import DEFAULT_START_US, SimClock
+from hw_mocks.faults import Faults
+from hw_mocks.usb_backend import MockUsbBackend, UsbLink
+
+log = logging.getLogger(__name__)
+
+TICK_S = 0.001  # longest gap between core.ticks while strobing or while events wait
+IDLE_S = 0.02  # longest sleep when nothing is time-driven; input wakes the thread anyway
+MIN_WAIT_S = 0.0001  # floor on a sleep, so a 50 kHz run batches strobes rather than spins
+TX_LIMIT = 16 * 1024  # board->host bytes a link holds before output backs up into the core
+READ_CHUNK = 4096
+
+
+class StrobeGen:
+    """The simulated strobe hardware: edge k at start_ns + k * period_ns, exactly in ns.
+
+    The core hears of edge k at floor(t_k_ns / 1000) + latency µs, the latency drawn uniform
+    in whole µs from [0, jitter_us] (the timestamping interrupt's jitter).
+    """
+
+    def __init__(self, jitter_us: float, rng: random.Random) -> None:
+        self.jitter_us = int(jitter_us)
+        self.rng = rng
+        self.running = False
+        self.start_ns = self.period_ns = self.k = 0
+        self.limit: int | None = None
+        self.next_us = 0  # report time of edge k
+
+    def start(self, config: dict, start_ns: int) -> None:
+        self.running = True
+        self.start_ns, self.period_ns, self.k = start_ns, config["period_ns"], 0
+        self.limit = config["count"] if config["mode"] == P.MODE_COUNT else None
+        self._plan()
+
+    def stop(self) -> None:
+        self.running = False
+
+    def _plan(self) -> None:
+        edge_us = (self.start_ns + self.k * self.period_ns) // 1000
+        self.next_us = edge_us + (self.rng.randint(0, self.jitter_us) if self.jitter_us > 0 else 0)
+
+    def edge_ns(self, k: int) -> int:
+        return self.start_ns + k * self.period_ns
+
+    def fire_due(self, now_us: int, strobe: Callable[[int], None],
+                 listeners: list[Callable[[int, int], None]]) -> None:
+        """Report every strobe whose timestamp is at or before now_us, in order."""
+        while self.running and self.next_us <= now_us:
+            strobe(self.next_us)
+            for fn in listeners:
+                fn(self.k, self.edge_ns(self.k))
+            self.k += 1
+            if self.limit is not None and self.k >= self.limit:
+                self.running = False  # the PIO program was loaded for exactly count pulses
+            else:
+                self._plan()
+
+
+class PtyLink:
+    """A pseudo-terminal: the host opens the slave path, the board owns the master."""
+
+    kind = "pty"
+
+    def __init__(self, symlink: str | None = None, tx_limit: int = TX_LIMIT) -> None:
+        self.master, self.slave = os.openpty()
+        # Raw at once: no echo, no CR/LF mapping, 0x00 and 0x03 are data, not signals.
+        tty.setraw(self.slave)
+        fl = fcntl.fcntl(self.master, fcntl.F_GETFL)
+        fcntl.fcntl(self.master, fcntl.F_SETFL, fl | os.O_NONBLOCK)
+        self.path = os.ttyname(self.slave)
+        self.tx_limit = tx_limit
+        self.alive = True
+        self._tx = bytearray()
+        self.symlink = None
+        if symlink:
+            self._make_symlink(symlink)
+
+    def _make_symlink(self, link: str) -> None:
+        if os.path.islink(link):
+            log.info("replacing symlink %s -> %s", link, os.readlink(link))
+            os.unlink(link)
+        elif os.path.exists(link):
+            self.close()
+            raise FileExistsError(f"cannot link the mock board at {link}: a file that is not a symlink is there")
+        os.symlink(self.path, link)
+        self.symlink = link
+
+    def fileno(self) -> int | None:
+        return self.master if self.alive else None
+
+    def wants_write(self) -> bool:
+        return self.alive and bool(self._tx)
+
+    def read_host(self) -> bytes:
+        chunks = []
+        while self.alive and len(chunks) < 16:
+            try:
+                data = os.read(self.master, READ_CHUNK)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # EIO cannot happen while we hold the slave; be safe anyway
+                log.warning("pty %s read failed: %s", self.path, exc)
+                break
+            if not data:
+                break
+            chunks.append(data)
+        return b"".join(chunks)
+
+    def tx_room(self) -> bool:
+        return len(self._tx) < self.tx_limit
+
+    def send(self, data: bytes) -> None:
+        if self.alive:
+            self._tx.extend(data)
+
+    def flush(self) -> None:
+        while self.alive and self._tx:
+            try:
+                n = os.write(self.master, self._tx)
+            except (BlockingIOError, InterruptedError):
+                return  # the host is not reading; select tells us when there is room
+            except OSError as exc:
+                log.warning("pty %s write failed: %s", self.path, exc)
+                return
+            del self._tx[:n]
+
+    def disconnect(self) -> None:
+        """Close both ends: a host reading the slave gets an error at once."""
+        if self.alive:
+            self.alive = False
+            self._tx.clear()
+            for fd in (self.master, self.slave):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def close(self) -> None:
+        self.disconnect()
+        if self.symlink:
+            try:
+                # Only our own link: another board may have taken the name since.
+                if os.path.islink(self.symlink) and os.readlink(self.symlink) == self.path:
+                    os.unlink(self.symlink)
+            except OSError as exc:
+                log.warning("could not remove symlink %s: %s", self.symlink, exc)
+            self.symlink = None
+
+
+class MockTriggerBoard:
+    """A trigger board with no hardware; see the module docstring and ``hw_mocks/README``.
+
+    ppm: board clock rate error against the host; jitter_us: strobe timestamp latency bound;
+    seed: seeds jitter and faults (None: random); start_us: board clock at creation.
+    """
+
+    def __init__(self, ppm: float = 0.0, jitter_us: float = 0.0, seed: int | None = None,
+                 board_id: str = "sim-0001", channels: int = P.MAX_CHANNELS, usb_serial: str = "SIM0001",
+                 *, start_us: int = DEFAULT_START_US) -> None:
+        if jitter_us < 0:
+            raise ValueError(f"jitter_us must be >= 0, got {jitter_us}")
+        if not 1 <= channels <= P.MAX_CHANNELS:
+            raise ValueError(f"channels must be 1..{P.MAX_CHANNELS}, got {channels}")
+        self.board_id = board_id
+        self.channels = channels
+        self.usb_serial = usb_serial
+        self.seed = seed
+        self.clock = SimClock(ppm=ppm, start_us=start_us)
+        self.core = self._new_core()
+        # Separate streams, so that turning a fault on does not change the jitter sequence.
+        self._strobes = StrobeGen(jitter_us, random.Random(None if seed is None else f"jitter-{seed}"))
+        self.faults = Faults(self, random.Random(None if seed is None else f"faults-{seed}"))
+        self._listeners: list[Callable[[int, int], None]] = []
+        self._lock = threading.RLock()  # held by the serving thread while it works the core
+        self._links: list[PtyLink | UsbLink] = []
+        self._active: PtyLink | UsbLink | None = None
+        self._backend: MockUsbBackend | None = None
+        self._wake_lock = threading.Lock()  # the wake pipe may be written from any thread
+        self._wake_r, self._wake_w = os.pipe()
+        for fd in (self._wake_r, self._wake_w):
+            fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) | os.O_NONBLOCK)
+        self._thread: threading.Thread | None = None
+        self._stop = False
+        self._closed = False
+
+    def _new_core(self) -> fw_core.BoardCore:
+        return fw_core.BoardCore(board_id=self.board_id, channels=self.channels, clock=self.clock)
+
+    # ------------------------------------------------------------ public interface
+
+    def open_pty(self, link: str | None = None) -> str:
+        """Serve on a new pseudo-terminal; returns its slave path (/dev/pts/N).
+
+        link: also make this path a symlink to it (replacing an old symlink; removed on close).
+        """
+        with self._lock:
+            self._check_open()
+            if any(lk.kind == "pty" and lk.alive for lk in self._links):
+                raise RuntimeError("this mock board already serves a pty; close it or disconnect first")
+            pty = PtyLink(link)
+            self._add_link(pty)
+        log.info("mock board %s serving on %s%s", self.board_id, pty.path, f" (linked at {link})" if link else "")
+        return pty.path
+
+    def usb_backend(self) -> MockUsbBackend:
+        """The pyusb backend whose single device is this board (a fresh one after a disconnect)."""
+        with self._lock:
+            self._check_open()
+            if self._backend is None or not self._backend.link.alive:
+                usb = UsbLink(self._wake, TX_LIMIT)
+                self._backend = MockUsbBackend(usb, self.usb_serial)
+                self._add_link(usb)
+            return self._backend
+
+    def add_strobe_listener(self, fn: Callable[[int, int], None]) -> None:
+        """Call fn(k, edge_ns) in the serving thread at each strobe (k from 0 per run, edge in
+        board ns); for mock cameras that expose on the TTL edge. Keep fn quick."""
+        self._listeners.append(fn)
+
+    def close(self) -> None:
+        """Stop serving and release the pty, the USB device, the thread; idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._stop = True
+        self._wake()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+            if self._thread.is_alive():
+                log.error("mock board %s serving thread did not stop", self.board_id)
+        with self._lock:
+            for lk in self._links:
+                lk.close()
+            self._links = []
+            self._active = None
+        with self._wake_lock:
+            os.close(self._wake_r)
+            os.close(self._wake_w)
+            self._wake_w = -1
+        log.info("mock board %s closed", self.board_id)
+
+    def __enter__(self) -> MockTriggerBoard:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        links = ", ".join(getattr(lk, "path", lk.kind) for lk in self._links if lk.alive) or "no link"
+        return f"<MockTriggerBoard {self.board_id} {links}>"
+
+    @property
+    def pty_path(self) -> str | None:
+        """The live pty's slave path, if any."""
+        return next((lk.path for lk in self._links if lk.kind == "pty" and lk.alive), None)
+
+    # ------------------------------------------------------------ fault hooks (hw_mocks.faults)
+
+    def _disconnect(self) -> None:
+        with self._lock:
+            for lk in self._links:
+                lk.disconnect()
+            self._active = None
+        self._wake()
+        log.info("mock board %s unplugged", self.board_id)
+
+    def _reboot(self, announce: bool) -> None:
+        with self._lock:
+            self._strobes.stop()
+            self.core = self._new_core()
+            self.core.tick(self.clock.now_us())
+            if announce:
+                self.core.announce()
+        self._wake()
+        log.info("mock board %s rebooted", self.board_id)
+
+    # ------------------------------------------------------------ serving
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError(f"mock board {self.board_id} is closed")
+
+    def _add_link(self, lk: PtyLink | UsbLink) -> None:
+        self._links = [x for x in self._links if x.alive] + [lk]
+        self._active = lk
+        self.faults.reset_stream()
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._serve, name=f"mock-board-{self.board_id}", daemon=True)
+            self._thread.start()
+        self._wake()
+
+    def _wake(self) -> None:
+        with self._wake_lock:
+            if self._wake_w < 0:
+                return  # closed: the fd number may belong to someone else by now
+            try:
+                os.write(self._wake_w, b"x")
+            except BlockingIOError:
+                pass  # a wake-up is already pending
+
+    def _serve(self) -> None:
+        try:
+            while not self._stop:
+                with self._lock:
+                    timeout = self._timeout()
+                    rfds = [self._wake_r] + [lk.fileno() for lk in self._links if lk.fileno() is not None]
+                    wfds = [lk.fileno() for lk in self._links if lk.wants_write()]
+                try:
+                    select.select(rfds, wfds, [], timeout)
+                except (OSError, ValueError):
+                    pass  # a link's fd closed under us; the next round sees it gone
+                if self._stop:
+                    break
+                try:
+                    os.read(self._wake_r, 4096)
+                except (BlockingIOError, OSError):
+                    pass
+                with self._lock:
+                    self._service()
+        except Exception:
+            log.exception("mock board %s serving thread failed", self.board_id)
+
+    def _timeout(self) -> float:
+        """Sleep until the next strobe report or the oldest event's batch deadline."""
+        core, gen = self.core, self._strobes
+        if not (gen.running or core.pending):
+            return IDLE_S
+        due = []
+        if gen.running:
+            due.append(gen.next_us)
+        if core.pending:
+            due.append(core.pending[0][1] + core.batch_latency_us)
+        return min(TICK_S, max(self.clock.host_wait_s(min(due)), MIN_WAIT_S))
+
+    def _service(self) -> None:
+        core, gen = self.core, self._strobes
+        now = self.clock.now_us()
+        # Strobes stamped before the host's bytes arrived precede them (STOP's ACK follows them).
+        gen.fire_due(now, self._strobe, self._listeners)
+        self._commands(now)
+        for lk in self._links:
+            data = lk.read_host() if lk.alive else b""
+            if data:
+                self._active = lk
+                core.receive(data, now)
+                self._commands(now)
+        gen.fire_due(now, self._strobe, self._listeners)  # a START at now fires at once
+        self._commands(now)
+        core.tick(now)
+        self._commands(now)
+        self._pump()
+
+    def _strobe(self, t_us: int) -> None:
+        core = self.core
+        core.strobe(t_us)
+        if len(core.pending) >= P.MAX_STROBE_BATCH:
+            # Catching up after the host stalled this thread: the firmware's loop would have
+            # shipped each full batch as it filled, so do that rather than overflow the queue.
+            core.tick(t_us)
+            self._pump()
+
+    def _commands(self, now_us: int) -> None:
+        for cmd in self.core.take_commands():
+            if cmd[0] == "start":
+                _, config, at_us = cmd
+                self._strobes.start(config, (at_us or now_us) * 1000)
+                log.debug("start %r at %d us", config, at_us or now_us)
+            elif cmd[0] in ("stop", "reset"):
+                self._strobes.stop()
+            else:
+                log.warning("mock board ignores unknown core command %r", cmd)
+
+    def _pump(self) -> None:
+        lk = self._active
+        if lk is not None and lk.alive and lk.tx_room():
+            data = self.faults.filter(self.core.take_output())
+            if data:
+                lk.send(data)
+        for x in self._links:
+            x.flush()
