@@ -22,6 +22,7 @@ from firmware_proto import core as fw_core
 from firmware_proto import protocol as P
 from hw_mocks.clock import DEFAULT_START_US, SimClock
 from hw_mocks.faults import Faults
+from hw_mocks.strobes import StrobeGen
 from hw_mocks.usb_backend import MockUsbBackend, UsbLink
 
 log = logging.getLogger(__name__)
@@ -33,49 +34,18 @@ TX_LIMIT = 16 * 1024  # board->host bytes a link holds before output backs up in
 READ_CHUNK = 4096
 
 
-class StrobeGen:
-    """The simulated strobe hardware: edge k at start_ns + k * period_ns, exactly in ns.
-
-    The core hears of edge k at floor(t_k_ns / 1000) + latency µs, the latency drawn uniform
-    in whole µs from [0, jitter_us] (the timestamping interrupt's jitter).
-    """
-
-    def __init__(self, jitter_us: float, rng: random.Random) -> None:
-        self.jitter_us = int(jitter_us)
-        self.rng = rng
-        self.running = False
-        self.start_ns = self.period_ns = self.k = 0
-        self.limit: int | None = None
-        self.next_us = 0  # report time of edge k
-
-    def start(self, config: dict, start_ns: int) -> None:
-        self.running = True
-        self.start_ns, self.period_ns, self.k = start_ns, config["period_ns"], 0
-        self.limit = config["count"] if config["mode"] == P.MODE_COUNT else None
-        self._plan()
-
-    def stop(self) -> None:
-        self.running = False
-
-    def _plan(self) -> None:
-        edge_us = (self.start_ns + self.k * self.period_ns) // 1000
-        self.next_us = edge_us + (self.rng.randint(0, self.jitter_us) if self.jitter_us > 0 else 0)
-
-    def edge_ns(self, k: int) -> int:
-        return self.start_ns + k * self.period_ns
-
-    def fire_due(self, now_us: int, strobe: Callable[[int], None],
-                 listeners: list[Callable[[int, int], None]]) -> None:
-        """Report every strobe whose timestamp is at or before now_us, in order."""
-        while self.running and self.next_us <= now_us:
-            strobe(self.next_us)
-            for fn in listeners:
-                fn(self.k, self.edge_ns(self.k))
-            self.k += 1
-            if self.limit is not None and self.k >= self.limit:
-                self.running = False  # the PIO program was loaded for exactly count pulses
-            else:
-                self._plan()
+def _wait(rfds: list[int], wfds: list[int], timeout: float) -> None:
+    """select() for its µs timeout; poll() when an fd is past select's FD_SETSIZE."""
+    try:
+        if max(rfds + wfds) < 1024:
+            select.select(rfds, wfds, [], timeout)
+            return
+        p = select.poll()
+        for fd in set(rfds + wfds):
+            p.register(fd, (select.POLLIN if fd in rfds else 0) | (select.POLLOUT if fd in wfds else 0))
+        p.poll(timeout * 1000)
+    except OSError:
+        pass  # a link's fd closed under us; the next round sees it gone
 
 
 class PtyLink:
@@ -170,10 +140,13 @@ class PtyLink:
 
 
 class MockTriggerBoard:
-    """A trigger board with no hardware; see the module docstring and ``hw_mocks/README``.
+    """A trigger board with no hardware, running the firmware's BoardCore.
 
-    ppm: board clock rate error against the host; jitter_us: strobe timestamp latency bound;
-    seed: seeds jitter and faults (None: random); start_us: board clock at creation.
+    ppm: board clock rate error against the host (board runs 1 + ppm·1e-6 times host time);
+    jitter_us: bound of the strobe timestamp latency, drawn uniform in whole µs [0, jitter_us];
+    seed: seeds jitter and faults (None: random); board_id, channels: what INFO reports;
+    usb_serial: the USB serial number string; start_us: board clock at creation.
+    Inspect ``core`` (the live BoardCore) and ``clock`` (its SimClock); inject ``faults``.
     """
 
     def __init__(self, ppm: float = 0.0, jitter_us: float = 0.0, seed: int | None = None,
@@ -328,10 +301,7 @@ class MockTriggerBoard:
                     timeout = self._timeout()
                     rfds = [self._wake_r] + [lk.fileno() for lk in self._links if lk.fileno() is not None]
                     wfds = [lk.fileno() for lk in self._links if lk.wants_write()]
-                try:
-                    select.select(rfds, wfds, [], timeout)
-                except (OSError, ValueError):
-                    pass  # a link's fd closed under us; the next round sees it gone
+                _wait(rfds, wfds, timeout)
                 if self._stop:
                     break
                 try:
