@@ -42,8 +42,11 @@ class WrapExtender:
         if self.last is not None and raw < self.last and self.last - raw > self.half:
             self.high += self.modulus
         elif self.last is not None and raw > self.last and raw - self.last > self.half:
-            # A late sample from before the last wrap: place it in the old epoch.
-            return self.high - self.modulus + raw
+            # A late sample from before the last wrap: place it in the old epoch,
+            # unless no wrap has been seen, where that epoch would be negative.
+            if self.high >= self.modulus:
+                return self.high - self.modulus + raw
+            return raw
         self.last = raw
         return self.high + raw
 
@@ -63,9 +66,12 @@ class BoardCore:
         self._decoder = P.Decoder(on_error=self._on_bad_frame)
         self._boot_us = None
         self._now_us = 0
+        self._out = bytearray()
+        self._commands = []
         self._reset_state()
 
     def _reset_state(self):
+        """Forget configuration, run and counters; queued replies and commands stay."""
         self.config = None
         self.state = P.STATE_IDLE
         self.seq = 0  # next strobe's sequence number in this run
@@ -75,8 +81,6 @@ class BoardCore:
         self.overruns = 0
         self.bad_frames = 0
         self.rx_frames = 0
-        self._out = bytearray()
-        self._commands = []
 
     # ------------------------------------------------------------ inputs
 
@@ -106,8 +110,20 @@ class BoardCore:
             self._flush_events()
 
     def overrun(self):
-        """The hardware missed timestamping an edge (e.g. a full PIO FIFO)."""
+        """The hardware fired an edge it could not timestamp (e.g. a full PIO FIFO).
+
+        The edge still exposed the cameras, so it takes its sequence number: the
+        host sees a gap rather than every later strobe shifted by one.
+        """
+        if self.state == P.STATE_IDLE:
+            return
         self.overruns += 1
+        self.seq = (self.seq + 1) & 0xFFFFFFFF
+        cfg = self.config
+        if cfg["mode"] == P.MODE_COUNT and self.seq >= cfg["count"]:
+            self._commands.append(("stop",))
+            self.state = P.STATE_IDLE
+            self._flush_events()
 
     def tick(self, now_us):
         """Time passes: send strobe batches that are full or old enough."""
@@ -161,12 +177,12 @@ class BoardCore:
                       fw_major=FW_VERSION[0], fw_minor=FW_VERSION[1], fw_patch=FW_VERSION[2],
                       channels=self.channels, clock_hz=self.clock_hz, board_id=self.board_id)
 
-    def _flush_events(self):
-        """Pending strobes -> STROBES frames, as far as the output budget allows."""
+    def _flush_events(self, force=False):
+        """Pending strobes -> STROBES frames, as far as the output budget allows (all if force)."""
         pending = self.pending
         i = 0
         n = len(pending)
-        while i < n and len(self._out) < self.max_output:
+        while i < n and (force or len(self._out) < self.max_output):
             seq0, t0 = pending[i]
             deltas = []
             j = i + 1
@@ -196,7 +212,7 @@ class BoardCore:
             if self.state != P.STATE_IDLE:
                 self._commands.append(("stop",))
                 self.state = P.STATE_IDLE
-            self._flush_events()  # every event of the run precedes the ACK
+            self._flush_events(True)  # every event of the run precedes the ACK
             self._ack(msg)
         elif op == P.PING:
             tx = self.clock() if self.clock is not None else now_us
@@ -248,8 +264,8 @@ class BoardCore:
             self._nack(msg.opcode, msg.req, P.ERR_BAD_VALUE,
                        "start time %d us is %d us in the past" % (at, now_us - at))
             return
+        self._flush_events(True)  # the last run's events precede this ACK
         self.seq = 0
-        self.pending = []
         self.state = P.STATE_ARMED
         self._commands.append(("start", dict(self.config), at))
         self._ack(msg)

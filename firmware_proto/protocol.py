@@ -24,7 +24,7 @@ DELIMITER = 0
 # on a microcontroller and lets the decoder drop a runaway frame.
 MAX_FRAME = 256
 MAX_PAYLOAD = MAX_FRAME - 5
-# Strobes per STROBES event: 13 + 4 * 59 = 249 bytes of payload.
+# Strobes per STROBES event: 12 + 4 * 59 = 248 bytes of payload.
 MAX_STROBE_BATCH = 60
 MAX_CHANNELS = 8
 
@@ -90,7 +90,7 @@ MODE_COUNT = 1
 
 # STATUS.state
 STATE_IDLE = 0
-STATE_ARMED = 1  # START received with a future board time
+STATE_ARMED = 1  # START accepted, first strobe not yet fired
 STATE_RUNNING = 2
 STATE_NAMES = ("IDLE", "ARMED", "RUNNING")
 
@@ -277,7 +277,13 @@ def pack_payload(msg):
         tail = fields.get(spec.tail_name, b"")
         if isinstance(tail, str):
             tail = tail.encode()
-        body += bytes(tail)
+        elif isinstance(tail, int):
+            # bytes(n) would silently send n zero bytes
+            raise ProtocolError("%s.%s must be bytes or text, got an int" % (spec.name, spec.tail_name))
+        try:
+            body += bytes(tail)
+        except (ValueError, TypeError) as exc:
+            raise ProtocolError("%s.%s is not bytes (%s)" % (spec.name, spec.tail_name, exc))
     elif spec.tail == TAIL_U32:
         items = fields.get(spec.tail_name, ())
         for v in items:
@@ -315,7 +321,7 @@ def unpack_payload(opcode, req, payload):
 
 def encode(msg):
     """Message -> one framed, delimited frame ready for the wire."""
-    if not 0 <= msg.req <= 0xFFFF:
+    if not isinstance(msg.req, int) or not 0 <= msg.req <= 0xFFFF:
         raise ProtocolError("request id %r is not a u16" % (msg.req,))
     raw = bytes([msg.opcode]) + struct.pack("<H", msg.req) + pack_payload(msg)
     raw += struct.pack("<H", crc16(raw))
@@ -335,6 +341,8 @@ def decode_frame(frame):
     if len(frame) > MAX_FRAME + MAX_FRAME // 254 + 2:
         raise ProtocolError("frame of %d bytes exceeds the %d-byte limit" % (len(frame), MAX_FRAME))
     raw = cobs_decode(frame)
+    if len(raw) > MAX_FRAME:
+        raise ProtocolError("frame of %d bytes exceeds the %d-byte limit" % (len(raw), MAX_FRAME))
     if len(raw) < 5:
         raise ProtocolError("frame of %d bytes is shorter than header and CRC" % len(raw))
     body = raw[:-2]

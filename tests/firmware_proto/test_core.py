@@ -450,9 +450,6 @@ def test_overruns_are_counted():
     assert s.status().overruns == 2
 
 
-@pytest.mark.xfail(strict=True, reason="QUESTIONABLE core.overrun: an edge that fired but was not timestamped "
-                   "consumes no sequence number, so every later seq is off by one against the camera "
-                   "exposures and a count run needs count timestamped edges")
 def test_an_overrun_edge_leaves_a_sequence_gap():
     s = session_in("idle")
     s.start()
@@ -578,9 +575,6 @@ def test_event_queue_is_bounded_and_losses_are_counted_and_visible_as_gaps():
     assert seqs[0] == 0 and gaps + (total - 1 - seqs[-1]) == st_["events_lost"]
 
 
-@pytest.mark.xfail(strict=True, reason="BUG core STOP: _flush_events stops at max_output, so when the host "
-                   "has not been reading, strobes of the run are sent after the STOP's ACK, breaking "
-                   "'every event of the run precedes the ACK'")
 def test_stop_ack_follows_every_strobe_even_under_back_pressure():
     s = started(max_output=100)
     times = s.strobes(200, t0=s.now + 1, period=100)
@@ -594,9 +588,6 @@ def test_stop_ack_follows_every_strobe_even_under_back_pressure():
     assert_ack(out[-1], P.STOP, 8)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG core START: self.pending = [] silently discards strobes of the "
-                   "previous run that the output budget had kept back; they are neither sent nor counted "
-                   "in events_lost")
 def test_start_does_not_lose_strobes_of_the_previous_run_silently():
     s = started(max_output=100)
     s.strobes(200, t0=s.now + 1, period=100)
@@ -606,8 +597,6 @@ def test_start_does_not_lose_strobes_of_the_previous_run_silently():
     assert st_["events_sent"] + st_["events_lost"] + len(s.core.pending) == 200
 
 
-@pytest.mark.xfail(strict=True, reason="BUG core RESET: _reset_state() clears the output buffer, so replies to "
-                   "requests that arrived before the RESET in the same receive() are dropped")
 def test_reset_keeps_the_replies_to_earlier_requests():
     s = session_in("idle")
     out = s.send_raw(P.make("PING", 1, host_time=5) + P.make("GET_STATUS", 2) + P.make("RESET", 3))
@@ -627,8 +616,9 @@ def test_status_counters():
     s.core.tick(10 ** 6)
     assert len(strobe_events(s.read())) == 7
     m = s.one("GET_STATUS", 1, now=2 * 10 ** 6)
+    # The overrun edge took a sequence number: 8 strobes fired, 7 timestamped.
     assert (m.state, m.configured, m.strobes, m.events_sent, m.events_lost, m.overruns, m.bad_frames,
-            m.rx_frames) == (P.STATE_RUNNING, 1, 7, 7, 0, 1, 1, 3)
+            m.rx_frames) == (P.STATE_RUNNING, 1, 8, 7, 0, 1, 1, 3)
     assert m.uptime_us == 2 * 10 ** 6 - 1500  # since the first input
 
 
@@ -696,9 +686,6 @@ def test_wrap_extender_tracks_true_time_with_late_samples(start, steps):
             assert w.extend(late % mod) == late
 
 
-@pytest.mark.xfail(strict=True, reason="QUESTIONABLE core.WrapExtender: a late sample from before a wrap that "
-                   "happened before the first sample is placed at a negative board time, which a STROBES "
-                   "or PONG cannot carry (u64): the core would raise ProtocolError")
 def test_wrap_extender_never_returns_a_negative_time():
     w = C.WrapExtender(30)
     w.extend(10)

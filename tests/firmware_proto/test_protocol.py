@@ -368,24 +368,17 @@ def test_unknown_opcode_and_name_raise_protocol_error():
         P.make("NOPE", 1)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG protocol.encode: a non-integer request id (1.5, None) raises "
-                   "struct.error/TypeError instead of ProtocolError: the range check 0 <= req <= 0xFFFF "
-                   "does not check the type")
 @pytest.mark.parametrize("req", [1.5, None])
 def test_non_integer_request_id_raises_protocol_error(req):
     with pytest.raises(P.ProtocolError):
         P.encode(P.Message(P.PING, req, host_time=0))
 
 
-@pytest.mark.xfail(strict=True, reason="BUG protocol.pack_payload: a bytes tail given as a list with an item "
-                   "over 255 raises ValueError (from bytes()), not ProtocolError")
 def test_bytes_tail_with_out_of_range_items_raises_protocol_error():
     with pytest.raises(P.ProtocolError):
         P.make("NACK", 1, op=1, code=1, reason=[65, 300])
 
 
-@pytest.mark.xfail(strict=True, reason="BUG protocol.pack_payload: a bytes tail given as an int n is sent as "
-                   "n zero bytes (bytes(n)) instead of being refused")
 def test_bytes_tail_given_an_int_raises_protocol_error():
     with pytest.raises(P.ProtocolError):
         P.make("INFO", 1, major=1, minor=0, fw_major=0, fw_minor=1, fw_patch=0, channels=8,
@@ -429,9 +422,6 @@ def test_decode_frame_errors_carry_opcode_and_req_only_when_the_crc_is_sound():
         P.decode_frame(b"\x01" * (ENCODED_LIMIT + 1))
 
 
-@pytest.mark.xfail(strict=True, reason="BUG protocol.decode_frame/Decoder: the limit is on the encoded length "
-                   "(259 bytes), so a decoded frame of 257 or 258 bytes (payload 252..253 > MAX_PAYLOAD) "
-                   "that contains zeros is accepted although MAX_FRAME is 256")
 @pytest.mark.parametrize("extra", [1, 2])
 def test_decoder_rejects_frames_longer_than_max_frame(extra):
     frame = frame_with_crc(P.NACK, 1, b"\x01\x01" + b"\x00" * (P.MAX_PAYLOAD - 2 + extra))
