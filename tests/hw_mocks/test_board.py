@@ -142,6 +142,7 @@ def test_reset_stops_the_hardware(host, board):
 
 
 def test_close_is_idempotent_and_leaves_nothing_running():
+    fds_before = len(os.listdir("/proc/self/fd"))
     b = MockTriggerBoard()
     path = b.open_pty()
     backend = b.usb_backend()
@@ -151,6 +152,7 @@ def test_close_is_idempotent_and_leaves_nothing_running():
     assert not thread.is_alive()
     assert not os.path.exists(path) or _cannot_talk(path)
     assert list(backend.enumerate_devices()) == []
+    assert len(os.listdir("/proc/self/fd")) == fds_before, "close() must release every fd"
     with pytest.raises(RuntimeError, match="closed"):
         b.open_pty()
     with MockTriggerBoard() as b2:  # a board that never served has no thread to stop
