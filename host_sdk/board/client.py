@@ -198,12 +198,8 @@ class TriggerBoard:
 
     def start(self, at_board_us: int | None = None) -> None:
         """Start strobing now, or at a board time (µs)."""
-        with self._lock:
-            self._seq = WrapExtender(32)
-            self._next_seq = 0
-            self._run_count = self.config["count"] if self.config and self.config["mode"] == P.MODE_COUNT else None
-            # An end-of-run left from the previous run must not end this one.
-            self._buf = collections.deque(x for x in self._buf if x is not _END_OF_RUN)
+        # The run's sequence state is reset by the reader thread when START's ACK arrives:
+        # strobes of the last run that precede the ACK still count to the last run.
         try:
             self._request("START", retry=False, at_us=at_board_us or 0)
         except BoardTimeout:
@@ -249,6 +245,8 @@ class TriggerBoard:
         out: list[Strobe] = []
         with self._cond:
             while True:
+                if not self._buf:
+                    self._mark_gap()
                 while self._buf and (max_n is None or len(out) < max_n):
                     item = self._buf[0]
                     if isinstance(item, Strobe):
@@ -282,6 +280,8 @@ class TriggerBoard:
         while True:
             with self._cond:
                 deadline = time.monotonic() + timeout
+                if not self._buf:
+                    self._mark_gap()
                 while not self._buf:
                     if self._error is not None:
                         raise self._error
@@ -364,6 +364,8 @@ class TriggerBoard:
             with self._lock:
                 waiter = self._waiters.get(m.req)
             if waiter is not None:
+                if m.opcode == P.ACK and m.op == P.START:
+                    self._new_run()
                 waiter.msg = m
                 waiter.t_recv_ns = t_recv_ns
                 waiter.event.set()
@@ -374,6 +376,15 @@ class TriggerBoard:
         else:
             self.stats.unexpected += 1
             log.debug("unexpected %r", m)
+
+    def _new_run(self) -> None:
+        with self._lock:
+            self._seq = WrapExtender(32)
+            self._next_seq = 0
+            cfg = self.config
+            self._run_count = cfg["count"] if cfg and cfg["mode"] == P.MODE_COUNT else None
+            # An end-of-run left from the previous run must not end this one.
+            self._buf = collections.deque(x for x in self._buf if x is not _END_OF_RUN)
 
     def _on_strobes(self, m: P.Message) -> None:
         strobes = []
@@ -410,21 +421,23 @@ class TriggerBoard:
                 self._pending_gap += 1
                 self.stats.strobes_dropped += 1
                 return
-            if self._pending_gap:
-                self._buf.append(_Gap(self._pending_gap))
-                self._pending_gap = 0
             self._n_buffered += 1
+        self._mark_gap()
         self._buf.append(item)
         self._cond.notify_all()
+
+    def _mark_gap(self) -> None:
+        """Put the overflow so far into the buffer at this point (lock held)."""
+        if self._pending_gap:
+            self._buf.append(_Gap(self._pending_gap))
+            self._pending_gap = 0
 
     def _fail(self, exc: BoardError) -> None:
         with self._lock:
             if self._error is None:
                 self._error = exc
                 log.error("%s", exc)
-            if self._pending_gap:
-                self._buf.append(_Gap(self._pending_gap))
-                self._pending_gap = 0
+            self._mark_gap()
             for w in self._waiters.values():
                 w.event.set()
             self._cond.notify_all()
