@@ -63,7 +63,7 @@ class BoardCore:
         self.max_output = max_output  # bytes queued for the host before events back up
         self.batch_latency_us = batch_latency_us
         self.clock = clock  # optional 64-bit µs clock, for exact PONG transmit times
-        self._decoder = P.Decoder(on_error=self._on_bad_frame)
+        self._decoder = P.Decoder()
         self._boot_us = None
         self._now_us = 0
         self._out = bytearray()
@@ -87,9 +87,12 @@ class BoardCore:
     def receive(self, data, now_us):
         """Bytes from the host that arrived at board time now_us."""
         self._advance(now_us)
-        for msg in self._decoder.feed(data):
-            self.rx_frames += 1
-            self._handle(msg, now_us)
+        for item in self._decoder.feed_items(data):
+            if isinstance(item, P.Message):
+                self.rx_frames += 1
+                self._handle(item, now_us)
+            else:
+                self._on_bad_frame(item)
 
     def strobe(self, t_us):
         """The hardware fired a strobe at board time t_us (64-bit µs)."""

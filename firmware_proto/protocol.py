@@ -119,7 +119,7 @@ class ProtocolError(Exception):
     """
 
     def __init__(self, message, opcode=None, req=None):
-        Exception.__init__(self, message)
+        super().__init__(message)  # MicroPython has no Exception.__init__ attribute
         self.opcode = opcode
         self.req = req
 
@@ -273,6 +273,9 @@ def pack_payload(msg):
         body = struct.pack(spec.fmt, *values)
     except (struct.error, OverflowError, TypeError, ValueError) as exc:
         raise ProtocolError("%s: field out of range (%s)" % (spec.name, exc))
+    if list(struct.unpack(spec.fmt, body)) != values:
+        # MicroPython's struct truncates out-of-range integers instead of raising.
+        raise ProtocolError("%s: field out of range (%r)" % (spec.name, values))
     if spec.tail == TAIL_BYTES:
         tail = fields.get(spec.tail_name, b"")
         if isinstance(tail, str):
@@ -375,6 +378,13 @@ class Decoder:
 
     def feed(self, data):
         """bytes -> list of Message. Never raises for bad input."""
+        return [m for m in self.feed_items(data) if isinstance(m, Message)]
+
+    def feed_items(self, data):
+        """bytes -> list of Message and ProtocolError, in stream order.
+
+        A board answers frames in the order they came, bad ones (NACK) included.
+        """
         out = []
         data = bytes(data)
         limit = MAX_FRAME + MAX_FRAME // 254 + 2
@@ -391,14 +401,14 @@ class Decoder:
             if end < 0:
                 break
             if self._overflow:
-                self._reject(ProtocolError("frame exceeds the %d-byte limit" % MAX_FRAME))
+                out.append(self._reject(ProtocolError("frame exceeds the %d-byte limit" % MAX_FRAME)))
                 self._overflow = False
             elif self._buf:
                 try:
                     out.append(decode_frame(bytes(self._buf)))
                     self.good_frames += 1
                 except ProtocolError as exc:
-                    self._reject(exc)
+                    out.append(self._reject(exc))
                 self._buf = bytearray()
             start = end + 1
         return out
@@ -408,6 +418,7 @@ class Decoder:
         self.last_error = str(exc)
         if self.on_error is not None:
             self.on_error(exc)
+        return exc
 
 
 # ---------------------------------------------------------------- helpers

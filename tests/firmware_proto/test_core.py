@@ -690,3 +690,11 @@ def test_wrap_extender_never_returns_a_negative_time():
     w = C.WrapExtender(30)
     w.extend(10)
     assert w.extend((1 << 30) - 5) >= 0
+
+
+def test_a_nack_for_a_bad_frame_keeps_stream_order():
+    # PING then a sound-CRC frame with a bad payload: answers come back in request order.
+    s = session_in("idle")
+    bad = P.cobs_encode(bytes([P.PING]) + b"\x02\x00" + b"\x01" + P.struct.pack("<H", P.crc16(bytes([P.PING]) + b"\x02\x00\x01"))) + b"\x00"
+    out = s.send_raw(P.make("PING", 1, host_time=5) + bad + P.make("GET_STATUS", 3))
+    assert [(m.name, m.req) for m in out] == [("PONG", 1), ("NACK", 2), ("STATUS", 3)]
