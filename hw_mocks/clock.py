@@ -69,6 +69,11 @@ class SimClock:
             elapsed += 1
         return self.epoch_host_ns + elapsed
 
+    def host_ns_at_board_ns(self, board_ns: int) -> int:
+        """Host monotonic ns at which the board clock reads board_ns (nearest ns)."""
+        scale = 1_000_000_000 + self._ppb
+        return self.epoch_host_ns + ((board_ns - self.start_us * 1000) * 1_000_000_000 + scale // 2) // scale
+
     def host_time(self, board_us: int) -> float:
         """Host ``time.monotonic()`` seconds at which the board clock reads board_us."""
         return self.host_ns_at(board_us) / 1e9

@@ -1,6 +1,8 @@
-"""Types that cross package lines (see DESIGN.md)."""
+"""Types that cross package lines (see DESIGN.md). Plain and serialisable: no host state."""
 
-from typing import NamedTuple
+from __future__ import annotations
+
+from typing import Any, NamedTuple
 
 
 class Strobe(NamedTuple):
@@ -12,3 +14,20 @@ class Strobe(NamedTuple):
 
     seq: int
     t_board_us: int
+
+
+class Frame(NamedTuple):
+    """One image as a camera delivered it, before association with a strobe.
+
+    seq: the camera's own frame counter (as the device reports it).
+    t_device_us: the device's timestamp of the exposure in µs on the device's clock, raw
+        (it may wrap; sync.clock unwraps it).
+    t_host_ns: host time.monotonic_ns() when the frame reached the host.
+    image: (H, W) uint8, or None when only metadata is kept.
+    """
+
+    camera: str
+    seq: int
+    t_device_us: int
+    t_host_ns: int
+    image: Any = None

@@ -1,0 +1,188 @@
+"""The simulated rig: one mock trigger board and N mock cameras wired to its strobe line.
+
+    rig = SimRig.from_spec("sim:cameras=8,rate=240", faults=["drop:cam=2,rate=0.05"])
+    board = TriggerBoard.open(rig.board_url)          # a real pty, as for a real board
+    cam = open_camera("sim://cam0", rig=rig)
+
+Fault specs (``--fault`` on the CLI):
+    drop:cam=I,rate=R        camera I loses a fraction R of its frames
+    slip:cam=I,frames=K      camera I's frame numbering jumps by K (after 100 frames)
+    freerun:cam=I,hz=F       camera I ignores the trigger and runs at F Hz
+    delay:cam=I,us=D         camera I exposes D µs later than the others
+    host-latency:ms=M        every camera's frames reach the host M ms late for 0.5 s
+    board-drift:ppm=P        the board's clock runs P ppm fast against the host
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+import threading
+import time
+from dataclasses import dataclass, field
+
+from hw_mocks.board import MockTriggerBoard
+from hw_mocks.cameras import CameraSim, MockCamera, Renderer
+
+log = logging.getLogger(__name__)
+
+_current: "SimRig | None" = None
+_current_lock = threading.Lock()
+
+
+class RigSpecError(ValueError):
+    """A sim rig or fault spec that cannot be parsed."""
+
+
+@dataclass
+class Fault:
+    kind: str
+    params: dict = field(default_factory=dict)
+
+    @property
+    def camera(self) -> int | None:
+        return self.params.get("cam")
+
+
+_FAULTS = {
+    "drop": {"cam": int, "rate": float},
+    "slip": {"cam": int, "frames": int},
+    "freerun": {"cam": int, "hz": float},
+    "delay": {"cam": int, "us": float},
+    "host-latency": {"ms": float},
+    "board-drift": {"ppm": float},
+}
+
+
+def parse_fault(text: str) -> Fault:
+    """'drop:cam=2,rate=0.05' -> Fault; raises RigSpecError naming what is wrong."""
+    kind, _, rest = text.partition(":")
+    schema = _FAULTS.get(kind)
+    if schema is None:
+        raise RigSpecError(f"unknown fault {kind!r} in {text!r}; known: {', '.join(_FAULTS)}")
+    params = {}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq or key not in schema:
+            raise RigSpecError(f"fault {kind} takes {', '.join(f'{k}=' for k in schema)}; got {item!r}")
+        try:
+            params[key] = schema[key](value)
+        except ValueError:
+            raise RigSpecError(f"fault {kind}: {key}={value!r} is not a {schema[key].__name__}") from None
+    missing = set(schema) - set(params)
+    if missing:
+        raise RigSpecError(f"fault {kind} needs {', '.join(sorted(missing))} (e.g. {kind}:{','.join(f'{k}=1' for k in schema)})")
+    return Fault(kind, params)
+
+
+def parse_rig_spec(spec: str) -> dict:
+    """'sim' or 'sim:cameras=8,rate=240' -> options."""
+    head, _, rest = spec.partition(":")
+    if head != "sim":
+        raise RigSpecError(f"{spec!r} is not a simulated rig spec (sim or sim:cameras=N,rate=HZ)")
+    opts: dict = {}
+    known = {"cameras": int, "rate": float, "seed": int, "exposure_us": float}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq or key not in known:
+            raise RigSpecError(f"sim rig options are {', '.join(known)}; got {item!r}")
+        try:
+            opts[key] = known[key](value)
+        except ValueError:
+            raise RigSpecError(f"sim rig: {key}={value!r} is not a {known[key].__name__}") from None
+    return opts
+
+
+class SimRig:
+    """A running simulated rig. Closing it stops the board and every camera."""
+
+    def __init__(self, cameras: int = 4, rate: float = 240.0, seed: int = 0, exposure_us: float = 500.0,
+                 faults: list[Fault] | None = None, render: Renderer | None = None, board_jitter_us: float = 5.0):
+        if not 1 <= cameras <= 64:
+            raise RigSpecError(f"a sim rig has 1..64 cameras, not {cameras}")
+        if not 0 < rate <= 2000:
+            raise RigSpecError(f"sim rig rate {rate} Hz is outside 0..2000 Hz")
+        self.rate = rate
+        self.seed = seed
+        self.faults = list(faults or [])
+        for f in self.faults:
+            if f.camera is not None and not 0 <= f.camera < cameras:
+                raise RigSpecError(f"fault {f.kind} names camera {f.camera}; this rig has cameras 0..{cameras - 1}")
+        ppm = sum(f.params["ppm"] for f in self.faults if f.kind == "board-drift")
+        self.board = MockTriggerBoard(ppm=ppm, jitter_us=board_jitter_us, seed=seed, board_id="sim-rig")
+        self.board_url = "serial://" + self.board.open_pty()
+        self.epoch_host_ns = time.monotonic_ns()
+        rng = random.Random(f"rig-{seed}")
+        self.sims = []
+        for i in range(cameras):
+            self.sims.append(CameraSim(
+                name=f"cam{i}", exposure_us=exposure_us, seed=seed,
+                trigger_delay_us=20.0 + rng.uniform(-2, 2),  # one sensor model: small spread
+                device_ppm=rng.uniform(-30, 30),
+                # Device clocks start anywhere, the first one 2 s before a 32-bit wrap.
+                device_offset_us=(1 << 32) - 2_000_000 if i == 0 else rng.randrange(1 << 32)))
+        self._apply_faults()
+        self._period_ns = round(1e9 / rate)
+        self._cameras = {s.name: MockCamera(s, self.board, self.period_ns, render, self.epoch_host_ns) for s in self.sims}
+        global _current
+        with _current_lock:
+            _current = self
+
+    @classmethod
+    def from_spec(cls, spec: str, faults: list[str] = (), **kw) -> "SimRig":
+        opts = parse_rig_spec(spec)
+        opts.update(kw)
+        return cls(faults=[parse_fault(f) for f in faults], **opts)
+
+    def _apply_faults(self) -> None:
+        for f in self.faults:
+            p = f.params
+            if f.kind == "drop":
+                self.sims[p["cam"]].drop_rate = p["rate"]
+            elif f.kind == "slip":
+                self.sims[p["cam"]].slip_frames = p["frames"]
+            elif f.kind == "freerun":
+                self.sims[p["cam"]].freerun_hz = p["hz"]
+            elif f.kind == "delay":
+                self.sims[p["cam"]].trigger_delay_us += p["us"]
+            elif f.kind == "host-latency":
+                t0 = time.monotonic_ns() + 1_500_000_000  # a stall 1.5 s into the run, for 0.5 s
+                for s in self.sims:
+                    s.stalls.append((t0, t0 + 500_000_000, p["ms"]))
+
+    def period_ns(self) -> int:
+        """The strobe period the board runs at (what the host configured, else the rig's rate)."""
+        cfg = self.board.core.config
+        return cfg["period_ns"] if cfg else self._period_ns
+
+    @property
+    def camera_names(self) -> list[str]:
+        return [s.name for s in self.sims]
+
+    def camera(self, name: str) -> MockCamera:
+        try:
+            return self._cameras[name]
+        except KeyError:
+            from host_sdk.cameras.base import CameraError
+
+            raise CameraError(f"sim://{name}: no such camera; this rig has {', '.join(self._cameras)}") from None
+
+    def close(self) -> None:
+        global _current
+        for cam in self._cameras.values():
+            cam.close()
+        self.board.close()
+        with _current_lock:
+            if _current is self:
+                _current = None
+
+    def __enter__(self) -> "SimRig":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def current_rig() -> SimRig | None:
+    """The simulated rig running in this process, if any."""
+    return _current
