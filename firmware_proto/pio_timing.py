@@ -183,20 +183,14 @@ def plan(sys_hz, period_ns, pulse_ns, delays_ns=()):
     return Timing(sys_hz, period_ns, pulse_ns, delays_ns)
 
 
-def missed_edge_times(last_us, t_us, period_ps):
-    """Times of the edges that should lie between two timestamped edges.
+def missed_edges(last_us, t_us, period_ps):
+    """How many edges fired between two timestamped edges without a timestamp.
 
     Edges come exactly every period (the PIO and the µs timer share the
     crystal), so a gap of about k periods between timestamps means k - 1
-    edges whose interrupt was lost. Returns their expected times (µs), usually
-    none. Rounding to the nearest period tolerates latency jitter up to half
-    a period.
+    edges whose interrupt was lost. Rounding to the nearest period tolerates
+    interrupt latency jitter up to half a period.
     """
     gap_ps = (t_us - last_us) * 1000000
     periods = (2 * gap_ps + period_ps) // (2 * period_ps)
-    return [last_us + (k * period_ps + 500000) // 1000000 for k in range(1, periods)]
-
-
-def following_edge_times(last_us, n, period_ps):
-    """Expected times (µs) of the n edges after the one at last_us."""
-    return [last_us + (k * period_ps + 500000) // 1000000 for k in range(1, n + 1)]
+    return periods - 1 if periods > 1 else 0

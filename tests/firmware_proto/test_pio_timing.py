@@ -147,18 +147,15 @@ def test_achieved_within_half_a_cycle(sys_hz, period, frac):
     assert t.high_count >= 0 and t.low_count >= T.MIN_LOW_COUNT
 
 
-def test_missed_edge_times():
+def test_missed_edges():
     p = 1_000_000_000  # 1 ms in ps
-    assert T.missed_edge_times(5_000, 6_000, p) == []
-    assert T.missed_edge_times(5_000, 6_490, p) == []  # latency jitter under half a period
-    assert T.missed_edge_times(5_000, 6_510, p) == [6_000]
-    assert T.missed_edge_times(5_000, 9_020, p) == [6_000, 7_000, 8_000]
-    assert T.missed_edge_times(5_000, 4_000, p) == []  # out of order: nothing to fill
-    # 240 Hz at 125 MHz: fills land on the exact schedule, rounded to µs.
+    assert T.missed_edges(5_000, 6_000, p) == 0
+    assert T.missed_edges(5_000, 6_490, p) == 0  # latency jitter under half a period
+    assert T.missed_edges(5_000, 5_600, p) == 0
+    assert T.missed_edges(5_000, 6_510, p) == 1
+    assert T.missed_edges(5_000, 9_020, p) == 3
+    assert T.missed_edges(5_000, 4_000, p) == 0  # out of order: nothing missed
+    # 240 Hz at 125 MHz: 3 periods are 12 499.992 µs.
     p240 = T.plan(F125, 4_166_667, 1_000_000).period_ps
-    assert T.missed_edge_times(0, 12_500, p240) == [4_167, 8_333]
-
-
-def test_following_edge_times():
-    assert T.following_edge_times(100, 3, 2_500_000) == [103, 105, 108]
-    assert T.following_edge_times(100, 0, 2_500_000) == []
+    assert T.missed_edges(0, 12_500, p240) == 2
+    assert T.missed_edges(0, 10_416, p240) == 1 and T.missed_edges(0, 10_417, p240) == 2
