@@ -1,0 +1,600 @@
+"""Camera device clock → board clock, per camera, without knowing which frame is which.
+
+A triggered camera stamps each exposure with its own clock (µs, wrapping at
+2**device_bits).  Its timestamps therefore sit on a lattice whose step is one
+strobe period (times the device/board rate ratio), with holes where frames were
+lost.  The fit has three steps:
+
+1. **Lattice lock** (``acquire``) on a small block of frames (the first
+   ``acquire_frames`` by host arrival): intervals must be whole multiples of the
+   strobe period within ``max_rate_ppm``; the period is refined by least squares
+   on the integer lattice indices, and at least ``min_lock_fraction`` of the
+   frames must sit on the lattice.  A free-running camera, or one at another
+   rate, fails here.
+2. **Anchor**: the lattice fixes frames relative to each other; which strobe the
+   block starts at comes from causality — a frame cannot reach the host before it
+   was exposed, nor sooner than ``min_latency_us`` after.  The anchor is the
+   *latest* strobe sequence consistent with that for (nearly) all frames of the
+   block, i.e. it assumes the camera's fastest exposure→host delivery is below
+   ``min_latency_us`` + one strobe period.  Frames whose own counter disagrees
+   with the block's majority are left out of the anchor (corrupt stamps).
+3. **Tracking**: board ≈ c + r·device is fitted by least squares on the pairs
+   (device stamp, strobe time) of the last ``fit_window`` matched frames; each
+   further frame maps to the nearest strobe and is matched if within
+   ``match_tol_us``.  ``lost_after`` consecutive misses end the lock and the
+   camera is re-acquired.  This follows slow drift changes and counter wraps
+   (stamps are unwrapped first), and tolerates drops and outliers.
+
+A free-running camera at the *nominal* rate also sits on a lattice; it is told
+apart by the frames' host arrival times, whose lower envelope drifts against
+the lattice fit by the camera-vs-board rate difference (``free_run_ppm``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .clock import envelope_line
+from .errors import SyncError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SyncParams", "StrobeTable", "CameraClockFit", "Acquisition", "acquire", "CameraTrack",
+           "track_camera", "fit_camera_clock"]
+
+
+@dataclass(frozen=True)
+class SyncParams:
+    """Knobs shared by the camera clock fit, batch and online association.
+
+    device_bits, seq_bits: wrap width of the device timestamp and frame counter
+        (None: already unwrapped).
+    device_ticks_per_us: device timestamp units per µs.
+    match_tol_us: a frame matches a strobe within this (default min(P/8, 500 µs)).
+    max_rate_ppm: largest device-vs-board rate difference accepted for a lock.
+    min_latency_us: smallest possible exposure→host latency of a camera (the
+        anchor assumes the true floor is below this plus one strobe period).
+    causal_slack_us: a frame mapped to a strobe later than its host arrival −
+        min_latency_us + this is impossible (a corrupt stamp) and stays unmatched.
+    late_us: a frame whose host arrival is later than this after its strobe is LATE.
+    acquire_frames, acquire_window_s: acquisition block: that many frames, or the
+        frames arriving within that window of the block's first.
+    min_lock_fraction: fraction of a block that must sit on the lattice.
+    lost_after: consecutive unmatched frames that end a lock.
+    fit_window: matched frames in the tracking fit; block: batch tracking step.
+    slip_confirm: frames a new counter offset must hold to count as a slip.
+    anchor_margin_us: causality slack at which anchor confidence reaches 1
+        (default min(P/4, 1000 µs)).
+    free_run_ppm: arrival-vs-lattice rate difference that marks a free-running camera.
+    free_run_min_span_s: shortest locked span on which that check is made.
+    reorder_us: online: how far out of arrival order input may come.
+    strobe_memory_s: online: how long strobes are kept for late frames.
+    max_fill: largest gap in strobe sequence numbers filled by interpolation.
+    """
+
+    device_bits: int | None = 32
+    seq_bits: int | None = 32
+    device_ticks_per_us: float = 1.0
+    match_tol_us: float | None = None
+    max_rate_ppm: float = 500.0
+    min_latency_us: float = 0.0
+    causal_slack_us: float = 500.0
+    late_us: float = 50_000.0
+    acquire_frames: int = 64
+    acquire_window_s: float = 2.0
+    min_lock_fraction: float = 0.8
+    lost_after: int = 16
+    fit_window: int = 2048
+    block: int = 256
+    slip_confirm: int = 3
+    anchor_margin_us: float | None = None
+    free_run_ppm: float = 20.0
+    free_run_min_span_s: float = 10.0
+    reorder_us: float = 50_000.0
+    strobe_memory_s: float = 10.0
+    max_fill: int = 10_000
+
+    def tol_us(self, period_us: float) -> float:
+        return float(self.match_tol_us) if self.match_tol_us is not None else min(period_us / 8, 500.0)
+
+    def margin_us(self, period_us: float) -> float:
+        return float(self.anchor_margin_us) if self.anchor_margin_us is not None else min(period_us / 4, 1000.0)
+
+    def check(self) -> "SyncParams":
+        if self.acquire_frames < 8:
+            raise SyncError("acquire_frames=%d is below 8; a lock needs at least 8 frames" % self.acquire_frames)
+        if not 0 < self.min_lock_fraction <= 1:
+            raise SyncError("min_lock_fraction=%r must be in (0, 1]" % self.min_lock_fraction)
+        if self.slip_confirm < 1 or self.lost_after < 1:
+            raise SyncError("slip_confirm and lost_after must be at least 1")
+        return self
+
+
+# --------------------------------------------------------------------------- strobes
+
+class StrobeTable:
+    """Strobes by sequence number, growable and evictable, gaps filled by interpolation.
+
+    Times are float µs relative to ``ref_us`` (the first strobe's int board time).
+    ``reported`` says whether the board reported a strobe or it was filled in.
+    """
+
+    def __init__(self, max_fill: int = 10_000, capacity: int = 4096):
+        self.max_fill = int(max_fill)
+        self.ref_us: int | None = None
+        self._seq = np.empty(capacity, dtype=np.int64)
+        self._t = np.empty(capacity, dtype=np.float64)
+        self._rep = np.empty(capacity, dtype=bool)
+        self._lo = 0
+        self._hi = 0
+        self.first_seq: int | None = None
+        self.first_t = 0.0
+        self.n_reported = 0
+
+    @classmethod
+    def from_arrays(cls, seq, t_board_us, max_fill: int = 10_000) -> "StrobeTable":
+        seq = np.asarray(seq, dtype=np.int64)
+        t = np.asarray(t_board_us)
+        if seq.shape != t.shape or seq.ndim != 1:
+            raise SyncError("strobe seq and t_board_us must be 1-D of one length, got %s and %s"
+                            % (seq.shape, t.shape))
+        if len(seq) < 2:
+            raise SyncError("need at least 2 strobes to know the strobe period, got %d" % len(seq))
+        o = np.argsort(seq, kind="stable")
+        seq, t = seq[o], t[o]
+        keep = np.concatenate([[True], np.diff(seq) > 0])
+        seq, t = seq[keep], t[keep]
+        tab = cls(max_fill, capacity=1)
+        tab.ref_us = int(t[0])
+        tr = (t.astype(np.int64) - np.int64(tab.ref_us)).astype(np.float64) if np.issubdtype(t.dtype, np.integer) \
+            else t.astype(np.float64) - tab.ref_us
+        if np.any(np.diff(tr) <= 0):
+            raise SyncError("strobe times do not increase with seq; pass one run's strobes (seq restarts at START)")
+        gap = np.diff(seq)
+        fill = (gap > 1) & (gap <= tab.max_fill)
+        if fill.any():
+            parts_s, parts_t, parts_r = [seq[:1]], [tr[:1]], [np.ones(1, bool)]
+            for i in range(len(gap)):
+                if fill[i]:
+                    s = np.arange(seq[i] + 1, seq[i + 1], dtype=np.int64)
+                    parts_s.append(s)
+                    parts_t.append(np.interp(s, seq[i:i + 2], tr[i:i + 2]))
+                    parts_r.append(np.zeros(len(s), bool))
+                parts_s.append(seq[i + 1:i + 2])
+                parts_t.append(tr[i + 1:i + 2])
+                parts_r.append(np.ones(1, bool))
+            s_all, t_all, r_all = np.concatenate(parts_s), np.concatenate(parts_t), np.concatenate(parts_r)
+        else:
+            s_all, t_all, r_all = seq, tr, np.ones(len(seq), bool)
+        tab._seq, tab._t, tab._rep = s_all, t_all, r_all
+        tab._lo, tab._hi = 0, len(s_all)
+        tab.first_seq, tab.first_t = int(s_all[0]), 0.0
+        tab.n_reported = int(len(seq))
+        return tab
+
+    # --- growth (online)
+    def _ensure(self, extra: int) -> None:
+        if self._hi + extra <= len(self._seq):
+            return
+        n = self._hi - self._lo
+        cap = max(2 * (n + extra), 1024)
+        for name in ("_seq", "_t", "_rep"):
+            old = getattr(self, name)
+            new = np.empty(cap, dtype=old.dtype)
+            new[:n] = old[self._lo:self._hi]
+            setattr(self, name, new)
+        self._lo, self._hi = 0, n
+
+    def add(self, seq: int, t_board_us: int) -> None:
+        """Append one reported strobe (in seq order; a repeat or an old one is ignored)."""
+        seq = int(seq)
+        if self.ref_us is None:
+            self.ref_us = int(t_board_us)
+            self.first_seq, self.first_t = seq, 0.0
+        t = float(int(t_board_us) - self.ref_us)
+        if self._hi > self._lo:
+            last = int(self._seq[self._hi - 1])
+            if seq <= last:
+                i = int(np.searchsorted(self._seq[self._lo:self._hi], seq)) + self._lo
+                if i < self._hi and self._seq[i] == seq and not self._rep[i]:
+                    self._t[i], self._rep[i] = t, True
+                    self.n_reported += 1
+                return
+            gap = seq - last
+            if 1 < gap <= self.max_fill:
+                self._ensure(gap)
+                s = np.arange(last + 1, seq, dtype=np.int64)
+                tl = self._t[self._hi - 1]
+                k = len(s)
+                self._seq[self._hi:self._hi + k] = s
+                self._t[self._hi:self._hi + k] = tl + (s - last) * (t - tl) / gap
+                self._rep[self._hi:self._hi + k] = False
+                self._hi += k
+        self._ensure(1)
+        self._seq[self._hi], self._t[self._hi], self._rep[self._hi] = seq, t, True
+        self._hi += 1
+        self.n_reported += 1
+
+    def evict_before_time(self, t_rel: float) -> None:
+        """Forget strobes older than t_rel (keeps at least two)."""
+        i = int(np.searchsorted(self._t[self._lo:self._hi], t_rel)) + self._lo
+        self._lo = min(i, max(self._lo, self._hi - 2))
+
+    # --- queries
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    @property
+    def seq(self) -> np.ndarray:
+        return self._seq[self._lo:self._hi]
+
+    @property
+    def t(self) -> np.ndarray:
+        return self._t[self._lo:self._hi]
+
+    @property
+    def reported(self) -> np.ndarray:
+        return self._rep[self._lo:self._hi]
+
+    @property
+    def last_seq(self) -> int:
+        return int(self._seq[self._hi - 1])
+
+    @property
+    def last_t(self) -> float:
+        return float(self._t[self._hi - 1])
+
+    @property
+    def period_us(self) -> float:
+        if self._hi - self._lo < 1 or self.first_seq is None or self.last_seq == self.first_seq:
+            raise SyncError("need at least 2 strobes to know the strobe period")
+        return (self.last_t - self.first_t) / (self.last_seq - self.first_seq)
+
+    def nearest(self, b: np.ndarray):
+        """Nearest strobe to board times b (µs rel): (seq (N,), residual b − t (N,), reported (N,))."""
+        t = self.t
+        j = np.searchsorted(t, b)
+        j = np.clip(j, 1, len(t) - 1)
+        left = np.abs(b - t[j - 1]) <= np.abs(t[j] - b)
+        j = np.where(left, j - 1, j)
+        return self.seq[j], b - t[j], self.reported[j]
+
+    def seq_floor(self, b: np.ndarray) -> np.ndarray:
+        """Sequence number of the last strobe at or before b (lattice-extrapolated past the ends)."""
+        t, s = self.t, self.seq
+        p = self.period_us
+        j = np.searchsorted(t, b, side="right") - 1
+        out = s[np.clip(j, 0, len(s) - 1)].copy()
+        after = b > t[-1]
+        out = np.where(after, s[-1] + np.floor((b - t[-1]) / p).astype(np.int64), out)
+        before = j < 0
+        out = np.where(before, s[0] + np.floor((b - t[0]) / p).astype(np.int64), out)
+        return out
+
+    def time_of(self, seqs: np.ndarray) -> np.ndarray:
+        """Board time (µs rel) of strobe seqs; outside the table, extrapolated on the lattice."""
+        s, t = self.seq, self.t
+        p = self.period_us
+        seqs = np.asarray(seqs, dtype=np.int64)
+        j = np.clip(np.searchsorted(s, seqs), 0, len(s) - 1)
+        hit = s[j] == seqs
+        out = np.where(hit, t[j], t[j] + (seqs - s[j]) * p)
+        return out
+
+
+# --------------------------------------------------------------------------- the model
+
+@dataclass(frozen=True)
+class CameraClockFit:
+    """board_us ≈ board_ref_us + offset_us + (1 + drift)·(t_device − device_ref)/ticks_per_us.
+
+    device_ref: integer unwrapped device reading used as origin.
+    drift: board rate / device rate − 1; drift_ppm in ppm.
+    residual_rms_us: RMS of matched frames about the fit; n_used: frames fitted.
+    span_s: device time covered.  The fit includes the camera's constant
+    trigger→timestamp latency (it is indistinguishable from an offset).
+    """
+
+    device_ref: int
+    board_ref_us: int
+    offset_us: float
+    drift: float
+    ticks_per_us: float = 1.0
+    residual_rms_us: float = math.nan
+    n_used: int = 0
+    span_s: float = 0.0
+
+    @property
+    def drift_ppm(self) -> float:
+        return self.drift * 1e6
+
+    def device_to_board_us(self, t_device):
+        """Unwrapped device stamps (scalar or (N,)) -> board µs, float64."""
+        d = np.asarray(t_device)
+        x = ((d.astype(np.int64) - np.int64(self.device_ref)).astype(np.float64) if np.issubdtype(d.dtype, np.integer)
+             else d.astype(np.float64) - self.device_ref) / self.ticks_per_us
+        out = float(self.board_ref_us) + self.offset_us + (1 + self.drift) * x
+        return float(out) if np.ndim(out) == 0 else out
+
+    def board_to_device(self, board_us):
+        """Board µs (scalar or (N,)) -> unwrapped device stamps, float64."""
+        b = np.asarray(board_us, dtype=np.float64) - float(self.board_ref_us)
+        out = self.device_ref + (b - self.offset_us) / (1 + self.drift) * self.ticks_per_us
+        return float(out) if np.ndim(out) == 0 else out
+
+
+def _ls(x: np.ndarray, y: np.ndarray, r_prior: float | None = None, min_span: float = 0.0):
+    """y ≈ c + r·x by least squares; with too small an x span, r stays r_prior."""
+    xm, ym = float(np.mean(x)), float(np.mean(y))
+    dx = x - xm
+    sxx = float(np.dot(dx, dx))
+    if r_prior is not None and (len(x) < 3 or np.ptp(x) < min_span):
+        r = r_prior
+    else:
+        r = float(np.dot(dx, y - ym) / sxx) if sxx > 0 else (1.0 if r_prior is None else r_prior)
+    return ym - r * xm, r
+
+
+@dataclass
+class Acquisition:
+    """A successful lattice lock of one block (arrays over the block's frames, in the given order)."""
+
+    seq: np.ndarray         # (m,) int64 strobe seq per frame (all frames, even off-lattice)
+    on_lattice: np.ndarray  # (m,) bool
+    c: float                # board_rel ≈ c + r·t_dev_rel
+    r: float
+    margin_us: float        # causality slack of the anchor (distance from a flip)
+    seq_offset: int | None  # strobe seq − camera counter, majority of the block
+
+
+def acquire(t: np.ndarray, arrival: np.ndarray, cam_seq: np.ndarray | None, table: StrobeTable,
+            params: SyncParams, min_latency_us: float | None = None):
+    """Lock one block of frames onto the strobe lattice and anchor it.
+
+    t: (m,) device µs (relative, unwrapped, float); arrival: (m,) host arrival on the
+    board clock (µs rel to table.ref_us); cam_seq: (m,) unwrapped counter or None.
+    Returns (Acquisition, "") or (None, reason) where reason says why it failed.
+    """
+    m = len(t)
+    if m < 8:
+        return None, "only %d frames" % m
+    P = table.period_us
+    tol = params.tol_us(P)
+    rho = params.max_rate_ppm * 1e-6
+    o = np.argsort(t, kind="stable")
+    ts = t[o]
+    d = np.diff(ts)
+    k = np.rint(d / P)
+    ok = (k >= 1) & (k <= 64) & (np.abs(d - k * P) <= k * P * rho + tol / 2)
+    if ok.sum() < max(3, params.min_lock_fraction * 0.75 * (m - 1)):
+        return None, "frame intervals do not lock to the %.1f µs strobe period" % P
+    pd = float(np.median(d[ok] / k[ok]))
+    u = (t - ts[0]) / pd
+    phase = float(np.angle(np.mean(np.exp(2j * np.pi * u))) / (2 * np.pi))
+    n = np.rint(u - phase).astype(np.int64)
+    res = t - (ts[0] + (n + phase) * pd)
+    good = np.abs(res) <= tol
+    for _ in range(2):
+        if good.sum() < 3:
+            break
+        a, b = _ls(n[good].astype(np.float64), t[good])
+        n = np.rint((t - a) / b).astype(np.int64)
+        res = t - (a + b * n)
+        good = np.abs(res) <= tol
+        pd = b
+    if abs(pd / P - 1) > rho:
+        return None, "frame period %.2f µs is off the strobe period %.2f µs" % (pd, P)
+    if good.mean() < params.min_lock_fraction:
+        return None, "only %.0f%% of frames sit on the strobe lattice" % (100 * good.mean())
+    seq_offset = None
+    use = good.copy()
+    if cam_seq is not None:
+        kr = n[good] - cam_seq[good]
+        vals, cnt = np.unique(kr, return_counts=True)
+        kbest = int(vals[np.argmax(cnt)])
+        use &= (n - cam_seq) == kbest
+    min_lat = params.min_latency_us if min_latency_us is None else min_latency_us
+    lim = table.seq_floor(arrival[use] - min_lat) - n[use]
+    kth = len(lim) // 100
+    N = int(np.partition(lim, kth)[kth])
+    seq = N + n
+    slack = np.partition(arrival[use] - min_lat - table.time_of(seq[use]), kth)[kth]
+    margin = float(min(slack, P - slack))
+    if cam_seq is not None:
+        seq_offset = int(seq[use][0] - cam_seq[use][0])
+    c, r = _ls(t[use], table.time_of(seq[use]))
+    if abs(r - 1) > rho:
+        return None, "device clock rate %.0f ppm off the board's" % ((r - 1) * 1e6)
+    return Acquisition(seq, good, c, r, margin, seq_offset), ""
+
+
+# --------------------------------------------------------------------------- batch tracking
+
+@dataclass
+class CameraTrack:
+    """Batch result for one camera (arrays in the camera's own frame order)."""
+
+    seq: np.ndarray            # (F,) int64 nearest-strobe seq of locked frames, −1 otherwise
+    residual_us: np.ndarray    # (F,) mapped − strobe time, NaN when unlocked
+    t_board_rel: np.ndarray    # (F,) device stamp mapped to the board (µs rel), NaN when unlocked
+    matched: np.ndarray        # (F,) bool within match_tol_us of a reported or filled strobe
+    reported: np.ndarray       # (F,) bool the matched strobe was reported by the board
+    segment: np.ndarray        # (F,) int segment index, −1 when unlocked
+    margins_us: list = field(default_factory=list)   # per segment
+    seg_free_run: list = field(default_factory=list)  # per segment: arrival-rate mismatch (ppm) or None
+    seg_fits: list = field(default_factory=list)     # per segment: (c, r, rms, n, span_us)
+    failures: list = field(default_factory=list)     # reasons of the first failed acquisitions
+    n_failures: int = 0
+    frame_rate_hz: float = math.nan
+    dev_ref: int = 0
+    t_dev_rel: np.ndarray | None = None   # (F,) device µs relative to dev_ref
+
+
+def _run_fails(ok: np.ndarray, carry: int) -> np.ndarray:
+    """Consecutive-miss counts ending at each position, continuing `carry` misses."""
+    n = len(ok)
+    idx = np.arange(n)
+    last_ok = np.maximum.accumulate(np.where(ok, idx, -1))
+    run = idx - last_ok
+    return np.where(last_ok < 0, run + carry, run)
+
+
+def track_camera(t_dev_u: np.ndarray, arrival: np.ndarray, cam_seq_u: np.ndarray | None, table: StrobeTable,
+                 params: SyncParams, min_latency_us: float | None = None) -> CameraTrack:
+    """Lock, anchor and track one camera over a whole take (vectorised in blocks).
+
+    t_dev_u: (F,) unwrapped int device stamps; arrival: (F,) host arrival on the board
+    clock, µs relative to table.ref_us; cam_seq_u: (F,) unwrapped counter or None.
+    """
+    F = len(t_dev_u)
+    P = table.period_us
+    tol = params.tol_us(P)
+    out = CameraTrack(np.full(F, -1, np.int64), np.full(F, np.nan), np.full(F, np.nan), np.zeros(F, bool),
+                      np.zeros(F, bool), np.full(F, -1, np.int64))
+    if F == 0:
+        out.t_dev_rel = np.empty(0)
+        return out
+    arr_order = np.argsort(arrival, kind="stable")
+    dev_ref = int(t_dev_u[arr_order[0]])
+    out.dev_ref = dev_ref
+    t = (t_dev_u - np.int64(dev_ref)).astype(np.float64) / params.device_ticks_per_us
+    out.t_dev_rel = t
+    dev_order = np.argsort(t, kind="stable")
+    dd = np.diff(t[dev_order])
+    dd = dd[dd > 0]
+    if len(dd):
+        out.frame_rate_hz = 1e6 / float(np.median(dd))
+    processed = np.zeros(F, bool)
+    queue = arr_order
+    qpos = 0
+    W = params.fit_window
+    nseg = 0
+    min_lat = (params.min_latency_us if min_latency_us is None else min_latency_us) - params.causal_slack_us
+    while qpos < len(queue):
+        a0 = arrival[queue[qpos]]
+        end = min(qpos + params.acquire_frames, len(queue))
+        end = qpos + int(np.searchsorted(arrival[queue[qpos:end]], a0 + params.acquire_window_s * 1e6, side="right"))
+        blk = queue[qpos:end]
+        qpos = end
+        acq, why = acquire(t[blk], arrival[blk], None if cam_seq_u is None else cam_seq_u[blk], table, params,
+                           min_latency_us)
+        if acq is None:
+            processed[blk] = True
+            out.n_failures += 1
+            if len(out.failures) < 4:
+                out.failures.append(why)
+            continue
+        # Track every unprocessed frame in device order, starting from the block's fit.
+        seg = nseg
+        nseg += 1
+        c, r = acq.c, acq.r
+        hx = [t[blk][acq.on_lattice]]
+        hy = [table.time_of(acq.seq[acq.on_lattice])]
+        cand = dev_order[~processed[dev_order]]
+        carry = 0
+        all_x, all_y = [], []
+        for s0 in range(0, len(cand), params.block):
+            idx = cand[s0:s0 + params.block]
+            b = c + r * t[idx]
+            sq, rs, rep = table.nearest(b)
+            ok = (np.abs(rs) <= tol) & (arrival[idx] - (b - rs) >= min_lat)
+            runs = _run_fails(ok, carry)
+            lost = np.flatnonzero(runs >= params.lost_after)
+            if len(lost):
+                p = int(lost[0])
+                idx, b, sq, rs, rep, ok = idx[:p + 1], b[:p + 1], sq[:p + 1], rs[:p + 1], rep[:p + 1], ok[:p + 1]
+            carry = int(runs[len(idx) - 1])
+            processed[idx] = True
+            out.seq[idx] = sq
+            out.residual_us[idx] = rs
+            out.t_board_rel[idx] = b
+            out.matched[idx] = ok
+            out.reported[idx] = rep & ok
+            out.segment[idx] = seg
+            if ok.any():
+                xs, ys = t[idx[ok]], b[ok] - rs[ok]
+                hx.append(xs)
+                hy.append(ys)
+                all_x.append(xs)
+                all_y.append(ys)
+                xw = np.concatenate(hx)[-W:]
+                yw = np.concatenate(hy)[-W:]
+                hx, hy = [xw], [yw]
+                c, r = _ls(xw, yw, r, min_span=50 * P)
+            if len(lost):
+                log.info("camera lock lost after %d misses at device t=%.0f µs", params.lost_after, t[idx[-1]])
+                break
+        out.margins_us.append(acq.margin_us)
+        if all_x:
+            x = np.concatenate(all_x)
+            y = np.concatenate(all_y)
+            cg, rg = _ls(x, y, r)
+            rms = float(np.sqrt(np.mean((y - (cg + rg * x)) ** 2)))
+            out.seg_fits.append((cg, rg, rms, len(x), float(np.ptp(x))))
+        else:
+            out.seg_fits.append((c, r, math.nan, 0, 0.0))
+        out.seg_free_run.append(_arrival_rate_ppm(out, seg, t, arrival, params))
+        queue = arr_order[~processed[arr_order]]
+        qpos = 0
+    return out
+
+
+def _arrival_rate_ppm(tr: CameraTrack, seg: int, t: np.ndarray, arrival: np.ndarray, params: SyncParams):
+    """Drift (ppm) of the arrival floor against the lattice fit over one segment, or None if too short."""
+    sel = (tr.segment == seg) & tr.matched
+    if sel.sum() < 32:
+        return None
+    x = t[sel]
+    if np.ptp(x) < params.free_run_min_span_s * 1e6:
+        return None
+    e = arrival[sel] - tr.t_board_rel[sel]
+    xm = float(np.mean(x))
+    _, slope, spread = envelope_line(x - xm, e)
+    noise = 6 * max(spread, 1.0) / (np.ptp(x) / 2)
+    return float(slope * 1e6), float(noise * 1e6)
+
+
+def fit_camera_clock(t_device, strobe_seq, strobe_t_board_us, t_arrival_board_us, *, frame_seq=None,
+                     params: SyncParams | None = None) -> CameraClockFit:
+    """Fit one camera's device clock to the board clock from unassociated frames.
+
+    t_device: (F,) device stamps (wrapping at 2**params.device_bits unless None).
+    strobe_seq, strobe_t_board_us: (S,) the run's strobes.
+    t_arrival_board_us: (F,) each frame's host arrival mapped to the board clock
+        (``ClockFit.host_to_board_us(t_host_ns)``); only its floor matters.
+    frame_seq: (F,) the camera's own counter (optional, excludes corrupt stamps).
+    Returns the CameraClockFit of the longest locked segment; SyncError if none locks.
+    """
+    from .clock import unwrap
+    params = (params or SyncParams()).check()
+    table = StrobeTable.from_arrays(strobe_seq, strobe_t_board_us, params.max_fill)
+    td = np.asarray(t_device)
+    arr = np.asarray(t_arrival_board_us, dtype=np.float64) - table.ref_us
+    if td.shape != arr.shape:
+        raise SyncError("t_device %s and t_arrival_board_us %s differ in shape" % (td.shape, arr.shape))
+    o = np.argsort(arr, kind="stable")
+    tu = np.empty(len(td), np.int64)
+    tu[o] = unwrap(td[o], params.device_bits) if params.device_bits else td[o].astype(np.int64)
+    su = None
+    if frame_seq is not None:
+        fs = np.asarray(frame_seq)
+        su = np.empty(len(fs), np.int64)
+        su[o] = unwrap(fs[o], params.seq_bits) if params.seq_bits else fs[o].astype(np.int64)
+    tr = track_camera(tu, arr, su, table, params)
+    return camera_fit_from_track(tr, table, params)
+
+
+def camera_fit_from_track(tr: CameraTrack, table: StrobeTable, params: SyncParams) -> CameraClockFit:
+    """The CameraClockFit of a track's longest locked segment (SyncError if none)."""
+    if not tr.seg_fits or max(f[3] for f in tr.seg_fits) == 0:
+        why = "; ".join(sorted(set(tr.failures))) or "no frames"
+        raise SyncError("camera clock does not lock to the strobes (%s); check the trigger wiring and that "
+                        "the camera is in external-trigger mode" % why)
+    i = int(np.argmax([f[3] for f in tr.seg_fits]))
+    c, r, rms, n, span = tr.seg_fits[i]
+    return CameraClockFit(tr.dev_ref, int(table.ref_us), float(c), float(r - 1), params.device_ticks_per_us,
+                          rms, int(n), span / 1e6)

@@ -1,0 +1,392 @@
+"""Board ↔ host clock model from ping exchanges, and counter unwrapping.
+
+A ping gives four stamps: the host sends at ``host_send_ns`` (t1), the board
+receives at ``board_rx_us`` (t2) and answers at ``board_tx_us`` (t3), the host
+receives at ``host_recv_ns`` (t4).  The model is linear::
+
+    board_us ≈ board_ref_us + a + (1 + drift) · (host_us − host_ref_us)
+
+Method.  With θ(x) = board − host, every ping bounds θ from both sides, whatever
+the path delays are: ``θ(t1) ≤ t2 − t1`` (the request took ≥ 0) and
+``θ(t4) ≥ t3 − t4`` (the reply took ≥ 0).  Latency spikes only loosen a bound, so
+the tightest bounds come from the pings with the smallest one-way delays (the
+minimum-round-trip pings, selected per direction rather than per ping).  We fit
+the supporting line of the lower convex hull of the upper bounds and of the
+upper hull of the lower bounds, each at the window's mean time (the linear
+programme of Moon, Skelly & Towsley 1999), and take their mean: offset and drift
+then carry an error of half the difference of the two *minimum* one-way delays,
+not of the typical ones.  A ping with a huge one-sided delay sits far inside
+the hull and cannot move the fit.  Pings with a negative or implausibly small
+round trip (corrupt stamps) are dropped before the fit.  The online form keeps
+a sliding window (time and count bounded) and refits lazily.
+
+The stated uncertainty is statistical, assuming the two directions have the same
+minimum delay; ``asymmetry_bound_us`` is the hard bound without that assumption.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+from dataclasses import dataclass
+from typing import Iterable
+
+import numpy as np
+
+from .errors import SyncError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["unwrap", "ClockFit", "fit_board_clock", "BoardClock", "pings_to_array"]
+
+
+# --------------------------------------------------------------------------- unwrap
+
+def unwrap(values, bits: int, *, reference=None) -> np.ndarray:
+    """Unwrap a counter that wraps at ``2**bits`` into a monotone-capable int64 array.
+
+    values: (N,) integer readings (a device µs timestamp, a frame counter), in an
+        order where consecutive readings differ by less than half the wrap
+        (arrival order is fine; it need not be sorted).
+    bits: counter width, 1..62.
+    reference: optional (N,) approximate unwrapped values in the same units;
+        each output is then ``values[i] + k·2**bits`` nearest to ``reference[i]``
+        (use this across gaps longer than half a wrap).
+    Returns (N,) int64; without a reference the first reading keeps its value.
+    """
+    if not 1 <= int(bits) <= 62:
+        raise SyncError("unwrap: bits=%r is outside 1..62; pass the counter's width in bits" % (bits,))
+    v = np.asarray(values)
+    if v.ndim != 1:
+        raise SyncError("unwrap: values must be 1-D, got shape %s; pass one counter stream" % (v.shape,))
+    if v.size and not np.issubdtype(v.dtype, np.integer):
+        if not np.all(np.isfinite(v)) or np.any(v != np.round(v)):
+            raise SyncError("unwrap: values must be integer counter readings; round or drop NaN first")
+    m = np.int64(1) << np.int64(bits)
+    raw = np.mod(v.astype(np.int64), m)
+    if reference is not None:
+        ref = np.asarray(reference, dtype=np.float64)
+        if ref.shape != raw.shape:
+            raise SyncError("unwrap: reference shape %s differs from values %s" % (ref.shape, raw.shape))
+        k = np.round((ref - raw) / float(m)).astype(np.int64)
+        return raw + k * m
+    if raw.size == 0:
+        return raw
+    half = m >> np.int64(1)
+    d = np.diff(raw)
+    d = np.mod(d + half, m) - half
+    out = np.empty_like(raw)
+    out[0] = raw[0]
+    np.cumsum(d, out=out[1:])
+    out[1:] += raw[0]
+    return out
+
+
+# --------------------------------------------------------------------------- envelope fit
+
+def _lower_hull(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Indices (into x sorted ascending) of the lower convex hull, monotone chain."""
+    hull: list[int] = []
+    for i in range(len(x)):
+        xi, yi = x[i], y[i]
+        while len(hull) >= 2:
+            i1, i2 = hull[-2], hull[-1]
+            if (x[i2] - x[i1]) * (yi - y[i1]) - (y[i2] - y[i1]) * (xi - x[i1]) <= 0:
+                hull.pop()
+            else:
+                break
+        hull.append(i)
+    return np.asarray(hull, dtype=np.int64)
+
+
+def envelope_line(x, y) -> tuple[float, float, float]:
+    """Supporting line of the lower convex hull of (x, y) at x = mean(x).
+
+    x, y: (N,) float.  Every point lies on or above the returned line; among such
+    lines it minimises the summed vertical gap (an LP solved geometrically).
+    Returns (intercept at x=0, slope, spread) where spread estimates how far the
+    line sits above the true floor: the gap to the k-th lowest point over k.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    n = len(x)
+    if n == 0:
+        raise SyncError("envelope fit needs at least one point")
+    if n == 1 or np.ptp(x) == 0:
+        return float(np.min(y)), 0.0, 0.0
+    o = np.argsort(x, kind="stable")
+    xs, ys = x[o], y[o]
+    h = _lower_hull(xs, ys)
+    hx, hy = xs[h], ys[h]
+    xm = float(np.mean(xs))
+    j = int(np.searchsorted(hx, xm))
+    j = min(max(j, 1), len(hx) - 1)
+    dx = hx[j] - hx[j - 1]
+    slope = float((hy[j] - hy[j - 1]) / dx) if dx > 0 else 0.0
+    icpt = float(hy[j - 1] - slope * hx[j - 1])
+    res = np.sort(ys - (icpt + slope * xs))
+    k = int(min(10, max(1, (n - 2) // 4)))
+    spread = float(res[min(n - 1, k + 1)] / k) if n > 2 else 0.0
+    return icpt, slope, spread
+
+
+# --------------------------------------------------------------------------- the fit
+
+@dataclass(frozen=True)
+class ClockFit:
+    """One board ← host clock model (immutable snapshot).
+
+    board_us = board_ref_us + offset_us + (1 + drift) · (host_ns − host_ref_ns)/1000
+
+    host_ref_ns, board_ref_us: integer references (the first ping) so that the
+        floats stay small.
+    offset_us: board − host at the reference, beyond the references' difference (µs).
+    drift: board rate / host rate − 1 (dimensionless; ``drift_ppm`` in ppm).
+    x_mid_us: host µs since the reference where the fit is best (window centre).
+    sigma_offset_us, sigma_drift: 1-σ statistical errors at x_mid_us.
+    asymmetry_bound_us: half the gap between the two envelopes: the error bound if
+        the two directions' minimum delays may differ arbitrarily.
+    n_pings, n_used: pings offered, pings kept after the sanity filter.
+    span_s: host time covered by the pings; rtt_min_us: smallest round trip.
+    """
+
+    host_ref_ns: int
+    board_ref_us: int
+    offset_us: float
+    drift: float
+    x_mid_us: float = 0.0
+    sigma_offset_us: float = math.inf
+    sigma_drift: float = math.inf
+    asymmetry_bound_us: float = math.inf
+    n_pings: int = 0
+    n_used: int = 0
+    span_s: float = 0.0
+    rtt_min_us: float = math.nan
+
+    @classmethod
+    def identity(cls) -> "ClockFit":
+        """board µs = host ns / 1000 exactly (for data already on one clock)."""
+        return cls(0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def drift_ppm(self) -> float:
+        """Board clock rate relative to the host clock, in ppm."""
+        return self.drift * 1e6
+
+    def _x_us(self, host_ns) -> np.ndarray | float:
+        h = np.asarray(host_ns)
+        if np.issubdtype(h.dtype, np.integer):
+            x = (h.astype(np.int64) - np.int64(self.host_ref_ns)).astype(np.float64) / 1e3
+        else:
+            x = (h.astype(np.float64) - float(self.host_ref_ns)) / 1e3
+        return x
+
+    def host_to_board_us(self, host_ns):
+        """Host monotonic ns (scalar or (N,)) -> board µs, float64 of the same shape."""
+        x = self._x_us(host_ns)
+        out = float(self.board_ref_us) + (self.offset_us + (1.0 + self.drift) * x)
+        return float(out) if np.ndim(out) == 0 else out
+
+    def board_to_host_ns(self, board_us):
+        """Board µs (scalar or (N,)) -> host monotonic ns, float64 of the same shape."""
+        b = np.asarray(board_us)
+        if np.issubdtype(b.dtype, np.integer):
+            y = (b.astype(np.int64) - np.int64(self.board_ref_us)).astype(np.float64)
+        else:
+            y = b.astype(np.float64) - float(self.board_ref_us)
+        x = (y - self.offset_us) / (1.0 + self.drift)
+        out = float(self.host_ref_ns) + x * 1e3
+        return float(out) if np.ndim(out) == 0 else out
+
+    def offset_at_us(self, host_ns):
+        """board µs − host µs at host time host_ns (scalar or (N,))."""
+        x = self._x_us(host_ns)
+        out = (float(self.board_ref_us) - self.host_ref_ns / 1e3) + self.offset_us + self.drift * x
+        return float(out) if np.ndim(out) == 0 else out
+
+    def uncertainty_us(self, host_ns=None):
+        """1-σ error (µs) of host_to_board at host_ns (default: the fit's centre).
+
+        Grows linearly away from the window centre with the drift error; assumes the
+        two link directions share the same minimum delay (see asymmetry_bound_us).
+        """
+        if host_ns is None:
+            return self.sigma_offset_us
+        dx = self._x_us(host_ns) - self.x_mid_us
+        out = np.hypot(self.sigma_offset_us, self.sigma_drift * dx)
+        return float(out) if np.ndim(out) == 0 else out
+
+
+def pings_to_array(pings) -> np.ndarray:
+    """Pong-like 4-tuples or an (N, 4) array -> (N, 4) int64 array.
+
+    Columns: host_send_ns, host_recv_ns, board_rx_us, board_tx_us.
+    """
+    if isinstance(pings, np.ndarray):
+        a = pings
+    else:
+        a = np.asarray([tuple(p)[:4] for p in pings]) if len(pings) else np.empty((0, 4))
+    if a.ndim != 2 or a.shape[1] != 4:
+        raise SyncError("pings must be (N, 4): host_send_ns, host_recv_ns, board_rx_us, board_tx_us; got shape %s"
+                        % (a.shape,))
+    if not np.issubdtype(a.dtype, np.integer):
+        if not np.all(np.isfinite(a)):
+            raise SyncError("pings contain NaN or inf; drop incomplete exchanges before fitting")
+        a = np.round(a)
+    return a.astype(np.int64)
+
+
+def _fit_array(p: np.ndarray, host_ref_ns: int, board_ref_us: int, *, min_drift_span_s: float,
+               max_drift_ppm: float) -> ClockFit:
+    n_in = len(p)
+    if n_in == 0:
+        raise SyncError("board clock fit has no pings; ping the board (TriggerBoard.ping) before mapping times")
+    x1 = (p[:, 0] - host_ref_ns).astype(np.float64) / 1e3
+    x4 = (p[:, 1] - host_ref_ns).astype(np.float64) / 1e3
+    y2 = (p[:, 2] - board_ref_us).astype(np.float64)
+    y3 = (p[:, 3] - board_ref_us).astype(np.float64)
+    rtt = (x4 - x1) - (y3 - y2)
+    ok = (rtt >= 0) & (x4 >= x1) & (y3 >= y2)
+    if ok.sum() >= 20:
+        floor = np.quantile(rtt[ok], 0.05)
+        ok &= rtt >= 0.5 * floor
+    if not ok.any():
+        raise SyncError("all %d pings have a negative round trip; check the host clock (time.monotonic_ns) "
+                        "and the board's rx/tx stamps" % n_in)
+    if (~ok).any():
+        log.debug("board clock: dropped %d of %d pings with impossible round trips", int((~ok).sum()), n_in)
+    x1, x4, y2, y3, rtt = x1[ok], x4[ok], y2[ok], y3[ok], rtt[ok]
+    n = len(x1)
+    upper = y2 - x1          # θ(x1) <= upper
+    lower = y3 - x4          # θ(x4) >= lower
+    span_s = float(max(x4.max(), x1.max()) - min(x1.min(), x4.min())) / 1e6
+    xm = float(np.mean(np.concatenate([x1, x4])))
+    if n < 3 or span_s < min_drift_span_s:
+        # Too short for a drift: offset from the minimum-round-trip pings, drift 0.
+        best = rtt <= np.min(rtt) + 1e-9 + 0.1 * (np.median(rtt) - np.min(rtt))
+        mid = (upper[best] + lower[best]) / 2 + 0.0
+        xmid = (x1[best] + x4[best]) / 2
+        off = float(np.mean(mid))
+        drift = 0.0
+        a = off - drift * float(np.mean(xmid))
+        sig_a = float(np.min(rtt)) / 2
+        sig_d = max_drift_ppm * 1e-6
+        bound = float(np.min(rtt)) / 2
+        return ClockFit(int(host_ref_ns), int(board_ref_us), a, drift, float(np.mean(xmid)), sig_a, sig_d,
+                        bound, n_in, n, span_s, float(np.min(rtt)))
+    au, du, su = envelope_line(x1 - xm, upper)
+    al, dl, sl = envelope_line(x4 - xm, -lower)
+    al, dl = -al, -dl
+    drift = (du + dl) / 2
+    a_c = (au + al) / 2            # at x = xm
+    a = a_c - drift * xm
+    if abs(drift) * 1e6 > max_drift_ppm:
+        raise SyncError("board clock drift %.1f ppm exceeds %.0f ppm; check that host_*_ns are ns and board_*_us "
+                        "are µs" % (drift * 1e6, max_drift_ppm))
+    half_span = max(span_s * 1e6 / 2, 1.0)
+    sig_a = 0.5 * math.hypot(su, sl) * 1.5 + 0.05
+    sig_d = math.hypot(su, sl) * 1.5 / half_span + abs(du - dl) / 4
+    bound = (au - al) / 2
+    return ClockFit(int(host_ref_ns), int(board_ref_us), float(a), float(drift), xm, float(sig_a), float(sig_d),
+                    float(bound), n_in, n, span_s, float(np.min(rtt)))
+
+
+def fit_board_clock(pings, *, min_drift_span_s: float = 2.0, max_drift_ppm: float = 1000.0) -> ClockFit:
+    """Fit the board ← host clock from a batch of ping exchanges.
+
+    pings: Pong-like tuples (host_send_ns, host_recv_ns, board_rx_us, board_tx_us)
+        or an (N, 4) integer array with those columns.
+    min_drift_span_s: below this host time span, drift is taken as 0 (offset only).
+    max_drift_ppm: a larger fitted drift means wrong units; raises SyncError.
+    Returns a ClockFit referenced to the first ping.
+    """
+    p = pings_to_array(pings)
+    if len(p) == 0:
+        raise SyncError("board clock fit has no pings; ping the board (TriggerBoard.ping) before mapping times")
+    return _fit_array(p, int(p[0, 0]), int(p[0, 2]), min_drift_span_s=min_drift_span_s,
+                      max_drift_ppm=max_drift_ppm)
+
+
+class BoardClock:
+    """Online board ← host clock: add pings as they arrive, query at any time.
+
+    Memory is bounded by a sliding window of at most ``max_pings`` pings spanning at
+    most ``window_s`` seconds of host time.  The fit is recomputed lazily on the
+    first query after new pings (O(window), ~1 ms for 600 pings).
+    """
+
+    def __init__(self, window_s: float = 60.0, max_pings: int = 2048, *, min_drift_span_s: float = 2.0,
+                 max_drift_ppm: float = 1000.0):
+        if window_s <= 0 or max_pings < 1:
+            raise SyncError("BoardClock: window_s=%r and max_pings=%r must be positive" % (window_s, max_pings))
+        self.window_s = float(window_s)
+        self.max_pings = int(max_pings)
+        self.min_drift_span_s = min_drift_span_s
+        self.max_drift_ppm = max_drift_ppm
+        self._pings: collections.deque = collections.deque(maxlen=self.max_pings)
+        self._ref: tuple[int, int] | None = None
+        self._fit: ClockFit | None = None
+        self.n_seen = 0
+
+    def add(self, pong) -> None:
+        """Add one exchange (a Pong or any 4-tuple host_send_ns, host_recv_ns, board_rx_us, board_tx_us)."""
+        t = tuple(int(v) for v in tuple(pong)[:4])
+        if len(t) != 4:
+            raise SyncError("a ping needs 4 stamps (host_send_ns, host_recv_ns, board_rx_us, board_tx_us), got %r"
+                            % (pong,))
+        if self._ref is None:
+            self._ref = (t[0], t[2])
+        self._pings.append(t)
+        self.n_seen += 1
+        newest = t[1]
+        limit = newest - int(self.window_s * 1e9)
+        while self._pings and self._pings[0][0] < limit:
+            self._pings.popleft()
+        self._fit = None
+
+    def add_many(self, pings: Iterable) -> None:
+        """Add several exchanges (tuples or an (N, 4) array), oldest first."""
+        for p in (pings_to_array(pings) if isinstance(pings, np.ndarray) else pings):
+            self.add(p)
+
+    def __len__(self) -> int:
+        return len(self._pings)
+
+    @property
+    def ready(self) -> bool:
+        """True once there is at least one usable ping."""
+        return len(self._pings) > 0
+
+    @property
+    def fit(self) -> ClockFit:
+        """The current model (a frozen ClockFit); raises SyncError with no pings."""
+        if self._fit is None:
+            if not self._pings:
+                raise SyncError("board clock has no pings yet; call add() with ping exchanges before mapping times")
+            p = np.asarray(self._pings, dtype=np.int64)
+            self._fit = _fit_array(p, self._ref[0], self._ref[1], min_drift_span_s=self.min_drift_span_s,
+                                   max_drift_ppm=self.max_drift_ppm)
+        return self._fit
+
+    # Delegates, so that a BoardClock can stand wherever a ClockFit is expected.
+    def host_to_board_us(self, host_ns):
+        """Host monotonic ns -> board µs (scalar or array), with the current fit."""
+        return self.fit.host_to_board_us(host_ns)
+
+    def board_to_host_ns(self, board_us):
+        """Board µs -> host monotonic ns (scalar or array), with the current fit."""
+        return self.fit.board_to_host_ns(board_us)
+
+    def offset_at_us(self, host_ns):
+        """board µs − host µs at host_ns, with the current fit."""
+        return self.fit.offset_at_us(host_ns)
+
+    def uncertainty_us(self, host_ns=None):
+        """1-σ µs error of host_to_board at host_ns (default: the window centre)."""
+        return self.fit.uncertainty_us(host_ns)
+
+    @property
+    def drift_ppm(self) -> float:
+        """Current board drift relative to the host, ppm."""
+        return self.fit.drift_ppm
