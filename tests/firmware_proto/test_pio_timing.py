@@ -1,6 +1,9 @@
-"""PIO cycle arithmetic: hand-computed cases, error bounds, rejections."""
+"""PIO cycle arithmetic: hand-computed cases, error bounds, rejections, and the
+cycle budget checked against the program in firmware/pio.py."""
 
+import ast
 from fractions import Fraction
+from pathlib import Path
 
 import pytest
 from hypothesis import given, strategies as st
@@ -159,3 +162,157 @@ def test_missed_edges():
     p240 = T.plan(F125, 4_166_667, 1_000_000).period_ps
     assert T.missed_edges(0, 12_500, p240) == 2
     assert T.missed_edges(0, 10_416, p240) == 1 and T.missed_edges(0, 10_417, p240) == 2
+
+
+# ---------------------------------------------------------------- the program itself
+# firmware/pio.py imports rp2, so it is not imported here: the body of its
+# strobe() program is lifted out of the source and run against a recorder, and
+# the recorded program runs on a small cycle-level model of a PIO state machine
+# (1 cycle per instruction, stalls on pull and wait, inputs seen through a
+# synchroniser of `latency` cycles). This checks the cycle budget in
+# pio_timing's docstring against the program as written.
+
+PIO_SOURCE = Path(T.__file__).resolve().parent / "firmware" / "pio.py"
+M32 = 0xFFFFFFFF
+
+
+def recorded_program():
+    tree = ast.parse(PIO_SOURCE.read_text())
+    (fn,) = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "strobe"]
+    fn.decorator_list = []
+    prog = {"instrs": [], "labels": {}, "wrap_target": 0, "wrap": None}
+
+    def add(*instr):
+        prog["instrs"].append(instr)
+
+    def jmp(cond, label=None):
+        add("jmp", None, cond) if label is None else add("jmp", cond, label)
+
+    ns = {
+        "pull": lambda *a: add("pull", *a), "push": lambda *a: add("push", *a),
+        "mov": lambda d, s: add("mov", d, s), "set": lambda d, v: add("set", d, v),
+        "wait": lambda pol, src, i: add("wait", pol, src, i), "irq": lambda i: add("irq", i),
+        "nop": lambda: add("nop"), "jmp": jmp,
+        "label": lambda name: prog["labels"].__setitem__(name, len(prog["instrs"])),
+        "wrap_target": lambda: prog.__setitem__("wrap_target", len(prog["instrs"])),
+        "wrap": lambda: prog.__setitem__("wrap", len(prog["instrs"]) - 1),
+        "rel": lambda i: ("rel", i),
+    }
+    for name in ("x", "y", "osr", "isr", "pins", "pin", "x_dec", "y_dec", "noblock", "block", "null"):
+        ns[name] = name
+    exec(compile(ast.Module(body=[fn], type_ignores=[]), str(PIO_SOURCE), "exec"), ns)
+    ns["strobe"]()
+    return prog
+
+
+def simulate(prog, words, cycles, jmp_pin="sync", sync_at=5, latency=2, sync_until=None):
+    """Run one state machine; returns rise, fall, irq and push cycles."""
+    instrs, labels = prog["instrs"], prog["labels"]
+    reg = {"x": 0, "y": 0, "isr": 0, "osr": 0}
+    tx = list(words)
+    level, out = 0, []
+    ev = {"rise": [], "fall": [], "irq": [], "push": []}
+    pc = 0
+
+    def seen(signal, c):  # an input as the state machine sees it at cycle c
+        c -= latency
+        if signal == "sync":
+            return c >= sync_at and (sync_until is None or c < sync_until)
+        return c >= 0 and out[c]
+
+    for c in range(cycles):
+        op = instrs[pc]
+        nxt = prog["wrap_target"] if pc == prog["wrap"] else pc + 1
+        kind = op[0]
+        if kind == "pull":
+            if not tx:
+                nxt = pc  # stall
+            else:
+                reg["osr"] = tx.pop(0)
+        elif kind == "mov":
+            reg[op[1]] = reg[op[2]]
+        elif kind == "wait":
+            assert op[1:] == (1, "pin", 0)
+            if not seen("sync", c):
+                nxt = pc
+        elif kind == "jmp":
+            cond, target = op[1], labels[op[2]]
+            if cond is None:
+                taken = True
+            elif cond in ("x_dec", "y_dec"):
+                r = cond[0]
+                taken = reg[r] != 0
+                reg[r] = (reg[r] - 1) & M32
+            elif cond == "pin":
+                taken = bool(seen(jmp_pin, c))
+            else:
+                raise AssertionError(cond)
+            if taken:
+                nxt = target
+        elif kind == "set":
+            assert op[1] == "pins"
+            if op[2] and not level:
+                ev["rise"].append(c)
+            if level and not op[2]:
+                ev["fall"].append(c)
+            level = op[2]
+        elif kind == "irq":
+            assert op[1] == ("rel", 0)
+            ev["irq"].append(c)
+        elif kind == "push":
+            ev["push"].append(c)
+        else:
+            assert kind == "nop", op
+        out.append(level)
+        pc = nxt
+    return ev
+
+
+def test_program_fits_and_uses_known_instructions():
+    prog = recorded_program()
+    assert len(prog["instrs"]) <= 32  # one PIO block's instruction memory
+    assert {i[0] for i in prog["instrs"]} <= {"pull", "mov", "wait", "jmp", "set", "irq", "push", "nop"}
+    # Four pulls, in the order of Timing.fifo_words: D -> x, L -> isr, N -> y, H stays in osr.
+    pulls = [prog["instrs"][i + 1] for i, op in enumerate(prog["instrs"]) if op[0] == "pull"]
+    assert pulls[:3] == [("mov", "x", "osr"), ("mov", "isr", "osr"), ("mov", "y", "osr")]
+
+
+@pytest.mark.parametrize("mode_count", [0, 3])
+def test_program_cycle_budget(mode_count):
+    # 1 GHz: 1 cycle = 1 ns, so the ns figures are the cycle counts.
+    t = T.plan(1_000_000_000, 40, 13, [0, 7])
+    prog = recorded_program()
+    runs = []
+    for line in (0, 1):
+        ev = simulate(prog, t.fifo_words(line, mode_count), 400, "self" if mode_count else "sync")
+        runs.append(ev)
+        rises, falls = ev["rise"], ev["fall"]
+        assert [b - a for a, b in zip(rises, rises[1:])] == [t.period_cycles] * (len(rises) - 1)
+        assert [f - r for r, f in zip(rises, falls)] == [t.high_cycles] * len(falls)
+        assert ev["irq"] == [r + 1 for r in rises]
+        if mode_count:
+            assert len(rises) == mode_count and len(ev["push"]) == 1
+            assert ev["push"][0] > falls[-1] + t.low_cycles - T.LOW_OVERHEAD
+        else:
+            assert len(rises) >= 9 and ev["push"] == []
+    # Line 1's delay shifts every edge by its delay count, and only by that.
+    assert [b - a for a, b in zip(runs[0]["rise"], runs[1]["rise"])] == [t.delay_counts[1]] * len(runs[1]["rise"])
+
+
+@pytest.mark.parametrize("latency", [2, 3, 4, 5, 6])
+def test_count_mode_at_minimum_low_time_survives_input_latency(latency):
+    t = T.plan(1_000_000_000, T.MIN_HIGH_CYCLES + T.MIN_LOW_CYCLES, T.MIN_HIGH_CYCLES, [0])
+    ev = simulate(recorded_program(), t.fifo_words(0, 4), 200, "self", latency=latency)
+    assert len(ev["rise"]) == 4 and len(ev["push"]) == 1
+    rises = ev["rise"]
+    assert [b - a for a, b in zip(rises, rises[1:])] == [t.period_cycles] * 3
+
+
+def test_continuous_mode_stops_at_a_period_end_when_sync_drops():
+    # The firmware's STOP stops at once; N = 0 in continuous mode also makes a
+    # SYNC drop end the run cleanly at the end of the period under way.
+    t = T.plan(1_000_000_000, 40, 13, [0])
+    ev = simulate(recorded_program(), t.fifo_words(0), 400, "sync", sync_until=150)
+    (push,) = ev["push"]
+    assert len(ev["rise"]) == len(ev["fall"]) and ev["rise"][-1] < 150 + 2 < push
+    assert push - ev["rise"][-1] <= t.period_cycles

@@ -1,0 +1,72 @@
+"""The host link: the protocol's byte stream over MicroPython's USB CDC (board only).
+
+Why CDC and not a USB vendor interface: a stock MicroPython build already
+enumerates as CDC (protocol.MICROPYTHON_VID/PID), so the firmware is a few .py
+files copied with mpremote, with no custom build and no USB descriptors of our
+own. The vendor bulk interface (protocol.USB_VID/PID/USB_INTERFACE_*/USB_EP_*)
+needs machine.USBDevice (MicroPython >= 1.23) plus micropython-lib's
+usb-device package, and a runtime interface disconnects the whole USB device
+on every soft reset, which also takes the REPL's CDC port away from mpremote.
+It is left for a later version; the host side reaches CDC boards with
+serial:///dev/ttyACM0.
+
+stdout is the protocol channel, so nothing on the board may print while the
+firmware runs; micropython.kbd_intr(-1) makes 0x03 bytes in frames data, not
+Ctrl-C.
+"""
+
+import select
+import sys
+
+import micropython
+
+CHUNK = 64  # one full-speed CDC packet per write call, so a call never waits long
+READ_MAX = 512  # bytes taken from the host per read() call
+
+
+class CdcTransport:
+    """Non-blocking reads; writes queued here and sent as the host takes them."""
+
+    def __init__(self):
+        micropython.kbd_intr(-1)
+        self._in = sys.stdin.buffer
+        self._out = sys.stdout.buffer
+        self._rx = select.poll()
+        self._rx.register(sys.stdin, select.POLLIN)
+        self._tx = select.poll()
+        self._tx.register(sys.stdout, select.POLLOUT)
+        self._pending = b""
+
+    def read(self):
+        """What the host has sent so far, without waiting (b"" if nothing)."""
+        buf = bytearray()
+        while len(buf) < READ_MAX and self._rx.poll(0):
+            b = self._in.read(1)
+            if not b:
+                break
+            buf.extend(b)
+        return bytes(buf)
+
+    def write(self, data):
+        """Queue bytes for the host; flush() sends them."""
+        if data:
+            self._pending += data
+
+    def backlog(self):
+        """Bytes queued but not yet taken by USB."""
+        return len(self._pending)
+
+    def flush(self, budget=1024):
+        """Send up to budget queued bytes while the USB buffer has room."""
+        sent = 0
+        while self._pending and sent < budget and self._tx.poll(0):
+            n = self._out.write(self._pending[:CHUNK])
+            if not n:
+                break
+            self._pending = self._pending[n:]
+            sent += n
+        return sent
+
+    def close(self):
+        """Give Ctrl-C back to the REPL."""
+        micropython.kbd_intr(3)
