@@ -62,14 +62,15 @@ def execute(cmd, core, strober):
     return Run(timing, at_us, cfg["count"] if cfg["mode"] == P.MODE_COUNT else 0)
 
 
-def fire(run, strober, now):
+def fire(run, strober, ext):
     """Wait out the last µs before the start time, then start the lines."""
+    raw = time.ticks_us()
     if run.at_us:
-        wait = run.at_us - now()
-        deadline = time.ticks_add(time.ticks_us(), wait if wait > 0 else 0)
+        wait = run.at_us - ext.extend(raw)
+        deadline = time.ticks_add(raw, wait if wait > 0 else 0)
         while time.ticks_diff(deadline, time.ticks_us()) > 0:
             pass
-    t = now()
+    t = ext.extend(time.ticks_us())
     strober.fire()
     run.fired = True
     run.last_us = t - run.period_us()  # a virtual edge one period before the first
@@ -106,7 +107,7 @@ def serve(link, strober):
         led = machine.Pin("LED", machine.Pin.OUT)
     except (TypeError, ValueError):
         led = None
-    bootsel = getattr(rp2, "bootsel_button", None)  # MicroPython >= 1.20
+    bootsel = getattr(rp2, "bootsel_button", None)  # absent from older MicroPython
     run = None
     next_poll = time.ticks_ms()
     while True:
@@ -119,7 +120,7 @@ def serve(link, strober):
         for cmd in core.take_commands():
             run = execute(cmd, core, strober)
         if run is not None and not run.fired and now() >= run.at_us - SPIN_US:
-            fire(run, strober, now)
+            fire(run, strober, ext)
         if link.backlog() < OUT_BACKLOG:
             link.write(core.take_output())
         link.flush()
