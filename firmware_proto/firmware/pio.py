@@ -100,6 +100,7 @@ class Strober:
                 pin = self.pins[c]
                 sm = rp2.StateMachine(c)
                 sm.init(strobe, set_base=pin, in_base=self.sync, jmp_pin=pin if count else self.sync)
+                sm.exec("irq(clear, rel(0))")  # a flag left from an earlier run would fire at once
                 self._sms.append(sm)
                 for word in timing.fifo_words(c, count):
                     sm.put(word)
