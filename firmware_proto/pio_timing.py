@@ -39,8 +39,8 @@ So a period is H + L + 9 cycles whichever mode, and the edges of lines with
 different delays keep the same phase for ever. The delay loop's fixed cycle
 is common to every line, so line c's rising edge comes D_c cycles after the
 line with D = 0. In count mode the jmp pin reads the line's own output, driven
-low L + 3 cycles before it reads; L >= 3 leaves the 2-cycle input synchroniser
-time to see it, hence the minimum low phase.
+low L + 3 cycles before it reads; L >= 3 tolerates up to 6 cycles from output
+to input (the input synchroniser takes 2), hence the minimum low phase.
 """
 
 HIGH_OVERHEAD = 4  # cycles of the high phase outside its loop count H
