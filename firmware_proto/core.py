@@ -55,7 +55,7 @@ class BoardCore:
     """Protocol handling, strobe bookkeeping and event batching for one board."""
 
     def __init__(self, board_id=b"mocap-rig", channels=P.MAX_CHANNELS, clock_hz=125000000,
-                 max_events=2048, max_output=4096, batch_latency_us=1000, clock=None):
+                 max_events=2048, max_output=4096, batch_latency_us=1000, clock=None, validate=None):
         self.board_id = board_id if isinstance(board_id, bytes) else board_id.encode()
         self.channels = channels
         self.clock_hz = clock_hz
@@ -63,6 +63,9 @@ class BoardCore:
         self.max_output = max_output  # bytes queued for the host before events back up
         self.batch_latency_us = batch_latency_us
         self.clock = clock  # optional 64-bit µs clock, for exact PONG transmit times
+        # optional validate(config) -> None or a reason: what this hardware cannot run
+        # (e.g. PIO cycle limits) is refused at CONFIGURE rather than failing at START.
+        self.validate = validate
         self._decoder = P.Decoder()
         self._boot_us = None
         self._now_us = 0
@@ -249,10 +252,15 @@ class BoardCore:
             self._nack(msg.opcode, msg.req, P.ERR_BAD_VALUE, why)
             return
         delays = list(f["delays_ns"]) + [0] * (self.channels - len(f["delays_ns"]))
-        self.config = {
+        config = {
             "period_ns": f["period_ns"], "pulse_ns": f["pulse_ns"], "channel_mask": f["channel_mask"],
             "mode": f["mode"], "count": f["count"], "timecode": f["timecode"], "delays_ns": delays,
         }
+        why = self.validate(config) if self.validate is not None else None
+        if why:
+            self._nack(msg.opcode, msg.req, P.ERR_BAD_VALUE, why)
+            return
+        self.config = config
         self._ack(msg)
 
     def _start(self, msg, now_us):

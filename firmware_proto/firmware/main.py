@@ -100,8 +100,16 @@ def serve(link, strober):
     def now():
         return ext.extend(time.ticks_us())
 
+    def check(cfg):
+        # Refuse at CONFIGURE what the PIO cannot run, rather than failing after START's ACK.
+        try:
+            pio_timing.plan(machine.freq(), cfg["period_ns"], cfg["pulse_ns"], cfg["delays_ns"][:strober.channels])
+        except ValueError as exc:
+            return str(exc)
+        return None
+
     core = C.BoardCore(board_id=b"mocap-rig-" + binascii.hexlify(machine.unique_id()),
-                       channels=strober.channels, clock_hz=machine.freq(), clock=now)
+                       channels=strober.channels, clock_hz=machine.freq(), clock=now, validate=check)
     core.announce()
     try:
         led = machine.Pin("LED", machine.Pin.OUT)

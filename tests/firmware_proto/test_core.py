@@ -698,3 +698,16 @@ def test_a_nack_for_a_bad_frame_keeps_stream_order():
     bad = P.cobs_encode(bytes([P.PING]) + b"\x02\x00" + b"\x01" + P.struct.pack("<H", P.crc16(bytes([P.PING]) + b"\x02\x00\x01"))) + b"\x00"
     out = s.send_raw(P.make("PING", 1, host_time=5) + bad + P.make("GET_STATUS", 3))
     assert [(m.name, m.req) for m in out] == [("PONG", 1), ("NACK", 2), ("STATUS", 3)]
+
+
+def test_hardware_validation_refuses_at_configure():
+    # The firmware plugs its PIO limits in; what the hardware cannot run is NACKed at CONFIGURE.
+    core = C.BoardCore(validate=lambda cfg: "pulse too close to the period" if cfg["pulse_ns"] > 900000 else None)
+    d = P.Decoder()
+    core.receive(P.make("CONFIGURE", 1, period_ns=1000000, pulse_ns=950000, channel_mask=1, mode=0, count=0,
+                        timecode=0, delays_ns=[]), 10)
+    core.receive(P.make("CONFIGURE", 2, period_ns=1000000, pulse_ns=100000, channel_mask=1, mode=0, count=0,
+                        timecode=0, delays_ns=[]), 20)
+    nack, ack = d.feed(core.take_output())
+    assert (nack.name, nack.code, nack.reason) == ("NACK", P.ERR_BAD_VALUE, b"pulse too close to the period")
+    assert (ack.name, ack.req) == ("ACK", 2) and core.config["pulse_ns"] == 100000
