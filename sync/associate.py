@@ -12,7 +12,8 @@ but still assigned.  A locked camera's strobes without a frame are dropped.
 The camera's own counter is the cross-check: strobe seq − counter is constant
 while numbering is sound; a new value held for ``slip_confirm`` frames is a
 numbering slip of K (reported at the strobe where it starts; K > 0: the counter
-fell K behind), shorter excursions flag SEQ_MISMATCH.  A camera that never locks
+jumped K ahead of the strobes, K < 0: it fell behind), shorter excursions flag
+SEQ_MISMATCH.  A camera that never locks
 is "free_running" (or "other_rate" when its frame rate is not the strobe rate);
 one whose arrival floor drifts against its lattice lock by more than
 ``free_run_ppm`` is free-running at the nominal rate.
@@ -32,11 +33,12 @@ import numpy as np
 from .camclock import (CameraClockFit, CameraTrack, StrobeTable, SyncParams, camera_fit_from_track, track_camera)
 from .clock import ClockFit, unwrap
 from .errors import SyncError
+from .numbering import MISMATCH_FLAG, SLIP_FLAG, seq_runs
 
 log = logging.getLogger(__name__)
 
 __all__ = ["OK", "LATE", "DUPLICATE", "UNEXPECTED", "SEQ_MISMATCH", "SLIP", "STROBE_MISSING", "flag_names",
-           "CameraSummary", "Association", "associate", "confidence"]
+           "CameraSummary", "Association", "associate", "associate_frames", "confidence", "seq_runs"]
 
 # Per-frame label codes: bit flags, 0 is a clean assignment.
 OK = 0
@@ -46,6 +48,7 @@ UNEXPECTED = 4       # matches no strobe (free-running camera, other rate, corru
 SEQ_MISMATCH = 8     # the camera counter disagrees with its numbering here (a glitch, not a slip)
 SLIP = 16            # first frame after a numbering slip
 STROBE_MISSING = 32  # assigned to a strobe the board did not report (gap filled by interpolation)
+assert SEQ_MISMATCH == MISMATCH_FLAG and SLIP == SLIP_FLAG
 
 _NAMES = [(LATE, "late"), (DUPLICATE, "duplicate"), (UNEXPECTED, "unexpected"), (SEQ_MISMATCH, "seq_mismatch"),
           (SLIP, "slip"), (STROBE_MISSING, "strobe_missing")]
@@ -63,8 +66,9 @@ class CameraSummary:
     status: "locked", "free_running" (does not lock to the strobes, or drifts
         against them), "other_rate" (runs at a rate that is not the strobe rate) or
         "no_frames".
-    slips: [(strobe_seq, K)]: the counter offset changed by K at that strobe.
-    seq_offset: strobe seq − camera counter at the start (None without a lock).
+    slips: [(strobe_seq, K)]: from that strobe on, the camera counter runs K ahead
+        of where it ran before (K < 0: behind).
+    counter_offset: camera counter − strobe seq at the start (None without a lock).
     dropped: (n,) strobe seqs of this camera's locked span with no frame.
     clock: device → board fit of the longest locked segment (None if none).
     anchor_margin_us: smallest causality slack of the anchors (confidence).
@@ -82,7 +86,7 @@ class CameraSummary:
     n_unexpected: int = 0
     n_seq_mismatch: int = 0
     slips: list = field(default_factory=list)
-    seq_offset: int | None = None
+    counter_offset: int | None = None
     first_seq: int | None = None
     dropped: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))
     clock: CameraClockFit | None = None
@@ -132,57 +136,6 @@ def confidence(residual_us, tol_us: float, margin_us, margin_full_us: float, fla
     c = np.where(flags & STROBE_MISSING, 0.9 * c, c)
     c = np.where((flags & UNEXPECTED) | ~np.isfinite(c), 0.0, c)
     return c
-
-
-def seq_runs(k: np.ndarray, confirm: int, final: bool = True):
-    """Counter-offset analysis over primaries in strobe order.
-
-    k: (n,) strobe seq − counter.  Returns (mismatch (n,) bool, slips [(position, ΔK)],
-    k_cur (n,) the numbering in force at each position, k0).  A run of a new value
-    at least `confirm` long is a slip (a run at the very end counts when final);
-    shorter excursions are mismatches.
-    """
-    n = len(k)
-    mism = np.zeros(n, bool)
-    kcur = np.zeros(n, np.int64)
-    slips: list = []
-    if n == 0:
-        return mism, slips, kcur, None
-    cut = np.flatnonzero(np.diff(k)) + 1
-    starts = np.concatenate([[0], cut])
-    ends = np.concatenate([cut, [n]])
-    cur = None
-    k0 = None
-    pending: list = []
-    nr = len(starts)
-    for i in range(nr):
-        s, e = int(starts[i]), int(ends[i])
-        v = int(k[s])
-        last = final and i == nr - 1
-        if cur is None:
-            if e - s >= confirm or last:
-                for ps, pe in pending:
-                    mism[ps:pe] = True
-                pending = []
-                cur = k0 = v
-                kcur[:e] = v
-            else:
-                pending.append((s, e))
-            continue
-        if v == cur:
-            pass
-        elif e - s >= confirm or last:
-            slips.append((s, v - cur))
-            cur = v
-        else:
-            mism[s:e] = True
-        for ps, pe in pending:
-            mism[ps:pe] = True
-        pending = []
-        kcur[s:e] = cur
-    for ps, pe in pending:
-        mism[ps:pe] = True
-    return mism, slips, kcur, k0
 
 
 def _as_clock(clock):
@@ -253,6 +206,20 @@ def associate(strobe_seq, strobe_t_board_us, camera, frame_seq, t_device, t_host
     return Association(out_seq, out_flags, out_conf, out_tb, out_res, summaries)
 
 
+def associate_frames(strobes, frames, *, clock=None, params: SyncParams | None = None,
+                     cameras=None) -> Association:
+    """``associate`` over sequences of ``sync.types.Strobe`` and ``sync.types.Frame``.
+
+    Per-frame arrays of the result follow the order of `frames`.
+    """
+    st = np.asarray([(int(s[0]), int(s[1])) for s in strobes], dtype=np.int64).reshape(-1, 2)
+    cam = np.empty(len(frames), dtype=object)
+    cam[:] = [f[0] for f in frames]
+    fr = np.asarray([(int(f[1]), int(f[2]), int(f[3])) for f in frames], dtype=np.int64).reshape(-1, 3)
+    return associate(st[:, 0], st[:, 1], cam, fr[:, 0], fr[:, 1], fr[:, 2], clock=clock, params=params,
+                     cameras=cameras)
+
+
 def _free_run_segments(tracks: dict, params: SyncParams) -> dict:
     """camera -> set of segment indices whose arrival floor drifts against the lock."""
     flagged: dict = {}
@@ -300,10 +267,10 @@ def _label_camera(cid, idx, arr, su, tr: CameraTrack, free: set, table: StrobeTa
     primary = np.zeros(n, bool)
     primary[o[first]] = True
     flags[o[~first]] |= DUPLICATE
-    # numbering: strobe seq − counter over on-time primaries in strobe order
+    # numbering: camera counter − strobe seq over on-time primaries in strobe order
     pr = o[first]
     ontime = pr[~late[pr]]
-    kvals = seq[ontime] - su[ontime]
+    kvals = su[ontime] - seq[ontime]
     mism, slips, kcur, k0 = seq_runs(kvals, params.slip_confirm)
     flags[ontime[mism]] |= SEQ_MISMATCH
     slip_list = []
@@ -313,7 +280,7 @@ def _label_camera(cid, idx, arr, su, tr: CameraTrack, free: set, table: StrobeTa
     lp = pr[late[pr]]
     if len(lp) and len(ontime):
         j = np.clip(np.searchsorted(seq[ontime], seq[lp]) - 1, 0, len(ontime) - 1)
-        flags[lp[(seq[lp] - su[lp]) != kcur[j]]] |= SEQ_MISMATCH
+        flags[lp[(su[lp] - seq[lp]) != kcur[j]]] |= SEQ_MISMATCH
     margins = np.array(tr.margins_us + [math.nan])
     m_frame = np.where(seg >= 0, margins[np.clip(seg, 0, None)], 0.0)
     conf = confidence(tr.residual_us, tol, m_frame, params.margin_us(P), flags)
@@ -349,7 +316,7 @@ def _label_camera(cid, idx, arr, su, tr: CameraTrack, free: set, table: StrobeTa
         n_duplicate=int((flags & DUPLICATE).astype(bool).sum()), n_late=int(late.sum()),
         n_unexpected=int((flags & UNEXPECTED).astype(bool).sum()),
         n_seq_mismatch=int((flags & SEQ_MISMATCH).astype(bool).sum()), slips=slip_list,
-        seq_offset=k0, first_seq=first_seq, dropped=dropped, clock=fit, frame_rate_hz=float(tr.frame_rate_hz),
+        counter_offset=k0, first_seq=first_seq, dropped=dropped, clock=fit, frame_rate_hz=float(tr.frame_rate_hz),
         anchor_margin_us=float(np.min(tr.margins_us)) if tr.margins_us else math.nan,
         arrival_drift_ppm=float(fr[0][0]) if fr else math.nan, reason=reason)
     if slip_list:

@@ -38,7 +38,7 @@ from .errors import SyncError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["unwrap", "ClockFit", "fit_board_clock", "BoardClock", "pings_to_array"]
+__all__ = ["unwrap", "Unwrapper", "ClockFit", "fit_board_clock", "BoardClock", "pings_to_array"]
 
 
 # --------------------------------------------------------------------------- unwrap
@@ -81,6 +81,30 @@ def unwrap(values, bits: int, *, reference=None) -> np.ndarray:
     np.cumsum(d, out=out[1:])
     out[1:] += raw[0]
     return out
+
+
+class Unwrapper:
+    """Streaming twin of unwrap: feed raw readings one by one, get unwrapped ints."""
+
+    __slots__ = ("bits", "last_raw", "last")
+
+    def __init__(self, bits):
+        self.bits = bits
+        self.last_raw = None
+        self.last = 0
+
+    def __call__(self, raw: int) -> int:
+        raw = int(raw)
+        if not self.bits:
+            return raw
+        m = 1 << self.bits
+        raw %= m
+        if self.last_raw is None:
+            self.last_raw, self.last = raw, raw
+            return raw
+        d = (raw - self.last_raw + (m >> 1)) % m - (m >> 1)
+        self.last_raw, self.last = raw, self.last + d
+        return self.last
 
 
 # --------------------------------------------------------------------------- envelope fit
@@ -316,7 +340,7 @@ class BoardClock:
     first query after new pings (O(window), ~1 ms for 600 pings).
     """
 
-    def __init__(self, window_s: float = 60.0, max_pings: int = 2048, *, min_drift_span_s: float = 2.0,
+    def __init__(self, window_s: float = 120.0, max_pings: int = 4096, *, min_drift_span_s: float = 2.0,
                  max_drift_ppm: float = 1000.0):
         if window_s <= 0 or max_pings < 1:
             raise SyncError("BoardClock: window_s=%r and max_pings=%r must be positive" % (window_s, max_pings))

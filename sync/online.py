@@ -1,0 +1,533 @@
+"""Streaming frame ↔ strobe association, with the same rules as ``sync.associate``.
+
+Feed strobes and frames as they arrive, in any interleaving (each stream may be
+out of host-arrival order by up to ``params.reorder_us``); every call returns
+the events it decided:
+
+- ``Assignment(frame_id, camera, strobe_seq, flags, confidence, t_board_us, residual_us)``
+  for every frame, once decided (``strobe_seq`` −1 with UNEXPECTED);
+- ``Dropped(camera, strobe_seq)`` when a locked camera's frame for a strobe has not
+  come within ``late_us`` (a LATE frame may still follow: it then arrives as an
+  Assignment for that strobe and the drop is withdrawn from the summary);
+- ``CameraEvent(camera, kind, strobe_seq, value)`` for "locked", "lost",
+  "free_running", "other_rate" and "slip" (value K).
+
+A strobe is decided for a camera ``late_us + reorder_us`` after its board time
+(as seen through the newest arrival), so decisions lag exposure by about that
+much; numbering decisions wait up to ``slip_confirm`` more frames.  Memory is
+bounded: strobes are kept ``strobe_memory_s``, the clock fit holds
+``fit_window`` pairs, pending frames only span the decision lag.
+
+Given the same data, in host-arrival order, and the same (frozen) board clock,
+the assignments, flags and per-camera summaries equal the batch ones; confidences
+agree to within the difference of the two forms' sliding fits (≪ 0.01).  Known
+differences: a camera free-running at the *nominal* rate is only recognised
+once ``free_run_min_span_s`` of its frames are in (batch: from the first), and
+around a mid-take loss of lock the two forms may cut the segments differently.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .associate import DUPLICATE, LATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED, CameraSummary, _as_clock
+from .camclock import CameraClockFit, StrobeTable, SyncParams, _ls, acquire
+from .clock import Unwrapper, envelope_line
+from .errors import SyncError
+from .numbering import Numbering
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Assignment", "Dropped", "CameraEvent", "OnlineAssociator"]
+
+
+class Assignment(NamedTuple):
+    frame_id: int
+    camera: object
+    strobe_seq: int
+    flags: int
+    confidence: float
+    t_board_us: float
+    residual_us: float
+
+
+class Dropped(NamedTuple):
+    camera: object
+    strobe_seq: int
+
+
+class CameraEvent(NamedTuple):
+    camera: object
+    kind: str
+    strobe_seq: int
+    value: object = None
+
+
+def _confidence1(res: float, tol: float, margin: float, full: float, flags: int) -> float:
+    """Scalar twin of associate.confidence."""
+    if flags & UNEXPECTED or not math.isfinite(res):
+        return 0.0
+    c = max(0.0, 1.0 - (abs(res) / tol) ** 2) * (0.5 + 0.5 * min(1.0, max(0.0, margin / full)))
+    if flags & DUPLICATE:
+        c *= 0.5
+    if flags & SEQ_MISMATCH:
+        c *= 0.4
+    if flags & STROBE_MISSING:
+        c *= 0.9
+    return c if math.isfinite(c) else 0.0
+
+
+class _Rec:
+    __slots__ = ("fid", "x", "arr", "su", "seq", "res", "ts")
+
+    def __init__(self, fid, x, arr, su):
+        self.fid, self.x, self.arr, self.su = fid, x, arr, su
+        self.seq, self.res, self.ts = -1, math.nan, math.nan
+
+
+class _Cam:
+    def __init__(self, cid, params: SyncParams):
+        self.cid = cid
+        self.ut = Unwrapper(params.device_bits)
+        self.us = Unwrapper(params.seq_bits)
+        self.dev_ref = None
+        self.locked = False
+        self.free = False            # the current lock drifts against the strobes
+        self.block: list = []
+        self.a0 = 0.0
+        self.c = 0.0
+        self.r = 1.0
+        self.hist: collections.deque = collections.deque(maxlen=params.fit_window)
+        self.since_fit = 0
+        self.env: collections.deque = collections.deque(maxlen=4096)
+        self.since_env = 0
+        self.miss = 0
+        self.pending: dict = {}
+        self.next_fin = None
+        self.first_seq = None
+        self.has_primary: set = set()
+        self.dropped_set: set = set()
+        self.dropped_log: list = []
+        self.numbering = Numbering(params.slip_confirm)
+        self.margins: list = []
+        self.margin = math.nan
+        self.failures: list = []
+        self.n_failures = 0
+        self.rate_hz = math.nan
+        self.drift_ppm_env = math.nan
+        self.ever_locked = False
+        self.slips: list = []
+        self.n = collections.Counter()
+
+
+class OnlineAssociator:
+    """Streaming association of frames to strobes (see module docstring).
+
+    clock: ClockFit or BoardClock mapping host ns to board µs (None: identity).
+    params: SyncParams shared with the batch form.
+    cameras: ids expected (one that never sends is "no_frames" in the summary).
+    """
+
+    def __init__(self, clock=None, params: SyncParams | None = None, cameras=None):
+        self.clock = _as_clock(clock)
+        self.params = (params or SyncParams()).check()
+        self.table = StrobeTable(self.params.max_fill)
+        self._cams: dict = {}
+        for c in cameras or []:
+            self._cam(c)
+        self._out: list = []
+        self._wm = -math.inf
+        self._nf = 0
+        self._finished = False
+        self._finishing = False
+
+    # ------------------------------------------------------------------ input
+    def add_strobe(self, seq: int, t_board_us: int) -> list:
+        """One strobe (board seq, board µs), in seq order."""
+        self._check_open()
+        self.table.add(seq, t_board_us)
+        self._wm = max(self._wm, float(int(t_board_us) - self.table.ref_us))
+        self._pump()
+        return self._take()
+
+    def add_strobes(self, strobes) -> list:
+        """Several Strobe(seq, t_board_us), oldest first."""
+        for s in strobes:
+            self.table.add(s[0], s[1])
+            self._wm = max(self._wm, float(int(s[1]) - self.table.ref_us))
+        self._pump()
+        return self._take()
+
+    def add_frame(self, camera, seq: int, t_device: int, t_host_ns: int, frame_id: int | None = None) -> list:
+        """One frame: camera id, its counter, raw device µs stamp, host arrival (monotonic ns).
+
+        frame_id defaults to the running count of frames fed (0, 1, ...).
+        """
+        self._check_open()
+        cam = self._cam(camera)
+        fid = self._nf if frame_id is None else frame_id
+        self._nf += 1
+        arr_abs = float(self.clock.host_to_board_us(int(t_host_ns)))
+        if self.table.ref_us is None:
+            self.table.ref_us = int(arr_abs)
+        arr = arr_abs - self.table.ref_us
+        tu = cam.ut(t_device)
+        if cam.dev_ref is None:
+            cam.dev_ref = tu
+        rec = _Rec(fid, (tu - cam.dev_ref) / self.params.device_ticks_per_us, arr, cam.us(seq))
+        cam.n["frames"] += 1
+        self._wm = max(self._wm, arr)
+        self._feed(cam, rec)
+        self._pump()
+        return self._take()
+
+    def add(self, frame) -> list:
+        """A sync.types.Frame (camera, seq, t_device_us, t_host_ns, image)."""
+        return self.add_frame(frame[0], frame[1], frame[2], frame[3])
+
+    def advance(self, now_host_ns: int) -> list:
+        """Let time pass with no input (decides strobes whose wait is over)."""
+        if self.table.ref_us is not None:
+            self._wm = max(self._wm, float(self.clock.host_to_board_us(int(now_host_ns))) - self.table.ref_us)
+        self._pump()
+        return self._take()
+
+    def finish(self) -> list:
+        """End of input: decide everything still pending."""
+        if self._finished:
+            return []
+        self._finishing = True
+        for cam in self._cams.values():
+            if not cam.locked and cam.block:
+                self._close_block(cam)
+        self._wm = math.inf
+        self._pump()
+        for cam in self._cams.values():
+            self._emit_numbered(cam, cam.numbering.flush())
+        self._finished = True
+        return self._take()
+
+    # ------------------------------------------------------------------ output
+    def summary(self) -> dict:
+        """camera id -> CameraSummary (counts so far; final after finish())."""
+        out = {}
+        P = self.table.period_us if len(self.table) >= 2 else math.nan
+        for cid, cam in self._cams.items():
+            n = cam.n
+            if n["frames"] == 0:
+                status, reason = "no_frames", "no frames from this camera"
+            elif cam.free:
+                status, reason = "free_running", "arrivals drift %.0f ppm against the strobes" % cam.drift_ppm_env
+            elif n["assigned"] == 0:
+                ratio = cam.rate_hz * P / 1e6
+                status = "free_running" if abs(ratio - 1) < 0.01 else "other_rate"
+                reason = (cam.failures[0] if cam.failures else "no frame matches a strobe") + \
+                    (" (%d blocks)" % cam.n_failures if cam.n_failures > 1 else "")
+            else:
+                status, reason = "locked", ""
+            fit = None
+            if cam.ever_locked and len(cam.hist) >= 2:
+                x = np.array([h[0] for h in cam.hist])
+                y = np.array([h[1] for h in cam.hist])
+                c, r = _ls(x, y, cam.r)
+                rms = float(np.sqrt(np.mean((y - (c + r * x)) ** 2)))
+                fit = CameraClockFit(int(cam.dev_ref), int(self.table.ref_us), c, r - 1,
+                                     self.params.device_ticks_per_us, rms, len(x), float(np.ptp(x)) / 1e6)
+            out[cid] = CameraSummary(
+                cid, status, n_frames=n["frames"], n_assigned=n["assigned"], n_dropped=len(cam.dropped_log) + len(cam.dropped_set),
+                n_duplicate=n["dup"], n_late=n["late"], n_unexpected=n["unexpected"],
+                n_seq_mismatch=n["mismatch"], slips=list(cam.slips), counter_offset=cam.numbering.k0,
+                first_seq=cam.first_seq, dropped=np.array(cam.dropped_log + sorted(cam.dropped_set), dtype=np.int64),
+                clock=fit, frame_rate_hz=cam.rate_hz,
+                anchor_margin_us=float(min(cam.margins)) if cam.margins else math.nan,
+                arrival_drift_ppm=cam.drift_ppm_env, reason=reason)
+        return out
+
+    # ------------------------------------------------------------------ internals
+    def _check_open(self):
+        if self._finished:
+            raise SyncError("OnlineAssociator.finish() was called; start a new one for a new run")
+
+    def _cam(self, cid) -> _Cam:
+        cam = self._cams.get(cid)
+        if cam is None:
+            cam = self._cams[cid] = _Cam(cid, self.params)
+        return cam
+
+    def _take(self) -> list:
+        out, self._out = self._out, []
+        return out
+
+    def _tol(self) -> float:
+        return self.params.tol_us(self.table.period_us)
+
+    def _emit(self, cam: _Cam, rec: _Rec, flags: int) -> None:
+        P = self.table.period_us
+        unexpected = bool(flags & UNEXPECTED)
+        seq = -1 if unexpected else rec.seq
+        conf = _confidence1(rec.res, self._tol(), cam.margin, self.params.margin_us(P), flags)
+        b = cam.c + cam.r * rec.x
+        tb = self.table.ref_us + b if cam.ever_locked else math.nan
+        self._out.append(Assignment(rec.fid, cam.cid, int(seq), int(flags), conf, tb, rec.res))
+        n = cam.n
+        if unexpected:
+            n["unexpected"] += 1
+        else:
+            n["assigned"] += 1
+            n["late"] += bool(flags & LATE)
+            n["dup"] += bool(flags & DUPLICATE)
+        n["mismatch"] += bool(flags & SEQ_MISMATCH)
+
+    def _feed(self, cam: _Cam, rec: _Rec) -> None:
+        if cam.locked:
+            self._track(cam, rec)
+            return
+        if cam.block and rec.arr > cam.a0 + self.params.acquire_window_s * 1e6:
+            if not self._close_block(cam):
+                cam.block.append(rec)      # no strobes yet: keep buffering
+                return
+            if cam.locked:
+                self._track(cam, rec)
+                return
+        if not cam.block:
+            cam.a0 = rec.arr
+        cam.block.append(rec)
+        if len(cam.block) >= self.params.acquire_frames:
+            self._close_block(cam)
+
+    def _close_block(self, cam: _Cam) -> bool:
+        """Try to lock on the buffered block; False if it must wait for strobes."""
+        if len(self.table) < 2:
+            if not self._finishing:
+                return False
+            blk, cam.block = cam.block, []
+            for rec in blk:
+                self._emit(cam, rec, UNEXPECTED)
+            return True
+        p = self.params
+        blk, cam.block = cam.block, []
+        x = np.array([r.x for r in blk])
+        arr = np.array([r.arr for r in blk])
+        su = np.array([r.su for r in blk], dtype=np.int64)
+        xs = np.sort(x)
+        dd = np.diff(xs)
+        dd = dd[dd > 0]
+        if len(dd):
+            cam.rate_hz = 1e6 / float(np.median(dd))
+        acq, why = acquire(x, arr, su, self.table, p)
+        if acq is None:
+            cam.n_failures += 1
+            if len(cam.failures) < 4:
+                cam.failures.append(why)
+            if cam.n_failures == 1:
+                P = self.table.period_us
+                kind = "free_running" if abs(cam.rate_hz * P / 1e6 - 1) < 0.01 else "other_rate"
+                self._out.append(CameraEvent(cam.cid, kind, -1, why))
+            for rec in blk:
+                self._emit(cam, rec, UNEXPECTED)
+            return True
+        cam.locked = True
+        cam.free = False
+        cam.ever_locked = True
+        cam.c, cam.r = acq.c, acq.r
+        cam.margin = acq.margin_us
+        cam.margins.append(acq.margin_us)
+        cam.hist.clear()
+        cam.env.clear()
+        ts = self.table.time_of(acq.seq[acq.on_lattice])
+        cam.hist.extend(zip(x[acq.on_lattice].tolist(), ts.tolist()))
+        cam.since_fit = 0
+        cam.miss = 0
+        order = np.argsort(x, kind="stable")
+        seqs = []
+        for i in order:
+            self._track(cam, blk[i], refit=False)
+            if blk[i].seq >= 0:
+                seqs.append(blk[i].seq)
+        self._refit(cam)
+        if cam.next_fin is None and cam.pending:
+            cam.next_fin = min(cam.pending)
+            cam.first_seq = cam.next_fin
+        self._out.append(CameraEvent(cam.cid, "locked", int(min(seqs)) if seqs else -1, acq.margin_us))
+        return True
+
+
+    def _refit(self, cam: _Cam) -> None:
+        if len(cam.hist) < 2:
+            return
+        h = np.array(cam.hist)
+        cam.c, cam.r = _ls(h[:, 0], h[:, 1], cam.r, min_span=50 * self.table.period_us)
+        cam.since_fit = 0
+
+    def _track(self, cam: _Cam, rec: _Rec, refit: bool = True) -> None:
+        p = self.params
+        b = cam.c + cam.r * rec.x
+        seq, ts = self.table.nearest1(b)
+        res = b - ts
+        min_lat = p.min_latency_us - p.causal_slack_us
+        if abs(res) > self._tol() or rec.arr - ts < min_lat:
+            rec.res = res
+            self._emit(cam, rec, UNEXPECTED)
+            cam.miss += 1
+            if cam.miss >= p.lost_after:
+                cam.locked = False
+                cam.miss = 0
+                log.info("camera %s: lock lost after %d misses", cam.cid, p.lost_after)
+                self._out.append(CameraEvent(cam.cid, "lost", seq, None))
+            return
+        cam.miss = 0
+        rec.seq, rec.res, rec.ts = seq, res, ts
+        cam.hist.append((rec.x, ts))
+        cam.since_fit += 1
+        if refit and cam.since_fit >= 64:
+            self._refit(cam)
+        self._check_free(cam, rec.x, rec.arr - b)
+        if cam.free:
+            self._emit(cam, rec, UNEXPECTED)
+            return
+        if cam.next_fin is not None and seq < cam.next_fin:
+            self._after_final(cam, rec)
+        else:
+            cam.pending.setdefault(seq, []).append(rec)
+
+    def _check_free(self, cam: _Cam, x: float, e: float) -> None:
+        p = self.params
+        cam.env.append((x, e))
+        cam.since_env += 1
+        if cam.since_env < 256 or cam.free:
+            return
+        cam.since_env = 0
+        h = np.array(cam.env)
+        span = float(np.ptp(h[:, 0]))
+        if span < p.free_run_min_span_s * 1e6:
+            return
+        _, slope, spread = envelope_line(h[:, 0] - h[:, 0].mean(), h[:, 1])
+        noise = 6 * max(spread, 1.0) / (span / 2)
+        cam.drift_ppm_env = slope * 1e6
+        if abs(slope) * 1e6 > max(p.free_run_ppm, noise * 1e6):
+            cam.free = True
+            log.warning("camera %s: arrivals drift %.0f ppm against its strobe lock: free-running", cam.cid,
+                        slope * 1e6)
+            self._out.append(CameraEvent(cam.cid, "free_running", -1, slope * 1e6))
+            for s in sorted(cam.pending):
+                for rec in cam.pending[s]:
+                    self._emit(cam, rec, UNEXPECTED)
+            cam.pending.clear()
+
+    def _late(self, rec: _Rec, ts: float) -> bool:
+        return rec.arr - ts > self.params.late_us
+
+    def _missing(self, s: int) -> int:
+        tab = self.table
+        if s > tab.last_seq or tab._index(s) < 0:
+            return 0
+        return 0 if tab.is_reported(s) else STROBE_MISSING
+
+    def _after_final(self, cam: _Cam, rec: _Rec) -> None:
+        """A frame for a strobe this camera has already decided."""
+        ts = self.table.time_at(rec.seq)
+        rec.res = cam.c + cam.r * rec.x - ts
+        flags = (LATE if self._late(rec, ts) else 0) | self._missing(rec.seq)
+        if rec.seq in cam.has_primary:
+            self._emit(cam, rec, flags | DUPLICATE)
+            return
+        cam.has_primary.add(rec.seq)
+        cam.dropped_set.discard(rec.seq)
+        if cam.first_seq is not None and rec.seq < cam.first_seq:
+            for s in range(rec.seq + 1, cam.first_seq):
+                if s >= int(self.table.seq[0]) and s not in cam.has_primary:
+                    cam.dropped_set.add(s)
+                    self._out.append(Dropped(cam.cid, s))
+            cam.first_seq = rec.seq
+        cur = cam.numbering.cur
+        if cur is not None and rec.su - rec.seq != cur:
+            flags |= SEQ_MISMATCH
+        self._emit(cam, rec, flags)
+
+    def _finalize(self, cam: _Cam, s: int) -> None:
+        cands = cam.pending.pop(s, None)
+        if not cands:
+            if cam.first_seq is not None and s >= cam.first_seq:
+                cam.dropped_set.add(s)
+                self._out.append(Dropped(cam.cid, s))
+            return
+        ts = self.table.time_at(s)
+        keyed = []
+        for rec in cands:
+            rec.res = cam.c + cam.r * rec.x - ts
+            late = self._late(rec, ts)
+            keyed.append(((late, rec.arr if late else abs(rec.res), rec.arr, rec.fid), rec, late))
+        keyed.sort(key=lambda k: k[0])
+        miss = self._missing(s)
+        _, prim, plate = keyed[0]
+        cam.has_primary.add(s)
+        for _, rec, late in keyed[1:]:
+            self._emit(cam, rec, DUPLICATE | (LATE if late else 0) | miss)
+        if plate:
+            flags = LATE | miss
+            cur = cam.numbering.cur
+            if cur is not None and prim.su - s != cur:
+                flags |= SEQ_MISMATCH
+            self._emit(cam, prim, flags)
+        else:
+            self._emit_numbered(cam, cam.numbering.push(prim, prim.su - s))
+
+    def _emit_numbered(self, cam: _Cam, decided: list) -> None:
+        for rec, extra, dk in decided:
+            if dk is not None:
+                cam.slips.append((int(rec.seq), int(dk)))
+                log.warning("camera %s: numbering slipped by %+d at strobe %d", cam.cid, dk, rec.seq)
+                self._out.append(CameraEvent(cam.cid, "slip", int(rec.seq), int(dk)))
+            self._emit(cam, rec, extra | self._missing(rec.seq))
+
+    def _pump(self) -> None:
+        if len(self.table) < 2:
+            return
+        p = self.params
+        wait = p.late_us + p.reorder_us
+        for cam in self._cams.values():
+            if not cam.locked and cam.block and self._wm > cam.a0 + p.acquire_window_s * 1e6 + p.reorder_us:
+                self._close_block(cam)
+            if cam.next_fin is None or cam.free or (not cam.locked and cam.block):
+                continue
+            while True:
+                s = cam.next_fin
+                if s > self.table.last_seq:
+                    if not cam.pending or s > max(cam.pending):
+                        break
+                    ts = self.table.time_at(s)
+                    if not self._finishing and self._wm < ts + wait + 1e6:
+                        break
+                    for rec in cam.pending.pop(s, []):
+                        self._emit(cam, rec, UNEXPECTED)
+                    cam.next_fin += 1
+                    continue
+                ts = self.table.time_at(s)
+                if self._wm < ts + wait:
+                    break
+                self._finalize(cam, s)
+                cam.next_fin += 1
+        self._evict()
+
+    def _evict(self) -> None:
+        tab = self.table
+        if len(tab) < 4 or not math.isfinite(self._wm):
+            return
+        limit_t = self._wm - self.params.strobe_memory_s * 1e6
+        fins = [c.next_fin for c in self._cams.values() if c.next_fin is not None and c.locked]
+        if fins:
+            limit_t = min(limit_t, tab.time_at(min(fins)) - tab.period_us)
+        if tab._t[tab._lo] < limit_t - 1e6:       # evict in steps of a second
+            tab.evict_before_time(limit_t)
+            lo = int(tab.seq[0])
+            for cam in self._cams.values():
+                if cam.has_primary and len(cam.has_primary) > 4 * len(tab):
+                    cam.has_primary = {s for s in cam.has_primary if s >= lo}
+                if len(cam.dropped_set) > 4 * len(tab):
+                    cam.dropped_log.extend(s for s in cam.dropped_set if s < lo)
+                    cam.dropped_set = {s for s in cam.dropped_set if s >= lo}
