@@ -9,12 +9,14 @@ real pseudo-terminal (``open_pty``; pyserial opens it like /dev/ttyACM0) and a p
 
 from __future__ import annotations
 
+import collections
 import fcntl
 import logging
 import os
 import random
 import select
 import threading
+import time
 import tty
 from typing import Callable
 
@@ -145,13 +147,15 @@ class MockTriggerBoard:
     ppm: board clock rate error against the host (board runs 1 + ppm·1e-6 times host time);
     jitter_us: bound of the strobe timestamp latency, drawn uniform in whole µs [0, jitter_us];
     seed: seeds jitter and faults (None: random); board_id, channels: what INFO reports;
-    usb_serial: the USB serial number string; start_us: board clock at creation.
+    usb_serial: the USB serial number string; start_us: board clock at creation;
+    link_jitter_us: extra USB latency, uniform in [0, link_jitter_us], on each chunk each way
+    (order kept), on top of the pty's own.
     Inspect ``core`` (the live BoardCore) and ``clock`` (its SimClock); inject ``faults``.
     """
 
     def __init__(self, ppm: float = 0.0, jitter_us: float = 0.0, seed: int | None = None,
                  board_id: str = "sim-0001", channels: int = P.MAX_CHANNELS, usb_serial: str = "SIM0001",
-                 *, start_us: int = DEFAULT_START_US) -> None:
+                 *, start_us: int = DEFAULT_START_US, link_jitter_us: float = 0.0) -> None:
         if jitter_us < 0:
             raise ValueError(f"jitter_us must be >= 0, got {jitter_us}")
         if not 1 <= channels <= P.MAX_CHANNELS:
@@ -165,6 +169,12 @@ class MockTriggerBoard:
         # Separate streams, so that turning a fault on does not change the jitter sequence.
         self._strobes = StrobeGen(jitter_us, random.Random(None if seed is None else f"jitter-{seed}"))
         self.faults = Faults(self, random.Random(None if seed is None else f"faults-{seed}"))
+        if link_jitter_us < 0:
+            raise ValueError(f"link_jitter_us must be >= 0, got {link_jitter_us}")
+        self.link_jitter_us = link_jitter_us
+        self._link_rng = random.Random(None if seed is None else f"link-{seed}")
+        self._rx_held: collections.deque = collections.deque()  # (release host ns, data, link)
+        self._tx_held: collections.deque = collections.deque()  # (release host ns, data)
         self._listeners: list[Callable[[int, int], None]] = []
         self._lock = threading.RLock()  # held by the serving thread while it works the core
         self._links: list[PtyLink | UsbLink] = []
@@ -316,6 +326,11 @@ class MockTriggerBoard:
     def _timeout(self) -> float:
         """Sleep until the next strobe report or the oldest event's batch deadline."""
         core, gen = self.core, self._strobes
+        held = [q[0][0] for q in (self._rx_held, self._tx_held) if q]
+        if held:
+            wait = (min(held) - time.monotonic_ns()) / 1e9
+            if not (gen.running or core.pending):
+                return min(IDLE_S, max(wait, MIN_WAIT_S))
         if not (gen.running or core.pending):
             return IDLE_S
         due = []
@@ -335,6 +350,15 @@ class MockTriggerBoard:
             data = lk.read_host() if lk.alive else b""
             if data:
                 self._active = lk
+                if self.link_jitter_us:
+                    self._hold(self._rx_held, (data, lk))
+                else:
+                    core.receive(data, now)
+                    self._commands(now)
+        while self._rx_held and self._rx_held[0][0] <= time.monotonic_ns():
+            _, data, lk = self._rx_held.popleft()
+            if lk.alive:
+                now = self.clock.now_us()
                 core.receive(data, now)
                 self._commands(now)
         gen.fire_due(now, self._strobe, self._listeners)  # a START at now fires at once
@@ -363,11 +387,22 @@ class MockTriggerBoard:
             else:
                 log.warning("mock board ignores unknown core command %r", cmd)
 
+    def _hold(self, queue: collections.deque, item: tuple) -> None:
+        """Queue item for release after a random link latency, never before the one ahead."""
+        release = time.monotonic_ns() + round(self._link_rng.uniform(0, self.link_jitter_us) * 1000)
+        if queue and queue[-1][0] > release:
+            release = queue[-1][0]
+        queue.append((release, *item))
+
     def _pump(self) -> None:
         lk = self._active
         if lk is not None and lk.alive and lk.tx_room():
             data = self.faults.filter(self.core.take_output())
-            if data:
+            if data and self.link_jitter_us:
+                self._hold(self._tx_held, (data,))
+            elif data:
                 lk.send(data)
+            while self._tx_held and self._tx_held[0][0] <= time.monotonic_ns():
+                lk.send(self._tx_held.popleft()[1])
         for x in self._links:
             x.flush()
