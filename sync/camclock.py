@@ -362,6 +362,12 @@ def track_camera(t_dev_u: np.ndarray, arrival: np.ndarray, cam_seq_u: np.ndarray
             x = np.concatenate(all_x)
             y = np.concatenate(all_y)
             cg, rg = _ls(x, y, r)
+            e = y - (cg + rg * x)
+            sig = 1.4826 * float(np.median(np.abs(e))) + 1e-3
+            keep = np.abs(e) <= 6 * sig            # corrupt stamps that happened to land near a strobe
+            if keep.sum() >= 3 and not keep.all():
+                x, y = x[keep], y[keep]
+                cg, rg = _ls(x, y, rg)
             rms = float(np.sqrt(np.mean((y - (cg + rg * x)) ** 2)))
             out.seg_fits.append((cg, rg, rms, len(x), float(np.ptp(x))))
         else:

@@ -274,7 +274,7 @@ def _fit_array(p: np.ndarray, host_ref_ns: int, board_ref_us: int, *, min_drift_
     ok = (rtt >= 0) & (x4 >= x1) & (y3 >= y2)
     if ok.sum() >= 20:
         floor = np.quantile(rtt[ok], 0.05)
-        ok &= rtt >= 0.5 * floor
+        ok &= rtt >= 0.2 * floor
     if not ok.any():
         raise SyncError("all %d pings have a negative round trip; check the host clock (time.monotonic_ns) "
                         "and the board's rx/tx stamps" % n_in)

@@ -108,6 +108,7 @@ class _Cam:
         self.since_env = 0
         self.miss = 0
         self.pending: dict = {}
+        self.late_pending: dict = {}
         self.next_fin = None
         self.first_seq = None
         self.has_primary: set = set()
@@ -239,7 +240,8 @@ class OnlineAssociator:
                 fit = CameraClockFit(int(cam.dev_ref), int(self.table.ref_us), c, r - 1,
                                      self.params.device_ticks_per_us, rms, len(x), float(np.ptp(x)) / 1e6)
             out[cid] = CameraSummary(
-                cid, status, n_frames=n["frames"], n_assigned=n["assigned"], n_dropped=len(cam.dropped_log) + len(cam.dropped_set),
+                cid, status, n_frames=n["frames"], n_assigned=n["assigned"],
+                n_dropped=len(cam.dropped_log) + len(cam.dropped_set),
                 n_duplicate=n["dup"], n_late=n["late"], n_unexpected=n["unexpected"],
                 n_seq_mismatch=n["mismatch"], slips=list(cam.slips), counter_offset=cam.numbering.k0,
                 first_seq=cam.first_seq, dropped=np.array(cam.dropped_log + sorted(cam.dropped_set), dtype=np.int64),
@@ -414,10 +416,11 @@ class OnlineAssociator:
             log.warning("camera %s: arrivals drift %.0f ppm against its strobe lock: free-running", cam.cid,
                         slope * 1e6)
             self._out.append(CameraEvent(cam.cid, "free_running", -1, slope * 1e6))
-            for s in sorted(cam.pending):
-                for rec in cam.pending[s]:
-                    self._emit(cam, rec, UNEXPECTED)
-            cam.pending.clear()
+            for pend in (cam.pending, cam.late_pending):
+                for s in sorted(pend):
+                    for rec in pend[s]:
+                        self._emit(cam, rec, UNEXPECTED)
+                pend.clear()
 
     def _late(self, rec: _Rec, ts: float) -> bool:
         return rec.arr - ts > self.params.late_us
@@ -429,13 +432,27 @@ class OnlineAssociator:
         return 0 if tab.is_reported(s) else STROBE_MISSING
 
     def _after_final(self, cam: _Cam, rec: _Rec) -> None:
-        """A frame for a strobe this camera has already decided."""
+        """A frame for a strobe this camera has already decided (without a frame, or with one)."""
         ts = self.table.time_at(rec.seq)
         rec.res = cam.c + cam.r * rec.x - ts
-        flags = (LATE if self._late(rec, ts) else 0) | self._missing(rec.seq)
         if rec.seq in cam.has_primary:
-            self._emit(cam, rec, flags | DUPLICATE)
+            self._emit(cam, rec, (LATE if self._late(rec, ts) else 0) | self._missing(rec.seq) | DUPLICATE)
             return
+        # no frame yet: wait reorder_us for an earlier-arriving rival, then the earliest arrival wins
+        cam.late_pending.setdefault(rec.seq, []).append(rec)
+
+    def _decide_late(self, cam: _Cam, s: int) -> None:
+        cands = cam.late_pending.pop(s)
+        ts = self.table.time_at(s)
+        keyed = []
+        for rec in cands:
+            late = self._late(rec, ts)
+            keyed.append(((late, rec.arr if late else abs(rec.res), rec.arr, rec.fid), rec, late))
+        keyed.sort(key=lambda k: k[0])
+        for _, rec, late in keyed[1:]:
+            self._emit(cam, rec, (LATE if late else 0) | self._missing(s) | DUPLICATE)
+        _, rec, late = keyed[0]
+        flags = (LATE if late else 0) | self._missing(s)
         cam.has_primary.add(rec.seq)
         cam.dropped_set.discard(rec.seq)
         if cam.first_seq is not None and rec.seq < cam.first_seq:
@@ -493,6 +510,10 @@ class OnlineAssociator:
         for cam in self._cams.values():
             if not cam.locked and cam.block and self._wm > cam.a0 + p.acquire_window_s * 1e6 + p.reorder_us:
                 self._close_block(cam)
+            if cam.late_pending:
+                due = [s for s, recs in cam.late_pending.items() if self._wm >= min(r.arr for r in recs) + p.reorder_us]
+                for s in due:
+                    self._decide_late(cam, s)
             if cam.next_fin is None or cam.free or (not cam.locked and cam.block):
                 continue
             while True:

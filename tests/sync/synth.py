@@ -32,7 +32,7 @@ class CameraSpec:
     late_extra_us: tuple[float, float] = (80e3, 400e3)
     duplicate_rate: float = 0.0
     outlier_rate: float = 0.0
-    slips: tuple[tuple[int, int], ...] = ()   # (strobe index from which, K): counter falls K behind
+    slips: tuple[tuple[int, int], ...] = ()   # (strobe index from which, K): counter jumps K ahead
     free_run_hz: float | None = None
     seq_start: int | None = None             # None: random
     device_bits: int = 32
@@ -157,7 +157,7 @@ def make_take(n_strobes: int = 10_000, rate_hz: float = 200.0, cameras=4, *, see
             ts = dev_off + (1 + eps_d) * tau + lat_t + rng.normal(0, c.jitter_us, len(idx))
             seqc = s0 + (idx - c.start_index)
             for pos, kk in c.slips:
-                seqc = np.where(idx >= pos, seqc - kk, seqc)
+                seqc = np.where(idx >= pos, seqc + kk, seqc)
             tru = idx.copy()
             keep = rng.random(len(idx)) >= c.drop_rate
             dropped[c.name] = idx[~keep]

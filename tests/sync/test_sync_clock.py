@@ -1,0 +1,202 @@
+"""Board ← host clock model and counter unwrapping, on synthetic ping exchanges."""
+
+import logging
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from synth import ping_stamps
+from sync.clock import BoardClock, ClockFit, Unwrapper, fit_board_clock, unwrap
+from sync.errors import SyncError
+
+log = logging.getLogger(__name__)
+
+
+def _session(rng, duration_s=60.0, hz=10.0, drift=None):
+    eps = rng.uniform(-100e-6, 100e-6) if drift is None else drift
+    boff = rng.uniform(1e9, 1e11)
+    hoff = int(rng.integers(10**12, 10**15))
+    tau = np.sort(rng.uniform(0, duration_s * 1e6, int(duration_s * hz)))
+    return ping_stamps(rng, tau, boff, eps, hoff), eps, boff, hoff
+
+
+def _true_offset(h_ns, eps, boff, hoff):
+    return boff + eps * (np.asarray(h_ns, dtype=np.float64) - hoff) / 1e3 - hoff / 1e3
+
+
+# --------------------------------------------------------------------------- unwrap
+
+def test_unwrap_crosses_32bit_wraps_in_any_order():
+    rng = np.random.default_rng(1)
+    true = np.int64(2**32 - 5_000_000) + np.cumsum(rng.integers(1, 1_000_000, 20_000)).astype(np.int64)
+    assert true[-1] > 2**33          # two wraps
+    jiggle = true.copy()
+    for i in range(0, len(jiggle) - 1, 7):  # out of order by one
+        jiggle[i], jiggle[i + 1] = jiggle[i + 1], jiggle[i]
+    out = unwrap(jiggle % 2**32, 32)
+    assert np.array_equal(out, jiggle)
+
+
+@settings(max_examples=60, deadline=None)
+@given(bits=st.integers(4, 40), start=st.integers(0, 2**40), steps=st.lists(st.integers(-50, 400), min_size=1,
+                                                                           max_size=200))
+def test_unwrap_property(bits, start, steps):
+    m = 2**bits
+    half = m // 2
+    steps = [s % half if abs(s) >= half else s for s in steps]   # consecutive differences below half a wrap
+    true = start % m + np.cumsum([0] + steps)
+    out = unwrap(true % m, bits)
+    assert np.array_equal(out, true)
+    un = Unwrapper(bits)
+    assert [un(v) for v in (true % m)] == list(true)
+
+
+def test_unwrap_with_reference_spans_long_gaps():
+    true = np.array([10, 2**32 * 3 + 17, 2**32 * 7 + 5], dtype=np.int64)
+    ref = true + np.array([1e6, -2e6, 5e5])
+    assert np.array_equal(unwrap(true % 2**32, 32, reference=ref), true)
+
+
+def test_unwrap_rejects_bad_input():
+    with pytest.raises(SyncError, match="bits"):
+        unwrap([1, 2], 0)
+    with pytest.raises(SyncError, match="integer"):
+        unwrap([1.5, np.nan], 32)
+    assert unwrap([], 16).size == 0
+
+
+# --------------------------------------------------------------------------- batch fit
+
+def test_offset_p99_and_drift_under_latency_model():
+    """50–200 µs one-sided latency each way, plus up to 1 ms on a random direction, ±100 ppm, 10 Hz × 60 s."""
+    rng = np.random.default_rng(7)
+    errs, z, derr = [], [], []
+    for _ in range(150):
+        p, eps, boff, hoff = _session(rng)
+        fit = fit_board_clock(p)
+        h = hoff + np.linspace(0, 60e9, 61).astype(np.int64)
+        e = np.abs(fit.offset_at_us(h) - _true_offset(h, eps, boff, hoff))
+        errs.append(e)
+        z.append(e / fit.uncertainty_us(h))
+        derr.append(abs(fit.drift - eps) * 1e6)
+    e = np.concatenate(errs)
+    p99 = float(np.percentile(e, 99))
+    log.info("board clock offset error p99 %.2f µs, max %.2f µs; drift error p99 %.3f ppm", p99, e.max(),
+             np.percentile(derr, 99))
+    assert p99 <= 10.0
+    assert np.percentile(derr, 99) <= 0.5
+    # the stated uncertainty is honest: 3σ covers ≥ 97% of the errors
+    assert np.mean(np.concatenate(z) < 3) >= 0.97
+
+
+def test_latency_spikes_do_not_move_the_fit():
+    rng = np.random.default_rng(3)
+    p, eps, boff, hoff = _session(rng)
+    base = fit_board_clock(p)
+    spiked = p.copy()
+    sel = rng.choice(len(p), 8, replace=False)
+    for j, i in enumerate(sel):
+        extra = int(rng.uniform(5e6, 80e6))           # 5–80 ms one way, in ns
+        if j % 2:
+            spiked[i, 1] += extra                      # reply held up
+        else:
+            spiked[i, 1] += extra                      # request held up: board stamps later too
+            spiked[i, 2] += extra // 1000
+            spiked[i, 3] += extra // 1000
+    fit = fit_board_clock(spiked)
+    h = hoff + np.linspace(0, 60e9, 13).astype(np.int64)
+    assert np.max(np.abs(fit.offset_at_us(h) - base.offset_at_us(h))) <= 1.0
+    assert abs(fit.drift - base.drift) * 1e6 <= 0.05
+    assert np.max(np.abs(fit.offset_at_us(h) - _true_offset(h, eps, boff, hoff))) <= 10.0
+
+
+def test_corrupt_pings_are_dropped():
+    rng = np.random.default_rng(4)
+    p, eps, boff, hoff = _session(rng)
+    bad = p.copy()
+    bad[5, 1] = bad[5, 0] - 1000        # received before sent
+    bad[9, 3] = bad[9, 2] - 50          # board answered before it heard
+    fit = fit_board_clock(bad)
+    assert fit.n_used == len(p) - 2
+    h = hoff + np.linspace(0, 60e9, 13).astype(np.int64)
+    assert np.max(np.abs(fit.offset_at_us(h) - _true_offset(h, eps, boff, hoff))) <= 10.0
+
+
+def test_mapping_round_trips_and_accepts_pongs():
+    from host_sdk.board.client import Pong
+
+    rng = np.random.default_rng(5)
+    p, eps, boff, hoff = _session(rng, duration_s=20)
+    fit = fit_board_clock([Pong(*map(int, row)) for row in p])
+    assert fit.drift_ppm == pytest.approx(eps * 1e6, abs=1.0)
+    h = np.array([hoff, hoff + 10**10], dtype=np.int64)
+    b = fit.host_to_board_us(h)
+    assert b.shape == (2,)
+    assert np.allclose(fit.board_to_host_ns(b), h, atol=1.0)
+    assert isinstance(fit.host_to_board_us(int(h[0])), float)
+    assert fit.uncertainty_us() > 0 and np.isfinite(fit.asymmetry_bound_us)
+    assert fit.asymmetry_bound_us >= 40        # half the minimum round trip of ≥ 100 µs
+
+
+def test_short_sessions_give_offset_only():
+    rng = np.random.default_rng(6)
+    p, eps, boff, hoff = _session(rng, duration_s=1.0)
+    fit = fit_board_clock(p[:3])
+    assert fit.drift == 0.0
+    assert abs(fit.offset_at_us(p[0, 0]) - _true_offset(p[0, 0], eps, boff, hoff)) < 300
+    one = fit_board_clock(p[:1])
+    assert abs(one.offset_at_us(p[0, 0]) - _true_offset(p[0, 0], eps, boff, hoff)) < 700
+
+
+def test_errors_say_what_to_do():
+    with pytest.raises(SyncError, match="no pings"):
+        fit_board_clock(np.empty((0, 4), dtype=np.int64))
+    with pytest.raises(SyncError, match=r"\(N, 4\)"):
+        fit_board_clock(np.zeros((3, 3)))
+    with pytest.raises(SyncError, match="no pings yet"):
+        BoardClock().host_to_board_us(0)
+    rng = np.random.default_rng(8)
+    p, *_ = _session(rng)
+    p = p.copy()
+    p[:, 2:] = p[0, 2] + (p[:, 2:] - p[0, 2]) * 1.01     # a board clock 1% fast: wrong units or a bad crystal
+    with pytest.raises(SyncError, match="ppm"):
+        fit_board_clock(p)
+
+
+def test_identity_clock():
+    ident = ClockFit.identity()
+    assert ident.host_to_board_us(5_000_000) == 5000.0
+    assert ident.board_to_host_ns(5000) == 5_000_000.0
+
+
+# --------------------------------------------------------------------------- online
+
+def test_online_tracks_with_a_bounded_window():
+    rng = np.random.default_rng(11)
+    p, eps, boff, hoff = _session(rng, duration_s=300)
+    bc = BoardClock(window_s=120, max_pings=1000)
+    errs = []
+    for i, row in enumerate(p):
+        bc.add(row)
+        assert len(bc) <= 1000
+        t_s = (row[0] - hoff) / 1e9
+        if t_s > 30 and i % 5 == 0:
+            h = int(row[1])
+            errs.append(abs(bc.offset_at_us(h) - _true_offset(h, eps, boff, hoff)))
+    assert (p[-1, 1] - bc._pings[0][0]) <= 120e9 + 1e9
+    p99 = float(np.percentile(errs, 99))
+    log.info("online board clock error at the newest ping (after 30 s) p99 %.2f µs", p99)
+    assert p99 <= 10.0
+    assert bc.drift_ppm == pytest.approx(eps * 1e6, abs=0.5)
+
+
+def test_online_equals_batch_on_the_same_window():
+    rng = np.random.default_rng(12)
+    p, *_ = _session(rng, duration_s=30)
+    bc = BoardClock(window_s=1000)
+    bc.add_many(p)
+    ref = fit_board_clock(p)
+    assert bc.fit.drift == pytest.approx(ref.drift, abs=1e-12)
+    assert bc.fit.offset_us == pytest.approx(ref.offset_us, abs=1e-6)
