@@ -34,6 +34,7 @@ IDLE_S = 0.02  # longest sleep when nothing is time-driven; input wakes the thre
 MIN_WAIT_S = 0.0001  # floor on a sleep, so a 50 kHz run batches strobes rather than spins
 TX_LIMIT = 16 * 1024  # board->host bytes a link holds before output backs up into the core
 READ_CHUNK = 4096
+SPIN_S = 0.0003  # simulated link latency: spin this last stretch for µs-exact release
 
 
 def _wait(rfds: list[int], wfds: list[int], timeout: float) -> None:
@@ -328,7 +329,9 @@ class MockTriggerBoard:
         core, gen = self.core, self._strobes
         held = [q[0][0] for q in (self._rx_held, self._tx_held) if q]
         if held:
-            wait = (min(held) - time.monotonic_ns()) / 1e9
+            # Wake early and spin the rest (_release_due): select() overshoots by ~100 µs,
+            # which would add to the simulated latency and make it one-sided.
+            wait = (min(held) - time.monotonic_ns()) / 1e9 - SPIN_S
             if not (gen.running or core.pending):
                 return min(IDLE_S, max(wait, MIN_WAIT_S))
         if not (gen.running or core.pending):
@@ -353,9 +356,10 @@ class MockTriggerBoard:
                 if self.link_jitter_us:
                     self._hold(self._rx_held, (data, lk))
                 else:
+                    now = self.clock.now_us()  # stamped when read, as the firmware does
                     core.receive(data, now)
                     self._commands(now)
-        while self._rx_held and self._rx_held[0][0] <= time.monotonic_ns():
+        while self._release_due(self._rx_held):
             _, data, lk = self._rx_held.popleft()
             if lk.alive:
                 now = self.clock.now_us()
@@ -387,6 +391,17 @@ class MockTriggerBoard:
             else:
                 log.warning("mock board ignores unknown core command %r", cmd)
 
+    @staticmethod
+    def _release_due(queue: collections.deque) -> bool:
+        """True when the head of a held queue is due, spinning for it if it is nearly due."""
+        if not queue:
+            return False
+        release = queue[0][0]
+        while release - time.monotonic_ns() > 0:
+            if release - time.monotonic_ns() > SPIN_S * 1e9:
+                return False
+        return True
+
     def _hold(self, queue: collections.deque, item: tuple) -> None:
         """Queue item for release after a random link latency, never before the one ahead."""
         release = time.monotonic_ns() + round(self._link_rng.uniform(0, self.link_jitter_us) * 1000)
@@ -402,7 +417,7 @@ class MockTriggerBoard:
                 self._hold(self._tx_held, (data,))
             elif data:
                 lk.send(data)
-            while self._tx_held and self._tx_held[0][0] <= time.monotonic_ns():
+            while self._release_due(self._tx_held):
                 lk.send(self._tx_held.popleft()[1])
         for x in self._links:
             x.flush()

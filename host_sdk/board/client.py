@@ -97,11 +97,12 @@ _END_OF_RUN = object()  # the run ended (STOP acknowledged or count reached)
 
 
 class _Waiter:
-    __slots__ = ("event", "msg", "t_recv_ns")
+    __slots__ = ("event", "msg", "t_sent_ns", "t_recv_ns")
 
     def __init__(self):
         self.event = threading.Event()
         self.msg = None
+        self.t_sent_ns = 0
         self.t_recv_ns = 0
 
 
@@ -223,7 +224,7 @@ class TriggerBoard:
         t0 = time.monotonic_ns()
         waiter = self._exchange("PING", host_time=t0)
         m = waiter.msg
-        return Pong(m.host_time, waiter.t_recv_ns, m.board_rx_us, m.board_tx_us)
+        return Pong(waiter.t_sent_ns, waiter.t_recv_ns, m.board_rx_us, m.board_tx_us)
 
     def reset(self) -> None:
         self._request("RESET")
@@ -310,8 +311,12 @@ class TriggerBoard:
                     raise self._error
                 req = next(self._req_ids)
                 self._waiters[req] = waiter
+            frame = P.encode(P.Message(spec.opcode, req, **fields))
             try:
-                self.transport.write(P.encode(P.Message(spec.opcode, req, **fields)))
+                # Stamped after encoding, just before the bytes leave: a ping's two legs
+                # then hold the same kind of work, which keeps the offset estimate unbiased.
+                waiter.t_sent_ns = time.monotonic_ns()
+                self.transport.write(frame)
             except BoardDisconnected as exc:
                 self._fail(exc)
                 raise
