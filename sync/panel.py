@@ -21,7 +21,7 @@ from firmware_proto import timecode as TC
 
 from .errors import SyncError
 
-__all__ = ["PixelLayout", "spot_images", "LedLevels", "measure"]
+__all__ = ["PixelLayout", "spot_images", "LedLevels", "measure", "measure_batch"]
 
 
 @dataclass(frozen=True)
@@ -118,17 +118,24 @@ class LedLevels:
 
 def measure(image: np.ndarray, layout: PixelLayout = PixelLayout()) -> LedLevels:
     """(H, W) image (any numeric dtype) -> LedLevels by least squares on the spot model."""
-    img = np.asarray(image)
-    if img.shape != (layout.height, layout.width):
-        raise SyncError(f"timecode image is {img.shape[1] if img.ndim > 1 else '?'} x {img.shape[0]} px "
+    return measure_batch(np.asarray(image)[None], layout)[0]
+
+
+def measure_batch(images: np.ndarray, layout: PixelLayout = PixelLayout()) -> list[LedLevels]:
+    """(F, H, W) images -> F LedLevels, all in one product."""
+    imgs = np.asarray(images)
+    if imgs.shape[1:] != (layout.height, layout.width):
+        shape = imgs.shape[1:]
+        raise SyncError(f"timecode image is {shape[1] if len(shape) > 1 else '?'} x {shape[0] if shape else '?'} px "
                         f"but the panel layout is {layout.width} x {layout.height}; crop the panel region "
                         "or pass its PixelLayout")
     design, pinv, gain = _unmixer(layout)
-    pix = img.reshape(-1).astype(float)
+    pix = imgs.reshape(len(imgs), -1).astype(float)
     # einsum, not BLAS: for these small products BLAS's thread start-up dominates.
-    theta = np.einsum("ij,j->i", pinv, pix)
-    resid = pix - np.einsum("ij,j->i", design, theta)
-    dof = max(pix.size - theta.size, 1)
+    theta = np.einsum("ij,fj->fi", pinv, pix)
+    resid = pix - np.einsum("ij,fj->fi", design, theta)
+    dof = max(pix.shape[1] - theta.shape[1], 1)
     # uint8 rounding alone leaves 1/sqrt(12) DN; never claim less.
-    sigma = max(float(np.sqrt(resid @ resid / dof)), 0.29)
-    return LedLevels(theta[:-1], gain[:-1] * sigma, float(theta[-1]), sigma)
+    sigma = np.maximum(np.sqrt(np.sum(resid * resid, axis=1) / dof), 0.29)
+    return [LedLevels(theta[f, :-1], gain[:-1] * sigma[f], float(theta[f, -1]), float(sigma[f]))
+            for f in range(len(imgs))]

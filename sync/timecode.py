@@ -36,7 +36,7 @@ import numpy as np
 from firmware_proto import timecode as TC
 
 from .errors import SyncError
-from .panel import LedLevels, PixelLayout, measure
+from .panel import LedLevels, PixelLayout, measure, measure_batch
 
 log = logging.getLogger(__name__)
 
@@ -144,12 +144,35 @@ class TimecodeDecoder:
         self._grid_model = np.ascontiguousarray(model.T, dtype=np.float32)
         self._grid_norm2 = np.sum(model ** 2, axis=1).astype(np.float32)
         self._period_code = np.searchsorted(np.array(_PERIODS), self.period_of)  # timeline step -> period slot
+        # The LEDs whose pattern does not depend on the code: references and phase.
+        n = len(self.steplen)
+        self._base_pat = np.hstack([np.zeros((n, 1)), np.ones((n, 1)), self.phase_pat])
+        self._base_cum = _cumulate(self._base_pat, self.steplen)
+        self._base_leds = np.array([TC.REF_OFF, TC.REF_ON] + list(_PHASE))
+        self._all_leds = np.concatenate([self._base_leds, _CODE, [TC.PARITY]])
 
     # ------------------------------------------------------------ public
 
     def __call__(self, image: np.ndarray) -> tuple[int, bool, float, float]:
         """host_sdk.sync_capture's Decoder: image -> (code, valid, start_us, end_us)."""
         return self.read(image).as_tuple()
+
+    def read_batch(self, images) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(F, H, W) images -> (code (F,) int64, valid (F,) bool, start_us (F,), end_us (F,)):
+        host_sdk.sync_capture's BatchDecoder. The LED levels of all frames come from one
+        product; the fit then runs frame by frame (about 1.5 ms each)."""
+        imgs = np.asarray(images)
+        if imgs.ndim != 3:
+            raise SyncError(f"read_batch takes a stack of images (F, H, W), got shape {imgs.shape}")
+        n = len(imgs)
+        code = np.full(n, -1, np.int64)
+        valid = np.zeros(n, bool)
+        start = np.full(n, np.nan)
+        end = np.full(n, np.nan)
+        for i, lv in enumerate(measure_batch(imgs, self.layout)):
+            rd = self.read_levels(lv)
+            code[i], valid[i], start[i], end[i] = rd.as_tuple()
+        return code, valid, start, end
 
     def read(self, image: np.ndarray) -> TimecodeReading:
         """(H, W) image of the panel -> TimecodeReading."""
@@ -224,17 +247,13 @@ class TimecodeDecoder:
 
     def _patterns(self, seq: int | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(pattern (S, L), cumulative lit time (S+1, L), LED indices) on the fit's timeline."""
-        n = len(self.steplen)
-        cols = [np.zeros(n), np.ones(n)] + [self.phase_pat[:, j] for j in range(TC.PHASE_BITS)]
-        leds = [TC.REF_OFF, TC.REF_ON] + list(_PHASE)
-        if seq is not None:
-            code_of = np.array([TC.code_bits(seq + p) for p in _PERIODS])[self._period_code]
-            for c in range(TC.CODE_BITS):
-                cols.append(((code_of >> c) & 1).astype(float))
-            cols.append(np.array([TC.parity_bit(seq + p) for p in _PERIODS], dtype=float)[self._period_code])
-            leds += list(_CODE) + [TC.PARITY]
-        pat = np.stack(cols, axis=1)
-        return pat, _cumulate(pat, self.steplen), np.array(leds)
+        if seq is None:
+            return self._base_pat, self._base_cum, self._base_leds
+        per = np.array([TC.code_bits(seq + p) | TC.parity_bit(seq + p) << TC.CODE_BITS for p in _PERIODS])
+        bits = ((per[self._period_code][:, None] >> np.arange(TC.CODE_BITS + 1)[None, :]) & 1).astype(float)
+        pat = np.hstack([self._base_pat, bits])
+        cum = np.hstack([self._base_cum, _cumulate(bits, self.steplen)])
+        return pat, cum, self._all_leds
 
     def _initial_guesses(self, frac: np.ndarray, keep: int = 4, apart: int = 3) -> list[tuple[float, float]]:
         """Gain-free (midpoint, length) guesses in ns, best first: the phase LEDs' light as
@@ -363,6 +382,10 @@ class TimecodeDecoder:
         thetas, sses, feas = [], [], []
         for free in ((0, 1, 2, 3), (0, 2, 3), (0, 1, 3), (0, 3)):
             idx = np.array(free)
+            # Steps the window touches once an end is pinned to a boundary; with only two,
+            # "whole middle step" and "partial step" light look alike: g is not in the data
+            # and the short-exposure solve (one cell over) must answer instead.
+            touched = nb - na + 1 - (1 not in free) - (2 not in free)
             Mv = M[:, idx[:, None], idx[None, :]]
             th = np.zeros((H, 4))
             th[:, idx] = np.linalg.solve(Mv, v[:, idx, None])[..., 0]
@@ -374,7 +397,7 @@ class TimecodeDecoder:
                 # The cells tile the (a, b) plane: the optimum is inside its own cell or on
                 # its edge, so no tolerance (a neighbour's SSE would be misattributed).
                 tol = 1e-9 * np.abs(gs)
-                f = (ok & (gs > 0) & (th[:, 1] >= -tol) & (th[:, 1] <= xmax + tol)
+                f = (ok & (gs > 0) & (touched >= 3) & (th[:, 1] >= -tol) & (th[:, 1] <= xmax + tol)
                      & (th[:, 2] >= -tol) & (th[:, 2] <= ymax + tol))
             thetas.append(th)
             sses.append(np.sum(resid * resid, axis=1))
