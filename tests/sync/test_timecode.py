@@ -300,3 +300,20 @@ def test_unwrap_sequence():
     assert np.isnan(out[3])
     assert np.array_equal(out[valid], seqs[valid])
     assert np.all(np.isnan(unwrap_sequence([1, 2], [False, False])))
+
+
+def test_read_batch_matches_read():
+    r = PanelRenderer()
+    rng = np.random.default_rng(8)
+    dec = decoder(T240)
+    imgs = np.stack([r(s, 100e3 * s, 100e3 * s + 700e3, T240, rng) for s in range(12)]
+                    + [np.full((24, 160), 16, np.uint8)])
+    code, valid, start, end = dec.read_batch(imgs)
+    for i, img in enumerate(imgs):
+        assert (code[i], valid[i]) == dec.read(img).as_tuple()[:2]
+        assert np.allclose([start[i], end[i]], dec.read(img).as_tuple()[2:], equal_nan=True)
+    assert code.dtype == np.int64 and valid.dtype == bool
+    assert valid[:12].all() and not valid[12] and code[12] == -1 and np.isnan(start[12])
+    assert np.allclose(start[:12], 100 * np.arange(12), atol=10)
+    with pytest.raises(SyncError):
+        dec.read_batch(imgs[0])
