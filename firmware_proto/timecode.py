@@ -59,14 +59,18 @@ KIND_CODE = "code"
 KIND_PARITY = "parity"
 
 DEFAULT_SYS_HZ = 125000000
-# Cycles of one phase step spent outside its delay loop (firmware/leds.py: out, out, mov, jmp).
-PHASE_LOOP_CYCLES = 5
+# Cycles of one phase step spent outside its delay loop (firmware/leds.py: out, mov, jmp).
+PHASE_LOOP_CYCLES = 4
+# Smallest delay-loop count: the step's last instruction reads back (jmp pin) the flag pin
+# its first one set, through the 2-cycle input synchroniser.
+PHASE_MIN_DELAY = 2
 # Cycles kept free before the next edge after the last step's loop, so the state machine is
-# waiting for the edge when it comes (jmp + wait 0 + the 2-cycle input synchroniser, doubled).
+# waiting for the edge when it comes (the 2-cycle input synchroniser and the wait, with room).
 PHASE_MARGIN_CYCLES = 16
 
-# Phase DMA word (firmware/leds.py): the step's LED pattern, and a flag on the last step.
-PHASE_WORD_LAST = 1 << PHASE_BITS
+# Phase DMA word (firmware/leds.py): the step's LED pattern, and a "more steps" flag that is
+# set on every step but the last (it drives a spare pin the state machine reads back).
+PHASE_WORD_MORE = 1 << PHASE_BITS
 
 # Shift register word (two 74HCT595, 16 outputs): output Qn shows bit n of code_word().
 SHIFT_BITS = 16
@@ -159,9 +163,10 @@ def phase_step_cycles(period_ns, sys_hz=DEFAULT_SYS_HZ):
         raise ValueError("sys_hz must be a positive integer, got %r" % (sys_hz,))
     period = ns_to_cycles(period_ns, sys_hz)
     step = (period - PHASE_MARGIN_CYCLES) // PHASE_STEPS
-    if step < PHASE_LOOP_CYCLES:
+    least = PHASE_LOOP_CYCLES + PHASE_MIN_DELAY
+    if step < least:
         raise ValueError("period %d ns is %d cycles at %d Hz; the timecode panel needs at least %d"
-                         % (period_ns, period, sys_hz, PHASE_STEPS * PHASE_LOOP_CYCLES + PHASE_MARGIN_CYCLES))
+                         % (period_ns, period, sys_hz, PHASE_STEPS * least + PHASE_MARGIN_CYCLES))
     return step
 
 
@@ -217,8 +222,14 @@ def phase_pattern(step):
 
 
 def phase_word(step):
-    """The word the phase state machine takes for a step: pattern, and a last-step flag."""
-    return phase_pattern(step) | (PHASE_WORD_LAST if step == PHASE_STEPS - 1 else 0)
+    """The word the phase state machine takes for a step: pattern, and the more-steps flag."""
+    return phase_pattern(step) | (PHASE_WORD_MORE if step < PHASE_STEPS - 1 else 0)
+
+
+def phase_end_ns(period_ns, sys_hz=DEFAULT_SYS_HZ):
+    """When, after the edge, the phase state machine waits for the next edge: the reference
+    strobe pulse must have ended by then (pulse_ns below this), or a period is lost."""
+    return (PHASE_STEPS * phase_step_ps(period_ns, sys_hz) + 500) // 1000
 
 
 def led_states(seq, t_in_period_ns, period_ns, sys_hz=DEFAULT_SYS_HZ):

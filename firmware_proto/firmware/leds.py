@@ -3,22 +3,24 @@
 What the LEDs show is firmware_proto.timecode; wiring and parts are in TIMECODE.md. Two PIO
 state machines and two DMA channels drive the panel, with no CPU work per strobe:
 
-- phase SM: waits for each rising edge of the reference strobe line, then steps through
-  the 256 phase patterns, one word per step from a DMA ring (gray(i), and a flag on the
-  last step), PHASE_LOOP_CYCLES + D cycles a step. The last step holds until the next
-  edge, so the period and the phase never drift apart.
-- code SM: shifts the next 16-bit word (code, parity, reference LED) into two 74HCT595
-  while the current period runs, and latches it (RCLK) on the next rising edge of the
-  reference line. Its DMA ring holds the words for sequence numbers 0 .. 255, which repeat
-  for ever, so word k is latched at edge k exactly, overruns included.
+- phase SM (5 instructions): waits for a rising edge of the reference strobe line, then
+  steps through the 256 phase patterns, one DMA word per step (gray(i) on the 8 phase LEDs
+  and a "more steps" flag on a spare pin that it reads back with jmp pin), D + 4 cycles a
+  step. The last step holds until the next edge, so period and phase never drift apart.
+- code SM (6 instructions): shifts the next 16-bit word (code, parity, reference LED) into
+  two 74HCT595 while the current period runs and latches it (RCLK) at the next rising edge
+  of the reference line. Its DMA ring holds the words of sequence numbers 0 .. 255, which
+  repeat for ever, so word k is latched at edge k exactly, overruns included.
 
-Each SM is 7 instructions and follows the reference line itself, so they need no IRQ flag,
-no shared PIO block and nothing from the strobe program. Both panel changes come about 4
-system clock cycles (32 ns at 125 MHz) after the reference line's edge, plus the 595's
-propagation delay for the code.
+Each follows the reference line itself: no IRQ flag, no shared block, nothing from the
+strobe program. 5 + 6 = 11 instructions fit in a PIO block beside the 21 of pio.strobe, so
+the two state machines can be any two whose strobe channels a run leaves disabled. Both
+panel changes come 3 to 4 system clock cycles (32 ns at 125 MHz) after the reference edge,
+plus the 595's propagation delay for the code LEDs.
 
-Pins, from first_pin: +0 .. +7 phase LEDs 0 .. 7 (direct, through MOSFET drivers), +8 SER,
-+9 SRCLK, +10 RCLK, +11 /OE of the 595 chain (pulled up on the board: dark at power-up).
+Pins, from first_pin (GP11 on the mocap-rig board): +0 .. +7 phase LEDs 0 .. 7 (through
+MOSFETs), +8 the "more steps" flag (no connection; a test point), +9 SER, +10 SRCLK,
++11 RCLK of the 595 chain; oe_pin, if wired, is the chain's /OE (pulled up on the board).
 """
 
 import time
@@ -33,45 +35,44 @@ _PIO_BASE = (0x50200000, 0x50300000)
 _TXF0 = 0x010
 _RING_BYTES = TC.PHASE_STEPS * 4  # 256 words; the code ring also has 256 (CODE_MOD) words
 _RING_BITS = 10  # DMA ring wrap: 2**10 bytes
-_COUNT = 0xFFFFFFFF  # DMA transfers: 99 days of phase steps at 500 Hz, then stop() / start()
+_COUNT = 0xFFFFFFFF  # DMA transfers: 99 days of phase steps at 500 Hz
 _LOW = rp2.PIO.OUT_LOW
+_N_PINS = TC.PHASE_BITS + 4
 
 
-@rp2.asm_pio(out_init=(_LOW,) * TC.PHASE_BITS, out_shiftdir=rp2.PIO.SHIFT_RIGHT,
+@rp2.asm_pio(out_init=(_LOW,) * (TC.PHASE_BITS + 1), out_shiftdir=rp2.PIO.SHIFT_RIGHT,
              autopull=True, pull_thresh=TC.PHASE_BITS + 1, fifo_join=rp2.PIO.JOIN_TX)
 def _phase_program():
-    # in_base = reference strobe line; ISR = D (delay loop count), loaded once by start().
+    # in_base = reference strobe line, jmp_pin = the flag pin; ISR = D, loaded by start().
+    # No "wait 0": the last step ends after the reference pulse (start() checks pulse_ns).
     wrap_target()
-    wait(0, pin, 0)  # the last pulse of the reference line is over
-    wait(1, pin, 0)  # its rising edge: step 0
+    wait(1, pin, 0)  # rising edge: step 0
     label("step")
-    out(pins, 8)  # this step's pattern (autopull: one DMA word per step)
-    out(x, 1)  # 1 on the period's last step
+    out(pins, 9)  # pattern and more-steps flag (autopull: one DMA word per step)
     mov(y, isr)
     label("delay")
     jmp(y_dec, "delay")
-    jmp(not_x, "step")  # D + 5 cycles a step; the last one holds until the next edge
+    jmp(pin, "step")  # D + 4 cycles a step; the last one holds until the next edge
     wrap()
 
 
 @rp2.asm_pio(out_init=_LOW, sideset_init=(_LOW, _LOW), out_shiftdir=rp2.PIO.SHIFT_LEFT,
-             fifo_join=rp2.PIO.JOIN_TX)
+             pull_thresh=TC.SHIFT_BITS, fifo_join=rp2.PIO.JOIN_TX)
 def _code_program():
     # out pin = SER; side-set bit 0 = SRCLK, bit 1 = RCLK; in_base = reference strobe line.
     wrap_target()
     pull(block).side(0)  # the next strobe's word, MSB first (DMA keeps the FIFO full)
-    set(x, 15).side(0)
     label("bit")
     out(pins, 1).side(0)[7]  # SER set up 64 ns before ...
-    jmp(x_dec, "bit").side(1)[7]  # ... SRCLK rises: 595 set-up and pulse width at 3.3 V
-    wait(0, pin, 0).side(0)
+    jmp(not_osre, "bit").side(1)[7]  # ... SRCLK rises; 16 bits (pull_thresh) then on
+    wait(0, pin, 0).side(0)  # the reference pulse of the last edge is over
     wait(1, pin, 0).side(0)  # the edge of this word's strobe
     nop().side(2)[7]  # RCLK rises: the code LEDs change
     wrap()
 
 
 def _aligned_ring(words):
-    """A RAM buffer with words at a 1 KB-aligned address (a DMA ring); (keep-alive, address)."""
+    """RAM holding words at a 1 KB-aligned address, for a DMA ring: (keep-alive, address)."""
     raw = bytearray(2 * _RING_BYTES)
     base = uctypes.addressof(raw)
     addr = base + (-base) % _RING_BYTES
@@ -81,83 +82,82 @@ def _aligned_ring(words):
 
 
 class TimecodePanel:
-    """The LED timecode panel on pins first_pin .. first_pin + 11.
+    """The LED timecode panel on GPIO first_pin .. first_pin + 11 (and oe_pin, if wired)."""
 
-    state_machines: the two global SM numbers (0 .. 7) for the phase and code programs,
-    which may sit in different PIO blocks; 7 instruction slots each.
-    """
-
-    def __init__(self, first_pin, state_machines=(6, 7)):
+    def __init__(self, first_pin, oe_pin=None):
         self.first_pin = first_pin
-        self.sm_ids = state_machines
-        self._phase_pins = machine.Pin(first_pin)
-        self._ser = machine.Pin(first_pin + 8)
-        self._srclk = machine.Pin(first_pin + 9)
-        self._oe = machine.Pin(first_pin + 11, machine.Pin.OUT, value=1)
-        self._phase_sm = None
-        self._code_sm = None
+        self._pins = [machine.Pin(first_pin + i, machine.Pin.OUT, value=0) for i in range(_N_PINS)]
+        self._oe = None if oe_pin is None else machine.Pin(oe_pin, machine.Pin.OUT, value=1)
+        self._sms = []
         self._dma = []
-        self._rings = []
         self._phase_ring = None
+        self._code_ring = None
         self._stop_at = None
         self.period_ns = 0
-        self.faults = 0  # on_strobe saw the panel behind the strobes
+        self.faults = 0  # on_strobe found the panel behind the strobes
         self.running = False
-        self._init_sms(None)
         self._blank()
-        self._oe.value(0)
+        if self._oe is not None:
+            self._oe.value(0)
 
     # ------------------------------------------------------------ main-loop API
 
-    def start(self, period_ns, ref_pin, sys_hz=None):
+    def start(self, period_ns, ref_pin, state_machines, pulse_ns=0):
         """Arm the panel for a run; call before the strobe state machines can fire.
 
-        period_ns: the run's CONFIGURE period. ref_pin: GPIO of the reference strobe line
-        (pio_timing.reference_line: the enabled line with the smallest delay); the panel's
-        time zero is that line's edge. sys_hz: if given, must be the system clock.
-        ValueError if the period is too short for the panel (under 10.4 µs at 125 MHz).
+        period_ns, pulse_ns: the run's CONFIGURE values. ref_pin: GPIO of the reference
+        strobe line (pio_timing.reference_line: the enabled line with the smallest delay);
+        the panel's time zero is that line's edge. state_machines: two global SM numbers
+        (0 .. 7) of channels this run leaves disabled, (phase, code). ValueError if the
+        period is too short for the panel (12.4 µs at 125 MHz) or the pulse too long.
         """
         if self.running or self._stop_at is not None:
             self._halt()
-        if sys_hz is not None and sys_hz != machine.freq():
-            raise ValueError("the panel runs at the system clock %d Hz, not %d Hz" % (machine.freq(), sys_hz))
-        delay = TC.phase_delay_count(period_ns, machine.freq())
-        self._init_sms(ref_pin)
-        if self._phase_ring is None:  # the same 256 patterns every run
-            self._phase_ring = _aligned_ring([TC.phase_word(i) for i in range(TC.PHASE_STEPS)])
-        code_ring = _aligned_ring([TC.code_word(k) << 16 for k in range(TC.CODE_MOD)])
-        self._rings = [self._phase_ring, code_ring]
-        ph, co = self._phase_sm, self._code_sm
-        # ISR = D. Empty the OSR first (mov resets its count to full, out empties it) so that
-        # the autopulled word is D whether or not autopull pre-fills; then the ring follows.
+        hz = machine.freq()
+        delay = TC.phase_delay_count(period_ns, hz)
+        if pulse_ns >= TC.phase_end_ns(period_ns, hz):
+            raise ValueError("pulse %d ns leaves the panel no time to see the line fall before the next "
+                             "edge; keep it under %d ns" % (pulse_ns, TC.phase_end_ns(period_ns, hz)))
+        phase_id, code_id = state_machines
+        ref = machine.Pin(ref_pin)  # a strobe output read back: no mode change
+        first = self._pins[0]
+        # Divider 1: whole-cycle steps. StateMachine() hands the pins to the PIO.
+        ph = rp2.StateMachine(phase_id, _phase_program, freq=hz, out_base=first, in_base=ref,
+                              jmp_pin=self._pins[TC.PHASE_BITS])
+        co = rp2.StateMachine(code_id, _code_program, freq=hz, out_base=self._pins[TC.PHASE_BITS + 1],
+                              sideset_base=self._pins[TC.PHASE_BITS + 2], in_base=ref)
+        self._sms = [ph, co]
+        # ISR = D. Empty the OSR first (mov sets its count to full, out empties it) so that
+        # the word autopull takes is D whether or not it pre-fills; the ring follows.
         ph.exec(rp2.asm_pio_encode("mov(osr, null)", 0))
         ph.exec(rp2.asm_pio_encode("out(null, 32)", 0))
         ph.put(delay)
         ph.exec(rp2.asm_pio_encode("out(isr, 32)", 0))
-        self._dma = [self._feed(self.sm_ids[0], self._phase_ring[1]), self._feed(self.sm_ids[1], code_ring[1])]
+        if self._phase_ring is None:  # the same 256 patterns every run
+            self._phase_ring = _aligned_ring([TC.phase_word(i) for i in range(TC.PHASE_STEPS)])
+            self._code_ring = _aligned_ring([TC.code_word(k) << 16 for k in range(TC.CODE_MOD)])
+        self._dma = [self._feed(phase_id, self._phase_ring[1]), self._feed(code_id, self._code_ring[1])]
         co.active(1)
         ph.active(1)
-        time.sleep_us(20)  # word 0 is in the 595 before the first edge
-        self._oe.value(0)
+        time.sleep_us(20)  # word 0 is in the 595s before the first edge
         self.period_ns = period_ns
         self.running = True
 
     def on_strobe(self, seq):
         """Strobe seq fired (optional, cheap): False if the panel has fallen behind it."""
-        if not self.running or len(self._dma) < 2:
+        if not self.running:
             return True
-        latched_or_queued = _COUNT - self._dma[1].count
-        if latched_or_queued < (seq % (1 << 32)) + 1:
+        if _COUNT - self._dma[1].count < (seq % (1 << 32)) + 1:  # words taken < edges seen
             self.faults += 1
             return False
         return True
 
     def stop(self, defer_us=0):
-        """End the run: blank now, or defer_us from now (poll() does it) so that the
-        exposure of the last strobe still sees the panel; use about one period."""
+        """End the run: blank now, or defer_us from now (poll() does it) so that the exposure
+        of the last strobe still sees the panel; about one period suits."""
         if defer_us <= 0:
             self._halt()
-        else:
+        elif self.running:
             self._stop_at = time.ticks_add(time.ticks_us(), defer_us)
 
     def poll(self):
@@ -167,18 +167,8 @@ class TimecodePanel:
 
     # ------------------------------------------------------------ internals
 
-    def _init_sms(self, ref_pin):
-        """(Re)load both programs at divider 1 (whole-cycle steps); ref_pin None: no input
-        (only for blanking at boot)."""
-        ref = {} if ref_pin is None else {"in_base": machine.Pin(ref_pin)}  # an output read back is fine
-        hz = machine.freq()
-        self._phase_sm = rp2.StateMachine(self.sm_ids[0], _phase_program, freq=hz,
-                                          out_base=self._phase_pins, **ref)
-        self._code_sm = rp2.StateMachine(self.sm_ids[1], _code_program, freq=hz,
-                                         out_base=self._ser, sideset_base=self._srclk, **ref)
-
     def _feed(self, sm_id, ring_addr):
-        """A DMA channel that keeps state machine sm_id's TX FIFO full from a 1 KB ring."""
+        """A DMA channel keeping state machine sm_id's TX FIFO full from a 1 KB ring."""
         block, sm = sm_id // 4, sm_id % 4
         dma = rp2.DMA()
         ctrl = dma.pack_ctrl(size=2, inc_read=True, inc_write=False, ring_size=_RING_BITS, ring_sel=False,
@@ -189,28 +179,24 @@ class TimecodePanel:
 
     def _halt(self):
         self._stop_at = None
-        for sm in (self._phase_sm, self._code_sm):
-            if sm is not None:
-                sm.active(0)
+        for sm in self._sms:
+            sm.active(0)
         for dma in self._dma:
             dma.active(0)
             dma.close()
+        self._sms = []
         self._dma = []
-        self._rings = []
-        if self._phase_sm is not None:
-            self._phase_sm.exec(rp2.asm_pio_encode("mov(pins, null)", 0))
         self._blank()
         self.running = False
 
     def _blank(self):
-        """Shift 16 zeros into the 595s and latch them, by hand on the stopped code SM."""
-        sm = self._code_sm
-        sm.active(0)
-        sm.exec(rp2.asm_pio_encode("mov(osr, null).side(0)", 2))
-        shift = rp2.asm_pio_encode("out(pins, 1).side(0)", 2)
-        clock = rp2.asm_pio_encode("nop().side(1)", 2)
+        """Every panel pin back to a low GPIO output, and zeros shifted into and latched by
+        the 595s, by hand (µs per edge: far inside the 595's timing)."""
+        for i in range(_N_PINS):
+            self._pins[i].init(machine.Pin.OUT, value=0)
+        srclk, rclk = self._pins[TC.PHASE_BITS + 2:]  # SER is low: zeros
         for _ in range(TC.SHIFT_BITS):
-            sm.exec(shift)
-            sm.exec(clock)
-        sm.exec(rp2.asm_pio_encode("nop().side(2)", 2))
-        sm.exec(rp2.asm_pio_encode("nop().side(0)", 2))
+            srclk.value(1)
+            srclk.value(0)
+        rclk.value(1)
+        rclk.value(0)

@@ -68,13 +68,14 @@ def test_phase_step_hand_cases():
     # 500 Hz and the protocol's shortest period (20 µs: 2500 cycles, 9-cycle steps).
     assert TC.phase_step_cycles(2000000) == (250000 - 16) // 256
     assert TC.phase_step_cycles(20000) == 9
+    assert TC.phase_step_cycles(12500) == 6 and TC.phase_delay_count(12500) == TC.PHASE_MIN_DELAY
     # Another board clock: the step in ps is rounded, boundaries in whole ns.
     assert TC.phase_step_ps(1000000, 133000000) == (2 * 519 * 10 ** 12 + 133000000) // (2 * 133000000)
 
 
 def test_phase_step_errors():
     with pytest.raises(ValueError, match="at least"):
-        TC.phase_step_cycles(8000)  # 1000 cycles < 256 * 5 + 16
+        TC.phase_step_cycles(12400)  # 1550 cycles < 256 * 6 + 16
     for bad in (0, -5, 1.5):
         with pytest.raises(ValueError):
             TC.phase_step_cycles(bad)
@@ -121,8 +122,9 @@ def test_on_intervals_match_led_states(period):
 def test_one_phase_led_changes_at_each_boundary():
     for i in range(255):
         assert bin(TC.phase_pattern(i) ^ TC.phase_pattern(i + 1)).count("1") == 1
-    assert TC.phase_word(255) == TC.phase_pattern(255) | TC.PHASE_WORD_LAST
-    assert all(TC.phase_word(i) < TC.PHASE_WORD_LAST for i in range(255))
+    assert TC.phase_word(255) == TC.phase_pattern(255)
+    assert all(TC.phase_word(i) == TC.phase_pattern(i) | TC.PHASE_WORD_MORE for i in range(255))
+    assert TC.phase_end_ns(T240) == 256 * 16272
 
 
 def test_driver_compiles(tmp_path):
@@ -163,7 +165,7 @@ def part_tables(emit, p):
 
 
 def part_errors(emit):
-    for bad in (8000, 0, -3):
+    for bad in (12400, 0, -3):
         try:
             T.phase_step_cycles(bad)
             emit(["no error", bad])
