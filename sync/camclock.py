@@ -16,8 +16,10 @@ lost.  The fit has three steps:
    was exposed, nor sooner than ``min_latency_us`` after.  The anchor is the
    *latest* strobe sequence consistent with that for (nearly) all frames of the
    block, i.e. it assumes the camera's fastest exposure→host delivery is below
-   ``min_latency_us`` + one strobe period.  Frames whose own counter disagrees
-   with the block's majority are left out of the anchor (corrupt stamps).
+   ``min_latency_us`` + one strobe period (at high strobe rates, set
+   ``min_latency_us``, or ``counter_offset`` when counters are known to start
+   aligned).  Frames whose own counter disagrees with the block's majority are
+   left out of the anchor (corrupt stamps).
 3. **Tracking**: board ≈ c + r·device is fitted by least squares on the pairs
    (device stamp, strobe time) of the last ``fit_window`` matched frames; each
    further frame maps to the nearest strobe and is matched if within
@@ -59,6 +61,9 @@ class SyncParams:
     max_rate_ppm: largest device-vs-board rate difference accepted for a lock.
     min_latency_us: smallest possible exposure→host latency of a camera (the
         anchor assumes the true floor is below this plus one strobe period).
+    counter_offset: if the rig guarantees it (cameras armed before START, counters
+        from 0), the camera counter − strobe seq at a lock; anchors by the counter
+        instead of by the latency floor (still checked against causality).
     causal_slack_us: a frame mapped to a strobe later than its host arrival −
         min_latency_us + this is impossible (a corrupt stamp) and stays unmatched.
     late_us: a frame whose host arrival is later than this after its strobe is LATE.
@@ -72,6 +77,8 @@ class SyncParams:
         (default min(P/4, 1000 µs)).
     free_run_ppm: arrival-vs-lattice rate difference that marks a free-running camera.
     free_run_min_span_s: shortest locked span on which that check is made.
+    clock_jump_s: a device stamp jumping this far against the host arrivals (a
+        camera reboot) starts a new device clock epoch, locked afresh.
     reorder_us: online: how far out of arrival order input may come.
     strobe_memory_s: online: how long strobes are kept for late frames.
     max_fill: largest gap in strobe sequence numbers filled by interpolation.
@@ -83,6 +90,7 @@ class SyncParams:
     match_tol_us: float | None = None
     max_rate_ppm: float = 500.0
     min_latency_us: float = 0.0
+    counter_offset: int | None = None
     causal_slack_us: float = 500.0
     late_us: float = 50_000.0
     acquire_frames: int = 64
@@ -95,12 +103,17 @@ class SyncParams:
     anchor_margin_us: float | None = None
     free_run_ppm: float = 20.0
     free_run_min_span_s: float = 10.0
+    clock_jump_s: float = 5.0
     reorder_us: float = 50_000.0
     strobe_memory_s: float = 10.0
     max_fill: int = 10_000
 
     def tol_us(self, period_us: float) -> float:
         return float(self.match_tol_us) if self.match_tol_us is not None else min(period_us / 8, 500.0)
+
+    def gate_us(self, period_us: float) -> float:
+        """Largest prediction residual of a pair admitted to the tracking fit."""
+        return min(self.tol_us(period_us) / 4, 100.0)
 
     def margin_us(self, period_us: float) -> float:
         return float(self.anchor_margin_us) if self.anchor_margin_us is not None else min(period_us / 4, 1000.0)
@@ -174,6 +187,7 @@ class Acquisition:
 
     seq: np.ndarray         # (m,) int64 strobe seq per frame (all frames, even off-lattice)
     on_lattice: np.ndarray  # (m,) bool
+    fit_mask: np.ndarray    # (m,) bool: on the lattice and consistent (counter, arrival): used for the fit
     c: float                # board_rel ≈ c + r·t_dev_rel
     r: float
     margin_us: float        # causality slack of the anchor (distance from a flip)
@@ -207,25 +221,33 @@ def acquire(t: np.ndarray, arrival: np.ndarray, cam_seq: np.ndarray | None, tabl
     n = np.rint(u - phase).astype(np.int64)
     res = t - (ts[0] + (n + phase) * pd)
     good = np.abs(res) <= tol
+
+    def consistent(good):
+        """Frames fit to use: on the lattice, counter agreeing with the majority, arrival in line."""
+        use = good.copy()
+        if cam_seq is not None and good.any():
+            vals, cnt = np.unique(n[good] - cam_seq[good], return_counts=True)
+            use &= (n - cam_seq) == int(vals[np.argmax(cnt)])
+        if use.any():
+            lag = arrival - n * P
+            use &= np.abs(lag - np.median(lag[use])) <= params.late_us
+        return use
+
+    use = consistent(good)
     for _ in range(2):
-        if good.sum() < 3:
+        if use.sum() < 3:
             break
-        a, b = _ls(n[good].astype(np.float64), t[good])
+        a, b = _ls(n[use].astype(np.float64), t[use])
         n = np.rint((t - a) / b).astype(np.int64)
         res = t - (a + b * n)
         good = np.abs(res) <= tol
+        use = consistent(good)
         pd = b
     if abs(pd / P - 1) > rho:
         return None, "frame period %.2f µs is off the strobe period %.2f µs" % (pd, P)
-    if good.mean() < params.min_lock_fraction:
+    if good.mean() < params.min_lock_fraction or use.sum() < 3:
         return None, "only %.0f%% of frames sit on the strobe lattice" % (100 * good.mean())
     seq_offset = None
-    use = good.copy()
-    if cam_seq is not None:
-        kr = n[good] - cam_seq[good]
-        vals, cnt = np.unique(kr, return_counts=True)
-        kbest = int(vals[np.argmax(cnt)])
-        use &= (n - cam_seq) == kbest
     min_lat = params.min_latency_us if min_latency_us is None else min_latency_us
     lim = table.seq_floor(arrival[use] - min_lat) - n[use]
     kth = len(lim) // 100
@@ -233,12 +255,20 @@ def acquire(t: np.ndarray, arrival: np.ndarray, cam_seq: np.ndarray | None, tabl
     seq = N + n
     slack = np.partition(arrival[use] - min_lat - table.time_of(seq[use]), kth)[kth]
     margin = float(min(slack, P - slack))
+    if params.counter_offset is not None and cam_seq is not None:
+        # counters known to be aligned: counter − seq = counter_offset fixes N, if causality allows it
+        n_ctr = int(np.median(cam_seq[use] - n[use])) - int(params.counter_offset)
+        if n_ctr <= N:
+            N, seq, margin = n_ctr, n_ctr + n, params.margin_us(P)
+        else:
+            log.warning("counter_offset=%d would put exposures %d strobes after their frames reached the host; "
+                        "anchoring by arrival instead", params.counter_offset, n_ctr - N)
     if cam_seq is not None:
         seq_offset = int(seq[use][0] - cam_seq[use][0])
     c, r = _ls(t[use], table.time_of(seq[use]))
     if abs(r - 1) > rho:
         return None, "device clock rate %.0f ppm off the board's" % ((r - 1) * 1e6)
-    return Acquisition(seq, good, c, r, margin, seq_offset), ""
+    return Acquisition(seq, good, use, c, r, margin, seq_offset), ""
 
 
 # --------------------------------------------------------------------------- batch tracking
@@ -298,11 +328,33 @@ def track_camera(t_dev_u: np.ndarray, arrival: np.ndarray, cam_seq_u: np.ndarray
     if len(dd):
         out.frame_rate_hz = 1e6 / float(np.median(dd))
     processed = np.zeros(F, bool)
-    queue = arr_order
-    qpos = 0
+    second = np.zeros(F, bool)   # the misses that ended a lock: retried once against the next lock
+    # device clock epochs: a jump of the stamps against the arrivals (a camera reboot) starts a new one
+    jump = np.abs(np.diff(t[arr_order]) - np.diff(arrival[arr_order])) > params.clock_jump_s * 1e6
+    epoch = np.empty(F, np.int64)
+    epoch[arr_order] = np.concatenate([[0], np.cumsum(jump)])
     W = params.fit_window
     nseg = 0
     min_lat = (params.min_latency_us if min_latency_us is None else min_latency_us) - params.causal_slack_us
+    for ep in range(int(epoch.max()) + 1):
+        if ep:
+            processed[second] = True
+            second[:] = False
+        nseg = _track_epoch(out, epoch == ep, t, arrival, cam_seq_u, table, params, min_latency_us, arr_order,
+                            dev_order, processed, second, nseg, tol, W, min_lat)
+    return out
+
+
+def _track_epoch(out: CameraTrack, active: np.ndarray, t, arrival, cam_seq_u, table: StrobeTable,
+                 params: SyncParams, min_latency_us, arr_order, dev_order, processed, second, nseg: int, tol: float,
+                 W: int, min_lat: float) -> int:
+    """Segments of one device clock epoch; updates `out`, `processed`, `second`; returns the segment count."""
+    P = table.period_us
+    gate = params.gate_us(P)
+    arr_order = arr_order[active[arr_order]]
+    dev_order = dev_order[active[dev_order]]
+    queue = arr_order
+    qpos = 0
     while qpos < len(queue):
         a0 = arrival[queue[qpos]]
         end = min(qpos + params.acquire_frames, len(queue))
@@ -313,6 +365,8 @@ def track_camera(t_dev_u: np.ndarray, arrival: np.ndarray, cam_seq_u: np.ndarray
                            min_latency_us)
         if acq is None:
             processed[blk] = True
+            processed[second] = True
+            second[:] = False
             out.n_failures += 1
             if len(out.failures) < 4:
                 out.failures.append(why)
@@ -321,31 +375,37 @@ def track_camera(t_dev_u: np.ndarray, arrival: np.ndarray, cam_seq_u: np.ndarray
         seg = nseg
         nseg += 1
         c, r = acq.c, acq.r
-        hx = [t[blk][acq.on_lattice]]
-        hy = [table.time_of(acq.seq[acq.on_lattice])]
+        hx = [t[blk][acq.fit_mask]]
+        hy = [table.time_of(acq.seq[acq.fit_mask])]
         cand = dev_order[~processed[dev_order]]
         carry = 0
         all_x, all_y = [], []
-        for s0 in range(0, len(cand), params.block):
-            idx = cand[s0:s0 + params.block]
+        s0, n_fit = 0, len(hx[0])
+        while s0 < len(cand):
+            step = int(min(params.block, max(32, n_fit)))   # short steps while the fit is young
+            idx = cand[s0:s0 + step]
             b = c + r * t[idx]
             sq, rs, rep = table.nearest(b)
             ok = (np.abs(rs) <= tol) & (arrival[idx] - (b - rs) >= min_lat)
-            runs = _run_fails(ok, carry)
+            runs = _run_fails(ok | second[idx], carry)
             lost = np.flatnonzero(runs >= params.lost_after)
             if len(lost):
                 p = int(lost[0])
                 idx, b, sq, rs, rep, ok = idx[:p + 1], b[:p + 1], sq[:p + 1], rs[:p + 1], rep[:p + 1], ok[:p + 1]
             carry = int(runs[len(idx) - 1])
+            s0 += len(idx)
             processed[idx] = True
+            second[idx] = False
             out.seq[idx] = sq
             out.residual_us[idx] = rs
             out.t_board_rel[idx] = b
             out.matched[idx] = ok
             out.reported[idx] = rep & ok
             out.segment[idx] = seg
-            if ok.any():
-                xs, ys = t[idx[ok]], b[ok] - rs[ok]
+            # stamps far off the prediction, or far behind their arrival (jumped stamps), stay out of the fit
+            fit_ok = ok & (np.abs(rs) <= gate) & (arrival[idx] - (b - rs) <= params.late_us)
+            if fit_ok.any():
+                xs, ys = t[idx[fit_ok]], b[fit_ok] - rs[fit_ok]
                 hx.append(xs)
                 hy.append(ys)
                 all_x.append(xs)
@@ -353,8 +413,15 @@ def track_camera(t_dev_u: np.ndarray, arrival: np.ndarray, cam_seq_u: np.ndarray
                 xw = np.concatenate(hx)[-W:]
                 yw = np.concatenate(hy)[-W:]
                 hx, hy = [xw], [yw]
+                n_fit = len(xw)
                 c, r = _ls(xw, yw, r, min_span=50 * P)
             if len(lost):
+                # the run of misses that ended the lock gets one more try, against the next lock
+                run_idx = cand[max(0, s0 - params.lost_after):s0]
+                processed[run_idx] = False
+                second[run_idx] = True
+                out.seq[run_idx], out.segment[run_idx] = -1, -1
+                out.residual_us[run_idx] = out.t_board_rel[run_idx] = np.nan
                 log.info("camera lock lost after %d misses at device t=%.0f µs", params.lost_after, t[idx[-1]])
                 break
         out.margins_us.append(acq.margin_us)
@@ -373,9 +440,9 @@ def track_camera(t_dev_u: np.ndarray, arrival: np.ndarray, cam_seq_u: np.ndarray
         else:
             out.seg_fits.append((c, r, math.nan, 0, 0.0))
         out.seg_free_run.append(_arrival_rate_ppm(out, seg, t, arrival, params))
-        queue = arr_order[~processed[arr_order]]
+        queue = arr_order[~processed[arr_order] & ~second[arr_order]]
         qpos = 0
-    return out
+    return nseg
 
 
 def _arrival_rate_ppm(tr: CameraTrack, seg: int, t: np.ndarray, arrival: np.ndarray, params: SyncParams):

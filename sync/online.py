@@ -20,15 +20,19 @@ bounded: strobes are kept ``strobe_memory_s``, the clock fit holds
 
 Given the same data, in host-arrival order, and the same (frozen) board clock,
 the assignments, flags and per-camera summaries equal the batch ones; confidences
-agree to within the difference of the two forms' sliding fits (≪ 0.01).  Known
+agree to within the difference of the two forms' sliding fits (< 0.005 for clean
+frames).  Frames are processed in host-arrival order: each is held ``reorder_us``
+first, which costs no latency since strobes wait that long anyway.  Known
 differences: a camera free-running at the *nominal* rate is only recognised
-once ``free_run_min_span_s`` of its frames are in (batch: from the first), and
-around a mid-take loss of lock the two forms may cut the segments differently.
+once ``free_run_min_span_s`` of its frames are in (batch: from the first); input
+more than ``reorder_us`` out of order, or a board clock that changes under the
+association, can change decisions near the thresholds.
 """
 
 from __future__ import annotations
 
 import collections
+import heapq
 import logging
 import math
 from typing import NamedTuple
@@ -83,11 +87,11 @@ def _confidence1(res: float, tol: float, margin: float, full: float, flags: int)
 
 
 class _Rec:
-    __slots__ = ("fid", "x", "arr", "su", "seq", "res", "ts")
+    __slots__ = ("fid", "x", "arr", "su", "seq", "res", "ts", "seg")
 
     def __init__(self, fid, x, arr, su):
         self.fid, self.x, self.arr, self.su = fid, x, arr, su
-        self.seq, self.res, self.ts = -1, math.nan, math.nan
+        self.seq, self.res, self.ts, self.seg = -1, math.nan, math.nan, -1
 
 
 class _Cam:
@@ -106,7 +110,11 @@ class _Cam:
         self.since_fit = 0
         self.env: collections.deque = collections.deque(maxlen=4096)
         self.since_env = 0
-        self.miss = 0
+        self.misses: list = []
+        self.second: list = []
+        self.seg = -1                # lock (segment) counter
+        self.segs: dict = {}         # segment -> (c, r, anchor margin), the last few
+        self.last = None
         self.pending: dict = {}
         self.late_pending: dict = {}
         self.next_fin = None
@@ -142,6 +150,7 @@ class OnlineAssociator:
         for c in cameras or []:
             self._cam(c)
         self._out: list = []
+        self._held: list = []      # frames waiting reorder_us, as a heap by arrival
         self._wm = -math.inf
         self._nf = 0
         self._finished = False
@@ -177,15 +186,27 @@ class OnlineAssociator:
         if self.table.ref_us is None:
             self.table.ref_us = int(arr_abs)
         arr = arr_abs - self.table.ref_us
-        tu = cam.ut(t_device)
-        if cam.dev_ref is None:
-            cam.dev_ref = tu
-        rec = _Rec(fid, (tu - cam.dev_ref) / self.params.device_ticks_per_us, arr, cam.us(seq))
+        rec = _Rec(fid, cam.ut(t_device), arr, cam.us(seq))     # x holds the unwrapped stamp until released
         cam.n["frames"] += 1
         self._wm = max(self._wm, arr)
-        self._feed(cam, rec)
+        heapq.heappush(self._held, (arr, self._nf, cam.cid, rec))
         self._pump()
         return self._take()
+
+    def _release(self) -> None:
+        """Hand held frames on in host-arrival order once no earlier one can still come."""
+        limit = self._wm - self.params.reorder_us
+        while self._held and self._held[0][0] <= limit:
+            _, _, cid, rec = heapq.heappop(self._held)
+            cam = self._cams[cid]
+            if cam.dev_ref is None:
+                cam.dev_ref = rec.x
+            rec.x = (rec.x - cam.dev_ref) / self.params.device_ticks_per_us
+            if cam.last is not None and \
+                    abs((rec.x - cam.last[0]) - (rec.arr - cam.last[1])) > self.params.clock_jump_s * 1e6:
+                self._new_epoch(cam)
+            cam.last = (rec.x, rec.arr)
+            self._feed(cam, rec)
 
     def add(self, frame) -> list:
         """A sync.types.Frame (camera, seq, t_device_us, t_host_ns, image)."""
@@ -203,12 +224,17 @@ class OnlineAssociator:
         if self._finished:
             return []
         self._finishing = True
+        self._wm = math.inf
+        self._release()
         for cam in self._cams.values():
             if not cam.locked and cam.block:
                 self._close_block(cam)
-        self._wm = math.inf
         self._pump()
         for cam in self._cams.values():
+            self._flush_misses(cam)
+            for rec in cam.second:
+                self._emit(cam, rec, UNEXPECTED)
+            cam.second = []
             self._emit_numbered(cam, cam.numbering.flush())
         self._finished = True
         return self._take()
@@ -272,8 +298,9 @@ class OnlineAssociator:
         P = self.table.period_us
         unexpected = bool(flags & UNEXPECTED)
         seq = -1 if unexpected else rec.seq
-        conf = _confidence1(rec.res, self._tol(), cam.margin, self.params.margin_us(P), flags)
-        b = cam.c + cam.r * rec.x
+        c, r, margin = cam.segs.get(rec.seg, (cam.c, cam.r, cam.margin))
+        conf = _confidence1(rec.res, self._tol(), margin, self.params.margin_us(P), flags)
+        b = c + r * rec.x
         tb = self.table.ref_us + b if cam.ever_locked else math.nan
         self._out.append(Assignment(rec.fid, cam.cid, int(seq), int(flags), conf, tb, rec.res))
         n = cam.n
@@ -330,23 +357,33 @@ class OnlineAssociator:
                 P = self.table.period_us
                 kind = "free_running" if abs(cam.rate_hz * P / 1e6 - 1) < 0.01 else "other_rate"
                 self._out.append(CameraEvent(cam.cid, kind, -1, why))
-            for rec in blk:
+            for rec in cam.second + blk:
                 self._emit(cam, rec, UNEXPECTED)
+            cam.second = []
             return True
         cam.locked = True
         cam.free = False
         cam.ever_locked = True
         cam.c, cam.r = acq.c, acq.r
         cam.margin = acq.margin_us
+        cam.seg += 1
+        cam.segs[cam.seg] = (cam.c, cam.r, cam.margin)
+        for old in [k for k in cam.segs if k < cam.seg - 8]:
+            del cam.segs[old]
         cam.margins.append(acq.margin_us)
         cam.hist.clear()
         cam.env.clear()
-        ts = self.table.time_of(acq.seq[acq.on_lattice])
-        cam.hist.extend(zip(x[acq.on_lattice].tolist(), ts.tolist()))
+        ts = self.table.time_of(acq.seq[acq.fit_mask])
+        cam.hist.extend(zip(x[acq.fit_mask].tolist(), ts.tolist()))
         cam.since_fit = 0
-        cam.miss = 0
+        cam.misses = []
         order = np.argsort(x, kind="stable")
         seqs = []
+        retry, cam.second = cam.second, []
+        for rec in sorted(retry, key=lambda r: r.x):
+            self._track(cam, rec, refit=False, retry=True)
+            if rec.seq >= 0:
+                seqs.append(rec.seq)
         for i in order:
             self._track(cam, blk[i], refit=False)
             if blk[i].seq >= 0:
@@ -364,9 +401,10 @@ class OnlineAssociator:
             return
         h = np.array(cam.hist)
         cam.c, cam.r = _ls(h[:, 0], h[:, 1], cam.r, min_span=50 * self.table.period_us)
+        cam.segs[cam.seg] = (cam.c, cam.r, cam.margin)
         cam.since_fit = 0
 
-    def _track(self, cam: _Cam, rec: _Rec, refit: bool = True) -> None:
+    def _track(self, cam: _Cam, rec: _Rec, refit: bool = True, retry: bool = False) -> None:
         p = self.params
         b = cam.c + cam.r * rec.x
         seq, ts = self.table.nearest1(b)
@@ -374,20 +412,24 @@ class OnlineAssociator:
         min_lat = p.min_latency_us - p.causal_slack_us
         if abs(res) > self._tol() or rec.arr - ts < min_lat:
             rec.res = res
-            self._emit(cam, rec, UNEXPECTED)
-            cam.miss += 1
-            if cam.miss >= p.lost_after:
+            if retry:
+                self._emit(cam, rec, UNEXPECTED)
+                return
+            cam.misses.append(rec)          # held: they start the next acquisition if the lock is lost
+            if len(cam.misses) >= p.lost_after:
                 cam.locked = False
-                cam.miss = 0
                 log.info("camera %s: lock lost after %d misses", cam.cid, p.lost_after)
-                self._out.append(CameraEvent(cam.cid, "lost", seq, None))
+                self._out.append(CameraEvent(cam.cid, "lost", -1 if cam.next_fin is None else cam.next_fin - 1))
+                cam.second, cam.misses = cam.misses, []     # retried once against the next lock
             return
-        cam.miss = 0
-        rec.seq, rec.res, rec.ts = seq, res, ts
-        cam.hist.append((rec.x, ts))
-        cam.since_fit += 1
-        if refit and cam.since_fit >= 64:
-            self._refit(cam)
+        if not retry:
+            self._flush_misses(cam)
+        rec.seq, rec.res, rec.ts, rec.seg = seq, res, ts, cam.seg
+        if abs(res) <= self.params.gate_us(self.table.period_us) and rec.arr - ts <= p.late_us:
+            cam.hist.append((rec.x, ts))
+            cam.since_fit += 1
+            if refit and cam.since_fit >= 64:
+                self._refit(cam)
         self._check_free(cam, rec.x, rec.arr - b)
         if cam.free:
             self._emit(cam, rec, UNEXPECTED)
@@ -396,6 +438,27 @@ class OnlineAssociator:
             self._after_final(cam, rec)
         else:
             cam.pending.setdefault(seq, []).append(rec)
+
+    def _new_epoch(self, cam: _Cam) -> None:
+        """The device clock jumped (a reboot): forget the lock, start acquiring afresh."""
+        if not cam.locked and cam.block and not self._close_block(cam):
+            blk, cam.block = cam.block, []
+            for rec in blk:
+                self._emit(cam, rec, UNEXPECTED)
+        self._flush_misses(cam)
+        for rec in cam.second:
+            self._emit(cam, rec, UNEXPECTED)
+        cam.second = []
+        if cam.locked:
+            log.info("camera %s: device clock jumped; locking afresh", cam.cid)
+            self._out.append(CameraEvent(cam.cid, "lost", -1 if cam.next_fin is None else cam.next_fin - 1))
+        cam.locked = False
+        cam.free = False
+
+    def _flush_misses(self, cam: _Cam) -> None:
+        held, cam.misses = cam.misses, []
+        for r in held:
+            self._emit(cam, r, UNEXPECTED)
 
     def _check_free(self, cam: _Cam, x: float, e: float) -> None:
         p = self.params
@@ -434,12 +497,14 @@ class OnlineAssociator:
     def _after_final(self, cam: _Cam, rec: _Rec) -> None:
         """A frame for a strobe this camera has already decided (without a frame, or with one)."""
         ts = self.table.time_at(rec.seq)
-        rec.res = cam.c + cam.r * rec.x - ts
+        c, r, _ = cam.segs.get(rec.seg, (cam.c, cam.r, cam.margin))
+        rec.res = c + r * rec.x - ts
         if rec.seq in cam.has_primary:
             self._emit(cam, rec, (LATE if self._late(rec, ts) else 0) | self._missing(rec.seq) | DUPLICATE)
             return
-        # no frame yet: wait reorder_us for an earlier-arriving rival, then the earliest arrival wins
+        # no frame yet: this one (the earliest to arrive) holds it
         cam.late_pending.setdefault(rec.seq, []).append(rec)
+        self._decide_late(cam, rec.seq)
 
     def _decide_late(self, cam: _Cam, s: int) -> None:
         cands = cam.late_pending.pop(s)
@@ -476,7 +541,8 @@ class OnlineAssociator:
         ts = self.table.time_at(s)
         keyed = []
         for rec in cands:
-            rec.res = cam.c + cam.r * rec.x - ts
+            c, r, _ = cam.segs.get(rec.seg, (cam.c, cam.r, cam.margin))
+            rec.res = c + r * rec.x - ts
             late = self._late(rec, ts)
             keyed.append(((late, rec.arr if late else abs(rec.res), rec.arr, rec.fid), rec, late))
         keyed.sort(key=lambda k: k[0])
@@ -503,6 +569,7 @@ class OnlineAssociator:
             self._emit(cam, rec, extra | self._missing(rec.seq))
 
     def _pump(self) -> None:
+        self._release()
         if len(self.table) < 2:
             return
         p = self.params
@@ -510,10 +577,6 @@ class OnlineAssociator:
         for cam in self._cams.values():
             if not cam.locked and cam.block and self._wm > cam.a0 + p.acquire_window_s * 1e6 + p.reorder_us:
                 self._close_block(cam)
-            if cam.late_pending:
-                due = [s for s, recs in cam.late_pending.items() if self._wm >= min(r.arr for r in recs) + p.reorder_us]
-                for s in due:
-                    self._decide_late(cam, s)
             if cam.next_fin is None or cam.free or (not cam.locked and cam.block):
                 continue
             while True:

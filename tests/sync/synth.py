@@ -7,7 +7,8 @@ has a device clock ``dev_off + (1 + drift)·τ`` that wraps at 2**device_bits µ
 late with Gaussian jitter, loses ``drop_rate`` of its frames in transport (its
 counter still counts them), and delivers to the host ``arrival_latency_us`` +
 U(0, arrival_jitter_us) after exposure.  Faults: numbering slips, free running at
-F Hz, duplicated (re-sent) frames, late frames, corrupt timestamps.
+F Hz, duplicated (re-sent) frames, late frames, corrupt timestamps, a reboot
+(device clock and counter restart mid-take).
 
 Everything is vectorised; 10^6 strobes × 4 cameras take a few seconds.
 """
@@ -39,6 +40,7 @@ class CameraSpec:
     seq_bits: int = 32
     wrap_at: float | None = None             # fraction of the run where the device counter wraps; None: U(.2,.8)
     start_index: int = 0                     # first strobe index this camera sees
+    reset_at: int | None = None              # strobe index where the camera reboots: clock and counter restart
 
 
 @dataclass
@@ -158,6 +160,10 @@ def make_take(n_strobes: int = 10_000, rate_hz: float = 200.0, cameras=4, *, see
             seqc = s0 + (idx - c.start_index)
             for pos, kk in c.slips:
                 seqc = np.where(idx >= pos, seqc + kk, seqc)
+            if c.reset_at is not None:
+                after = idx >= c.reset_at
+                ts = np.where(after, ts + rng.uniform(0, dmod), ts)
+                seqc = np.where(after, idx - c.reset_at, seqc)
             tru = idx.copy()
             keep = rng.random(len(idx)) >= c.drop_rate
             dropped[c.name] = idx[~keep]

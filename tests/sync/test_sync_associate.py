@@ -121,6 +121,18 @@ def test_one_frame_slip_is_always_caught(pos, cam, k, seed):
     assert np.all(a.flags[m] & SLIP)
 
 
+def test_camera_reboot_mid_take_is_relocked_without_loss():
+    """Device clock and counter restart at strobe 3000: the lock is lost and found again, no frame lost."""
+    tk = synth.make_take(6_000, cameras=[CameraSpec("steady"), CameraSpec("reboots", reset_at=3000)], seed=17)
+    a = run(tk)
+    assert errors(a, tk) == 0
+    s = a.cameras["reboots"]
+    first_after = min(x for x in range(3000, 6000) if x not in set(tk.dropped["reboots"].tolist()))
+    assert [seq for seq, _ in s.slips] == [first_after]      # the counter restart is reported where it happened
+    assert np.array_equal(s.dropped, tk.dropped["reboots"]) and s.n_unexpected == 0
+    assert a.cameras["steady"].slips == []
+
+
 def test_duplicates_are_flagged_on_the_copy_and_lose_confidence():
     tk = synth.make_take(5_000, cameras=[CameraSpec("d", duplicate_rate=0.05, late_rate=0.01)], seed=12)
     a = run(tk)

@@ -83,7 +83,7 @@ def test_free_running_camera_does_not_fit():
 
 def test_anchor_needs_the_latency_floor_hint_when_delivery_exceeds_a_period():
     """The anchor assumes the fastest exposure→host delivery is below min_latency_us + one period."""
-    cams = [CameraSpec("slow", arrival_latency_us=7_000.0)]          # 7 ms floor, 5 ms period
+    cams = [CameraSpec("slow", arrival_latency_us=7_000.0, seq_start=0)]          # 7 ms floor, 5 ms period
     tk = synth.make_take(4_000, cameras=cams, seed=7)
     clock = fit_board_clock(tk.pings)
     args = (tk.strobe_seq, tk.strobe_t_board_us, tk.camera, tk.frame_seq, tk.t_device, tk.t_host_ns)
@@ -92,6 +92,10 @@ def test_anchor_needs_the_latency_floor_hint_when_delivery_exceeds_a_period():
     assert np.all(naive.strobe_seq[inside] == tk.true_strobe[inside] + 1)     # one strobe late, as documented
     hinted = associate(*args, clock=clock, params=SyncParams(min_latency_us=5_000.0))
     assert np.array_equal(hinted.strobe_seq, tk.true_strobe)
+    # or: counters known to start aligned with the strobes
+    by_counter = associate(*args, clock=clock, params=SyncParams(counter_offset=int(tk.specs["slow"].seq_start)))
+    assert np.array_equal(by_counter.strobe_seq, tk.true_strobe)
+    assert by_counter.cameras["slow"].counter_offset == tk.specs["slow"].seq_start
 
 
 # --------------------------------------------------------------------------- strobe table

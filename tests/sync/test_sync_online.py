@@ -1,6 +1,7 @@
 """Streaming association: the same answers as the batch form, bounded memory and latency."""
 
 import logging
+import zlib
 
 import numpy as np
 import pytest
@@ -72,6 +73,7 @@ SCENARIOS = {
                                      CameraSpec("other", free_run_hz=150.0), CameraSpec("near", free_run_hz=194.0),
                                      CameraSpec("dup", duplicate_rate=0.03, late_rate=0.02),
                                      CameraSpec("bad", outlier_rate=0.01)]),
+    "reboot": dict(n=6_000, cameras=[CameraSpec("a", reset_at=2000), CameraSpec("b", late_rate=0.02)]),
     "short_counters": dict(n=6_000, cameras=[CameraSpec("a", device_bits=24, seq_bits=16),
                                              CameraSpec("b", device_bits=24, seq_bits=16, late_rate=0.05)],
                            params=SyncParams(device_bits=24, seq_bits=16)),
@@ -81,7 +83,7 @@ SCENARIOS = {
 @pytest.mark.parametrize("name", list(SCENARIOS))
 def test_online_equals_batch(name):
     sc = SCENARIOS[name]
-    tk = synth.make_take(sc["n"], cameras=sc["cameras"], seed=hash(name) % 1000)
+    tk = synth.make_take(sc["n"], cameras=sc["cameras"], seed=zlib.crc32(name.encode()) % 1000)
     params = sc.get("params")
     clock = fit_board_clock(tk.pings)
     batch = associate(tk.strobe_seq, tk.strobe_t_board_us, tk.camera, tk.frame_seq, tk.t_device, tk.t_host_ns,
@@ -92,7 +94,9 @@ def test_online_equals_batch(name):
     assert np.all(count == 1)                             # every frame decided exactly once
     assert np.array_equal(seq, batch.strobe_seq)
     assert np.array_equal(flags, batch.flags)
-    assert np.nanmax(np.abs(conf - batch.confidence)) <= 0.01
+    clean = batch.flags == 0
+    assert np.max(np.abs(conf - batch.confidence)[clean]) <= 0.005     # the two forms' fits differ by ≪ 1 µs
+    assert np.max(np.abs(conf - batch.confidence)) <= 0.05             # corrupt stamps far from any strobe
     summ = on.summary()
     for cam, b in batch.cameras.items():
         o = summ[cam]
