@@ -24,8 +24,10 @@ lost.  The fit has three steps:
    (device stamp, strobe time) of the last ``fit_window`` matched frames; each
    further frame maps to the nearest strobe and is matched if within
    ``match_tol_us``.  ``lost_after`` consecutive misses end the lock and the
-   camera is re-acquired.  This follows slow drift changes and counter wraps
-   (stamps are unwrapped first), and tolerates drops and outliers.
+   camera is re-acquired (those misses get one more try against the new lock);
+   a stamp jumping against the host arrivals by ``clock_jump_s`` (a reboot)
+   starts a new clock epoch.  This follows slow drift changes and counter wraps
+   (stamps are unwrapped first), and tolerates drops and corrupt stamps.
 
 A free-running camera at the *nominal* rate also sits on a lattice; it is told
 apart by the frames' host arrival times, whose lower envelope drifts against
@@ -71,7 +73,9 @@ class SyncParams:
         frames arriving within that window of the block's first.
     min_lock_fraction: fraction of a block that must sit on the lattice.
     lost_after: consecutive unmatched frames that end a lock.
-    fit_window: matched frames in the tracking fit; block: batch tracking step.
+    fit_window: matched frames in the tracking fit (a pair enters it only within
+        min(match_tol/4, 100 µs) of the prediction and not LATE, which keeps
+        corrupt stamps out); block: batch tracking step.
     slip_confirm: frames a new counter offset must hold to count as a slip.
     anchor_margin_us: causality slack at which anchor confidence reaches 1
         (default min(P/4, 1000 µs)).

@@ -110,6 +110,21 @@ def test_online_equals_batch(name):
     assert sorted(slips) == sorted((c, s, k) for c, b in batch.cameras.items() for s, k in b.slips)
 
 
+@pytest.mark.long
+def test_online_equals_batch_over_1e5_strobes():
+    tk = synth.make_take(100_000, cameras=[CameraSpec("a"), CameraSpec("b", late_rate=0.005, duplicate_rate=0.005),
+                                           CameraSpec("c", slips=((40_000, 1),)), CameraSpec("d", reset_at=70_000)],
+                         seed=24)
+    clock = fit_board_clock(tk.pings)
+    batch = associate(tk.strobe_seq, tk.strobe_t_board_us, tk.camera, tk.frame_seq, tk.t_device, tk.t_host_ns,
+                      clock=clock)
+    events, _ = feed(tk, clock, OnlineAssociator(clock), seed=4)
+    seq, flags, conf, count = per_frame(events, len(tk.camera))
+    assert np.all(count == 1)
+    assert np.array_equal(seq, batch.strobe_seq) and np.array_equal(flags, batch.flags)
+    assert np.array_equal(seq, tk.true_strobe)
+
+
 def test_bounded_memory_and_latency():
     p = SyncParams()
     tk = synth.make_take(40_000, cameras=[CameraSpec("a", late_rate=0.005), CameraSpec("b", duplicate_rate=0.01)],
