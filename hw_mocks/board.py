@@ -359,12 +359,14 @@ class MockTriggerBoard:
                     now = self.clock.now_us()  # stamped when read, as the firmware does
                     core.receive(data, now)
                     self._commands(now)
+                    self._pump()  # replies leave at once: a PONG's tx stamp is then its send time
         while self._release_due(self._rx_held):
             _, data, lk = self._rx_held.popleft()
             if lk.alive:
                 now = self.clock.now_us()
                 core.receive(data, now)
                 self._commands(now)
+                self._pump()
         gen.fire_due(now, self._strobe, self._listeners)  # a START at now fires at once
         self._commands(now)
         core.tick(now)

@@ -7,10 +7,13 @@ import logging
 import sys
 
 from host_sdk.board.errors import BoardError
+from host_sdk.cameras.base import CameraError
+from sync.errors import SyncError
 
 from . import board as board_cmds
 from . import devices as devices_cmds
 from . import sim as sim_cmds
+from . import sync_test as sync_test_cmds
 
 log = logging.getLogger("mocap_rig")
 
@@ -24,7 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for module in (sim_cmds, devices_cmds, board_cmds):
+    for module in (sim_cmds, devices_cmds, board_cmds, sync_test_cmds):
         module.add_parser(sub)
     return parser
 
@@ -36,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=max(level, logging.DEBUG), format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except (BoardError, ValueError, OSError) as exc:
+    except (BoardError, CameraError, SyncError, ValueError, OSError) as exc:
         print(f"mocap-rig: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -1,0 +1,106 @@
+"""`mocap-rig sync-test`: is every camera exposing on the trigger, and how well?"""
+
+from __future__ import annotations
+
+import sys
+
+from host_sdk.board import TriggerBoard
+from host_sdk.cameras import open_camera
+from host_sdk.sync_capture import capture
+from sync.report import Thresholds, analyze
+from sync.timecode import TimecodeDecoder
+
+from .common import emit
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("sync-test", help="measure per camera whether and how well the rig is in sync")
+    p.add_argument("--rig", required=True, help="sim, or sim:cameras=N,rate=HZ (a simulated rig)")
+    p.add_argument("--cameras", type=int, default=None, help="number of simulated cameras (default 4)")
+    p.add_argument("--rate", type=float, default=None, help="strobe rate, Hz (default 240)")
+    p.add_argument("--seconds", type=float, default=5.0, help="length of the test run, s (default 5)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault into the simulated rig, e.g. drop:cam=2,rate=0.05 (repeatable)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated rig")
+    p.add_argument("--max-skew-us", type=float, default=Thresholds.max_skew_us, help="skew limit, µs")
+    p.add_argument("--max-drift-ppm", type=float, default=Thresholds.max_board_drift_ppm,
+                   help="board clock drift limit against the host, ppm")
+    p.add_argument("--max-latency-ms", type=float, default=Thresholds.max_latency_ms,
+                   help="limit on the p99 of frame arrival after its strobe, ms")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="PNG", help="write a PNG of skew and residual per camera over time")
+    p.set_defaults(func=run)
+
+
+def _open_rig(args):
+    if not args.rig.startswith("sim"):
+        raise ValueError(f"--rig {args.rig!r}: only the simulated rig (sim or sim:cameras=N,rate=HZ) is "
+                         "supported so far; rig files for real hardware are not implemented yet")
+    from hw_mocks.leds import PanelRenderer  # the simulated rig's cameras see the LED panel
+    from hw_mocks.rig import SimRig
+
+    kw = {"seed": args.seed, "render": PanelRenderer()}
+    if args.cameras is not None:
+        kw["cameras"] = args.cameras
+    if args.rate is not None:
+        kw["rate"] = args.rate
+    return SimRig.from_spec(args.rig, faults=args.fault, **kw)
+
+
+def run(args) -> int:
+    if not args.seconds > 0:
+        raise ValueError(f"--seconds must be positive, got {args.seconds}")
+    rig = _open_rig(args)
+    try:
+        board = TriggerBoard.open(rig.board_url)
+        cameras = [open_camera(f"sim://{name}", rig=rig) for name in rig.camera_names]
+        bar = None
+        if sys.stderr.isatty() and not args.json:
+            from tqdm import tqdm
+
+            bar = tqdm(total=round(rig.rate * args.seconds), unit="strobe", file=sys.stderr, leave=False)
+
+        def progress(done: int, total: int) -> None:
+            if bar is not None:
+                bar.update(done - bar.n)
+
+        try:
+            cap = capture(board, cameras, rate_hz=rig.rate, seconds=args.seconds, progress=progress)
+        finally:
+            if bar is not None:
+                bar.close()
+            board.close()
+            for c in cameras:
+                c.close()
+    finally:
+        rig.close()
+    decoder = TimecodeDecoder(cap.period_ns)
+    records = [raw.record(decoder.read_batch) for raw in cap.cameras]
+    th = Thresholds(max_skew_us=args.max_skew_us, max_board_drift_ppm=args.max_drift_ppm,
+                    max_latency_ms=args.max_latency_ms)
+    report = analyze(cap.strobes, cap.pongs, records, rate_hz=cap.rate_hz, expected=cap.expected,
+                     thresholds=th, board_error=cap.board_error)
+    if args.plot:
+        from host_sdk.plots import plot_sync_report
+
+        plot_sync_report(report, args.plot)
+    emit(report.as_dict(), args.json, _lines(report))
+    return 0 if report.verdict == "PASS" else 1
+
+
+def _fmt(x, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def _lines(report) -> list[str]:
+    out = [f"{'camera':8s} {'verdict':8s} {'recv':>6s} {'drop':>5s} {'dup':>4s} {'tc err':>6s} "
+           f"{'res p50':>8s} {'res p99':>8s} {'offset':>8s} {'skew':>7s} {'drift':>7s}"]
+    for v in report.cameras:
+        out.append(f"{v.name:8s} {v.verdict:8s} {v.received:6d} {v.dropped:5d} {v.duplicated:4d} "
+                   f"{v.timecode_mismatches:6d} {_fmt(v.residual_us_p50, '8.1f')} {_fmt(v.residual_us_p99, '8.1f')} "
+                   f"{_fmt(v.exposure_offset_us, '8.1f')} {_fmt(v.skew_us, '+7.1f')} {_fmt(v.drift_ppm, '+7.1f')}")
+    out.append(f"board drift {_fmt(report.board_drift_ppm, '+.2f')} ppm, host latency p99 "
+               f"{_fmt(report.host_latency_ms_p99, '.1f')} ms; {report.strobes_received} of "
+               f"{report.strobes_expected} strobes")
+    out.append(f"{report.verdict}" + ("" if not report.reasons else ": " + "; ".join(report.reasons)))
+    return out
