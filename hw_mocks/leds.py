@@ -9,6 +9,10 @@ showing its own strobe's code. The signature is ``hw_mocks.cameras.Renderer``.
 
 Image model: black level + Σ_j level_j · spot_j (``sync.panel.spot_images``: square spots,
 Gaussian blur) + Gaussian read noise (and optional shot noise), rounded and clipped to uint8.
+Read noise comes, by default, from a bank of unit normals drawn once: each image adds two
+slices of it at offsets from the caller's rng, scaled by 1/√2 (Gaussian, independent between
+pixels, not repeating in practice), because drawing 4000 fresh normals per image would be most
+of the render time of a mock camera thread; ``exact_noise=True`` draws them fresh.
 level_j = full_scale_dn · lit_j / exposure, so an LED lit through the whole exposure reads
 full scale whatever the exposure (a camera whose gain was set on the panel); pass
 ``dn_per_us`` instead for a fixed light per µs.
@@ -27,6 +31,7 @@ __all__ = ["PanelRenderer", "lit_times_ns"]
 
 _PHASE = np.arange(TC.PHASE0, TC.CODE0)
 _CODE = np.arange(TC.CODE0, TC.PARITY)
+_BANK = 16  # unit-normal noise frames drawn once per renderer
 
 
 @functools.lru_cache(maxsize=32)
@@ -84,7 +89,8 @@ class PanelRenderer:
 
     def __init__(self, layout: PixelLayout = PixelLayout(), *, full_scale_dn: float = 200.0,
                  dn_per_us: float | None = None, black_dn: float = 16.0, noise_dn: float = 2.0,
-                 electrons_per_dn: float | None = None, gains=None, sys_hz: int = TC.DEFAULT_SYS_HZ) -> None:
+                 electrons_per_dn: float | None = None, gains=None, sys_hz: int = TC.DEFAULT_SYS_HZ,
+                 exact_noise: bool = False) -> None:
         self.layout = layout
         self.full_scale_dn = float(full_scale_dn)
         self.dn_per_us = None if dn_per_us is None else float(dn_per_us)
@@ -96,6 +102,10 @@ class PanelRenderer:
             raise ValueError(f"gains must have {TC.N_LEDS} entries, got {self.gains.shape}")
         self.sys_hz = int(sys_hz)
         self._spots = spot_images(layout).reshape(TC.N_LEDS, -1)
+        self.exact_noise = exact_noise
+        n = self._spots.shape[1]
+        bank = np.random.default_rng(0x1ED5).standard_normal((_BANK, n))
+        self._bank = np.concatenate([bank, bank], axis=1)  # any slice of n is a view
 
     def levels(self, seq: int, start_ns: float, end_ns: float, period_ns: int) -> np.ndarray:
         """(N,) noiseless LED levels in DN above black."""
@@ -111,10 +121,15 @@ class PanelRenderer:
         """(H, W) uint8 image of the panel for one exposure."""
         # einsum, not BLAS: for this small product BLAS's thread start-up dominates.
         signal = np.einsum("j,jp->p", self.levels(seq, start_ns, end_ns, period_ns), self._spots)
-        noise = rng.standard_normal(signal.shape) * self.noise_dn
+        n = signal.shape[0]
+        if self.exact_noise:
+            noise = rng.standard_normal(n) * self.noise_dn
+        else:
+            i, j, a, b = rng.integers(0, (_BANK, _BANK, n, n))
+            noise = (self._bank[i, a:a + n] + self._bank[j, b:b + n]) * (self.noise_dn / np.sqrt(2))
         if self.electrons_per_dn:
             noise += rng.standard_normal(signal.shape) * np.sqrt(np.maximum(signal, 0) / self.electrons_per_dn)
-        img = np.rint(self.black_dn + signal + noise)
-        return np.clip(img, 0, 255).astype(np.uint8).reshape(self.layout.height, self.layout.width)
+        img = np.clip(signal + noise + (self.black_dn + 0.5), 0, 255.49)  # +0.5, then truncate: rounds
+        return img.astype(np.uint8).reshape(self.layout.height, self.layout.width)
 
     __call__ = render

@@ -411,6 +411,13 @@ class TimecodeDecoder:
             g = gsi / s  # DN per ns
             xi = float(np.clip(xi, 0, gsi * self.steplen[na[c]] / s))
             yi = float(np.clip(yi, 0, gsi * self.steplen[nb[c]] / s))
+            # Steps with light beyond noise: with two or fewer, a shorter window across the
+            # same boundary explains the data as well, so the length (g) is not known.
+            lit = [(int(na[c]), xi)] if xi > 3 * math.sqrt(cov[c, 1, 1]) else []
+            lit += [(n, gsi * self.steplen[n] / s) for n in range(na[c] + 1, nb[c])]
+            lit += [(int(nb[c]), yi)] if yi > 3 * math.sqrt(cov[c, 2, 2]) else []
+            if len(lit) <= 2:
+                return self._hinted(lit, chi2)
             a = self.t0[na[c] + 1] - xi / g
             b = self.t0[nb[c]] + yi / g
             ja = np.array([0, -1 / g, 0, xi / (g * gsi)])  # ∂a/∂θ, θ = (δ, x, y, g·s)
@@ -420,10 +427,25 @@ class TimecodeDecoder:
 
         return {"sse": sse, "feasible": feasible, "k": 4, "finish": finish}
 
+    def _hinted(self, lit: list[tuple[int, float]], chi2: float) -> _Fit:
+        """A window whose light falls in one or two steps: its length is not in the data.
+        lit: (step, light) of those steps. With exposure_hint_us, place a window of that
+        length: across the boundary in proportion to the two lights, or centred on the one."""
+        note = "exposure too short for the panel to read its length"
+        hint = self.exposure_hint_ns
+        if hint is None or not lit:
+            return _Fit(math.nan, math.nan, math.nan, math.nan, chi2, note + ": pass exposure_hint_us")
+        if len(lit) == 1 or lit[0][1] + lit[1][1] <= 0:
+            n = lit[0][0]
+            mid = self.t0[n] + self.steplen[n] / 2
+            sd = self.steplen[n] / math.sqrt(12)
+            return _Fit(mid - hint / 2, mid + hint / 2, sd, sd, chi2, note + ": midpoint of its step only")
+        (_, l1), (n2, l2) = lit
+        a = self.t0[n2] - hint * l1 / (l1 + l2)
+        return _Fit(a, a + hint, math.nan, math.nan, chi2, note + ": times from exposure_hint_us")
+
     def _solve_short(self, y, w, pat, cum, na, nb):
         """Exposures within one or two steps: the light scale g is not in the data."""
-        s = self.step_ns
-        hint = self.exposure_hint_ns
         H, L = len(na), len(y)
         A = np.zeros((H, L, 3))
         A[:, :, 0] = 1.0
@@ -442,17 +464,9 @@ class TimecodeDecoder:
         feasible = (theta[:, 1] > 0) & ((theta[:, 2] > 0) | one)
 
         def finish(i, chi2):
-            note = "exposure shorter than two phase steps"
-            if hint is None:
-                return _Fit(math.nan, math.nan, math.nan, math.nan, chi2, note + ": pass exposure_hint_us")
             if one[i]:
-                mid = self.t0[na[i]] + self.steplen[na[i]] / 2
-                sd = self.steplen[na[i]] / math.sqrt(12)
-                return _Fit(mid - hint / 2, mid + hint / 2, sd, sd, chi2, note + ": midpoint only")
-            x, yv = max(theta[i, 1], 0.0), max(theta[i, 2], 0.0)
-            edge = self.t0[nb[i]]
-            a = edge - hint * x / (x + yv)
-            return _Fit(a, a + hint, math.nan, math.nan, chi2, note + ": times from exposure_hint_us")
+                return self._hinted([(int(na[i]), max(theta[i, 1], 0.0))], chi2)
+            return self._hinted([(int(na[i]), max(theta[i, 1], 0.0)), (int(nb[i]), max(theta[i, 2], 0.0))], chi2)
 
         return {"sse": sse, "feasible": feasible, "k": 3, "finish": finish}
 
