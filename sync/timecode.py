@@ -18,8 +18,9 @@ y = g·(b − start of step n_b), so each hypothesis (n_a, n_b) is one weighted 
 solve. The first guesses are gain-free: the phase LEDs' light as fractions of the reference
 LED, matched against every window of whole steps in a period (a table built once per
 period); a fine grid in (a, b) around each guess, scored with δ and g fitted, finds the
-cell, and that cell's solve gives the window. g is only identified when a whole step lies
-inside the exposure (exposures of two steps or more); shorter ones need ``exposure_hint_us``.
+cell, and that cell's solve gives the window. g (and so the length) is only in the data when
+the exposure's light falls in three steps or more: light in one or two steps is explained as
+well by a shorter window across the same boundary, so such frames need ``exposure_hint_us``.
 Precision is about σ_L / g: the noise of one LED's light over the light per µs. The stated
 sigmas are those of the chosen cell's solve; near-equal neighbouring cells make the tails
 of the real error somewhat wider (about 5 % of errors beyond 3 sigma).
@@ -95,7 +96,7 @@ class TimecodeDecoder:
     of each LED (1 = the reference), for a panel whose LEDs are not matched; default all 1.
     tau: code LED threshold as a fraction of full scale. min_full_scale_dn: dimmer reference
     LEDs mean the panel is not (well) visible. exposure_hint_us: the camera's exposure time,
-    used only when an exposure is shorter than two phase steps. max_chi2: a worse phase fit
+    used only when an exposure's light falls in two phase steps or fewer. max_chi2: a worse phase fit
     leaves the times NaN. zero_offset_ns: delay of the strobe line the panel follows after
     the strobe instant (that line's CONFIGURE delay; 0 when all delays are 0).
     """
