@@ -133,10 +133,12 @@ class TimecodePanel:
         ph.exec(rp2.asm_pio_encode("out(null, 32)", 0))
         ph.put(delay)
         ph.exec(rp2.asm_pio_encode("out(isr, 32)", 0))
-        if self._phase_ring is None:  # the same 256 patterns every run
+        if self._code_ring is None:  # the same 256 patterns every run (the code ring is made last)
             self._phase_ring = _aligned_ring([TC.phase_word(i) for i in range(TC.PHASE_STEPS)])
             self._code_ring = _aligned_ring([TC.code_word(k) << 16 for k in range(TC.CODE_MOD)])
-        self._dma = [self._feed(phase_id, self._phase_ring[1]), self._feed(code_id, self._code_ring[1])]
+        # One at a time: if the second DMA channel cannot be had, stop() still closes the first.
+        self._dma = [self._feed(phase_id, self._phase_ring[1])]
+        self._dma.append(self._feed(code_id, self._code_ring[1]))
         co.active(1)
         ph.active(1)
         time.sleep_us(20)  # word 0 is in the 595s before the first edge

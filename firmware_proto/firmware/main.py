@@ -1,8 +1,9 @@
 """mocap-rig trigger board firmware: the main loop (MicroPython on an RP2040).
 
-Copied to the board as /main.py beside /pio.py, /transport.py and the package
-/firmware_proto (see README.md). Bytes from the host go to the core, the core's
-commands go to the PIO, edge timestamps go back to the core, the core's output
+Copied to the board as /main.py beside /pio.py, /leds.py, /transport.py and the
+package /firmware_proto (see README.md). Bytes from the host go to the core, the
+core's commands go to the PIO (strobe lines, and the LED timecode panel when a
+CONFIGURE asks for it), edge timestamps go back to the core, the core's output
 goes to the host. Nothing here prints: stdout carries the protocol.
 
 Leaving the firmware: Ctrl-C works during the first BOOT_GRACE_MS after reset
@@ -21,7 +22,9 @@ import rp2
 from firmware_proto import core as C
 from firmware_proto import pio_timing
 from firmware_proto import protocol as P
+from firmware_proto import timecode as TC
 
+import leds
 import pio
 import transport
 
@@ -29,6 +32,7 @@ BOOT_GRACE_MS = 1000
 SPIN_US = 2000  # busy-wait this close to a scheduled start, for a start within a few µs
 OUT_BACKLOG = 1024  # take the core's output only while less than this waits for USB
 IDLE_POLL_MS = 250  # BOOTSEL poll interval while idle (reading it stalls flash briefly)
+N_STATE_MACHINES = 8  # two PIO blocks of four; pio.py gives strobe channel c state machine c
 
 
 class Run:
@@ -45,12 +49,71 @@ class Run:
         return (self.timing.period_ps + 500000) // 1000000
 
 
-def execute(cmd, core, strober):
+def panel_state_machines(mask):
+    """The (phase, code) state machines for the timecode panel: two of channels the run
+    leaves disabled, or None when fewer than two are."""
+    free = [c for c in range(N_STATE_MACHINES) if not mask >> c & 1]
+    return (free[-2], free[-1]) if len(free) >= 2 else None
+
+
+def check(cfg, channels):
+    """CONFIGURE validator for BoardCore: None, or why this board cannot run cfg.
+
+    Refusing here NACKs the CONFIGURE; a START already ACKed can no longer be refused.
+    """
+    hz = machine.freq()
+    try:
+        pio_timing.plan(hz, cfg["period_ns"], cfg["pulse_ns"], cfg["delays_ns"][:channels])
+    except ValueError as exc:
+        return str(exc)
+    if cfg["timecode"] not in (0, 1):
+        return "timecode %d is neither off (0) nor on (1)" % cfg["timecode"]
+    if not cfg["timecode"]:
+        return None
+    if panel_state_machines(cfg["channel_mask"]) is None:
+        return ("timecode needs the state machines of two disabled channels: enable at most %d "
+                "channels, not %d" % (N_STATE_MACHINES - 2, bin(cfg["channel_mask"]).count("1")))
+    try:
+        TC.phase_delay_count(cfg["period_ns"], hz)
+    except ValueError as exc:
+        return str(exc)
+    end = TC.phase_end_ns(cfg["period_ns"], hz)
+    if cfg["pulse_ns"] >= end:
+        return ("timecode: pulse %d ns must end before the panel turns to wait for the next edge, "
+                "%d ns after each edge" % (cfg["pulse_ns"], end))
+    return None
+
+
+def start_panel(panel, cfg, timing, strober):
+    """Arm the timecode panel on the run's reference line, before the lines fire."""
+    mask = cfg["channel_mask"]
+    ref = timing.reference_line(mask)  # the panel's time zero is this line's edge
+    try:
+        panel.start(cfg["period_ns"], strober.base_pin + ref, panel_state_machines(mask), cfg["pulse_ns"])
+    except (ValueError, OSError, MemoryError):
+        # check() refused the timings the panel cannot follow, so this is a resource taken
+        # (DMA channel, PIO memory, RAM for its rings). The strobes matter more than the
+        # panel: run without it.
+        panel.stop()
+
+
+def execute(cmd, core, strober, panel):
     """One core command on the hardware; returns the new Run or None."""
-    if cmd[0] != "start":
-        strober.stop()  # "stop" and "reset"
+    if cmd[0] == "stop":
+        strober.stop()
+        # The last strobe's exposure may still be open: keep the panel lit a period more
+        # (panel.poll() blanks it).
+        panel.stop(defer_us=panel.period_ns // 1000 + 100)
+        return None
+    if cmd[0] != "start":  # "reset"
+        strober.stop()
+        panel.stop()
         return None
     cfg, at_us = cmd[1], cmd[2]
+    if panel.running:
+        # The last run's panel (its stop deferred) holds state machines this run's channels
+        # may take: it lets go of them first.
+        panel.stop()
     try:
         timing = strober.prepare(cfg, machine.freq())
     except (ValueError, OSError):
@@ -59,6 +122,8 @@ def execute(cmd, core, strober):
         # to NACK it now, so it goes back to IDLE, which STATUS shows.
         core.state = P.STATE_IDLE
         return None
+    if cfg["timecode"] == 1:
+        start_panel(panel, cfg, timing, strober)
     return Run(timing, at_us, cfg["count"] if cfg["mode"] == P.MODE_COUNT else 0)
 
 
@@ -76,7 +141,7 @@ def fire(run, strober, ext):
     run.last_us = t - run.period_us()  # a virtual edge one period before the first
 
 
-def collect_edges(run, core, strober, ext):
+def collect_edges(run, core, strober, ext, panel):
     """Edge timestamps -> core.strobe; edges without one -> core.overrun."""
     done = run.count and strober.done()  # before draining: the last IRQ precedes it
     while True:
@@ -87,6 +152,8 @@ def collect_edges(run, core, strober, ext):
         for _ in range(pio_timing.missed_edges(run.last_us, t, run.timing.period_ps)):
             core.overrun()
         core.strobe(t)
+        if panel.running:
+            panel.on_strobe(core.seq - 1)  # counts panel.faults if its DMA fell behind the strobes
         run.last_us = t
     if done:
         # The hardware made all count edges; the ones never timestamped are overruns.
@@ -94,22 +161,15 @@ def collect_edges(run, core, strober, ext):
             core.overrun()
 
 
-def serve(link, strober):
+def serve(link, strober, panel):
     ext = C.WrapExtender(30)  # time.ticks_us() wraps every 2**30 µs
 
     def now():
         return ext.extend(time.ticks_us())
 
-    def check(cfg):
-        # Refuse at CONFIGURE what the PIO cannot run, rather than failing after START's ACK.
-        try:
-            pio_timing.plan(machine.freq(), cfg["period_ns"], cfg["pulse_ns"], cfg["delays_ns"][:strober.channels])
-        except ValueError as exc:
-            return str(exc)
-        return None
-
     core = C.BoardCore(board_id=b"mocap-rig-" + binascii.hexlify(machine.unique_id()),
-                       channels=strober.channels, clock_hz=machine.freq(), clock=now, validate=check)
+                       channels=strober.channels, clock_hz=machine.freq(), clock=now,
+                       validate=lambda cfg: check(cfg, strober.channels))
     core.announce()
     try:
         led = machine.Pin("LED", machine.Pin.OUT)
@@ -120,13 +180,14 @@ def serve(link, strober):
     next_poll = time.ticks_ms()
     while True:
         if run is not None and run.fired:
-            collect_edges(run, core, strober, ext)  # edges first: they precede a STOP read now
+            collect_edges(run, core, strober, ext, panel)  # edges first: they precede a STOP read now
         data = link.read()
         if data:
             core.receive(data, now())
         core.tick(now())
         for cmd in core.take_commands():
-            run = execute(cmd, core, strober)
+            run = execute(cmd, core, strober, panel)
+        panel.poll()  # a deferred panel stop, when it is due
         if run is not None and not run.fired and now() >= run.at_us - SPIN_US:
             fire(run, strober, ext)
         if link.backlog() < OUT_BACKLOG:
@@ -144,14 +205,18 @@ def main():
     micropython.alloc_emergency_exception_buf(128)
     time.sleep_ms(BOOT_GRACE_MS)
     strober = pio.Strober()
+    # GP11 .. GP22 (TIMECODE.md); leds.TimecodePanel(11, oe_pin=26) if the 595s' /OE is wired
+    # to GP26, which keeps the code LEDs dark until the 595s are cleared.
+    panel = leds.TimecodePanel(11)
     link = transport.CdcTransport()
     try:
-        serve(link, strober)
+        serve(link, strober, panel)
     except Exception as exc:
         with open("/crash.txt", "w") as f:
             sys.print_exception(exc, f)
     finally:
         strober.stop()
+        panel.stop()
         link.close()
 
 

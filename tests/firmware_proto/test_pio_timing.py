@@ -1,6 +1,6 @@
 """PIO cycle arithmetic: hand-computed cases, error bounds, rejections; the cycle
-budget checked against the program in firmware/pio.py, and main.py's edge
-bookkeeping (both lifted from their source: they import rp2 and machine)."""
+budget checked against the program in firmware/pio.py (lifted from its source: it
+imports rp2 and machine). main.py's edge bookkeeping is in test_firmware_main.py."""
 
 import ast
 from fractions import Fraction
@@ -9,9 +9,7 @@ from pathlib import Path
 import pytest
 from hypothesis import given, strategies as st
 
-from firmware_proto import core as C
 from firmware_proto import pio_timing as T
-from firmware_proto import protocol as P
 
 F125 = 125_000_000  # RP2040 default: 8 ns per cycle
 
@@ -320,148 +318,3 @@ def test_continuous_mode_stops_at_a_period_end_when_sync_drops():
     assert len(ev["rise"]) == len(ev["fall"]) and ev["rise"][-1] < 150 + 2 < push
     assert push - ev["rise"][-1] <= t.period_cycles
 
-
-# ---------------------------------------------------------------- the firmware's edge bookkeeping
-# main.py's Run/execute/fire/collect_edges, lifted out of the source like the
-# PIO program (main.py itself imports machine and rp2), with a fake Strober.
-
-MAIN_SOURCE = PIO_SOURCE.parent / "main.py"
-
-
-class FakeTime:
-    def __init__(self):
-        self.us = 0
-
-    def ticks_us(self):
-        return self.us % (1 << 30)
-
-    def ticks_add(self, a, b):
-        return (a + b) % (1 << 30)
-
-    def ticks_diff(self, a, b):
-        d = (a - b) % (1 << 30)
-        return d - (1 << 30) if d >= 1 << 29 else d
-
-
-class FakeStrober:
-    def __init__(self, clock):
-        self.clock, self.ring, self.hw_done, self.ref_delay_us = clock, [], False, 0
-        self.fired_at = self.stopped = None
-
-    def prepare(self, cfg, sys_hz):
-        t = T.plan(sys_hz, cfg["period_ns"], cfg["pulse_ns"], cfg["delays_ns"])
-        self.ref_delay_us = t.delay_us(t.reference_line(cfg["channel_mask"]))
-        return t
-
-    def fire(self):
-        self.fired_at = self.clock.us
-
-    def pop(self):
-        return self.ring.pop(0) if self.ring else -1
-
-    def done(self):
-        return self.hw_done
-
-    def stop(self):
-        self.stopped = self.clock.us
-
-
-def lifted_main(clock):
-    tree = ast.parse(MAIN_SOURCE.read_text())
-    keep = [n for n in tree.body if isinstance(n, (ast.FunctionDef, ast.ClassDef))
-            and n.name in ("Run", "execute", "fire", "collect_edges")]
-    ns = {"P": P, "C": C, "pio_timing": T, "time": clock,
-          "machine": type("machine", (), {"freq": staticmethod(lambda: F125)})}
-    exec(compile(ast.Module(body=keep, type_ignores=[]), str(MAIN_SOURCE), "exec"), ns)
-    return ns
-
-
-def started(mode=P.MODE_CONTINUOUS, count=0, delays=(0,), mask=1):
-    clock = FakeTime()
-    fw = lifted_main(clock)
-    core = C.BoardCore(clock_hz=F125)
-    strober = FakeStrober(clock)
-    ext = C.WrapExtender(30)
-    clock.us = 1000
-    core.receive(P.make("CONFIGURE", 1, period_ns=1_000_000, pulse_ns=100_000, channel_mask=mask,
-                        mode=mode, count=count, timecode=0, delays_ns=list(delays)), 1000)
-    core.receive(P.make("START", 2, at_us=0), 1000)
-    (cmd,) = core.take_commands()
-    run = fw["execute"](cmd, core, strober)
-    fw["fire"](run, strober, ext)
-    core.take_output()
-    return fw, clock, core, strober, ext, run
-
-
-def strobes_sent(core):
-    out = []
-    for m in P.Decoder().feed(core.take_output()):
-        if m.name == "STROBES":
-            out.extend(P.strobe_list(m))
-    return out
-
-
-def test_edges_reach_the_core_and_lost_ones_are_overruns():
-    fw, clock, core, strober, ext, run = started(delays=(40_000,), mask=1)
-    assert strober.fired_at == 1000 and strober.ref_delay_us == 40
-    # Edges (with interrupt latency) at 1 ms; the one at 4 ms lost its interrupt.
-    strober.ring = [1000 + 40 + k * 1000 + lat for k, lat in ((0, 3), (1, 5), (2, 2), (4, 9), (5, 3))]
-    clock.us = 7000
-    fw["collect_edges"](run, core, strober, ext)
-    assert core.overruns == 1 and core.seq == 6
-    core.tick(10_000)
-    assert strobes_sent(core) == [(0, 1003), (1, 2005), (2, 3002), (4, 5009), (5, 6003)]
-
-
-def test_a_lost_first_edge_is_seen_against_the_start_time():
-    fw, clock, core, strober, ext, run = started()
-    strober.ring = [1000 + 1000 + 4, 1000 + 2000 + 4]
-    fw["collect_edges"](run, core, strober, ext)
-    assert core.overruns == 1 and core.seq == 3
-
-
-def test_count_run_whose_last_edges_lost_their_interrupts_still_ends():
-    fw, clock, core, strober, ext, run = started(mode=P.MODE_COUNT, count=5)
-    strober.ring = [1002, 2003, 3001]
-    fw["collect_edges"](run, core, strober, ext)
-    assert core.state != P.STATE_IDLE and core.take_commands() == []
-    strober.hw_done = True  # the state machine pushed: its 5 edges are made
-    fw["collect_edges"](run, core, strober, ext)
-    assert core.overruns == 2 and core.state == P.STATE_IDLE
-    assert core.take_commands() == [("stop",)]
-    assert [s for s, _ in strobes_sent(core)] == [0, 1, 2]
-
-
-def test_timestamps_across_the_ticks_us_wrap():
-    fw, clock, core, strober, ext, run = started()
-    base = (1 << 30) - 1500  # the µs counter wraps between the 2nd and 3rd edge
-    for us in range(1000, base, 1 << 27):  # the main loop reads the clock all the time
-        ext.extend(us)
-    run.last_us = ext.extend(base) - 1000
-    strober.ring = [(base + k * 1000) % (1 << 30) for k in range(4)]
-    fw["collect_edges"](run, core, strober, ext)
-    core.tick(base + 10_000)
-    assert [t for _, t in strobes_sent(core)] == [base + k * 1000 for k in range(4)]
-    assert core.overruns == 0
-
-
-def test_scheduled_start_fires_at_its_time_and_bad_timing_returns_to_idle():
-    clock = FakeTime()
-    fw = lifted_main(clock)
-    strober = FakeStrober(clock)
-    ext = C.WrapExtender(30)
-    run = fw["Run"](T.plan(F125, 1_000_000, 100_000), 5000, 0)
-    clock.us = 3500
-    ticks = iter(range(3500, 10_000, 7))
-    clock.ticks_us = lambda: next(ticks)  # time moves while fire() spins
-    fw["fire"](run, strober, ext)
-    assert run.fired
-    assert 5000 <= run.last_us + run.period_us() <= 5000 + 2 * 7  # two clock reads late at most
-    # A START the PIO cannot run (low phase under 8 cycles) leaves the core IDLE.
-    core = C.BoardCore(clock_hz=F125)
-    core.receive(P.make("CONFIGURE", 1, period_ns=1_000_000, pulse_ns=999_990, channel_mask=1,
-                        mode=0, count=0, timecode=0, delays_ns=[]), 10)
-    core.receive(P.make("START", 2, at_us=0), 20)
-    (cmd,) = core.take_commands()
-    assert fw["execute"](cmd, core, FakeStrober(clock)) is None
-    assert core.state == P.STATE_IDLE
