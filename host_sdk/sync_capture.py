@@ -11,7 +11,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -23,9 +23,12 @@ from sync.types import Frame, Strobe
 
 log = logging.getLogger(__name__)
 
-# decode(images (F, H, W) uint8) -> (code (F,), valid (F,), exposure_start_us (F,), exposure_end_us (F,)),
-# codes and times relative to the strobe edge whose code the LEDs showed.
-BatchDecoder = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+class PanelDecoder(Protocol):
+    """What RawCamera.record needs of an LED timecode decoder (sync.timecode.TimecodeDecoder)."""
+
+    def read_codes_batch(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def read_batch(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
 
 
 @dataclass
@@ -40,17 +43,27 @@ class RawCamera:
     images: list
     error: str | None = None
 
-    def record(self, decode: BatchDecoder | None) -> CameraRecord:
-        """Decode the LED timecode of every image (all at once, vectorised) -> CameraRecord."""
+    def record(self, decoder: PanelDecoder | None, phase_samples: int = 200) -> CameraRecord:
+        """Decode the LED timecode -> CameraRecord.
+
+        Every frame's code is read (vectorised, cheap); the exposure window, a fit per frame,
+        only on phase_samples frames spread over the run, which pins a camera's offset to
+        well under a µs.
+        """
         n = len(self.seq)
-        have = [i for i, im in enumerate(self.images) if im is not None]
+        have = np.array([i for i, im in enumerate(self.images) if im is not None], dtype=np.int64)
         code = np.full(n, -1, np.int64)
         valid = np.zeros(n, bool)
         a = np.full(n, np.nan)
         b = np.full(n, np.nan)
-        if decode is not None and have:
-            c, v, s, e = decode(np.stack([self.images[i] for i in have]))
-            code[have], valid[have], a[have], b[have] = c, v, s, e
+        if decoder is not None and len(have):
+            code[have], valid[have] = decoder.read_codes_batch(np.stack([self.images[i] for i in have]))
+            ok = have[valid[have]]
+            pick = ok[np.linspace(0, len(ok) - 1, min(phase_samples, len(ok))).astype(int)] if len(ok) else ok
+            if len(pick):
+                c, v, s, e = decoder.read_batch(np.stack([self.images[i] for i in pick]))
+                keep = v & (c == code[pick])
+                a[pick[keep]], b[pick[keep]] = s[keep], e[keep]
         return CameraRecord(self.name, self.hardware_sync, self.seq, self.t_device_us, self.t_host_ns,
                             code, valid, a, b, self.error)
 
@@ -67,30 +80,45 @@ class SyncCapture:
     notes: list[str] = field(default_factory=list)
 
 
-class _Grabber(threading.Thread):
-    def __init__(self, cam: Camera, stop: threading.Event):
-        super().__init__(name=f"sync-grab {cam.info.name}", daemon=True)
-        self.cam = cam
+class _Collector(threading.Thread):
+    """One thread drains every camera in turn.
+
+    Sync diagnostics keep frames, they do not process them, so one polling thread does;
+    a thread per camera only adds wake-ups that delay the simulated devices sharing this
+    process.
+    """
+
+    def __init__(self, cameras: list[Camera], stop: threading.Event, poll_s: float = 0.002):
+        super().__init__(name="sync-collect", daemon=True)
+        self.cameras = cameras
         self.stop_event = stop
-        self.rows: list[tuple[int, int, int]] = []
-        self.images: list = []
-        self.error: str | None = None
+        self.poll_s = poll_s
+        self.rows: list[list[tuple[int, int, int]]] = [[] for _ in cameras]
+        self.images: list[list] = [[] for _ in cameras]
+        self.errors: list[str | None] = [None] * len(cameras)
 
     def run(self) -> None:
         while not self.stop_event.is_set():
-            try:
-                f: Frame | None = self.cam.read(0.05)
-            except CameraError as exc:
-                self.error = str(exc)  # keep what arrived; report the camera as failed
-                return
-            if f is not None:
-                self.rows.append((f.seq, f.t_device_us, f.t_host_ns))
-                self.images.append(f.image)
+            got = 0
+            for i, cam in enumerate(self.cameras):
+                if self.errors[i] is not None:
+                    continue
+                try:
+                    while (f := cam.read(0.0)) is not None:
+                        self.rows[i].append((f.seq, f.t_device_us, f.t_host_ns))
+                        self.images[i].append(f.image)
+                        got += 1
+                except CameraError as exc:
+                    self.errors[i] = str(exc)  # keep what arrived; report the camera as failed
+            if not got:
+                self.stop_event.wait(self.poll_s)
 
-    def result(self) -> RawCamera:
-        r = np.array(self.rows, dtype=np.int64).reshape(-1, 3)
-        return RawCamera(self.cam.info.name, self.cam.info.hardware_sync, r[:, 0], r[:, 1], r[:, 2],
-                         self.images, self.error)
+    def results(self) -> list[RawCamera]:
+        out = []
+        for cam, rows, images, error in zip(self.cameras, self.rows, self.images, self.errors):
+            r = np.array(rows, dtype=np.int64).reshape(-1, 3)
+            out.append(RawCamera(cam.info.name, cam.info.hardware_sync, r[:, 0], r[:, 1], r[:, 2], images, error))
+        return out
 
 
 def capture(board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, seconds: float,
@@ -101,15 +129,14 @@ def capture(board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, secon
     strobes: list[Strobe] = []
     board.on_strobe(strobes.append)
     stop = threading.Event()
-    grabbers = [_Grabber(c, stop) for c in cameras]
+    collector = _Collector(cameras, stop)
     pongs: list[Pong] = []
     board_error = None
     try:
         board.configure(rate_hz=rate_hz, count=count, timecode=True)
         for c in cameras:
             c.start()
-        for g in grabbers:
-            g.start()
+        collector.start()
         for _ in range(10):  # a clock model before the run starts
             pongs.append(board.ping())
         board.start()
@@ -131,8 +158,7 @@ def capture(board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, secon
     finally:
         board.on_strobe(None)
         stop.set()
-        for g in grabbers:
-            g.join(timeout=2.0)
+        collector.join(timeout=2.0)
         for c in cameras:
             try:
                 c.stop()
@@ -140,4 +166,4 @@ def capture(board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, secon
                 log.warning("stopping %s: %s", c.info.name, exc)
     arr = np.array([(s.seq, s.t_board_us) for s in strobes], dtype=np.int64).reshape(-1, 2)
     period_ns = board.config["period_ns"] if board.config else round(1e9 / rate_hz)
-    return SyncCapture(rate_hz, period_ns, arr, pongs, [g.result() for g in grabbers], count, board_error)
+    return SyncCapture(rate_hz, period_ns, arr, pongs, collector.results(), count, board_error)

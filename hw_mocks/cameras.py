@@ -52,25 +52,71 @@ class CameraSim:
     stalls: list[tuple[int, int, float]] = field(default_factory=list)  # (host_ns from, to, extra ms)
 
 
+class FrameScheduler:
+    """One thread that hands every mock camera's frames to the host when they are due.
+
+    One for a whole rig, rather than one per camera: at 8 cameras x 240 Hz the wake-ups of
+    many threads, not the rendering, were what made frames late.
+    """
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._heap: list[tuple[int, int, "MockCamera", tuple]] = []
+        self._order = 0
+        self._closed = False
+        self._thread = threading.Thread(target=self._loop, name="mock camera frames", daemon=True)
+        self._thread.start()
+
+    def push(self, deliver_ns: int, camera: "MockCamera", exposure: tuple) -> None:
+        with self._cond:
+            heapq.heappush(self._heap, (deliver_ns, self._order, camera, exposure))
+            self._order += 1
+            if self._heap[0][1] == self._order - 1:
+                self._cond.notify()  # a new earliest frame: re-arm the wait
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while not self._closed and (not self._heap or self._heap[0][0] > time.monotonic_ns()):
+                    wait = (self._heap[0][0] - time.monotonic_ns()) / 1e9 if self._heap else None
+                    self._cond.wait(wait if wait is None else max(wait, 0.0))
+                if self._closed:
+                    return
+                now = time.monotonic_ns()
+                due = []
+                while self._heap and self._heap[0][0] <= now:
+                    due.append(heapq.heappop(self._heap))
+            for deliver_ns, _, camera, exposure in due:
+                camera._deliver(exposure, deliver_ns)
+
+
 class MockCamera:
     """A camera of the simulated rig, implementing host_sdk.cameras.Camera."""
 
     def __init__(self, sim: CameraSim, board, period_ns: Callable[[], int], render: Renderer | None = None,
-                 epoch_host_ns: int | None = None, max_buffer: int = 4096):
+                 epoch_host_ns: int | None = None, max_buffer: int = 4096,
+                 scheduler: FrameScheduler | None = None):
         from host_sdk.cameras.base import CameraInfo  # the interface this mock stands behind
 
         self.sim = sim
         self.board = board
         self.info = CameraInfo(sim.name, f"sim://{sim.name}", sim.width, sim.height,
-                               hardware_sync=sim.freerun_hz is None, model="mocap-rig mock camera")
+                               # Wired and configured for the trigger; free-running is a fault
+                               # that sync-test must find, not a declared mode.
+                               hardware_sync=True, model="mocap-rig mock camera")
         self._period_ns = period_ns
         self._render = render
         self._epoch = epoch_host_ns if epoch_host_ns is not None else time.monotonic_ns()
         self._rng = random.Random(f"camera-{sim.name}-{sim.seed}")
         self._np_rng = np.random.default_rng(abs(hash((sim.name, sim.seed))) % (1 << 32))
         self._lock = threading.Condition()
-        self._heap: list[tuple[int, int, tuple]] = []  # (deliver_host_ns, order, exposure)
-        self._order = 0
+        self._own_scheduler = scheduler is None
+        self._scheduler = scheduler or FrameScheduler()
         self._out: collections.deque[Frame] = collections.deque()
         self._max_buffer = max_buffer
         self._count = 0  # exposures so far: the frame counter before slips
@@ -81,8 +127,6 @@ class MockCamera:
         self.dropped = 0
         self.overflowed = 0
         self.exposures: list[tuple[int, int]] = []  # ground truth: (frame seq, strobe k or -1)
-        self._worker = threading.Thread(target=self._deliver_loop, name=f"mock camera {sim.name}", daemon=True)
-        self._worker.start()
         board.add_strobe_listener(self._on_edge)
         self._freerun: threading.Thread | None = None
 
@@ -125,6 +169,8 @@ class MockCamera:
             self._closed = True
             self._running = False
             self._lock.notify_all()
+        if self._own_scheduler:
+            self._scheduler.close()
 
     # ------------------------------------------------------------ exposure
 
@@ -173,29 +219,27 @@ class MockCamera:
                 if t0 <= deliver < t1:
                     deliver += round(extra_ms * 1e6)
             exposure = (seq, t_dev_raw, k if code_k is None else code_k, delay_ns)
-            heapq.heappush(self._heap, (deliver, self._order, exposure))
-            self._order += 1
-            self._lock.notify_all()
+        self._scheduler.push(deliver, self, exposure)
 
-    def _deliver_loop(self) -> None:
-        while True:
-            with self._lock:
-                while not self._closed and (not self._heap or self._heap[0][0] > time.monotonic_ns()):
-                    wait = (self._heap[0][0] - time.monotonic_ns()) / 1e9 if self._heap else None
-                    self._lock.wait(wait if wait is None else max(wait, 0.0))
-                if self._closed:
-                    return
-                _, _, (seq, t_dev, code_k, delay_ns) = heapq.heappop(self._heap)
-            image = None
-            if self._render is not None:
-                start = delay_ns
-                image = self._render(code_k, start, start + round(self.sim.exposure_us * 1000),
-                                     self._period_ns(), self._np_rng)
-            frame = Frame(self.sim.name, seq, t_dev, time.monotonic_ns(), image)
-            with self._lock:
-                if len(self._out) >= self._max_buffer:
-                    self.overflowed += 1  # the host is not reading: the device drops, as a USB camera does
-                else:
-                    self._out.append(frame)
-                    self.delivered += 1
-                self._lock.notify_all()
+    def _deliver(self, exposure: tuple, arrival_ns: int) -> None:
+        """The frame reaches the host (called on the scheduler's thread).
+
+        Its host timestamp is the modelled arrival (exposure end + latency + faults), not the
+        moment this thread got round to it: the simulator's own scheduling delays on a
+        loaded machine are not the camera's latency and must not show as such.
+        """
+        if self._closed:
+            return
+        seq, t_dev, code_k, delay_ns = exposure
+        image = None
+        if self._render is not None:
+            image = self._render(code_k, delay_ns, delay_ns + round(self.sim.exposure_us * 1000),
+                                 self._period_ns(), self._np_rng)
+        frame = Frame(self.sim.name, seq, t_dev, arrival_ns, image)
+        with self._lock:
+            if len(self._out) >= self._max_buffer:
+                self.overflowed += 1  # the host is not reading: the device drops, as a USB camera does
+            else:
+                self._out.append(frame)
+                self.delivered += 1
+            self._lock.notify_all()

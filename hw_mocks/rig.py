@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 
 from hw_mocks.board import MockTriggerBoard
-from hw_mocks.cameras import CameraSim, MockCamera, Renderer
+from hw_mocks.cameras import CameraSim, FrameScheduler, MockCamera, Renderer
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +123,9 @@ class SimRig:
                 device_offset_us=(1 << 32) - 2_000_000 if i == 0 else rng.randrange(1 << 32)))
         self._apply_faults()
         self._period_ns = round(1e9 / rate)
-        self._cameras = {s.name: MockCamera(s, self.board, self.period_ns, render, self.epoch_host_ns) for s in self.sims}
+        self._scheduler = FrameScheduler()
+        self._cameras = {s.name: MockCamera(s, self.board, self.period_ns, render, self.epoch_host_ns,
+                                            scheduler=self._scheduler) for s in self.sims}
         global _current
         with _current_lock:
             _current = self
@@ -171,6 +173,7 @@ class SimRig:
         global _current
         for cam in self._cameras.values():
             cam.close()
+        self._scheduler.close()
         self.board.close()
         with _current_lock:
             if _current is self:

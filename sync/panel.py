@@ -116,6 +116,15 @@ class LedLevels:
     pixel_sigma_dn: float
 
 
+def _check_shape(imgs: np.ndarray, layout: PixelLayout) -> np.ndarray:
+    if imgs.shape[1:] != (layout.height, layout.width):
+        shape = imgs.shape[1:]
+        raise SyncError(f"timecode image is {shape[1] if len(shape) > 1 else '?'} x {shape[0] if shape else '?'} px "
+                        f"but the panel layout is {layout.width} x {layout.height}; crop the panel region "
+                        "or pass its PixelLayout")
+    return imgs
+
+
 def measure(image: np.ndarray, layout: PixelLayout = PixelLayout()) -> LedLevels:
     """(H, W) image (any numeric dtype) -> LedLevels by least squares on the spot model."""
     return measure_batch(np.asarray(image)[None], layout)[0]
@@ -123,19 +132,33 @@ def measure(image: np.ndarray, layout: PixelLayout = PixelLayout()) -> LedLevels
 
 def measure_batch(images: np.ndarray, layout: PixelLayout = PixelLayout()) -> list[LedLevels]:
     """(F, H, W) images -> F LedLevels, all in one product."""
-    imgs = np.asarray(images)
-    if imgs.shape[1:] != (layout.height, layout.width):
-        shape = imgs.shape[1:]
-        raise SyncError(f"timecode image is {shape[1] if len(shape) > 1 else '?'} x {shape[0] if shape else '?'} px "
-                        f"but the panel layout is {layout.width} x {layout.height}; crop the panel region "
-                        "or pass its PixelLayout")
-    design, pinv, gain = _unmixer(layout)
-    pix = imgs.reshape(len(imgs), -1).astype(float)
-    # einsum, not BLAS: for these small products BLAS's thread start-up dominates.
-    theta = np.einsum("ij,fj->fi", pinv, pix)
-    resid = pix - np.einsum("ij,fj->fi", design, theta)
-    dof = max(pix.shape[1] - theta.shape[1], 1)
-    # uint8 rounding alone leaves 1/sqrt(12) DN; never claim less.
-    sigma = np.maximum(np.sqrt(np.sum(resid * resid, axis=1) / dof), 0.29)
+    imgs = _check_shape(np.asarray(images), layout)
+    theta, sigma, gain = _levels(imgs, layout)
     return [LedLevels(theta[f, :-1], gain[:-1] * sigma[f], float(theta[f, -1]), float(sigma[f]))
             for f in range(len(imgs))]
+
+
+def levels_batch(images: np.ndarray, layout: PixelLayout = PixelLayout()) -> tuple[np.ndarray, np.ndarray]:
+    """(F, H, W) images -> (levels (F, N) DN above background, sigma (F, N) DN), as arrays."""
+    imgs = _check_shape(np.asarray(images), layout)
+    theta, sigma, gain = _levels(imgs, layout)
+    return theta[:, :-1], sigma[:, None] * gain[None, :-1]
+
+
+def _levels(imgs: np.ndarray, layout: PixelLayout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    design, pinv, gain = _unmixer(layout)
+    pix = imgs.reshape(len(imgs), -1).astype(float)
+    if len(pix) < 32:
+        # einsum, not BLAS: for a few images BLAS's thread start-up dominates.
+        theta = np.einsum("ij,fj->fi", pinv, pix)
+        resid = pix - np.einsum("ij,fj->fi", design, theta)
+        rss = np.einsum("fp,fp->f", resid, resid)
+    else:
+        # Many images: the residual's sum of squares without forming the residual,
+        # ||p||² − θ·(Dᵀp), exact for the least-squares θ and 10x cheaper.
+        theta = pix @ pinv.T
+        rss = np.einsum("fp,fp->f", pix, pix) - np.einsum("fi,fi->f", theta, pix @ design)
+    dof = max(pix.shape[1] - theta.shape[1], 1)
+    # uint8 rounding alone leaves 1/sqrt(12) DN; never claim less.
+    sigma = np.maximum(np.sqrt(np.maximum(rss, 0.0) / dof), 0.29)
+    return theta, sigma, gain

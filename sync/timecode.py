@@ -37,7 +37,7 @@ import numpy as np
 from firmware_proto import timecode as TC
 
 from .errors import SyncError
-from .panel import LedLevels, PixelLayout, measure, measure_batch
+from .panel import LedLevels, PixelLayout, levels_batch, measure, measure_batch
 
 log = logging.getLogger(__name__)
 
@@ -174,6 +174,39 @@ class TimecodeDecoder:
             rd = self.read_levels(lv)
             code[i], valid[i], start[i], end[i] = rd.as_tuple()
         return code, valid, start, end
+
+    def read_codes_batch(self, images) -> tuple[np.ndarray, np.ndarray]:
+        """(F, H, W) images -> (code (F,) int64, valid (F,) bool), vectorised, no phase fit.
+
+        Valid only when the panel is lit, every code LED and the parity LED read cleanly on
+        or off, and the parity agrees: a straddling or misread frame is invalid (-1), never
+        a wrong code. About 100x faster than read_batch, for checking every frame's code.
+        """
+        imgs = np.asarray(images)
+        if len(imgs) == 0:
+            return np.empty(0, np.int64), np.empty(0, bool)
+        y, sig = levels_batch(imgs, self.layout)
+        y = y / self.gains
+        sig = sig / self.gains
+        black = y[:, TC.REF_OFF]
+        full = y[:, TC.REF_ON] - black
+        lit = full >= np.maximum(self.min_full_scale_dn, 8 * np.hypot(sig[:, TC.REF_ON], sig[:, TC.REF_OFF]))
+        frac = (y - black[:, None]) / np.where(lit, full, 1.0)[:, None]
+        bits = frac[:, _CODE]
+        on, off = bits > 1 - self.tau, bits < self.tau
+        clean = np.all(on | off, axis=1)
+        gray = (on.astype(np.int64) << np.arange(TC.CODE_BITS)).sum(axis=1)
+        # Gray -> binary: b = g ^ (g >> 1) ^ (g >> 2) ^ ...
+        code = gray.copy()
+        shift = 1
+        while shift < TC.CODE_BITS:
+            code ^= code >> shift
+            shift <<= 1
+        par = frac[:, TC.PARITY]
+        par_clean = (par > 1 - self.tau) | (par < self.tau)
+        parity = np.array([TC.parity_bit(c) for c in range(TC.CODE_MOD)])[code]
+        valid = lit & clean & par_clean & ((par > 0.5).astype(np.int64) == parity)
+        return np.where(valid, code, -1), valid
 
     def read(self, image: np.ndarray) -> TimecodeReading:
         """(H, W) image of the panel -> TimecodeReading."""

@@ -75,7 +75,7 @@ def run(args) -> int:
     finally:
         rig.close()
     decoder = TimecodeDecoder(cap.period_ns)
-    records = [raw.record(decoder.read_batch) for raw in cap.cameras]
+    records = [raw.record(decoder) for raw in cap.cameras]
     th = Thresholds(max_skew_us=args.max_skew_us, max_board_drift_ppm=args.max_drift_ppm,
                     max_latency_ms=args.max_latency_ms)
     report = analyze(cap.strobes, cap.pongs, records, rate_hz=cap.rate_hz, expected=cap.expected,

@@ -1,0 +1,155 @@
+"""`mocap-rig sync-test` on the simulated rig: an in-sync rig passes, every fault fails by name."""
+
+import json
+import multiprocessing
+import shutil
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from host_sdk.board import TriggerBoard
+from host_sdk.board.transports import SerialTransport
+from host_sdk.cli.main import main
+from hw_mocks.board import MockTriggerBoard
+from hw_mocks.clock import SimClock
+from sync.clock import fit_board_clock
+from sync.report import CameraRecord, analyze
+
+CLI = [shutil.which("mocap-rig")] if shutil.which("mocap-rig") else [sys.executable, "-m", "host_sdk.cli.main"]
+
+
+def sync_test(capsys, *args):
+    code = main(["sync-test", "--rig", "sim", "--json", *args])
+    out = json.loads(capsys.readouterr().out)
+    assert (code == 0) == (out["verdict"] == "PASS")
+    return out
+
+
+def cams(report):
+    return {c["name"]: c for c in report["cameras"]}
+
+
+def test_headline_run_passes_in_sync(tmp_path):
+    plot = tmp_path / "sync.png"
+    t0 = time.monotonic()
+    r = subprocess.run([*CLI, "sync-test", "--rig", "sim", "--cameras", "8", "--rate", "240", "--seconds", "10",
+                        "--json", "--plot", str(plot)], capture_output=True, text=True, timeout=300)
+    elapsed = time.monotonic() - t0
+    out = json.loads(r.stdout)
+    assert r.returncode == 0, out["reasons"]
+    assert out["verdict"] == "PASS" and out["reasons"] == []
+    assert len(out["cameras"]) == 8
+    for c in out["cameras"]:
+        assert c["verdict"] == "PASS"
+        assert c["received"] == 2400 and c["dropped"] == 0 and c["duplicated"] == 0
+        assert abs(c["skew_us"]) <= 10
+        assert c["timecode_mismatches"] == 0 and c["timecode_read"] > 2000
+    assert plot.stat().st_size > 10_000
+    print(f"sync-test 8 cameras x 240 Hz x 10 s took {elapsed:.1f} s")
+
+
+@pytest.mark.parametrize("fault, cam", [("drop:cam=2,rate=0.05", "cam2"), ("slip:cam=3,frames=1", "cam3"),
+                                        ("slip:cam=0,frames=-1", "cam0"), ("freerun:cam=1,hz=237", "cam1")])
+def test_camera_faults_fail_naming_the_camera(capsys, fault, cam):
+    out = sync_test(capsys, "--cameras", "4", "--seconds", "3", "--fault", fault)
+    assert out["verdict"] == "FAIL"
+    by = cams(out)
+    assert by[cam]["verdict"] == "FAIL"
+    assert [n for n, c in by.items() if c["verdict"] != "PASS"] == [cam]
+    assert any(reason.startswith(cam + ":") for reason in out["reasons"])
+    kind = fault.split(":")[0]
+    if kind == "drop":
+        assert 0.03 * 720 < by[cam]["dropped"] < 0.08 * 720
+    elif kind == "slip":
+        k = int(fault.split("frames=")[1])
+        assert [s[1] for s in by[cam]["slips"]] == [k]
+    elif kind == "freerun":
+        assert by[cam]["status"] in ("free_running", "other_rate")
+
+
+def test_extra_trigger_delay_is_measured(capsys):
+    out = sync_test(capsys, "--cameras", "5", "--seconds", "3", "--fault", "delay:cam=4,us=200")
+    by = cams(out)
+    assert abs(by["cam4"]["skew_us"] - 200) <= 10
+    assert by["cam4"]["verdict"] == "FAIL"
+    assert all(abs(by[f"cam{i}"]["skew_us"]) <= 10 and by[f"cam{i}"]["verdict"] == "PASS" for i in range(4))
+
+
+def test_host_latency_spike_is_reported(capsys):
+    out = sync_test(capsys, "--cameras", "3", "--seconds", "3", "--fault", "host-latency:ms=60")
+    assert out["verdict"] == "FAIL"
+    assert out["host_latency_ms_max"] > 55
+    assert any("host latency" in r for r in out["reasons"])
+    assert all(c["verdict"] == "PASS" for c in out["cameras"])  # late is not out of sync
+
+
+def test_board_drift_is_reported(capsys):
+    out = sync_test(capsys, "--cameras", "2", "--seconds", "4", "--fault", "board-drift:ppm=500")
+    assert out["verdict"] == "FAIL"
+    assert abs(out["board_drift_ppm"] - 500) < 5
+    assert any("board clock drifts" in r for r in out["reasons"])
+
+
+def test_bad_fault_spec_is_one_line(capsys):
+    assert main(["sync-test", "--rig", "sim", "--fault", "drop:cam=9,rate=0.1", "--cameras", "2"]) == 1
+    err = capsys.readouterr().err
+    assert "camera 9" in err and "Traceback" not in err
+
+
+def test_software_synced_camera_is_never_a_hardware_pass():
+    rng = np.random.default_rng(1)
+    n = 600
+    strobes = np.stack([np.arange(n), 1_000_000 + np.arange(n) * 4167], axis=1)
+    pongs = [(i * 10_000_000, i * 10_000_000 + 200_000, 1_000_000 + i * 10_000 + 100, 1_000_000 + i * 10_000 + 100)
+             for i in range(50)]
+    t_dev = strobes[:, 1] + 500 + rng.integers(-2, 3, n)
+    rec = CameraRecord("uvc0", False, np.arange(n), t_dev, (t_dev - 1_000_000 + 3000) * 1000, np.full(n, -1),
+                       np.zeros(n, bool), np.full(n, np.nan), np.full(n, np.nan))
+    report = analyze(strobes, pongs, [rec], rate_hz=240, expected=n)
+    assert report.cameras[0].verdict == "SOFTWARE"
+    assert report.verdict == "FAIL"
+
+
+def _serve_board(conn, ppm, link_jitter_us, seed):
+    # A board is its own device: serve it from another process, so the host's threads and the
+    # board's do not share one interpreter lock (which would add one-sided latency).
+    with MockTriggerBoard(ppm=ppm, link_jitter_us=link_jitter_us, seed=seed) as mock:
+        conn.send((mock.open_pty(), mock.clock.epoch_host_ns, mock.clock.start_us))
+        conn.recv()
+
+
+def test_board_offset_p99_under_usb_jitter():
+    # The pty's real latency plus up to 1 ms of simulated USB latency each way, board 30 ppm fast.
+    ctx = multiprocessing.get_context("spawn")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_serve_board, args=(child, 30.0, 1000.0, 3), daemon=True)
+    proc.start()
+    try:
+        path, epoch_ns, start_us = parent.recv()
+        truth_clock = SimClock(ppm=30.0, start_us=start_us)
+        truth_clock.epoch_host_ns = epoch_ns  # CLOCK_MONOTONIC is one clock for every process
+        board = TriggerBoard(SerialTransport(path))
+        pongs = []
+        t_end = time.monotonic() + 5
+        while time.monotonic() < t_end:
+            pongs.append(board.ping())
+            time.sleep(0.005)
+        board.close()
+    finally:
+        parent.send("stop")
+        proc.join(timeout=10)
+    fit = fit_board_clock(pongs)
+    hosts = np.linspace(pongs[0].host_send_ns, pongs[-1].host_recv_ns, 2000).astype(np.int64)
+    truth = np.array([truth_clock.board_ns_at(int(h)) / 1e3 for h in hosts])
+    err = np.asarray(fit.host_to_board_us(hosts)) - truth
+    p99 = float(np.percentile(np.abs(err), 99))
+    print(f"board->host offset error p99 {p99:.1f} µs over {len(pongs)} pings")
+    # A single ping's offset is off by up to half its round trip (~1 ms here); the fit must
+    # do far better. On a real pty, though, the two directions' fastest deliveries differ and
+    # wander by tens of µs (scheduler wake-ups), which no two-way method can see, so this run
+    # measures 9-40 µs; the 10 µs target under a symmetric latency model is test_sync_clock's.
+    assert p99 <= 100
+    assert abs(fit.drift_ppm - 30) < 15
