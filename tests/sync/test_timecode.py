@@ -317,3 +317,29 @@ def test_read_batch_matches_read():
     assert np.allclose(start[:12], 100 * np.arange(12), atol=10)
     with pytest.raises(SyncError):
         dec.read_batch(imgs[0])
+
+
+def test_read_codes_batch_never_gives_a_wrong_valid_code():
+    # Random windows across edges at 240 Hz: the fast code-only path agrees with the full
+    # decoder wherever both read a code, and reads every window that lies inside one period.
+    import numpy as np
+    from hw_mocks.leds import PanelRenderer
+    from sync.timecode import TimecodeDecoder
+
+    rng = np.random.default_rng(11)
+    period = round(1e9 / 240)
+    dec = TimecodeDecoder(period)
+    render = PanelRenderer()
+    n = 1500
+    ks = np.arange(5, 5 + n)
+    start = rng.uniform(-0.2 * period, 1.5 * period, n)
+    length = rng.uniform(100e3, 2000e3, n)
+    imgs = np.stack([render.render(int(k), int(a), int(a + b), period, rng) for k, a, b in zip(ks, start, length)])
+    code, valid = dec.read_codes_batch(imgs)
+    inside = np.floor(start / period) == np.floor((start + length) / period)
+    truth = (ks + np.floor(start / period).astype(int)) % 256
+    assert np.all(valid[inside]) and np.all(code[inside] == truth[inside])
+    full_code, full_valid, _, _ = dec.read_batch(imgs[:200])
+    both = full_valid & valid[:200]
+    assert np.array_equal(full_code[both], code[:200][both])
+    assert np.all(valid[:200][full_valid])  # what the full decoder reads, the fast one reads too
