@@ -54,21 +54,27 @@ _FAULTS = {
 }
 
 
+def _parse_options(rest: str, schema: dict, what: str) -> dict:
+    """'a=1,b=2' -> {a: schema[a]('1'), ...}; raises RigSpecError naming what is wrong."""
+    params = {}
+    for item in filter(None, rest.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq or key not in schema:
+            raise RigSpecError(f"{what} takes {', '.join(f'{k}=' for k in schema)}; got {item!r}")
+        try:
+            params[key] = schema[key](value)
+        except ValueError:
+            raise RigSpecError(f"{what}: {key}={value!r} is not a {schema[key].__name__}") from None
+    return params
+
+
 def parse_fault(text: str) -> Fault:
     """'drop:cam=2,rate=0.05' -> Fault; raises RigSpecError naming what is wrong."""
     kind, _, rest = text.partition(":")
     schema = _FAULTS.get(kind)
     if schema is None:
         raise RigSpecError(f"unknown fault {kind!r} in {text!r}; known: {', '.join(_FAULTS)}")
-    params = {}
-    for item in filter(None, rest.split(",")):
-        key, eq, value = item.partition("=")
-        if not eq or key not in schema:
-            raise RigSpecError(f"fault {kind} takes {', '.join(f'{k}=' for k in schema)}; got {item!r}")
-        try:
-            params[key] = schema[key](value)
-        except ValueError:
-            raise RigSpecError(f"fault {kind}: {key}={value!r} is not a {schema[key].__name__}") from None
+    params = _parse_options(rest, schema, f"fault {kind}")
     missing = set(schema) - set(params)
     if missing:
         raise RigSpecError(f"fault {kind} needs {', '.join(sorted(missing))} (e.g. {kind}:{','.join(f'{k}=1' for k in schema)})")
@@ -80,17 +86,7 @@ def parse_rig_spec(spec: str) -> dict:
     head, _, rest = spec.partition(":")
     if head != "sim":
         raise RigSpecError(f"{spec!r} is not a simulated rig spec (sim or sim:cameras=N,rate=HZ)")
-    opts: dict = {}
-    known = {"cameras": int, "rate": float, "seed": int, "exposure_us": float}
-    for item in filter(None, rest.split(",")):
-        key, eq, value = item.partition("=")
-        if not eq or key not in known:
-            raise RigSpecError(f"sim rig options are {', '.join(known)}; got {item!r}")
-        try:
-            opts[key] = known[key](value)
-        except ValueError:
-            raise RigSpecError(f"sim rig: {key}={value!r} is not a {known[key].__name__}") from None
-    return opts
+    return _parse_options(rest, {"cameras": int, "rate": float, "seed": int, "exposure_us": float}, "sim rig")
 
 
 class SimRig:
