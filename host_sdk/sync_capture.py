@@ -99,19 +99,23 @@ class _Collector(threading.Thread):
 
     def run(self) -> None:
         while not self.stop_event.is_set():
-            got = 0
-            for i, cam in enumerate(self.cameras):
-                if self.errors[i] is not None:
-                    continue
-                try:
-                    while (f := cam.read(0.0)) is not None:
-                        self.rows[i].append((f.seq, f.t_device_us, f.t_host_ns))
-                        self.images[i].append(f.image)
-                        got += 1
-                except CameraError as exc:
-                    self.errors[i] = str(exc)  # keep what arrived; report the camera as failed
-            if not got:
+            if not self._drain():
                 self.stop_event.wait(self.poll_s)
+        self._drain()  # what arrived while stopping is kept too
+
+    def _drain(self) -> int:
+        got = 0
+        for i, cam in enumerate(self.cameras):
+            if self.errors[i] is not None:
+                continue
+            try:
+                while (f := cam.read(0.0)) is not None:
+                    self.rows[i].append((f.seq, f.t_device_us, f.t_host_ns))
+                    self.images[i].append(f.image)
+                    got += 1
+            except CameraError as exc:
+                self.errors[i] = str(exc)  # keep what arrived; report the camera as failed
+        return got
 
     def results(self) -> list[RawCamera]:
         out = []
