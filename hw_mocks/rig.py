@@ -64,7 +64,7 @@ def _parse_options(rest: str, schema: dict, what: str) -> dict:
         try:
             params[key] = schema[key](value)
         except ValueError:
-            raise RigSpecError(f"{what}: {key}={value!r} is not a {schema[key].__name__}") from None
+            raise RigSpecError(f"{what}: {key}={value!r} is not a number of type {schema[key].__name__}") from None
     return params
 
 

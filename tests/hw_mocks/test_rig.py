@@ -16,7 +16,7 @@ def test_specs_parse_and_bad_ones_say_what_is_wrong():
         parse_fault("melt:cam=1")
     with pytest.raises(RigSpecError, match="needs rate"):
         parse_fault("drop:cam=1")
-    with pytest.raises(RigSpecError, match="is not a float"):
+    with pytest.raises(RigSpecError, match="is not a number of type float"):
         parse_fault("drop:cam=1,rate=lots")
     with pytest.raises(RigSpecError, match="sim rig takes cameras="):
         parse_rig_spec("sim:lenses=2")
