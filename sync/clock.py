@@ -9,19 +9,32 @@ receives at ``host_recv_ns`` (t4).  The model is linear::
 Method.  With θ(x) = board − host, every ping bounds θ from both sides, whatever
 the path delays are: ``θ(t1) ≤ t2 − t1`` (the request took ≥ 0) and
 ``θ(t4) ≥ t3 − t4`` (the reply took ≥ 0).  Latency spikes only loosen a bound, so
-the tightest bounds come from the pings with the smallest one-way delays (the
-minimum-round-trip pings, selected per direction rather than per ping).  We fit
-the supporting line of the lower convex hull of the upper bounds and of the
-upper hull of the lower bounds, each at the window's mean time (the linear
-programme of Moon, Skelly & Towsley 1999), and take their mean: offset and drift
-then carry an error of half the difference of the two *minimum* one-way delays,
-not of the typical ones.  A ping with a huge one-sided delay sits far inside
-the hull and cannot move the fit.  Pings with a negative or implausibly small
-round trip (corrupt stamps) are dropped before the fit.  The online form keeps
-a sliding window (time and count bounded) and refits lazily.
+the information is in each direction's fastest pings.  The minimum-delay envelope
+(the lower convex hull of the upper bounds, the linear programme of Moon, Skelly &
+Towsley 1999) uses only the single fastest ping each way, and on a real link the
+fastest deliveries are rare outliers that wander (a pty: 26 µs once, 58 µs at the
+1st percentile), which moves the offset and above all tilts the drift.  So each
+direction's envelope is its 1% regression quantile instead (the same LP with the
+pinball loss; ``ENVELOPE_QUANTILE``), fitted to both directions at once with one
+shared slope, the drift, and an intercept each: the slope comes from all the low
+pings of both directions, and a delay floor that drifts the same way in both
+directions cancels in it.  The offset at the window's mean time is the midpoint
+of the two envelopes, i.e. it assumes the two directions' 1% delays are equal,
+and is then kept within the hard bounds that every ping sets.  Below 100 pings a
+direction's 1% quantile is its minimum: the minimum-delay LP with a shared slope.  A ping with a
+huge one-sided delay sits far above its envelope and cannot move the fit; a few
+impossibly fast ones move it by a few point spacings.  Pings with a negative or
+implausibly small round trip (corrupt stamps) are dropped before the fit.  The
+profiled loss is convex in the slope, so a golden-section search solves it
+exactly, ~2 ms for 4096 pings.  The online form keeps a sliding window (time and
+count bounded) and refits lazily.
 
 The stated uncertainty is statistical, assuming the two directions have the same
-minimum delay; ``asymmetry_bound_us`` is the hard bound without that assumption.
+low-quantile delay; ``asymmetry_bound_us`` is the hard bound without that
+assumption.  No two-way method can see a difference between the directions'
+delays: it biases the offset by half of it (on a pty with Python at both ends the
+reply path is 10-30 µs slower, see tests/sync/test_sync_test_cli.py), while the
+drift is immune to any constant asymmetry.
 """
 
 from __future__ import annotations
@@ -261,8 +274,70 @@ def pings_to_array(pings) -> np.ndarray:
     return a.astype(np.int64)
 
 
+# Share of each direction's pings allowed below its envelope line (module docstring).
+# 1% gave the smallest drift error on recorded pty pings, with and without 1 ms of
+# link jitter (0.5% and 2% gave more); under the synthetic latency model it is about
+# as good as the hull.  Below 100 pings per direction it is the minimum (k = 0).
+ENVELOPE_QUANTILE = 0.01
+
+
+def _envelope_loss(r: np.ndarray, k: int, q: float) -> float:
+    """Pinball loss of residuals r about their k-th order statistic c, its minimiser:
+
+    Σ ρ_q(r − c) = q·(Σr − n·c) + Σ_{r<c} (c − r), with k = ⌊q·n⌋.
+    """
+    part = np.partition(r, k)
+    c = float(part[k])
+    below = k * c - float(np.sum(part[:k])) if k else 0.0
+    return q * (float(np.sum(r)) - len(r) * c) + below
+
+
+def _shared_slope(x1, upper, x4, lower, q: float, s0: float, width: float) -> float:
+    """Slope of the two q-envelopes fitted jointly (one slope, an intercept each).
+
+    Minimises Σ ρ_q(upper − s·x1 − c_u) + Σ ρ_q(s·x4 − lower − c_l) over s, c_u, c_l:
+    a linear-programme quantile regression of both directions at once.  Profiled
+    over the intercepts it is convex and piecewise linear in s, so a golden-section
+    search finds it; the bracket widens until the minimum is inside.
+    """
+    ku = int(min(len(x1) - 1, math.floor(q * len(x1))))
+    kl = int(min(len(x4) - 1, math.floor(q * len(x4))))
+
+    def loss(s):
+        return _envelope_loss(upper - s * x1, ku, q) + _envelope_loss(s * x4 - lower, kl, q)
+
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    tol = 1e-12 + 1e-9 * abs(s0)
+    for _ in range(8):
+        a, b = s0 - width, s0 + width
+        c, d = b - g * (b - a), a + g * (b - a)
+        fc, fd = loss(c), loss(d)
+        while b - a > tol:
+            if fc <= fd:
+                b, d, fd = d, c, fc
+                c = b - g * (b - a)
+                fc = loss(c)
+            else:
+                a, c, fc = c, d, fd
+                d = a + g * (b - a)
+                fd = loss(d)
+        s = (a + b) / 2
+        if abs(s - s0) < 0.9 * width:
+            return s
+        s0, width = s, width * 4
+    return s
+
+
+def _gap_per_point(r_sorted: np.ndarray, k: int) -> float:
+    """Spacing of the residuals around the k-th order statistic: about 1/(n·density)."""
+    n = len(r_sorted)
+    m = max(3, k)
+    lo, hi = max(0, k - m), min(n - 1, k + m)
+    return float(r_sorted[hi] - r_sorted[lo]) / max(hi - lo, 1)
+
+
 def _fit_array(p: np.ndarray, host_ref_ns: int, board_ref_us: int, *, min_drift_span_s: float,
-               max_drift_ppm: float) -> ClockFit:
+               max_drift_ppm: float, quantile: float = ENVELOPE_QUANTILE) -> ClockFit:
     n_in = len(p)
     if n_in == 0:
         raise SyncError("board clock fit has no pings; ping the board (TriggerBoard.ping) before mapping times")
@@ -299,19 +374,30 @@ def _fit_array(p: np.ndarray, host_ref_ns: int, board_ref_us: int, *, min_drift_
         bound = float(np.min(rtt)) / 2
         return ClockFit(int(host_ref_ns), int(board_ref_us), a, drift, float(np.mean(xmid)), sig_a, sig_d,
                         bound, n_in, n, span_s, float(np.min(rtt)))
-    au, du, su = envelope_line(x1 - xm, upper)
-    al, dl, sl = envelope_line(x4 - xm, -lower)
-    al, dl = -al, -dl
-    drift = (du + dl) / 2
-    a_c = (au + al) / 2            # at x = xm
-    a = a_c - drift * xm
+    u, v = x1 - xm, x4 - xm
+    drift = _shared_slope(u, upper, v, lower, quantile, 0.0, max(max_drift_ppm, 1.0) * 1e-6)
     if abs(drift) * 1e6 > max_drift_ppm:
         raise SyncError("board clock drift %.1f ppm exceeds %.0f ppm; check that host_*_ns are ns and board_*_us "
                         "are µs" % (drift * 1e6, max_drift_ppm))
-    half_span = max(span_s * 1e6 / 2, 1.0)
-    sig_a = 0.5 * math.hypot(su, sl) * 1.5 + 0.05
-    sig_d = math.hypot(su, sl) * 1.5 / half_span + abs(du - dl) / 4
-    bound = (au - al) / 2
+    ru = np.sort(upper - drift * u)      # θ(xm) + forward delay
+    rl = np.sort(drift * v - lower)      # −θ(xm) + return delay
+    ku = int(min(n - 1, math.floor(quantile * n)))
+    cu, cl = float(ru[ku]), float(rl[ku])
+    a_c = (cu - cl) / 2                   # at x = xm: equal q-quantile delays each way
+    # Every ping bounds θ(xm) hard (given the slope): within [−min rl, min ru].
+    hi, lo = float(ru[0]), -float(rl[0])
+    if lo <= hi:
+        a_c = min(max(a_c, lo), hi)
+    a = a_c - drift * xm
+    # Errors (asymptotics of regression quantiles): the k-th order statistic of n has
+    # σ ≈ √(k+1) point spacings, and a quantile line's slope has σ ≈ that over the
+    # spread of x; the offset and the slope are the mean of the two directions'.
+    gu, gl = _gap_per_point(ru, ku), _gap_per_point(rl, ku)
+    sig_c = 0.5 * math.hypot(gu, gl) * math.sqrt(ku + 1)
+    x_sd = max(float(np.std(np.concatenate([u, v]))), 1.0)
+    sig_a = sig_c + 0.05                  # a floor, for a perfectly sharp delay floor
+    sig_d = sig_c / x_sd
+    bound = max(hi - a_c, a_c - lo, 0.0)
     return ClockFit(int(host_ref_ns), int(board_ref_us), float(a), float(drift), xm, float(sig_a), float(sig_d),
                     float(bound), n_in, n, span_s, float(np.min(rtt)))
 
@@ -337,7 +423,7 @@ class BoardClock:
 
     Memory is bounded by a sliding window of at most ``max_pings`` pings spanning at
     most ``window_s`` seconds of host time.  The fit is recomputed lazily on the
-    first query after new pings (O(window), ~1 ms for 600 pings).
+    first query after new pings (O(window): ~1 ms for 600 pings, ~2 ms for 4096).
     """
 
     def __init__(self, window_s: float = 120.0, max_pings: int = 4096, *, min_drift_span_s: float = 2.0,

@@ -1,6 +1,7 @@
 """Board ← host clock model and counter unwrapping, on synthetic ping exchanges."""
 
 import logging
+import time
 
 import numpy as np
 import pytest
@@ -110,6 +111,39 @@ def test_latency_spikes_do_not_move_the_fit():
     assert np.max(np.abs(fit.offset_at_us(h) - base.offset_at_us(h))) <= 1.0
     assert abs(fit.drift - base.drift) * 1e6 <= 0.05
     assert np.max(np.abs(fit.offset_at_us(h) - _true_offset(h, eps, boff, hoff))) <= 10.0
+
+
+def test_rare_fast_pings_do_not_tilt_the_fit():
+    """A few deliveries far faster than the rest (a real link's outliers) barely move the fit.
+
+    The minimum-delay hull follows them: 45 µs under the 50 µs floor moved it by up to 24 µs
+    and 0.45 ppm in these sessions; the 1% envelopes move by a point spacing or two.
+    """
+    for seed in range(10):
+        rng = np.random.default_rng(100 + seed)
+        p, eps, boff, hoff = _session(rng)
+        fast = p.copy()
+        sel = rng.choice(len(p), 4, replace=False)
+        fast[sel[:2], 2:] -= 45              # two requests 45 µs faster (board stamps earlier)
+        fast[sel[2:], 1] -= 45_000           # two replies 45 µs faster
+        base, fit = fit_board_clock(p), fit_board_clock(fast)
+        h = hoff + np.linspace(0, 60e9, 13).astype(np.int64)
+        assert np.max(np.abs(fit.offset_at_us(h) - base.offset_at_us(h))) <= 5.0
+        assert abs(fit.drift - base.drift) * 1e6 <= 0.15
+        assert np.max(np.abs(fit.offset_at_us(h) - _true_offset(h, eps, boff, hoff))) <= 10.0
+
+
+def test_fit_cost_for_a_full_online_window():
+    rng = np.random.default_rng(9)
+    p, *_ = _session(rng, duration_s=410, hz=10)
+    p = p[:4096]
+    costs = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        fit_board_clock(p)
+        costs.append(time.perf_counter() - t0)
+    log.info("board clock fit of 4096 pings: %.1f ms (best of 5)", 1e3 * min(costs))
+    assert min(costs) < 0.05
 
 
 def test_corrupt_pings_are_dropped():

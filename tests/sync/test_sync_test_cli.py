@@ -123,20 +123,25 @@ def _serve_board(conn, ppm, link_jitter_us, seed):
 
 def test_board_offset_p99_under_usb_jitter():
     # The pty's real latency plus up to 1 ms of simulated USB latency each way, board 30 ppm fast.
+    # 15 s of pings at random 1-3 ms gaps (~3500 pings): the drift's error falls with the window
+    # length times the square root of the ping count, and 1 ms of uniform jitter each way leaves
+    # ~1 ppm rms over 15 s of 2-8 ms pings (6 ppm over 5 s), ~0.9 ppm at 1-3 ms; random gaps keep
+    # the pings from locking onto the phase of any periodic wake-up on either side.
     ctx = multiprocessing.get_context("spawn")
     parent, child = ctx.Pipe()
     proc = ctx.Process(target=_serve_board, args=(child, 30.0, 1000.0, 3), daemon=True)
     proc.start()
+    gaps = np.random.default_rng(3).uniform(0.001, 0.003, 100_000)
     try:
         path, epoch_ns, start_us = parent.recv()
         truth_clock = SimClock(ppm=30.0, start_us=start_us)
         truth_clock.epoch_host_ns = epoch_ns  # CLOCK_MONOTONIC is one clock for every process
         board = TriggerBoard(SerialTransport(path))
         pongs = []
-        t_end = time.monotonic() + 5
+        t_end = time.monotonic() + 15
         while time.monotonic() < t_end:
             pongs.append(board.ping())
-            time.sleep(0.005)
+            time.sleep(gaps[len(pongs) % len(gaps)])
         board.close()
     finally:
         parent.send("stop")
@@ -146,10 +151,22 @@ def test_board_offset_p99_under_usb_jitter():
     truth = np.array([truth_clock.board_ns_at(int(h)) / 1e3 for h in hosts])
     err = np.asarray(fit.host_to_board_us(hosts)) - truth
     p99 = float(np.percentile(np.abs(err), 99))
-    print(f"board->host offset error p99 {p99:.1f} µs over {len(pongs)} pings")
-    # A single ping's offset is off by up to half its round trip (~1 ms here); the fit must
-    # do far better. On a real pty, though, the two directions' fastest deliveries differ and
-    # wander by tens of µs (scheduler wake-ups), which no two-way method can see, so this run
-    # measures 9-40 µs; the 10 µs target under a symmetric latency model is test_sync_clock's.
+    # The one-way delays, known here from the truth clock: their 1% points each way.
+    fwd = [p.board_rx_us - truth_clock.board_ns_at(p.host_send_ns) / 1e3 for p in pongs]
+    back = [truth_clock.board_ns_at(p.host_recv_ns) / 1e3 - p.board_tx_us for p in pongs]
+    f1, b1 = np.percentile(fwd, 1), np.percentile(back, 1)
+    centre = float(np.mean(err))   # the error at the window's centre (err is linear in time)
+    print(f"board->host offset error p99 {p99:.1f} µs (centre {centre:+.1f}), drift {fit.drift_ppm - 30:+.2f} ppm "
+          f"off, over {len(pongs)} pings; 1% one-way delays {f1:.0f} µs out, {b1:.0f} µs back, half their "
+          f"difference {(f1 - b1) / 2:+.1f} µs")
+    # A single ping's offset is off by up to half its round trip (~1 ms here); the fit must do
+    # far better.  But no two-way method can see a difference between the directions' delays,
+    # and on this pty the reply path is slower than the request path at every quantile (by
+    # 10-40 µs: thread wake-ups and Python work differ), which biases the offset by half of
+    # that: 28 runs measured p99 10-28 µs (median 17, the centre 4-19 µs off), so 10 µs is
+    # test_sync_clock's target (a symmetric latency model), not this one's.  What the fit can
+    # do it does: in those runs the centre's error was half the 1% delays' difference to within
+    # 2 µs, and the drift, immune to a fixed asymmetry, was within 1.6 ppm.
+    assert abs(centre - (f1 - b1) / 2) <= 5
     assert p99 <= 100
-    assert abs(fit.drift_ppm - 30) < 15
+    assert abs(fit.drift_ppm - 30) < 5
