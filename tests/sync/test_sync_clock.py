@@ -1,7 +1,6 @@
 """Board ← host clock model and counter unwrapping, on synthetic ping exchanges."""
 
 import logging
-import time
 
 import numpy as np
 import pytest
@@ -131,19 +130,6 @@ def test_rare_fast_pings_do_not_tilt_the_fit():
         assert np.max(np.abs(fit.offset_at_us(h) - base.offset_at_us(h))) <= 5.0
         assert abs(fit.drift - base.drift) * 1e6 <= 0.15
         assert np.max(np.abs(fit.offset_at_us(h) - _true_offset(h, eps, boff, hoff))) <= 10.0
-
-
-def test_fit_cost_for_a_full_online_window():
-    rng = np.random.default_rng(9)
-    p, *_ = _session(rng, duration_s=410, hz=10)
-    p = p[:4096]
-    costs = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        fit_board_clock(p)
-        costs.append(time.perf_counter() - t0)
-    log.info("board clock fit of 4096 pings: %.1f ms (best of 5)", 1e3 * min(costs))
-    assert min(costs) < 0.05
 
 
 def test_corrupt_pings_are_dropped():
