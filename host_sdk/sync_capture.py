@@ -126,9 +126,13 @@ class _Collector(threading.Thread):
 
 
 def capture(board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, seconds: float,
-            ping_interval_s: float = 0.05, settle_s: float = 0.3,
+            ping_interval_s: float = 0.005, settle_s: float = 0.3,
             progress: Callable[[int, int], None] | None = None) -> SyncCapture:
-    """Run the board for rate·seconds strobes with timecode on; collect everything."""
+    """Run the board for rate·seconds strobes with timecode on; collect everything.
+
+    Pings go every ping_interval_s through the run: the clock fit's drift needs many of
+    them over a short test, and each costs a few bytes each way.
+    """
     count = max(2, round(rate_hz * seconds))
     strobes: list[Strobe] = []
     board.on_strobe(strobes.append)
