@@ -15,11 +15,13 @@ import logging
 import random
 import threading
 import time
+import zlib
 from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 
+from host_sdk.cameras.base import CameraDisconnected, CameraInfo  # the interface this mock stands behind
 from sync.types import Frame
 
 log = logging.getLogger(__name__)
@@ -101,8 +103,6 @@ class MockCamera:
     def __init__(self, sim: CameraSim, board, period_ns: Callable[[], int], render: Renderer | None = None,
                  epoch_host_ns: int | None = None, max_buffer: int = 4096,
                  scheduler: FrameScheduler | None = None):
-        from host_sdk.cameras.base import CameraInfo  # the interface this mock stands behind
-
         self.sim = sim
         self.board = board
         self.info = CameraInfo(sim.name, f"sim://{sim.name}", sim.width, sim.height,
@@ -113,7 +113,8 @@ class MockCamera:
         self._render = render
         self._epoch = epoch_host_ns if epoch_host_ns is not None else time.monotonic_ns()
         self._rng = random.Random(f"camera-{sim.name}-{sim.seed}")
-        self._np_rng = np.random.default_rng(abs(hash((sim.name, sim.seed))) % (1 << 32))
+        # crc32, not hash(): str hashes differ between processes, seeded noise must not
+        self._np_rng = np.random.default_rng(zlib.crc32(f"{sim.name}-{sim.seed}".encode()))
         self._lock = threading.Condition()
         self._own_scheduler = scheduler is None
         self._scheduler = scheduler or FrameScheduler()
@@ -151,8 +152,6 @@ class MockCamera:
             self._running = False
 
     def read(self, timeout: float) -> Frame | None:
-        from host_sdk.cameras.base import CameraDisconnected
-
         deadline = time.monotonic() + timeout
         with self._lock:
             while not self._out:

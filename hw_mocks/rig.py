@@ -21,6 +21,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from host_sdk.cameras.base import CameraError
 from hw_mocks.board import MockTriggerBoard
 from hw_mocks.cameras import CameraSim, FrameScheduler, MockCamera, Renderer
 
@@ -161,8 +162,6 @@ class SimRig:
         try:
             return self._cameras[name]
         except KeyError:
-            from host_sdk.cameras.base import CameraError
-
             raise CameraError(f"sim://{name}: no such camera; this rig has {', '.join(self._cameras)}") from None
 
     def close(self) -> None:
