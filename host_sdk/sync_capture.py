@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Protocol
 
 import numpy as np
@@ -19,7 +19,7 @@ from host_sdk.board import Pong, TriggerBoard
 from host_sdk.board.errors import BoardError
 from host_sdk.cameras.base import Camera, CameraError
 from sync.report import CameraRecord
-from sync.types import Frame, Strobe
+from sync.types import Strobe
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +77,6 @@ class SyncCapture:
     cameras: list[RawCamera]
     expected: int  # strobes requested
     board_error: str | None = None
-    notes: list[str] = field(default_factory=list)
 
 
 class _Collector(threading.Thread):

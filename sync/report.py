@@ -140,7 +140,8 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
     cat = lambda attr: np.concatenate([getattr(c, attr) for c in cameras]) if cameras else np.empty(0)  # noqa: E731
     assoc = associate(strobes[:, 0], strobes[:, 1], cam_col, cat("seq"), cat("t_device_us"), cat("t_host_ns"),
                       clock=clock, cameras=names)
-    t_strobe = dict(zip(strobes[:, 0].tolist(), strobes[:, 1].tolist()))
+    order = np.argsort(strobes[:, 0], kind="stable")
+    s_seq, s_t = strobes[order, 0], strobes[order, 1].astype(float)
     verdicts = []
     latencies = []
     series = {}
@@ -152,12 +153,13 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
         v = _camera_verdict(c, assoc, sl, expected, th)
         seqs = assoc.strobe_seq[sl]
         t_s = (assoc.t_board_us[sl] - strobes[0, 1]) / 1e6
-        offset = np.where(c.code_valid & (c.code == seqs % TC.CODE_MOD), c.exposure_start_us, np.nan)
+        offset = np.where(_code_matches(c, seqs), c.exposure_start_us, np.nan)
         series[c.name] = (t_s, assoc.residual_us[sl], offset)
         ok = seqs >= 0
         if ok.any():
             arrival = np.asarray(clock.host_to_board_us(c.t_host_ns[ok]), dtype=float)
-            ts = np.array([t_strobe.get(s, np.nan) for s in seqs[ok].tolist()], dtype=float)
+            i = np.clip(np.searchsorted(s_seq, seqs[ok]), 0, len(s_seq) - 1)
+            ts = np.where(s_seq[i] == seqs[ok], s_t[i], np.nan)  # NaN: a strobe the host never got
             latencies.append((arrival - ts) / 1e3)
         verdicts.append(v)
     _skews(verdicts, th)
@@ -176,13 +178,19 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
                       clock.uncertainty_us(), _pct(lat, 50), lat_p99, lat_max, verdicts, series)
 
 
+def _code_matches(c: CameraRecord, seqs: np.ndarray) -> np.ndarray:
+    """(F,) the frame's LED code names the strobe it was matched to."""
+    return c.code_valid & (seqs >= 0) & (c.code == seqs % TC.CODE_MOD)
+
+
 def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresholds) -> CameraVerdict:
     s = assoc.cameras.get(c.name)
     seqs = assoc.strobe_seq[sl]
     res = np.abs(assoc.residual_us[sl][seqs >= 0])
     valid = c.code_valid & (seqs >= 0)
-    mismatches = int(np.sum(valid & (c.code != seqs % TC.CODE_MOD)))
-    good = valid & (c.code == seqs % TC.CODE_MOD) & np.isfinite(c.exposure_start_us)
+    matches = _code_matches(c, seqs)
+    mismatches = int(np.sum(valid & ~matches))
+    good = matches & np.isfinite(c.exposure_start_us)
     offset = float(np.median(c.exposure_start_us[good])) if good.any() else None
     assigned = len(np.unique(seqs[seqs >= 0]))
     v = CameraVerdict(

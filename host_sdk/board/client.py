@@ -26,7 +26,7 @@ from firmware_proto import protocol as P
 from firmware_proto.core import WrapExtender
 from sync.types import Strobe
 
-from .errors import (BoardDisconnected, BoardError, BoardNack, BoardProtocolError, BoardTimeout,
+from .errors import (BoardDisconnected, BoardError, BoardNack, BoardTimeout,
                      BoardVersionError, StrobeOverflow)
 from .transports import Transport, open_transport
 

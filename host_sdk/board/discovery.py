@@ -36,6 +36,17 @@ def find_serial_boards() -> list[FoundBoard]:
     return found
 
 
+def serial_of(dev) -> str | None:
+    """The USB serial number string of a pyusb device; None if it has none or cannot be read."""
+    import usb.core
+    import usb.util
+
+    try:
+        return usb.util.get_string(dev, dev.iSerialNumber) if dev.iSerialNumber else None
+    except (usb.core.USBError, ValueError):
+        return None
+
+
 def find_usb_boards(backend=None) -> list[FoundBoard]:
     """Devices with the mocap-rig vendor interface, through pyusb (libusb unless backend is given)."""
     import usb.core

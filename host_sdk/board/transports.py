@@ -18,6 +18,7 @@ from urllib.parse import parse_qs, urlsplit
 
 from firmware_proto import protocol as P
 
+from .discovery import serial_of
 from .errors import BadURL, BoardDisconnected, BoardError
 
 log = logging.getLogger(__name__)
@@ -87,13 +88,7 @@ class USBTransport:
 
         self._usb = usb
         self.description = f"usb://{vid:04x}:{pid:04x}" + (f"/{serial_number}" if serial_number else "")
-        match = None
-        if serial_number:
-            def match(dev):
-                try:
-                    return usb.util.get_string(dev, dev.iSerialNumber) == serial_number
-                except (usb.core.USBError, ValueError):
-                    return False
+        match = (lambda dev: serial_of(dev) == serial_number) if serial_number else None
         try:
             dev = usb.core.find(idVendor=vid, idProduct=pid, backend=backend, custom_match=match)
         except usb.core.NoBackendError as exc:
