@@ -109,11 +109,7 @@ class BoardCore:
             self.events_lost += 1
         else:
             self.pending.append((self.seq, t_us))
-        self.seq = (self.seq + 1) & 0xFFFFFFFF
-        if cfg["mode"] == P.MODE_COUNT and self.seq >= cfg["count"]:
-            self._commands.append(("stop",))
-            self.state = P.STATE_IDLE
-            self._flush_events()
+        self._next_seq()
 
     def overrun(self):
         """The hardware fired an edge it could not timestamp (e.g. a full PIO FIFO).
@@ -124,6 +120,10 @@ class BoardCore:
         if self.state == P.STATE_IDLE:
             return
         self.overruns += 1
+        self._next_seq()
+
+    def _next_seq(self):
+        """An edge fired: take its sequence number; a count run ends at its last."""
         self.seq = (self.seq + 1) & 0xFFFFFFFF
         cfg = self.config
         if cfg["mode"] == P.MODE_COUNT and self.seq >= cfg["count"]:
@@ -144,6 +144,8 @@ class BoardCore:
 
     def take_output(self):
         """Bytes for the host, in order; the caller must send all of them."""
+        if not self._out:
+            return b""  # the common case in the main loop: no garbage for the GC
         out = bytes(self._out)
         self._out = bytearray()
         return out

@@ -78,8 +78,8 @@ SHIFT_CODE0 = 0  # Q0 .. Q7: code bits 0 .. 7
 SHIFT_PARITY = CODE_BITS  # Q8
 SHIFT_REF_ON = CODE_BITS + 1  # Q9; Q10 .. Q15 unused, always 0
 
-_NS = 1000000000
-_PS = 1000000000000
+# The board's one ns <-> cycle arithmetic (also imported from here by the tests).
+from firmware_proto.pio_timing import cycles_to_ps, ns_to_cycles  # noqa: E402
 
 
 def led_kind(led):
@@ -147,11 +147,6 @@ def code_word(seq):
 # ---------------------------------------------------------------- phase steps
 
 
-def ns_to_cycles(ns, sys_hz):
-    """Nearest whole number of clock cycles to ns (as pio_timing: halves round up)."""
-    return (2 * ns * sys_hz + _NS) // (2 * _NS)
-
-
 def phase_step_cycles(period_ns, sys_hz=DEFAULT_SYS_HZ):
     """Board clock cycles of one phase step (steps 0 .. 254) for a strobe period.
 
@@ -177,7 +172,7 @@ def phase_delay_count(period_ns, sys_hz=DEFAULT_SYS_HZ):
 
 def phase_step_ps(period_ns, sys_hz=DEFAULT_SYS_HZ):
     """Length of one phase step in ps, to the nearest ps (exact at 125 MHz: 8000 ps a cycle)."""
-    return (2 * phase_step_cycles(period_ns, sys_hz) * _PS + sys_hz) // (2 * sys_hz)
+    return cycles_to_ps(phase_step_cycles(period_ns, sys_hz), sys_hz)
 
 
 def _boundary_ns(i, step_ps, period_ns):

@@ -178,9 +178,8 @@ class MockCamera:
         self._last_edge = (k, edge_board_ns)
         if self.sim.freerun_hz:
             return
-        start_board_ns = edge_board_ns + round(self.sim.trigger_delay_us * 1000)
-        host_ns = self.board.clock.host_ns_at_board_ns(start_board_ns)
-        self._expose(host_ns, k, round(self.sim.trigger_delay_us * 1000))
+        delay_ns = round(self.sim.trigger_delay_us * 1000)
+        self._expose(self.board.clock.host_ns_at_board_ns(edge_board_ns + delay_ns), k, delay_ns)
 
     def _freerun_loop(self) -> None:
         period = 1e9 / self.sim.freerun_hz

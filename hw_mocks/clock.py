@@ -52,7 +52,7 @@ class SimClock:
         return self.board_ns_at(self._time_ns())
 
     def now_us(self) -> int:
-        return self.board_ns_at(self._time_ns()) // 1000
+        return self.board_us_at(self._time_ns())
 
     __call__ = now_us
 

@@ -33,7 +33,7 @@ class StrobeGen:
         self.running = False
 
     def _plan(self) -> None:
-        edge_us = (self.start_ns + self.k * self.period_ns) // 1000
+        edge_us = self.edge_ns(self.k) // 1000
         self.next_us = edge_us + (self.rng.randint(0, self.jitter_us) if self.jitter_us > 0 else 0)
 
     def edge_ns(self, k: int) -> int:

@@ -36,6 +36,7 @@ import numpy as np
 
 from firmware_proto import timecode as TC
 
+from .clock import unwrap
 from .errors import SyncError
 from .panel import LedLevels, PixelLayout, levels_batch, measure, measure_batch
 
@@ -204,8 +205,8 @@ class TimecodeDecoder:
             shift <<= 1
         par = frac[:, TC.PARITY]
         par_clean = (par > 1 - self.tau) | (par < self.tau)
-        parity = np.array([TC.parity_bit(c) for c in range(TC.CODE_MOD)])[code]
-        valid = lit & clean & par_clean & ((par > 0.5).astype(np.int64) == parity)
+        # The parity of a Gray code is its value's lowest bit (TC.parity_bit(seq) == seq & 1).
+        valid = lit & clean & par_clean & ((par > 0.5).astype(np.int64) == (code & 1))
         return np.where(valid, code, -1), valid
 
     def read(self, image: np.ndarray) -> TimecodeReading:
@@ -579,7 +580,5 @@ def unwrap_sequence(codes, valid, bits: int = TC.CODE_BITS) -> np.ndarray:
     idx = np.flatnonzero(v)
     if idx.size == 0:
         return out
-    mod = 1 << bits
-    steps = (np.diff(c[idx]) + mod // 2) % mod - mod // 2
-    out[idx] = c[idx[0]] + np.concatenate([[0], np.cumsum(steps)])
+    out[idx] = unwrap(c[idx], bits)
     return out
