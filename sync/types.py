@@ -31,3 +31,35 @@ class Frame(NamedTuple):
     t_device_us: int
     t_host_ns: int
     image: Any = None
+
+
+class Detections(NamedTuple):
+    """Marker centroids found in one frame (host_sdk.vision), in the frame's pixel coordinates.
+
+    xy: (N, 2) float64 sub-pixel centroids, pixel (0, 0) the centre of the top-left pixel.
+    size: (N,) blob area in pixels. peak: (N,) peak value above background (DN).
+    roundness: (N,) minor/major axis ratio of the blob's second moments, 1 for a round spot.
+    flags: (N,) uint8 bit flags (host_sdk.vision.blobs: MERGED, ...).
+    """
+
+    camera: str
+    seq: int
+    xy: Any
+    size: Any
+    peak: Any
+    roundness: Any
+    flags: Any
+
+
+class FrameSet(NamedTuple):
+    """Everything the rig saw at one strobe: what the capture loop hands on.
+
+    frames: camera name -> Frame (image or not) for the cameras that delivered this strobe.
+    detections: camera name -> Detections, where detection ran.
+    missing: names of the rig's cameras with no frame for this strobe (dropped, unplugged, late).
+    """
+
+    strobe: Strobe
+    frames: dict
+    detections: dict
+    missing: tuple

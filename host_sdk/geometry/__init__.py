@@ -1,0 +1,1 @@
+"""Geometry: camera models, calibration, triangulation. Pure functions over numpy arrays, SI units."""
