@@ -21,3 +21,11 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "long" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    """../shared/data (real recordings made by others); the test skips, saying why, when it is absent."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"reference data folder {SHARED_DATA} is absent (it lives beside the project, in shared/data)")
+    return SHARED_DATA
