@@ -1,0 +1,1 @@
+"""Take recording, rig files and motion export (C3D, TRC, BVH, CSV)."""
