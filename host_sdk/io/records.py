@@ -1,0 +1,232 @@
+"""An append-only, checksummed record stream that survives kill -9 and power loss.
+
+File layout::
+
+    header   MAGIC (8 bytes) | u16 version | u16 reserved            (little-endian)
+    record   u32 length | u8 kind | payload (length bytes) | u32 crc32(kind + payload)
+    record   ...
+
+Records are only ever appended. The writer calls ``os.fsync`` every ``sync_every`` records
+or ``sync_ms`` milliseconds, whichever comes first, so at most that much is lost on a power
+cut; a killed process loses nothing it had handed to the OS. The reader stops at the first
+record that is incomplete or fails its checksum (a torn tail) and says how many bytes it
+dropped there; it never raises on a damaged tail, only on a file that is not a stream at all.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import struct
+import time
+import zlib
+from dataclasses import dataclass
+from typing import BinaryIO, Callable, Iterator
+
+log = logging.getLogger(__name__)
+
+_FILE_HEAD = struct.Struct("<8sHH")
+_REC_HEAD = struct.Struct("<IB")
+_CRC = struct.Struct("<I")
+MAX_PAYLOAD = 256 << 20  # a bigger length is a torn or foreign length field, not a record
+
+
+class RecordError(ValueError):
+    """A file that is not a record stream of the expected kind and version."""
+
+
+@dataclass
+class SyncState:
+    """What the writer knows is on stable storage (after its last fsync)."""
+
+    records: int
+    bytes: int
+
+
+class RecordWriter:
+    """Appends records to a new file; fsyncs in chunks.
+
+    on_sync(SyncState) is called after every fsync: from then on those records survive a
+    power cut. The file must not exist (a take is never overwritten).
+    """
+
+    def __init__(self, path: str | os.PathLike, magic: bytes, version: int, *, sync_every: int = 256,
+                 sync_ms: float = 200.0, on_sync: Callable[[SyncState], None] | None = None):
+        if len(magic) != 8:
+            raise RecordError(f"record stream magic must be 8 bytes, got {magic!r}")
+        self.path = os.fspath(path)
+        try:
+            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            raise RecordError(f"{self.path} already exists; choose another output path or remove it") from None
+        self._f: BinaryIO = os.fdopen(fd, "wb", buffering=1 << 16)
+        self.sync_every = max(1, int(sync_every))
+        self.sync_s = max(0.0, sync_ms / 1e3)
+        self.on_sync = on_sync
+        self.records = 0
+        self.bytes = 0
+        self._unsynced = 0
+        self._last_sync = time.monotonic()
+        self._f.write(_FILE_HEAD.pack(magic, version, 0))
+        self.bytes = _FILE_HEAD.size
+        self.sync()
+        _fsync_dir(self.path)  # the new directory entry must survive a power cut too
+
+    def append(self, kind: int, payload: bytes) -> None:
+        if not 0 <= kind <= 255:
+            raise RecordError(f"record kind {kind} is outside 0..255")
+        if len(payload) > MAX_PAYLOAD:
+            raise RecordError(f"record of {len(payload)} bytes is over the {MAX_PAYLOAD} byte limit; split it")
+        head = _REC_HEAD.pack(len(payload), kind)
+        crc = zlib.crc32(payload, zlib.crc32(head[4:]))
+        # One write per record: a kill between records leaves only whole ones in the OS.
+        self._f.write(head + payload + _CRC.pack(crc))
+        self.records += 1
+        self.bytes += _REC_HEAD.size + len(payload) + _CRC.size
+        self._unsynced += 1
+        if self._unsynced >= self.sync_every or time.monotonic() - self._last_sync >= self.sync_s:
+            self.sync()
+
+    def sync(self) -> SyncState:
+        """Flush and fsync now; returns what is durable."""
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._unsynced = 0
+        self._last_sync = time.monotonic()
+        state = SyncState(self.records, self.bytes)
+        if self.on_sync is not None:
+            self.on_sync(state)
+        return state
+
+    def close(self) -> None:
+        if self._f.closed:
+            return
+        try:
+            self.sync()
+        finally:
+            self._f.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._f.closed
+
+
+def _fsync_dir(path: str) -> None:
+    try:
+        fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
+    except OSError:
+        return  # not every platform opens directories; the file's own fsync still holds
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+@dataclass
+class Record:
+    kind: int
+    offset: int  # of the record's header in the file
+    payload: bytes
+
+
+@dataclass
+class ScanResult:
+    """Filled in by RecordReader.scan as it goes: where the good records end."""
+
+    version: int = 0
+    records: int = 0
+    good_bytes: int = 0  # header + every whole record with a valid checksum
+    file_bytes: int = 0
+    truncated: bool = False  # something followed the last good record
+    reason: str = ""
+
+    @property
+    def dropped_bytes(self) -> int:
+        return self.file_bytes - self.good_bytes
+
+
+class RecordReader:
+    """Reads a record stream written by RecordWriter, tolerating a torn or corrupt tail."""
+
+    def __init__(self, path: str | os.PathLike, magic: bytes, max_version: int):
+        self.path = os.fspath(path)
+        self.magic = magic
+        self.max_version = max_version
+
+    def scan(self, result: ScanResult, *, keep_payload: Callable[[int], bool] = lambda kind: True,
+             chunk: int = 1 << 20) -> Iterator[Record]:
+        """Every good record in order; result says where and why the stream ended.
+
+        keep_payload(kind) False skips reading that record's payload into the Record (its
+        checksum is still verified), so big image records cost no memory on a scan.
+        """
+        try:
+            f = open(self.path, "rb")
+        except FileNotFoundError:
+            raise RecordError(f"{self.path}: no such file; give the path of a recorded take") from None
+        with f:
+            result.file_bytes = os.fstat(f.fileno()).st_size
+            head = f.read(_FILE_HEAD.size)
+            if len(head) < _FILE_HEAD.size:
+                if not self.magic.startswith(head[:8]):
+                    raise RecordError(f"{self.path} is not a mocap-rig take (bad magic); give a file `record` wrote")
+                result.truncated, result.reason = True, "file ends inside its header"
+                result.good_bytes = 0
+                return
+            magic, version, _ = _FILE_HEAD.unpack(head)
+            if magic != self.magic:
+                raise RecordError(f"{self.path} is not a mocap-rig take (magic {magic!r}); give a file `record` wrote")
+            if not 1 <= version <= self.max_version:
+                raise RecordError(f"{self.path} is take format version {version}; this mocap-rig reads up to "
+                                  f"{self.max_version}: install a newer mocap-rig")
+            result.version = version
+            pos = result.good_bytes = _FILE_HEAD.size
+            while True:
+                rh = f.read(_REC_HEAD.size)
+                if not rh:
+                    return
+                if len(rh) < _REC_HEAD.size:
+                    result.truncated, result.reason = True, "file ends inside a record header"
+                    return
+                length, kind = _REC_HEAD.unpack(rh)
+                if length > MAX_PAYLOAD or pos + _REC_HEAD.size + length + _CRC.size > result.file_bytes:
+                    result.truncated = True
+                    result.reason = "file ends inside a record" if length <= MAX_PAYLOAD else "corrupt record length"
+                    return
+                crc = zlib.crc32(rh[4:])
+                keep = keep_payload(kind)
+                parts = []
+                left = length
+                while left:
+                    b = f.read(min(chunk, left))
+                    if not b:
+                        break
+                    crc = zlib.crc32(b, crc)
+                    if keep:
+                        parts.append(b)
+                    left -= len(b)
+                tail = f.read(_CRC.size)
+                if left or len(tail) < _CRC.size:
+                    result.truncated, result.reason = True, "file ends inside a record"
+                    return
+                if _CRC.unpack(tail)[0] != crc:
+                    result.truncated, result.reason = True, f"checksum mismatch in the record at byte {pos}"
+                    return
+                yield Record(kind, pos, b"".join(parts) if keep else b"")
+                pos += _REC_HEAD.size + length + _CRC.size
+                result.records += 1
+                result.good_bytes = pos
+
+    def read_at(self, offset: int) -> Record:
+        """The record at offset (from a scan), checksum verified."""
+        with open(self.path, "rb") as f:
+            f.seek(offset)
+            rh = f.read(_REC_HEAD.size)
+            length, kind = _REC_HEAD.unpack(rh)
+            payload = f.read(length)
+            (crc,) = _CRC.unpack(f.read(_CRC.size))
+        if zlib.crc32(payload, zlib.crc32(rh[4:])) != crc:
+            raise RecordError(f"{self.path}: record at byte {offset} changed since it was scanned")
+        return Record(kind, offset, payload)

@@ -1,0 +1,426 @@
+"""Takes: what one recording captured, as a crash-safe record stream (host_sdk.io.records).
+
+Records, in the order the capture loop writes them::
+
+    RIG         JSON: the rig description (rig file dict) and the camera names, in index order
+    STROBES     (n, 2) int64 seq, t_board_us: every strobe the board reported
+    DETECTIONS  one camera's Detections for one strobe         } written before the FRAMESET
+    IMAGE       one camera's raw frame, PNG                     } they belong to
+    FRAMESET    strobe, each present camera's frame metadata and flags, each missing camera's reason
+    FRAMES      frames that are in no frameset (late, duplicate, unexpected), with why
+    EVENT       JSON: camera disconnected, lock lost, numbering slip, ...
+    END         JSON: the capture's final counters; absent when the recording was killed
+
+    writer = TakeWriter(path, rig={...}, cameras=["cam0", "cam1"])
+    writer.write_frameset(fs, reasons={"cam1": MISSING_DROPPED})
+    writer.close(stats)
+
+    take = Take.open(path)          # never raises on a torn tail: take.truncated, take.dropped_bytes
+    for fs in take.framesets(): ...
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import struct
+from typing import Callable, Iterator
+
+import numpy as np
+
+from sync.types import Detections, Frame, FrameSet, Strobe
+
+from .records import RecordError, RecordReader, RecordWriter, ScanResult, SyncState
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"MOCAPTAK"
+VERSION = 1
+
+RIG, STROBES, FRAMESET, DETECTIONS, IMAGE, FRAMES, EVENT, END = range(1, 9)
+
+# Why a camera has no frame in a frameset.
+MISSING_DROPPED = 1      # the device (or the link) lost it: the associator saw no frame
+MISSING_HOST_BUFFER = 2  # it reached the host, but the grab ring was full and it was shed
+MISSING_DISCONNECTED = 3  # the camera had gone away
+MISSING_TIMEOUT = 4      # nothing decided by the frameset's deadline (may arrive later: late)
+MISSING_NAMES = {MISSING_DROPPED: "dropped", MISSING_HOST_BUFFER: "host_buffer",
+                 MISSING_DISCONNECTED: "disconnected", MISSING_TIMEOUT: "timeout"}
+
+# Why a frame is in no frameset (FRAMES records).
+EXTRA_LATE = 1        # decided after its frameset had gone out
+EXTRA_DUPLICATE = 2   # a second frame for a strobe that already has one
+EXTRA_UNEXPECTED = 3  # matches no strobe
+EXTRA_NAMES = {EXTRA_LATE: "late", EXTRA_DUPLICATE: "duplicate", EXTRA_UNEXPECTED: "unexpected"}
+
+_FS_HEAD = struct.Struct("<qqHH")
+_FS_FRAME = struct.Struct("<Hqqqi")   # camera, frame seq, t_device_us, t_host_ns, flags
+_FS_MISS = struct.Struct("<HB")
+_DET_HEAD = struct.Struct("<HqqI")    # camera, strobe seq, frame seq, n
+_IMG_HEAD = struct.Struct("<Hqq")     # camera, strobe seq, frame seq; then PNG bytes
+FRAME_DTYPE = np.dtype([("camera", "<u2"), ("seq", "<i8"), ("t_device_us", "<i8"), ("t_host_ns", "<i8"),
+                        ("strobe_seq", "<i8"), ("flags", "<i4"), ("extra", "u1")])
+
+
+class TakeError(ValueError):
+    """A take that cannot be written or read; the message says what to do."""
+
+
+def _json(obj) -> bytes:
+    return json.dumps(obj, separators=(",", ":"), default=_jsonable).encode()
+
+
+def _jsonable(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+
+class TakeWriter:
+    """Writes one take. Not thread-safe: one capture loop calls it.
+
+    sync_every / sync_ms: fsync after that many records or milliseconds (the power-cut loss
+    bound). on_sync(SyncState) is told after every fsync.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, rig: dict, cameras: list[str], sync_every: int = 256,
+                 sync_ms: float = 200.0, on_sync: Callable[[SyncState], None] | None = None):
+        if not cameras:
+            raise TakeError("a take needs at least one camera")
+        if len(set(cameras)) != len(cameras):
+            raise TakeError(f"camera names must be unique, got {cameras}")
+        self.cameras = list(cameras)
+        self._index = {c: i for i, c in enumerate(self.cameras)}
+        try:
+            self._w = RecordWriter(path, MAGIC, VERSION, sync_every=sync_every, sync_ms=sync_ms, on_sync=on_sync)
+        except RecordError as exc:
+            raise TakeError(str(exc)) from None
+        self.path = self._w.path
+        self._w.append(RIG, _json({"rig": rig, "cameras": self.cameras}))
+
+    @property
+    def records(self) -> int:
+        return self._w.records
+
+    def write_strobes(self, strobes) -> None:
+        """Strobe(seq, t_board_us) items, oldest first."""
+        a = np.asarray([(s[0], s[1]) for s in strobes], dtype="<i8").reshape(-1, 2)
+        if len(a):
+            self._w.append(STROBES, a.tobytes())
+
+    def write_frameset(self, fs: FrameSet, *, reasons: dict | None = None, flags: dict | None = None,
+                       raw: bool = False) -> None:
+        """One frameset; its detections (and images when raw) go first, then the frameset itself.
+
+        reasons: camera -> MISSING_* for its missing cameras (default MISSING_DROPPED).
+        flags: camera -> association flags of its frame (sync.associate bits).
+        """
+        seq = int(fs.strobe.seq)
+        for cam, det in fs.detections.items():
+            self._w.append(DETECTIONS, _pack_detections(self._index[cam], seq, det))
+        if raw:
+            for cam, fr in fs.frames.items():
+                if fr.image is not None:
+                    self._w.append(IMAGE, _IMG_HEAD.pack(self._index[cam], seq, int(fr.seq)) + _encode_image(fr.image))
+        reasons = reasons or {}
+        flags = flags or {}
+        parts = [_FS_HEAD.pack(seq, int(fs.strobe.t_board_us), len(fs.frames), len(fs.missing))]
+        for cam, fr in fs.frames.items():
+            parts.append(_FS_FRAME.pack(self._index[cam], int(fr.seq), int(fr.t_device_us), int(fr.t_host_ns),
+                                        int(flags.get(cam, 0))))
+        for cam in fs.missing:
+            parts.append(_FS_MISS.pack(self._index[cam], int(reasons.get(cam, MISSING_DROPPED))))
+        self._w.append(FRAMESET, b"".join(parts))
+
+    def write_extra_frames(self, rows: list[tuple]) -> None:
+        """Frames in no frameset: (camera, Frame, strobe_seq or -1, flags, EXTRA_*) rows."""
+        if not rows:
+            return
+        a = np.empty(len(rows), FRAME_DTYPE)
+        for i, (cam, fr, strobe_seq, fl, why) in enumerate(rows):
+            a[i] = (self._index[cam], fr.seq, fr.t_device_us, fr.t_host_ns, strobe_seq, fl, why)
+        self._w.append(FRAMES, a.tobytes())
+
+    def write_event(self, event: dict) -> None:
+        """A JSON-able dict with at least 'kind' (e.g. camera disconnected: camera, strobe_seq, error)."""
+        self._w.append(EVENT, _json(event))
+
+    def sync(self) -> SyncState:
+        return self._w.sync()
+
+    def close(self, stats: dict | None = None) -> None:
+        """Write the END record (the recording finished) and fsync; idempotent."""
+        if self._w.closed:
+            return
+        try:
+            self._w.append(END, _json(stats or {}))
+        finally:
+            self._w.close()
+
+    def abort(self) -> None:
+        """Close without an END record (what a crash leaves, but with everything synced)."""
+        self._w.close()
+
+
+def _pack_detections(cam: int, strobe_seq: int, d: Detections) -> bytes:
+    xy = np.asarray(d.xy, "<f8").reshape(-1, 2)
+    n = len(xy)
+    cols = [np.asarray(c, dt).reshape(n) for c, dt in ((d.size, "<f8"), (d.peak, "<f8"), (d.roundness, "<f8"),
+                                                       (d.flags, "u1"))]
+    return _DET_HEAD.pack(cam, strobe_seq, int(d.seq), n) + xy.tobytes() + b"".join(c.tobytes() for c in cols)
+
+
+def _unpack_detections(payload: bytes, cameras: list[str]) -> tuple[int, Detections]:
+    cam, strobe_seq, fseq, n = _DET_HEAD.unpack_from(payload)
+    o = _DET_HEAD.size
+    xy = np.frombuffer(payload, "<f8", 2 * n, o).reshape(n, 2)
+    o += 16 * n
+    cols = []
+    for dt, size in (("<f8", 8), ("<f8", 8), ("<f8", 8), ("u1", 1)):
+        cols.append(np.frombuffer(payload, dt, n, o))
+        o += size * n
+    return strobe_seq, Detections(cameras[cam], fseq, xy, *cols)
+
+
+def _encode_image(image: np.ndarray) -> bytes:
+    import cv2
+
+    im = np.asarray(image)
+    if im.dtype not in (np.uint8, np.uint16) or im.ndim not in (2, 3):
+        raise TakeError(f"raw frames must be (H, W[, C]) uint8 or uint16 to store as PNG, got {im.dtype} {im.shape}")
+    ok, buf = cv2.imencode(".png", im, [cv2.IMWRITE_PNG_COMPRESSION, 1])  # fast: the grab loop waits on it
+    if not ok:
+        raise TakeError(f"PNG encoding failed for a {im.shape} frame")
+    return buf.tobytes()
+
+
+def _decode_image(payload: bytes) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(payload, np.uint8, offset=_IMG_HEAD.size), cv2.IMREAD_UNCHANGED)
+
+
+class Take:
+    """A recorded take, read back. Open with Take.open(path).
+
+    rig: the rig description dict; cameras: names in index order; strobes: (S, 2) int64;
+    events: list of dicts; stats: the END record's dict, or None when the take did not end
+    cleanly; truncated / dropped_bytes / tail_reason: what the reader cut off a torn tail.
+    """
+
+    def __init__(self, reader: RecordReader, scan: ScanResult, rig: dict, cameras: list[str], strobes: np.ndarray,
+                 framesets_index: list, frames: np.ndarray, events: list, stats: dict | None):
+        self._reader = reader
+        self.path = reader.path
+        self._scan = scan
+        self.rig = rig
+        self.cameras = cameras
+        self.strobes = strobes
+        self._fs_index = framesets_index  # (frameset offset, [(attachment offset, kind)])
+        self._frames = frames
+        self.events = events
+        self.stats = stats
+
+    @property
+    def truncated(self) -> bool:
+        return self._scan.truncated
+
+    @property
+    def dropped_bytes(self) -> int:
+        return self._scan.dropped_bytes
+
+    @property
+    def tail_reason(self) -> str:
+        return self._scan.reason
+
+    @property
+    def records(self) -> int:
+        return self._scan.records
+
+    @property
+    def ended_cleanly(self) -> bool:
+        return self.stats is not None
+
+    @classmethod
+    def open(cls, path: str | os.PathLike) -> "Take":
+        """Scan the take once: metadata in memory, images and detections read on demand."""
+        path = os.fspath(path)
+        reader = RecordReader(path, MAGIC, VERSION)
+        scan = ScanResult()
+        rig, cameras, stats = None, None, None
+        strobes, events, index, pending = [], [], [], []
+        frame_rows: list[np.ndarray] = []
+        try:
+            for rec in reader.scan(scan, keep_payload=lambda k: k != IMAGE):
+                k, p = rec.kind, rec.payload
+                if k == RIG:
+                    d = json.loads(p)
+                    rig, cameras = d["rig"], d["cameras"]
+                elif cameras is None:
+                    raise TakeError(f"{path}: record kind {k} before the rig record; the file is not a take")
+                elif k == STROBES:
+                    strobes.append(np.frombuffer(p, "<i8").reshape(-1, 2))
+                elif k in (DETECTIONS, IMAGE):
+                    pending.append((rec.offset, k))
+                elif k == FRAMESET:
+                    index.append((rec.offset, pending))
+                    pending = []
+                    frame_rows.append(_frameset_rows(p))
+                elif k == FRAMES:
+                    frame_rows.append(np.frombuffer(p, FRAME_DTYPE))
+                elif k == EVENT:
+                    events.append(json.loads(p))
+                elif k == END:
+                    stats = json.loads(p)
+                else:
+                    log.debug("%s: skipping record kind %d (newer writer)", path, k)
+        except RecordError as exc:
+            raise TakeError(str(exc)) from None
+        if cameras is None:
+            cameras, rig = [], {}
+        frames = np.concatenate(frame_rows) if frame_rows else np.empty(0, FRAME_DTYPE)
+        st = np.concatenate(strobes) if strobes else np.empty((0, 2), np.int64)
+        take = cls(reader, scan, rig, cameras, st, index, frames, events, stats)
+        if scan.truncated:
+            log.warning("%s: %s; dropped the last %d bytes, kept %d records", path, scan.reason,
+                        scan.dropped_bytes, scan.records)
+        return take
+
+    def __len__(self) -> int:
+        return len(self._fs_index)
+
+    def frames(self, camera: str | None = None) -> np.ndarray:
+        """Frame metadata, structured FRAME_DTYPE rows (camera index, seq, t_device_us, t_host_ns,
+        strobe_seq, flags, extra: 0 in a frameset, else EXTRA_*), for one camera or all."""
+        if camera is None:
+            return self._frames
+        if camera not in self.cameras:
+            raise TakeError(f"no camera {camera!r} in {self.path}; it has {', '.join(self.cameras)}")
+        return self._frames[self._frames["camera"] == self.cameras.index(camera)]
+
+    def framesets(self, *, images: bool = True) -> Iterator[FrameSet]:
+        """FrameSets in strobe order, with detections and (when recorded and images) raw frames."""
+        for offset, attach in self._fs_index:
+            fs, _ = self._frameset_at(offset, attach, images)
+            yield fs
+
+    def missing_reasons(self) -> Iterator[tuple[int, dict]]:
+        """(strobe seq, {camera: MISSING_* }) for every frameset."""
+        for offset, _ in self._fs_index:
+            p = self._reader.read_at(offset).payload
+            seq, _, n_f, n_m = _FS_HEAD.unpack_from(p)
+            o = _FS_HEAD.size + n_f * _FS_FRAME.size
+            yield seq, dict(self._miss(p, o, n_m))
+
+    def _miss(self, p: bytes, o: int, n_m: int):
+        for _ in range(n_m):
+            cam, why = _FS_MISS.unpack_from(p, o)
+            o += _FS_MISS.size
+            yield self.cameras[cam], why
+
+    def _frameset_at(self, offset: int, attach: list, images: bool) -> tuple[FrameSet, dict]:
+        p = self._reader.read_at(offset).payload
+        seq, t_board, n_f, n_m = _FS_HEAD.unpack_from(p)
+        o = _FS_HEAD.size
+        imgs, dets = {}, {}
+        for a, kind in attach:
+            if kind == IMAGE and not images:
+                continue
+            rec = self._reader.read_at(a)
+            if kind == IMAGE:
+                cam, s, _ = _IMG_HEAD.unpack_from(rec.payload)
+                if s == seq:
+                    imgs[self.cameras[cam]] = _decode_image(rec.payload)
+            else:
+                s, det = _unpack_detections(rec.payload, self.cameras)
+                if s == seq:
+                    dets[det.camera] = det
+        frames = {}
+        for _ in range(n_f):
+            cam, fseq, t_dev, t_host, _fl = _FS_FRAME.unpack_from(p, o)
+            o += _FS_FRAME.size
+            name = self.cameras[cam]
+            frames[name] = Frame(name, fseq, t_dev, t_host, imgs.get(name))
+        reasons = dict(self._miss(p, o, n_m))
+        return FrameSet(Strobe(seq, t_board), frames, dets, tuple(reasons)), reasons
+
+    def info(self) -> dict:
+        """Summary for `mocap-rig take info`: counts, duration, per-camera frames/missing/gaps."""
+        n_cam = len(self.cameras)
+        fsr = self._frames[self._frames["extra"] == 0]
+        seqs = np.array([], np.int64)
+        present = np.zeros((0, n_cam), bool)
+        reasons_count = [dict.fromkeys(MISSING_NAMES.values(), 0) for _ in range(n_cam)]
+        if self._fs_index:
+            seq_list, rows = [], []
+            for s, miss in self.missing_reasons():
+                seq_list.append(s)
+                row = np.ones(n_cam, bool)
+                for cam, why in miss.items():
+                    i = self.cameras.index(cam)
+                    row[i] = False
+                    reasons_count[i][MISSING_NAMES.get(why, str(why))] = \
+                        reasons_count[i].get(MISSING_NAMES.get(why, str(why)), 0) + 1
+                rows.append(row)
+            seqs, present = np.array(seq_list, np.int64), np.array(rows, bool).reshape(-1, n_cam)
+        cams = {}
+        for i, name in enumerate(self.cameras):
+            mine = self._frames[self._frames["camera"] == i]
+            gaps = _runs(seqs[~present[:, i]]) if len(seqs) else []
+            cams[name] = {
+                "frames": int((fsr["camera"] == i).sum()),
+                "missing": int((~present[:, i]).sum()),
+                "missing_by_reason": reasons_count[i],
+                "gaps": len(gaps),
+                "longest_gap": max((b - a + 1 for a, b in gaps), default=0),
+                "gap_ranges": [[a, b] for a, b in gaps[:20]],
+                "extra_frames": {n: int((mine["extra"] == k).sum()) for k, n in EXTRA_NAMES.items()},
+                "events": [e for e in self.events if e.get("camera") == name],
+            }
+        t = self.strobes[:, 1] if len(self.strobes) else np.empty(0, np.int64)
+        duration = float((t[-1] - t[0]) / 1e6) if len(t) >= 2 else 0.0
+        rate = float((len(t) - 1) / duration) if duration > 0 else None
+        return {
+            "path": self.path,
+            "version": self._scan.version,
+            "framesets": len(self._fs_index),
+            "complete_framesets": int(present.all(axis=1).sum()) if len(present) else 0,
+            "strobes": int(len(self.strobes)),
+            "first_strobe": int(self.strobes[0, 0]) if len(self.strobes) else None,
+            "last_strobe": int(self.strobes[-1, 0]) if len(self.strobes) else None,
+            "duration_s": duration,
+            "rate_hz": rate,
+            "cameras": cams,
+            "raw_frames": any(k == IMAGE for _, att in self._fs_index for _, k in att),
+            "truncated": self.truncated,
+            "dropped_bytes": self.dropped_bytes,
+            "tail": self.tail_reason,
+            "ended_cleanly": self.ended_cleanly,
+            "records": self.records,
+            "rig": self.rig,
+            "stats": self.stats,
+        }
+
+
+def _frameset_rows(p: bytes) -> np.ndarray:
+    seq, _, n_f, _ = _FS_HEAD.unpack_from(p)
+    a = np.empty(n_f, FRAME_DTYPE)
+    o = _FS_HEAD.size
+    for i in range(n_f):
+        cam, fseq, t_dev, t_host, fl = _FS_FRAME.unpack_from(p, o)
+        o += _FS_FRAME.size
+        a[i] = (cam, fseq, t_dev, t_host, seq, fl, 0)
+    return a
+
+
+def _runs(s: np.ndarray) -> list[tuple[int, int]]:
+    """Sorted strobe seqs -> runs of consecutive ones [(first, last)]."""
+    if not len(s):
+        return []
+    breaks = np.nonzero(np.diff(s) != 1)[0]
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [len(s) - 1]])
+    return [(int(s[a]), int(s[b])) for a, b in zip(starts, ends)]
