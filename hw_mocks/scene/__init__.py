@@ -1,0 +1,16 @@
+"""The synthetic scene the mock cameras film: markers on a moving body, calibration objects,
+boards and the camera layout. Ground truth for every test of vision, tracking and calibration.
+
+World: metres, Z up, floor z = 0, volume centred on x = y = 0 (``motion``). See ``scene.Scene``.
+"""
+
+from .layout import DEFAULT_DIST, ring_layout
+from .markerset import BODY_CAPSULES, PLUG_IN_GAIT, BodyMarkers
+from .motion import CMU_UNIT_M, SceneError, SkeletonMotion
+from .occlusion import occluded
+from .scene import Scene
+from .wand import LFRAME_ARMS_M, WAND_SPACING_M, LFrame, Wand
+
+__all__ = ["DEFAULT_DIST", "ring_layout", "BODY_CAPSULES", "PLUG_IN_GAIT", "BodyMarkers", "CMU_UNIT_M",
+           "SceneError", "SkeletonMotion", "occluded", "Scene", "LFRAME_ARMS_M", "WAND_SPACING_M", "LFrame",
+           "Wand"]
