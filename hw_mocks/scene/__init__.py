@@ -8,9 +8,9 @@ from .layout import DEFAULT_DIST, ring_layout
 from .markerset import BODY_CAPSULES, PLUG_IN_GAIT, BodyMarkers
 from .motion import CMU_UNIT_M, SceneError, SkeletonMotion
 from .occlusion import occluded
-from .scene import Scene
+from .scene import Scene, StaticMarkers
 from .wand import LFRAME_ARMS_M, WAND_SPACING_M, LFrame, Wand
 
 __all__ = ["DEFAULT_DIST", "ring_layout", "BODY_CAPSULES", "PLUG_IN_GAIT", "BodyMarkers", "CMU_UNIT_M",
-           "SceneError", "SkeletonMotion", "occluded", "Scene", "LFRAME_ARMS_M", "WAND_SPACING_M", "LFrame",
+           "SceneError", "SkeletonMotion", "occluded", "Scene", "StaticMarkers", "LFRAME_ARMS_M", "WAND_SPACING_M", "LFrame",
            "Wand"]

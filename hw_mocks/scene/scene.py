@@ -23,7 +23,36 @@ from .markerset import BodyMarkers
 from .motion import SceneError, SkeletonMotion
 from .wand import LFrame, Wand
 
-__all__ = ["Scene"]
+__all__ = ["Scene", "StaticMarkers"]
+
+
+class StaticMarkers:
+    """A scene part: markers fixed in the world, and optional fixed capsules that hide things.
+
+    points (M, 3) m; capsules: (ends a (B, 3), ends b (B, 3), radii (B,)) m or None.
+    """
+
+    kind = "static"
+
+    def __init__(self, points, labels: Sequence[str] | None = None, radius: float = 0.007, capsules=None):
+        self.points = np.asarray(points, float).reshape(-1, 3)
+        self.labels = list(labels) if labels is not None else [f"M{i}" for i in range(len(self.points))]
+        if len(self.labels) != len(self.points):
+            raise SceneError(f"{len(self.labels)} labels for {len(self.points)} static markers")
+        self.radius = np.full(len(self.points), float(radius))
+        if capsules is not None:
+            a, b, r = (np.asarray(c, float) for c in capsules)
+            self._caps = (a.reshape(-1, 3), b.reshape(-1, 3), r.reshape(-1))
+            self.capsules_at = self._capsules_at
+
+    def positions_at(self, t) -> np.ndarray:
+        t = np.asarray(t, float)
+        return np.broadcast_to(self.points, t.shape + self.points.shape).copy()
+
+    def _capsules_at(self, t):
+        t = np.asarray(t, float)
+        a, b, r = self._caps
+        return np.broadcast_to(a, t.shape + a.shape), np.broadcast_to(b, t.shape + b.shape), r
 
 
 class Scene:

@@ -1,13 +1,12 @@
 """BVH reader against the CMU 131_01 file: header figures, root values, FK by hand."""
 
+import functools
+
 import numpy as np
 import pytest
 
-from conftest import SHARED_DATA
 from host_sdk.io.bvh import BvhError, parse_bvh, read_bvh
 
-BVH = SHARED_DATA / "bvh" / "cmu_131_01_walk.bvh"
-needs_data = pytest.mark.skipif(not BVH.exists(), reason=f"shared data {BVH} is not here")
 
 
 def _Rx(a):
@@ -28,14 +27,21 @@ def _Rz(a):
 _AXIS = {"Xrotation": _Rx, "Yrotation": _Ry, "Zrotation": _Rz}
 
 
-@pytest.fixture(scope="module")
-def bvh():
-    if not BVH.exists():
-        pytest.skip(f"shared data {BVH} is not here")
-    return read_bvh(BVH)
+@functools.lru_cache(maxsize=1)
+def _read(path):
+    return read_bvh(path)
 
 
-@needs_data
+@pytest.fixture
+def bvh_path(shared_data):
+    return shared_data / "bvh" / "cmu_131_01_walk.bvh"
+
+
+@pytest.fixture
+def bvh(bvh_path):
+    return _read(bvh_path)
+
+
 def test_header_figures(bvh):
     assert bvh.n_frames == 994
     assert bvh.frame_time == pytest.approx(0.008333, abs=1e-6)
@@ -47,10 +53,9 @@ def test_header_figures(bvh):
     assert bvh.frames.shape == (994, 96)
 
 
-@needs_data
-def test_root_position_of_frame_0_is_the_files(bvh):
+def test_root_position_of_frame_0_is_the_files(bvh, bvh_path):
     # The first three numbers after 'Frame Time:' in the file.
-    first = BVH.read_text().split("Frame Time:")[1].split()[1:4]
+    first = bvh_path.read_text().split("Frame Time:")[1].split()[1:4]
     assert [float(v) for v in first] == [5.2300, 16.9002, -33.8986]
     pos, _ = bvh.forward_kinematics()
     np.testing.assert_allclose(pos[0, 0], [5.2300, 16.9002, -33.8986])
@@ -77,7 +82,6 @@ def _by_hand(bvh, frame, chain):
     return p
 
 
-@needs_data
 @pytest.mark.parametrize("chain", [
     ["Hips", "LHipJoint", "LeftHip", "LeftKnee", "LeftAnkle"],
     ["Hips", "lowerback", "Chest", "Chest2", "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist"],
@@ -88,7 +92,6 @@ def test_forward_kinematics_matches_a_hand_computation(bvh, chain, frame):
     np.testing.assert_allclose(pos[frame, bvh.index(chain[-1])], _by_hand(bvh, frame, chain), atol=1e-9)
 
 
-@needs_data
 def test_bone_lengths_are_kept_by_fk(bvh):
     pos, _ = bvh.forward_kinematics()
     k, a = bvh.index("LeftKnee"), bvh.index("LeftAnkle")
