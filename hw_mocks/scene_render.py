@@ -42,7 +42,7 @@ class Optics:
     reference_radius_m: float = 0.007
     lens_sigma_px: float = 0.8
     n_strays: int = 3
-    stray_flux: tuple[float, float] = (800.0, 3000.0)
+    stray_flux: tuple[float, float] = (1500.0, 5000.0)
     max_steps: int = 24  # motion-blur instants per exposure, at most
 
 
@@ -106,7 +106,7 @@ class _Strays:
         self.omega = rng.uniform(-1, 1, k) * 2 * np.pi / 60  # a turn a minute at most
         self.phase = rng.uniform(0, 2 * np.pi, k)
         self.flux = rng.uniform(*optics.stray_flux, k)
-        self.sigma = rng.uniform(0.9, 2.5, k)
+        self.sigma = rng.uniform(0.9, 2.0, k)
 
     def at(self, t: np.ndarray) -> np.ndarray:
         """times (S,) -> (K, S, 2) px."""
