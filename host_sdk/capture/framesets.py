@@ -1,0 +1,275 @@
+"""FrameSets by strobe: frames placed by the online associator, emitted in strobe order.
+
+Association is ``sync.online.OnlineAssociator``'s (device stamps mapped to the board clock,
+anchored by causality, cross-checked by the camera counters), never the host arrival order
+or the cameras' own counters, which slip and start anywhere. A frame goes only under the
+strobe the associator assigned it; DUPLICATE and UNEXPECTED frames go under none.
+
+A frameset goes out when every camera has been decided for its strobe (a frame, or the
+associator's Dropped) or when its deadline passes; its missing cameras carry a reason
+(take.MISSING_*). Framesets go out in strobe order, one per strobe. A frame decided after
+its frameset went out is LATE: it is kept as an extra frame, not placed.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+from dataclasses import dataclass, field
+
+from host_sdk.io.take import (EXTRA_DUPLICATE, EXTRA_LATE, EXTRA_UNEXPECTED, MISSING_DISCONNECTED,
+                              MISSING_DROPPED, MISSING_HOST_BUFFER, MISSING_TIMEOUT)
+from sync.associate import DUPLICATE, UNEXPECTED
+from sync.online import Assignment, CameraEvent, Dropped, OnlineAssociator
+from sync.types import FrameSet, Strobe
+
+from .grabber import Grabbed
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class CameraCounts:
+    """Per camera, over the capture."""
+
+    delivered: int = 0          # frames the host read from the device
+    placed: int = 0             # frames placed in a frameset
+    dropped_device: int = 0     # strobes the associator saw no frame for (device or link loss)
+    dropped_host: int = 0       # frames shed by the host's grab ring (or lost past its limit)
+    late: int = 0               # frames decided after their frameset went out
+    duplicate: int = 0
+    unexpected: int = 0         # frames that match no strobe
+    missing: int = 0            # framesets without this camera, for any reason
+    missing_disconnected: int = 0
+    missing_timeout: int = 0
+    status: str = "ok"          # ok | disconnected | error text
+    events: list = field(default_factory=list)
+
+
+@dataclass
+class Emitted:
+    """One frameset as it goes out, with what the take records beside it."""
+
+    frameset: FrameSet
+    reasons: dict   # missing camera -> MISSING_*
+    flags: dict     # camera -> association flags of its frame
+
+
+class _Slot:
+    __slots__ = ("strobe", "due_ns", "frames", "dets", "flags", "reasons", "decided")
+
+    def __init__(self, strobe: Strobe, due_ns: int):
+        self.strobe = strobe
+        self.due_ns = due_ns
+        self.frames: dict = {}
+        self.dets: dict = {}
+        self.flags: dict = {}
+        self.reasons: dict = {}
+        self.decided: set = set()
+
+
+class FrameSetAssembler:
+    """Strobes and frames in, framesets out. Single-threaded: the capture loop drives it.
+
+    cameras: the rig's camera names (the order of FrameSet.missing).
+    deadline_ns: how long after a strobe reached the host its frameset may wait.
+    """
+
+    def __init__(self, cameras: list[str], associator: OnlineAssociator, *, deadline_ns: int = 500_000_000):
+        self.cameras = list(cameras)
+        self.assoc = associator
+        self.deadline_ns = int(deadline_ns)
+        self.counts = {c: CameraCounts() for c in self.cameras}
+        self._slots: dict[int, _Slot] = {}
+        self._next: int | None = None  # lowest strobe seq not emitted yet
+        self._pending: dict[int, tuple[str, Grabbed]] = {}  # frame id -> frame awaiting its decision
+        self._fid = 0
+        self.gone: dict[str, int] = {}  # camera -> host ns it went away (read-only outside)
+        self._last_due = 0
+        self._recent: collections.deque = collections.deque(maxlen=4096)  # (strobe seq, host ns it came)
+        self.extras: list[tuple] = []    # (camera, Frame, strobe_seq, flags, EXTRA_*) since the last take
+        self.events: list[dict] = []     # camera events since the last take
+
+    # ------------------------------------------------------------------ input
+    def add_strobe(self, strobe: Strobe, host_ns: int) -> None:
+        if self._next is None:
+            self._next = strobe.seq
+        self._recent.append((strobe.seq, host_ns))
+        if strobe.seq >= self._next and strobe.seq not in self._slots:
+            self._slots[strobe.seq] = _Slot(strobe, host_ns + self.deadline_ns)
+            self._last_due = max(self._last_due, host_ns + self.deadline_ns)
+        self._handle(self.assoc.add_strobe(strobe.seq, strobe.t_board_us))
+
+    def add_frames(self, camera: str, items: list[Grabbed]) -> None:
+        c = self.counts[camera]
+        for g in items:
+            c.delivered += 1
+            c.dropped_host += g.shed
+            fid = self._fid
+            self._fid += 1
+            self._pending[fid] = (camera, g)
+            f = g.frame
+            self._handle(self.assoc.add_frame(camera, f.seq, f.t_device_us, f.t_host_ns, frame_id=fid))
+
+    def camera_gone(self, camera: str, host_ns: int, why: str) -> None:
+        """The camera's grab thread ended; strobes after host_ns will not wait for it."""
+        if camera in self.gone:
+            return
+        self.gone[camera] = host_ns
+        c = self.counts[camera]
+        c.status = "disconnected" if why.startswith("disconnected") else why
+        ev = {"kind": "disconnected", "camera": camera, "error": why, "host_ns": host_ns,
+              "strobe_seq": self._first_seq_after(host_ns)}
+        c.events.append(ev)
+        self.events.append(ev)
+
+    def add_lost(self, camera: str, n: int) -> None:
+        """Frames the grab ring could not even keep metadata for."""
+        self.counts[camera].dropped_host += n
+
+    def advance(self, now_ns: int) -> None:
+        self._handle(self.assoc.advance(now_ns))
+
+    # ------------------------------------------------------------------ output
+    def poll(self, now_ns: int) -> list[Emitted]:
+        """The framesets that are complete, or past their deadline, in strobe order."""
+        out = []
+        while self._next is not None:
+            slot = self._slots.get(self._next)
+            if slot is None:
+                later = [s for s in self._slots if s > self._next]
+                if not later:
+                    break
+                nxt = min(later)
+                if not (self._ready(self._slots[nxt]) or now_ns >= self._slots[nxt].due_ns):
+                    break
+                log.info("strobes %d..%d: the board reported none and no frame came; no frameset",
+                         self._next, nxt - 1)
+                self._next = nxt
+                continue
+            if not (self._ready(slot) or now_ns >= slot.due_ns):
+                break
+            out.append(self._emit(slot))
+        return out
+
+    def finish(self) -> list[Emitted]:
+        """End of input: the associator decides what is left; everything goes out."""
+        self._handle(self.assoc.finish())
+        out = []
+        while self._slots:
+            self._next = min(self._slots)
+            out.append(self._emit(self._slots[self._next]))
+        for fid, (camera, g) in sorted(self._pending.items()):
+            self._extra(camera, g, -1, UNEXPECTED, EXTRA_UNEXPECTED)  # never decided
+        self._pending.clear()
+        return out
+
+    def take_extras(self) -> list[tuple]:
+        out, self.extras = self.extras, []
+        return out
+
+    def take_events(self) -> list[dict]:
+        out, self.events = self.events, []
+        return out
+
+    # ------------------------------------------------------------------ internals
+    def _first_seq_after(self, host_ns: int) -> int | None:
+        """The first strobe to reach the host after host_ns (the next one, if none has yet)."""
+        before = [s for s, t in self._recent if t <= host_ns]
+        if before:
+            return max(before) + 1
+        return self._recent[0][0] if self._recent else None
+
+    def _waits_for(self, slot: _Slot, camera: str) -> bool:
+        gone = self.gone.get(camera)
+        return gone is None or slot.due_ns - self.deadline_ns <= gone
+
+    def _ready(self, slot: _Slot) -> bool:
+        return all(c in slot.decided or not self._waits_for(slot, c) for c in self.cameras)
+
+    def _emit(self, slot: _Slot) -> Emitted:
+        del self._slots[slot.strobe.seq]
+        self._next = slot.strobe.seq + 1
+        missing = []
+        for c in self.cameras:
+            if c in slot.frames:
+                self.counts[c].placed += 1
+                continue
+            missing.append(c)
+            why = slot.reasons.get(c)
+            if why is None:
+                why = MISSING_TIMEOUT if self._waits_for(slot, c) else MISSING_DISCONNECTED
+                slot.reasons[c] = why
+            cc = self.counts[c]
+            cc.missing += 1
+            cc.missing_disconnected += why == MISSING_DISCONNECTED
+            cc.missing_timeout += why == MISSING_TIMEOUT
+        fs = FrameSet(slot.strobe, {c: slot.frames[c] for c in self.cameras if c in slot.frames},
+                      {c: slot.dets[c] for c in self.cameras if c in slot.dets}, tuple(missing))
+        return Emitted(fs, {c: slot.reasons[c] for c in missing}, slot.flags)
+
+    def _slot_for(self, seq: int, t_board_us: float) -> _Slot | None:
+        """The pending slot of strobe seq, made if the board never reported it (None if emitted)."""
+        if self._next is None or seq < self._next:
+            return None
+        slot = self._slots.get(seq)
+        if slot is None:
+            slot = self._slots[seq] = _Slot(Strobe(seq, int(round(t_board_us))), self._last_due)
+        return slot
+
+    def _extra(self, camera: str, g: Grabbed, seq: int, flags: int, why: int) -> None:
+        self.extras.append((camera, g.frame, seq, flags, why))
+        c = self.counts[camera]
+        if why == EXTRA_LATE:
+            c.late += 1
+        elif why == EXTRA_DUPLICATE:
+            c.duplicate += 1
+        else:
+            c.unexpected += 1
+
+    def _handle(self, events: list) -> None:
+        for e in events:
+            if isinstance(e, Assignment):
+                self._assigned(e)
+            elif isinstance(e, Dropped):
+                slot = self._slots.get(e.strobe_seq) if self._next is not None and e.strobe_seq >= self._next \
+                    else None
+                if slot is not None and self._waits_for(slot, e.camera):
+                    self.counts[e.camera].dropped_device += 1
+                    slot.decided.add(e.camera)
+                    slot.reasons.setdefault(e.camera, MISSING_DROPPED)
+                elif slot is None and (e.camera not in self.gone):
+                    self.counts[e.camera].dropped_device += 1
+                elif slot is not None:
+                    slot.decided.add(e.camera)
+            elif isinstance(e, CameraEvent):
+                ev = {"kind": e.kind, "camera": e.camera, "strobe_seq": int(e.strobe_seq),
+                      "value": e.value if isinstance(e.value, (int, float, str)) or e.value is None else str(e.value)}
+                self.counts[e.camera].events.append(ev)
+                self.events.append(ev)
+                if e.kind in ("free_running", "other_rate", "lost"):
+                    log.warning("camera %s: %s at strobe %d", e.camera, e.kind, e.strobe_seq)
+
+    def _assigned(self, a: Assignment) -> None:
+        camera, g = self._pending.pop(a.frame_id)
+        if a.flags & UNEXPECTED or a.strobe_seq < 0:
+            self._extra(camera, g, -1, a.flags, EXTRA_UNEXPECTED)
+            return
+        if a.flags & DUPLICATE:
+            self._extra(camera, g, a.strobe_seq, a.flags, EXTRA_DUPLICATE)
+            return
+        slot = self._slot_for(a.strobe_seq, a.t_board_us - a.residual_us)
+        if slot is None:
+            self._extra(camera, g, a.strobe_seq, a.flags, EXTRA_LATE)
+            return
+        if slot.reasons.get(camera) == MISSING_DROPPED:
+            self.counts[camera].dropped_device -= 1  # the associator withdraws a drop when a LATE frame comes
+            del slot.reasons[camera]
+        slot.decided.add(camera)
+        slot.flags[camera] = int(a.flags)
+        if g.shed:
+            slot.reasons[camera] = MISSING_HOST_BUFFER
+            return
+        slot.frames[camera] = g.frame
+        if g.detections is not None:
+            slot.dets[camera] = g.detections

@@ -1,0 +1,292 @@
+"""The capture loop: board strobes and every camera's frames in, FrameSets (and a take) out.
+
+    with Capture(board, cameras, rate_hz=240, take=writer, detector=detect) as cap:
+        for fs in cap.framesets(seconds=10):
+            ...                      # Ctrl-C here stops the threads and flushes the take
+
+One grab thread per camera (host_sdk.capture.grabber); this loop, on the caller's thread,
+pings the board for the clock model, feeds strobes and frames to the online associator,
+and hands out framesets in strobe order (host_sdk.capture.framesets). A camera that goes
+away mid-take ends its own thread only: its framesets list it missing, an event records the
+gap, and no exception leaves the loop (``status`` and ``on_event`` say what happened).
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from typing import Callable, Iterator
+
+from host_sdk.board import TriggerBoard
+from host_sdk.board.errors import BoardError
+from host_sdk.cameras.base import Camera, CameraError
+from host_sdk.io.take import TakeWriter
+from sync.camclock import SyncParams
+from sync.clock import BoardClock
+from sync.online import OnlineAssociator
+from sync.types import FrameSet, Strobe
+
+from .framesets import Emitted, FrameSetAssembler
+from .grabber import Detector, Grabber
+
+log = logging.getLogger(__name__)
+
+
+class CaptureError(RuntimeError):
+    """The capture loop cannot start or go on (the board failed); the message says what to do."""
+
+
+class Capture:
+    """A running capture. Use as a context manager; framesets() drives it.
+
+    rate_hz: strobe rate. count: strobes to run (None: until stop() or seconds).
+    take: a TakeWriter that gets strobes, framesets, extra frames, events and the final
+        counters (closed by close()). detector: frame -> Detections, run on the grab threads.
+    deadline_s: longest a frameset waits for its cameras after its strobe reached the host
+        (None: long enough for the associator to lock at this rate).
+    ring_size: frames per camera between its grab thread and this loop.
+    on_event(dict): camera events as they happen (disconnected, lost, slip, ...).
+    """
+
+    def __init__(self, board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, count: int | None = None,
+                 take: TakeWriter | None = None, detector: Detector | None = None, raw: bool = False,
+                 deadline_s: float | None = None, ring_size: int = 256, params: SyncParams | None = None,
+                 ping_interval_s: float = 0.05, exposure_us: float | None = None,
+                 on_event: Callable[[dict], None] | None = None):
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        if not cameras:
+            raise ValueError("a capture needs at least one camera")
+        self.board = board
+        self.cameras = list(cameras)
+        self.names = [c.info.name for c in self.cameras]
+        if len(set(self.names)) != len(self.names):
+            raise ValueError(f"camera names must be unique, got {self.names}")
+        self.rate_hz = float(rate_hz)
+        self.count = count
+        self.take = take
+        self.raw = raw
+        self.exposure_us = exposure_us
+        self.on_event = on_event
+        self.ping_interval_s = ping_interval_s
+        self.params = params or SyncParams()
+        lag_s = (self.params.late_us + self.params.reorder_us) / 1e6
+        if deadline_s is None:
+            deadline_s = max(0.5, 1.5 * self.params.acquire_frames / self.rate_hz + lag_s + 0.2)
+        self.deadline_s = deadline_s
+        self.clock = BoardClock()
+        self.assoc = OnlineAssociator(self.clock, self.params, cameras=self.names)
+        self.asm = FrameSetAssembler(self.names, self.assoc, deadline_ns=round(deadline_s * 1e9))
+        self._wake = threading.Event()
+        self.grabbers = [Grabber(c, self._wake, ring_size=ring_size, detector=detector) for c in self.cameras]
+        self._strobes: collections.deque[tuple[Strobe, int]] = collections.deque()
+        self._lost_seen = [0] * len(self.grabbers)
+        self.strobes_received = 0
+        self.framesets_out = 0
+        self.complete_out = 0
+        self.board_error: str | None = None
+        self.interrupted = False
+        self._started = False
+        self._board_done = False
+        self._drained = False
+        self._closed = False
+        self._next_ping = 0.0
+        self._t_end: float | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def __enter__(self) -> "Capture":
+        self.start()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is KeyboardInterrupt:
+            self.interrupted = True
+        self.close()
+
+    def start(self) -> None:
+        """Arm the cameras and start the board."""
+        if self._started:
+            return
+        self._started = True
+        self.board.on_strobe(self._on_strobe)
+        try:
+            for _ in range(10):  # a clock model before the first frame needs it
+                self.clock.add(self.board.ping())
+            for c in self.cameras:
+                if self.exposure_us is not None:
+                    c.configure(exposure_us=self.exposure_us, external_trigger=True)
+                c.start()
+            for g in self.grabbers:
+                g.start()
+            self.board.configure(rate_hz=self.rate_hz, count=self.count)
+            self.board.start()
+        except (BoardError, CameraError) as exc:
+            self.close()
+            raise CaptureError(f"cannot start the capture: {exc}") from exc
+        self._next_ping = time.monotonic() + self.ping_interval_s
+
+    def stop(self) -> None:
+        """Stop the board; framesets() then hands out what is still in flight and ends."""
+        if self._board_done:
+            return
+        self._board_done = True
+        try:
+            self.board.stop()
+        except BoardError as exc:
+            self._board_failed(exc)
+
+    def close(self) -> None:
+        """Stop everything, flush every frameset still pending into the take, close it. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._started and not self._drained:
+                self.stop()
+                for _ in self._drain(settle_s=0.3):
+                    pass
+        finally:
+            for g in self.grabbers:
+                g.stop()
+            for g in self.grabbers:
+                g.join(timeout=2.0)
+            self.board.on_strobe(None)
+            for c in self.cameras:
+                try:
+                    c.stop()
+                except CameraError as exc:
+                    log.warning("stopping %s: %s", c.info.name, exc)
+            if self.take is not None:
+                self.take.close(self.stats())
+
+    # ------------------------------------------------------------------ the loop
+    def framesets(self, seconds: float | None = None) -> Iterator[FrameSet]:
+        """FrameSets in strobe order until count strobes are out, seconds have passed, or stop().
+
+        The take (if any) is written as they go out; when this ends, everything is out.
+        """
+        if not self._started:
+            self.start()
+        t_end = None if seconds is None else time.monotonic() + seconds
+        while not self._board_done:
+            if t_end is not None and time.monotonic() >= t_end:
+                self.stop()
+                break
+            if self.count is not None and self.strobes_received >= self.count:
+                self._board_done = True
+                break
+            yield from self._step()
+            self._wake.wait(0.005)
+            self._wake.clear()
+        yield from self._drain(settle_s=self.deadline_s)
+
+    def _drain(self, settle_s: float) -> Iterator[FrameSet]:
+        """After the board stopped: wait for frames in flight, then decide and emit the rest."""
+        until = time.monotonic() + settle_s
+        while time.monotonic() < until and self.asm._slots:
+            yield from self._step(ping=False)
+            self._wake.wait(0.005)
+            self._wake.clear()
+        self._collect()
+        self._drained = True  # the associator is finished: nothing more may be fed
+        yield from self._out(self.asm.finish())
+        self._flush_side()
+
+    def _step(self, ping: bool = True) -> Iterator[FrameSet]:
+        now = time.monotonic()
+        if ping and now >= self._next_ping and not self.board_error:
+            try:
+                self.clock.add(self.board.ping())
+            except BoardError as exc:
+                self._board_failed(exc)
+            self._next_ping = now + self.ping_interval_s
+        self._collect()
+        now_ns = time.monotonic_ns()
+        self.asm.advance(now_ns)
+        yield from self._out(self.asm.poll(now_ns))
+        self._flush_side()
+
+    def _collect(self) -> None:
+        strobes = []
+        while self._strobes:
+            strobes.append(self._strobes.popleft())
+        if strobes and self.take is not None:
+            self.take.write_strobes([s for s, _ in strobes])
+        for s, host_ns in strobes:
+            self.asm.add_strobe(s, host_ns)
+        for i, g in enumerate(self.grabbers):
+            items = g.drain()
+            if items:
+                self.asm.add_frames(g.name_, items)
+            if g.lost != self._lost_seen[i]:
+                self.asm.add_lost(g.name_, g.lost - self._lost_seen[i])
+                self._lost_seen[i] = g.lost
+            if g.gone and g.name_ not in self.asm.gone:
+                self.asm.camera_gone(g.name_, g.ended_ns, g.error)
+
+    def _out(self, emitted: list[Emitted]) -> Iterator[FrameSet]:
+        for e in emitted:
+            self.framesets_out += 1
+            self.complete_out += not e.frameset.missing
+            if self.take is not None:
+                self.take.write_frameset(e.frameset, reasons=e.reasons, flags=e.flags, raw=self.raw)
+            yield e.frameset
+
+    def _flush_side(self) -> None:
+        extras = self.asm.take_extras()
+        events = self.asm.take_events()
+        if self.take is not None:
+            self.take.write_extra_frames(extras)
+            for ev in events:
+                self.take.write_event(ev)
+        if self.on_event is not None:
+            for ev in events:
+                try:
+                    self.on_event(ev)
+                except Exception:  # a user's callback must not end the capture
+                    log.exception("on_event callback failed")
+
+    def _on_strobe(self, s: Strobe) -> None:  # the board's reader thread
+        self._strobes.append((s, time.monotonic_ns()))
+        self.strobes_received += 1
+        self._wake.set()
+
+    def _board_failed(self, exc: BoardError) -> None:
+        if self.board_error is None:
+            self.board_error = str(exc)
+            log.error("board failed during capture: %s; ending the take", exc)
+            ev = {"kind": "board_error", "error": str(exc)}
+            self.asm.events.append(ev)
+        self._board_done = True
+
+    # ------------------------------------------------------------------ status
+    @property
+    def status(self) -> dict:
+        """camera -> "ok", "disconnected" or the error that ended it."""
+        return {n: self.asm.counts[n].status for n in self.names}
+
+    def stats(self) -> dict:
+        """The capture's counters (what the take's END record holds)."""
+        cams = {}
+        for g in self.grabbers:
+            c = self.asm.counts[g.name_]
+            cams[g.name_] = {
+                "status": c.status, "error": g.error, "delivered": g.delivered, "placed": c.placed,
+                "dropped_device": c.dropped_device, "dropped_host": c.dropped_host, "shed": g.shed, "lost": g.lost,
+                "late": c.late, "duplicate": c.duplicate, "unexpected": c.unexpected, "missing": c.missing,
+                "missing_disconnected": c.missing_disconnected, "missing_timeout": c.missing_timeout,
+                "detect_errors": g.detect_errors,
+            }
+        summary = self.assoc.summary()
+        for name, s in summary.items():
+            if name in cams:
+                cams[name]["sync"] = s.status
+                cams[name]["slips"] = [list(map(int, x)) for x in s.slips]
+        return {"rate_hz": self.rate_hz, "strobes": self.strobes_received, "framesets": self.framesets_out,
+                "complete_framesets": self.complete_out, "board_error": self.board_error,
+                "interrupted": self.interrupted, "deadline_s": self.deadline_s,
+                "board_link": {"strobes_missing": self.board.stats.strobes_missing,
+                               "strobes_dropped": self.board.stats.strobes_dropped},
+                "cameras": cams}
