@@ -324,7 +324,11 @@ class IntrinsicsCollector:
             common, ia, ib = np.intersect1d(v.ids, c.ids, return_indices=True)
             if len(common) < 0.8 * len(c.ids):
                 continue  # a different part of the board is in view
-            if float(np.hypot(*(v.uv[ia] - c.uv[ib]).T).mean()) < self.min_shift_px:
+            a, b = v.uv[ia], c.uv[ib]
+            shift = float(np.hypot(*(a - b).T).mean())
+            if self.pattern.kind == "chessboard":  # the same board may come back with its corner order reversed
+                shift = min(shift, float(np.hypot(*(a - b[::-1]).T).mean()))
+            if shift < self.min_shift_px:
                 return False
         return True
 

@@ -63,3 +63,14 @@ def test_invalid_calibrations_are_refused():
         Calibration(_cams("a"), date=datetime(2026, 1, 1))
     local = datetime(2026, 1, 1, 14, 0, tzinfo=timezone(timedelta(hours=2)))
     assert Calibration(_cams("a"), date=local).date == datetime(2026, 1, 1, 12, 0, tzinfo=timezone.utc)
+
+
+def test_calibration_report_png(tmp_path):
+    from host_sdk.geometry.report import plot_calibration_report
+
+    bad = CameraResiduals(rms_px=1.5, max_px=4.0, samples=50, views=3, coverage=0.2)
+    cal = Calibration(_cams("a", "b"), {"a": GOOD, "b": bad}, WandStats(0.5002, 0.0004, 3000, 0.5), DATE, "wand")
+    lengths = np.random.default_rng(0).normal(0.5002, 0.0004, 3000)
+    for wand in (lengths, None):
+        path = plot_calibration_report(cal, tmp_path / f"r{wand is None}.png", wand_lengths_m=wand)
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 10_000
