@@ -81,6 +81,13 @@ class QualityGates:
     max_wand_bias_mm: float = 2.0
     max_age_days: float = 30.0
 
+    @classmethod
+    def for_method(cls, method: str) -> "QualityGates":
+        """The default gates for a calibration method: a DLT target is one view of a few surveyed points."""
+        if method == "dlt":
+            return cls(min_samples=12, min_views=1)  # twice the 6-point minimum
+        return cls()
+
 
 @dataclass
 class Calibration:
@@ -116,9 +123,10 @@ class Calibration:
                          check_age: bool = False) -> list[str]:
         """The gates this calibration fails, one readable line each (empty when it passes them all).
 
-        The age gate applies only with check_age (a calibration just made is never old).
+        gates: None for the method's defaults (QualityGates.for_method). The age gate applies only
+        with check_age (a calibration just made is never old).
         """
-        g = gates or QualityGates()
+        g = gates or QualityGates.for_method(self.method)
         out: list[str] = []
         for name in self.cameras:
             r = self.residuals.get(name)

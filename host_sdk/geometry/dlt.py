@@ -21,7 +21,7 @@ import numpy as np
 from scipy.linalg import rq
 from scipy.optimize import least_squares
 
-from .calibration import CameraResiduals, coverage_fraction
+from .calibration import Calibration, CameraResiduals, coverage_fraction
 from .camera import CameraModel
 from .errors import CalibrationError
 
@@ -54,6 +54,10 @@ class DLTResult:
         r = np.hypot(*self.residuals_uv.T)
         return CameraResiduals(rms_px=self.rms_px, max_px=float(r.max()), samples=len(r), views=1,
                                coverage=self.coverage)
+
+    def to_calibration(self) -> Calibration:
+        """A one-camera Calibration, method "dlt"."""
+        return Calibration({self.camera.name: self.camera}, {self.camera.name: self.residuals()}, method="dlt")
 
 
 def _check(X: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -215,8 +215,9 @@ class IntrinsicsResult:
         K, d = self.camera.K, self.camera.dist
         return {"camera": self.camera.name, "pattern": str(self.pattern), "image_size": list(self.camera.size),
                 "rms_px": self.rms_px, "fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
-                "dist": d.tolist(), "K": K.tolist(), "std": dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2",
-                                                                       "k3"), self.std_intrinsics.tolist())),
+                "dist": d.tolist(), "K": K.tolist(), "std": {k: (v if math.isfinite(v) else None) for k, v in  # JSON has no NaN
+                                                         zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
+                                                             self.std_intrinsics.tolist())},
                 "images_used": list(self.images_used),
                 "images_rejected": [{"image": k, "why": v} for k, v in self.rejected.items()],
                 "per_image_rms_px": dict(self.per_image_rms_px), "samples": self.samples,

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from host_sdk.geometry.calibration import QualityGates
 from host_sdk.geometry.camera import CameraModel
 from host_sdk.geometry.dlt import decompose_projection, dlt_camera, dlt_linear
 from host_sdk.geometry.errors import CalibrationError
@@ -82,6 +83,12 @@ def test_noisy_points_recover_the_camera(seed):
     assert np.percentile(np.hypot(*(est.project(Y) - cam.project(Y)).T), 95) < 1.0
     r = res.residuals()
     assert r.samples == len(X) and r.rms_px == res.rms_px and 0 < r.coverage <= 1
+    cal = res.to_calibration()
+    assert cal.method == "dlt" and cal.cameras["dlt"] is est
+    # one view of 60 points passes the DLT's gates except, for some seeds, coverage (the volume's
+    # points reach 31-40% of the image); the chessboard's gates would want more views and points
+    assert all("cover" in w for w in cal.quality_warnings())
+    assert any("views" in w for w in cal.quality_warnings(QualityGates()))
 
 
 def test_fewer_than_six_points():
