@@ -165,10 +165,10 @@ def find_corners(image: Any, pattern: Pattern, view: str = "") -> Corners | None
         cv2.cornerSubPix(grey, corners, SUBPIX_WINDOW, (-1, -1), SUBPIX_CRITERIA)
         uv = corners.reshape(-1, 2).astype(float)
         return Corners(view, size, np.arange(len(uv)), uv)
-    detector = cv2.aruco.CharucoDetector(pattern.charuco_board())
-    corners, ids, _, _ = detector.detectBoard(grey)
-    if ids is None or len(ids) < MIN_CHARUCO_CORNERS:
-        return None
+    board = pattern.charuco_board()
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(grey)
+    if ids is None or len(ids) < MIN_CHARUCO_CORNERS or board.checkCharucoCornersCollinear(ids):
+        return None  # corners on one line fix no pose
     return Corners(view, size, ids.ravel().astype(int), corners.reshape(-1, 2).astype(float))
 
 
@@ -213,11 +213,11 @@ class IntrinsicsResult:
 
     def to_json(self) -> dict[str, Any]:
         K, d = self.camera.K, self.camera.dist
+        std = zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"), self.std_intrinsics.tolist())
         return {"camera": self.camera.name, "pattern": str(self.pattern), "image_size": list(self.camera.size),
                 "rms_px": self.rms_px, "fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
-                "dist": d.tolist(), "K": K.tolist(), "std": {k: (v if math.isfinite(v) else None) for k, v in  # JSON has no NaN
-                                                         zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
-                                                             self.std_intrinsics.tolist())},
+                "dist": d.tolist(), "K": K.tolist(),
+                "std": {k: (v if math.isfinite(v) else None) for k, v in std},  # JSON has no NaN
                 "images_used": list(self.images_used),
                 "images_rejected": [{"image": k, "why": v} for k, v in self.rejected.items()],
                 "per_image_rms_px": dict(self.per_image_rms_px), "samples": self.samples,
@@ -227,6 +227,9 @@ class IntrinsicsResult:
 def calibrate_from_corners(corners: Iterable[Corners], pattern: Pattern, camera: str = "cam0", flags: int = 0,
                            rejected: dict[str, str] | None = None) -> IntrinsicsResult:
     """Views' corners -> IntrinsicsResult via cv2.calibrateCameraExtended (flags: cv2.CALIB_*)."""
+    if flags & (cv2.CALIB_RATIONAL_MODEL | cv2.CALIB_THIN_PRISM_MODEL | cv2.CALIB_TILTED_MODEL):
+        raise CalibrationError("the rig's camera model has 5 distortion terms (k1 k2 p1 p2 k3); drop the rational, "
+                               "thin-prism and tilted model flags")
     rejected = dict(rejected or {})
     views = [c for c in corners]
     if not views:
@@ -245,12 +248,15 @@ def calibrate_from_corners(corners: Iterable[Corners], pattern: Pattern, camera:
     obj = pattern.object_points()
     obj_pts = [obj[c.ids].astype(np.float32) for c in kept]
     img_pts = [c.uv.astype(np.float32).reshape(-1, 1, 2) for c in kept]
-    rms, K, dist, rvecs, tvecs, std_in, _, per_view = cv2.calibrateCameraExtended(
-        obj_pts, img_pts, size, None, None, flags=flags)
-    dist = np.asarray(dist, float).ravel()
-    if dist.size > 5:
-        log.warning("calibration model has %d distortion terms; the rig keeps k1 k2 p1 p2 k3", dist.size)
-    cam = CameraModel(camera, size, K, dist[:5])
+    try:
+        rms, K, dist, rvecs, tvecs, std_in, _, per_view = cv2.calibrateCameraExtended(
+            obj_pts, img_pts, size, None, None, flags=flags)
+    except cv2.error as exc:
+        msg = str(exc).strip().splitlines()[-1]
+        raise CalibrationError(f"OpenCV could not calibrate from {len(kept)} views ({msg}); add views with the "
+                               "board tilted and spread over the image") from None
+    dist = np.asarray(dist, float).ravel()[:5]
+    cam = CameraModel(camera, size, K, dist)
     names, residuals, poses, per_image = [], {}, {}, {}
     for c, o, rv, tv, err in zip(kept, obj_pts, rvecs, tvecs, per_view.ravel()):
         proj = cv2.projectPoints(o, rv, tv, K, dist)[0].reshape(-1, 2)

@@ -184,3 +184,9 @@ def test_coverage_fraction():
     uv = np.array([[0, 0], [639, 0], [0, 479], [639, 479], [320, 240], [np.nan, 3], [700, 10]], float)
     assert coverage_fraction(uv, (640, 480)) == pytest.approx(5 / 48)
     assert coverage_fraction(np.empty((0, 2)), (640, 480)) == 0.0
+
+
+def test_models_beyond_five_terms_are_refused(charuco_views):
+    pattern, images = charuco_views
+    with pytest.raises(CalibrationError, match="5 distortion terms"):
+        calibrate_intrinsics(images, pattern, flags=cv2.CALIB_RATIONAL_MODEL)
