@@ -13,8 +13,10 @@ from sync.errors import SyncError
 from . import board as board_cmds
 from . import calibrate as calibrate_cmds
 from . import devices as devices_cmds
+from . import record as record_cmds
 from . import sim as sim_cmds
 from . import sync_test as sync_test_cmds
+from . import take as take_cmds
 
 log = logging.getLogger("mocap_rig")
 
@@ -28,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for module in (sim_cmds, devices_cmds, board_cmds, sync_test_cmds, calibrate_cmds):
+    for module in (sim_cmds, devices_cmds, board_cmds, sync_test_cmds, calibrate_cmds, record_cmds, take_cmds):
         module.add_parser(sub)
     return parser
 

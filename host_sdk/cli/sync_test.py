@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from host_sdk.board import TriggerBoard
-from host_sdk.cameras import open_camera
+from host_sdk.capture.rig import is_sim_spec, open_rig
 from host_sdk.sync_capture import capture
 from sync.report import Thresholds, analyze
 from sync.timecode import TimecodeDecoder
@@ -15,7 +14,7 @@ from .common import emit
 
 def add_parser(sub) -> None:
     p = sub.add_parser("sync-test", help="measure per camera whether and how well the rig is in sync")
-    p.add_argument("--rig", required=True, help="sim, or sim:cameras=N,rate=HZ (a simulated rig)")
+    p.add_argument("--rig", required=True, help="a rig file (TOML), or sim / sim:cameras=N,rate=HZ (a simulated rig)")
     p.add_argument("--cameras", type=int, default=None, help="number of simulated cameras (default 4)")
     p.add_argument("--rate", type=float, default=None, help="strobe rate, Hz (default 240)")
     p.add_argument("--seconds", type=float, default=5.0, help="length of the test run, s (default 5)")
@@ -33,47 +32,34 @@ def add_parser(sub) -> None:
 
 
 def _open_rig(args):
-    if not args.rig.startswith("sim"):
-        raise ValueError(f"--rig {args.rig!r}: only the simulated rig (sim or sim:cameras=N,rate=HZ) is "
-                         "supported so far; rig files for real hardware are not implemented yet")
-    from hw_mocks.leds import PanelRenderer  # the simulated rig's cameras see the LED panel
-    from hw_mocks.rig import SimRig
+    render = None
+    if is_sim_spec(args.rig):
+        from hw_mocks.leds import PanelRenderer  # the simulated rig's cameras see the LED panel
 
-    kw = {"seed": args.seed, "render": PanelRenderer()}
-    if args.cameras is not None:
-        kw["cameras"] = args.cameras
-    if args.rate is not None:
-        kw["rate"] = args.rate
-    return SimRig.from_spec(args.rig, faults=args.fault, **kw)
+        render = PanelRenderer()
+    return open_rig(args.rig, rate_hz=args.rate, cameras=args.cameras, faults=args.fault,
+                    seed=args.seed if is_sim_spec(args.rig) else None, render=render)
 
 
 def run(args) -> int:
     if not args.seconds > 0:
         raise ValueError(f"--seconds must be positive, got {args.seconds}")
-    rig = _open_rig(args)
-    try:
-        board = TriggerBoard.open(rig.board_url)
-        cameras = [open_camera(f"sim://{name}", rig=rig) for name in rig.camera_names]
+    with _open_rig(args) as rig:
         bar = None
         if sys.stderr.isatty() and not args.json:
             from tqdm import tqdm
 
-            bar = tqdm(total=round(rig.rate * args.seconds), unit="strobe", file=sys.stderr, leave=False)
+            bar = tqdm(total=round(rig.rate_hz * args.seconds), unit="strobe", file=sys.stderr, leave=False)
 
         def progress(done: int, total: int) -> None:
             if bar is not None:
                 bar.update(done - bar.n)
 
         try:
-            cap = capture(board, cameras, rate_hz=rig.rate, seconds=args.seconds, progress=progress)
+            cap = capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, seconds=args.seconds, progress=progress)
         finally:
             if bar is not None:
                 bar.close()
-            board.close()
-            for c in cameras:
-                c.close()
-    finally:
-        rig.close()
     decoder = TimecodeDecoder(cap.period_ns)
     records = [raw.record(decoder) for raw in cap.cameras]
     th = Thresholds(max_skew_us=args.max_skew_us, max_board_drift_ppm=args.max_drift_ppm,

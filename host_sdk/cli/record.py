@@ -1,0 +1,120 @@
+"""`mocap-rig record`: capture a take from a rig into a crash-safe take file."""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+import sys
+
+from host_sdk.capture import Capture, CaptureError
+from host_sdk.capture.rig import is_sim_spec, open_rig
+from host_sdk.io.take import TakeWriter
+
+from .common import emit
+
+log = logging.getLogger(__name__)
+
+DEFAULT_DETECTOR = "host_sdk.vision:detect"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("record", help="record a take: strobes, frame metadata, detections, optionally raw frames")
+    p.add_argument("--rig", required=True, help="a rig file (TOML), or sim / sim:cameras=N,rate=HZ")
+    p.add_argument("--seconds", type=float, required=True, help="length of the take, s")
+    p.add_argument("--out", required=True, metavar="TAKE", help="take file to write (must not exist)")
+    p.add_argument("--raw", action="store_true", help="also store every raw frame (PNG)")
+    p.add_argument("--detect", nargs="?", const=DEFAULT_DETECTOR, default=None, metavar="MODULE:FUNCTION",
+                   help=f"detect markers on every frame (default {DEFAULT_DETECTOR}; any function frame -> Detections)")
+    p.add_argument("--rate", type=float, default=None, help="strobe rate, Hz (default: the rig's)")
+    p.add_argument("--cameras", type=int, default=None, help="simulated rig: number of cameras")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="simulated rig: inject a fault, e.g. drop:cam=2,rate=0.05 (repeatable)")
+    p.add_argument("--seed", type=int, default=None, help="simulated rig: seed")
+    p.add_argument("--sync-every", type=int, default=256, help="fsync after this many records (default 256)")
+    p.add_argument("--sync-ms", type=float, default=200.0, help="... or this many ms (default 200)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def load_detector(spec: str):
+    """'module:function' -> the function (frame -> Detections); a clear error if it is not there."""
+    mod, _, fn = spec.partition(":")
+    if not mod or not fn:
+        raise ValueError(f"--detect {spec!r}: give MODULE:FUNCTION, e.g. {DEFAULT_DETECTOR}")
+    try:
+        f = getattr(importlib.import_module(mod), fn)
+    except ImportError as exc:
+        raise ValueError(f"--detect: cannot import {mod} ({exc}); give --detect MODULE:FUNCTION, "
+                         "a function frame -> Detections") from None
+    except AttributeError:
+        raise ValueError(f"--detect: {mod} has no {fn}; give --detect MODULE:FUNCTION") from None
+    if not callable(f):
+        raise ValueError(f"--detect: {spec} is not callable")
+    return f
+
+
+def run(args) -> int:
+    if not args.seconds > 0:
+        raise ValueError(f"--seconds must be positive, got {args.seconds}")
+    if os.path.exists(args.out):
+        raise ValueError(f"--out {args.out} already exists; a take is never overwritten: choose another path")
+    detector = load_detector(args.detect) if args.detect else None
+    render = None
+    if is_sim_spec(args.rig) and (args.raw or detector is not None):
+        from hw_mocks.leds import PanelRenderer  # the simulated cameras then have images to store
+
+        render = PanelRenderer()
+    rig = open_rig(args.rig, rate_hz=args.rate, cameras=args.cameras, faults=args.fault, seed=args.seed,
+                   render=render)
+    with rig:
+        def synced(state) -> None:
+            log.info("take %s: %d records synced (%d bytes)", args.out, state.records, state.bytes)
+
+        writer = TakeWriter(args.out, rig=rig.description, cameras=rig.camera_names, sync_every=args.sync_every,
+                            sync_ms=args.sync_ms, on_sync=synced)
+        count = max(1, round(rig.rate_hz * args.seconds))
+        bar = None
+        if sys.stderr.isatty() and not args.json:
+            from tqdm import tqdm
+
+            bar = tqdm(total=count, unit="frameset", file=sys.stderr, leave=False)
+        interrupted = False
+        cap = Capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, count=count, take=writer, detector=detector,
+                      raw=args.raw, on_event=_log_event)
+        try:
+            with cap:
+                for _ in cap.framesets():
+                    if bar is not None:
+                        bar.update(1)
+        except KeyboardInterrupt:
+            interrupted = True  # the capture stopped its threads and flushed the take on the way out
+        except CaptureError as exc:
+            writer.abort()
+            print(f"mocap-rig: error: {exc}", file=sys.stderr)
+            return 1
+        finally:
+            if bar is not None:
+                bar.close()
+    stats = cap.stats()
+    stats["take"] = args.out
+    emit(stats, args.json, _lines(stats, interrupted))
+    return 130 if interrupted else (1 if stats["board_error"] else 0)
+
+
+def _log_event(ev: dict) -> None:
+    if ev["kind"] in ("disconnected", "lost", "free_running", "other_rate", "slip", "board_error"):
+        log.warning("%s: %s at strobe %s", ev.get("camera", "board"), ev["kind"], ev.get("strobe_seq"))
+
+
+def _lines(s: dict, interrupted: bool) -> list[str]:
+    out = [f"{s['take']}: {s['framesets']} framesets ({s['complete_framesets']} complete) of {s['strobes']} strobes"
+           + (" -- interrupted, take flushed" if interrupted else "")]
+    out.append(f"{'camera':10s} {'status':13s} {'recv':>6s} {'placed':>6s} {'drop dev':>8s} {'drop host':>9s} "
+               f"{'late':>5s} {'missing':>7s}")
+    for name, c in s["cameras"].items():
+        out.append(f"{name:10s} {c['status'][:13]:13s} {c['delivered']:6d} {c['placed']:6d} {c['dropped_device']:8d} "
+                   f"{c['dropped_host']:9d} {c['late']:5d} {c['missing']:7d}")
+    if s["board_error"]:
+        out.append(f"board failed: {s['board_error']}")
+    return out

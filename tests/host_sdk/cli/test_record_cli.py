@@ -1,0 +1,70 @@
+"""`mocap-rig record` and `take info`: a take from the simulated rig and from a rig file; clear errors."""
+
+import json
+
+import pytest
+
+from host_sdk.cli.main import main
+from host_sdk.io.rigfile import CameraEntry, RigFile
+from host_sdk.io.take import Take
+from hw_mocks.rig import SimRig
+
+
+def info_json(capsys, path):
+    capsys.readouterr()
+    assert main(["take", "info", str(path), "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_record_sim_then_take_info(tmp_path, capsys):
+    out = tmp_path / "a.take"
+    code = main(["record", "--rig", "sim:cameras=3,rate=240", "--seconds", "1.5", "--out", str(out),
+                 "--fault", "drop:cam=1,rate=0.1", "--json"])
+    stats = json.loads(capsys.readouterr().out)
+    assert code == 0 and stats["framesets"] == 360 and stats["strobes"] == 360
+    info = info_json(capsys, out)
+    assert info["framesets"] == 360 and list(info["cameras"]) == ["cam0", "cam1", "cam2"]
+    assert info["complete_framesets"] == stats["complete_framesets"] < 360  # cam1 drops 10 %
+    assert info["cameras"]["cam1"]["missing"] == stats["cameras"]["cam1"]["dropped_device"] > 0
+    assert info["cameras"]["cam0"]["frames"] == 360 and info["cameras"]["cam0"]["missing"] == 0
+    assert not info["truncated"] and info["ended_cleanly"] and info["rig"]["sim"] == "sim:cameras=3,rate=240"
+    assert info["duration_s"] == pytest.approx(359 / 240, abs=1e-3)
+    assert main(["take", "info", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "360 framesets" in text and "ended cleanly" in text and "cam1" in text
+
+
+def test_record_from_a_rig_file_names_cameras_as_the_file_does(tmp_path, capsys):
+    with SimRig(cameras=2, rate=240, seed=1) as sim:
+        rig = tmp_path / "rig.toml"
+        # The sim rig's board is a real pty: the rig file opens it as it would a USB CDC board.
+        RigFile(sim.board_url, [CameraEntry("left", "sim://cam0", (160, 24), 400.0),
+                                CameraEntry("right", "sim://cam1")], rate_hz=240.0, name="bench").save(rig)
+        code = main(["record", "--rig", str(rig), "--seconds", "1", "--out", str(tmp_path / "b.take"), "--json"])
+        assert code == 0, capsys.readouterr().err
+        assert sim.camera("cam0").sim.exposure_us == 400.0  # the file's exposure reached the camera
+    take = Take.open(tmp_path / "b.take")
+    assert take.cameras == ["left", "right"] and take.rig["name"] == "bench"
+    fss = list(take.framesets())
+    assert len(fss) == 240 and all(set(fs.frames) == {"left", "right"} for fs in fss)
+    assert all(f.camera == n for fs in fss for n, f in fs.frames.items())
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["record", "--rig", "{d}/none.toml", "--seconds", "1", "--out", "{d}/x.take"], "does not exist"),
+    (["record", "--rig", "{d}/bad.toml", "--seconds", "1", "--out", "{d}/x.take"], "bad.toml: version: is 7"),
+    (["record", "--rig", "{d}/bad.toml", "--seconds", "1", "--out", "{d}/x.take", "--cameras", "3"],
+     "--cameras apply to the simulated rig"),
+    (["record", "--rig", "sim", "--seconds", "0", "--out", "{d}/x.take"], "--seconds must be positive"),
+    (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/x.take", "--detect", "no_such_mod:f"],
+     "--detect: cannot import no_such_mod"),
+    (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/exists.take"], "already exists"),
+    (["take", "info", "{d}/bad.toml"], "not a mocap-rig take"),
+    (["sync-test", "--rig", "{d}/bad.toml"], "bad.toml: version: is 7"),
+])
+def test_bad_input_is_one_line(tmp_path, capsys, argv, message):
+    (tmp_path / "bad.toml").write_text('version = 7\n[board]\nurl = "sim://"\n')
+    (tmp_path / "exists.take").write_bytes(b"")
+    assert main([a.format(d=tmp_path) for a in argv]) == 1
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
