@@ -15,7 +15,7 @@ from .common import emit
 
 log = logging.getLogger(__name__)
 
-DEFAULT_DETECTOR = "host_sdk.vision:detect"
+DEFAULT_DETECTOR = "blobs"  # host_sdk.vision.detect_blobs on every full frame
 
 
 def add_parser(sub) -> None:
@@ -25,7 +25,8 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="TAKE", help="take file to write (must not exist)")
     p.add_argument("--raw", action="store_true", help="also store every raw frame (PNG)")
     p.add_argument("--detect", nargs="?", const=DEFAULT_DETECTOR, default=None, metavar="MODULE:FUNCTION",
-                   help=f"detect markers on every frame (default {DEFAULT_DETECTOR}; any function frame -> Detections)")
+                   help="detect markers on every frame: host_sdk.vision's blobs by default, or any "
+                        "MODULE:FUNCTION taking a frame and returning Detections")
     p.add_argument("--rate", type=float, default=None, help="strobe rate, Hz (default: the rig's)")
     p.add_argument("--cameras", type=int, default=None, help="simulated rig: number of cameras")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
@@ -37,11 +38,26 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
+def _blobs_detector():
+    try:
+        from host_sdk.vision import detect_blobs
+    except ImportError as exc:
+        raise ValueError(f"--detect: the marker detector host_sdk.vision is not available ({exc}); "
+                         "give --detect MODULE:FUNCTION, a function frame -> Detections") from None
+
+    def detect(frame):
+        return detect_blobs(frame.image, camera=frame.camera, seq=frame.seq)
+
+    return detect
+
+
 def load_detector(spec: str):
-    """'module:function' -> the function (frame -> Detections); a clear error if it is not there."""
+    """'blobs' or 'module:function' -> frame -> Detections; a clear error if it is not there."""
+    if spec == DEFAULT_DETECTOR:
+        return _blobs_detector()
     mod, _, fn = spec.partition(":")
     if not mod or not fn:
-        raise ValueError(f"--detect {spec!r}: give MODULE:FUNCTION, e.g. {DEFAULT_DETECTOR}")
+        raise ValueError(f"--detect {spec!r}: give MODULE:FUNCTION (or no value, for host_sdk.vision's blobs)")
     try:
         f = getattr(importlib.import_module(mod), fn)
     except ImportError as exc:

@@ -68,3 +68,18 @@ def test_bad_input_is_one_line(tmp_path, capsys, argv, message):
     assert main([a.format(d=tmp_path) for a in argv]) == 1
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_record_with_detection_and_raw_frames(tmp_path, capsys):
+    pytest.importorskip("host_sdk.vision", reason="host_sdk.vision (the marker detector) is not in this tree")
+    out = tmp_path / "d.take"
+    assert main(["record", "--rig", "sim:cameras=2,rate=120", "--seconds", "1", "--out", str(out),
+                 "--detect", "--raw", "--json"]) == 0
+    fss = list(Take.open(out).framesets())
+    assert len(fss) == 120
+    for fs in fss:
+        assert fs.detections.keys() == fs.frames.keys()
+        for n, f in fs.frames.items():
+            assert f.image.shape == (24, 160) and fs.detections[n].seq == f.seq
+    # The simulated cameras see the LED timecode panel: its lit LEDs are the blobs found.
+    assert sum(len(d.xy) for fs in fss for d in fs.detections.values()) > 120
