@@ -4,6 +4,7 @@ boards and the camera layout. Ground truth for every test of vision, tracking an
 World: metres, Z up, floor z = 0, volume centred on x = y = 0 (``motion``). See ``scene.Scene``.
 """
 
+from .boards import BoardView, CharucoTarget, Chessboard, board_pose_in_view, render_board_view
 from .layout import DEFAULT_DIST, ring_layout
 from .markerset import BODY_CAPSULES, PLUG_IN_GAIT, BodyMarkers
 from .motion import CMU_UNIT_M, SceneError, SkeletonMotion
@@ -11,6 +12,7 @@ from .occlusion import occluded
 from .scene import Scene, StaticMarkers
 from .wand import LFRAME_ARMS_M, WAND_SPACING_M, LFrame, Wand
 
-__all__ = ["DEFAULT_DIST", "ring_layout", "BODY_CAPSULES", "PLUG_IN_GAIT", "BodyMarkers", "CMU_UNIT_M",
+__all__ = ["BoardView", "CharucoTarget", "Chessboard", "board_pose_in_view", "render_board_view",
+           "DEFAULT_DIST", "ring_layout", "BODY_CAPSULES", "PLUG_IN_GAIT", "BodyMarkers", "CMU_UNIT_M",
            "SceneError", "SkeletonMotion", "occluded", "Scene", "StaticMarkers", "LFRAME_ARMS_M", "WAND_SPACING_M", "LFrame",
            "Wand"]
