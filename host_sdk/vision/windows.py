@@ -1,0 +1,275 @@
+"""Marker measurement in small square windows: the window-mode detector and the core of all detection.
+
+``detect_in_windows(image, predicted, ...)`` searches only around K predicted positions (the
+seed's 8-connected search around the estimate): it cuts K windows of ``window_px`` square in
+one strided gather, thresholds them, labels 8-connected lit pixels in all windows at once (the
+windows are stacked into one tall mosaic, a blank row between neighbours, so one
+``cv2.connectedComponents`` call labels them all) and keeps, per window, the blob with the lit
+pixel nearest the prediction.
+
+Centroids are intensity-weighted over the blob grown by one pixel, with weights ``I - background``
+left signed: growing the mask moves its edge from the lit level (≈2.3 σ for a typical spot) out
+to ≈3 σ, where the truncated tail no longer biases the centroid by the pixel grid, and signed
+weights keep the background noise of the added ring unbiased. Every moment is two matrix
+products over the stacked windows: ``(K, P, P) @ (P, 3)`` then ``(K, 3, P) @ (P, 3)`` give all
+sums of ``w x^a y^b`` for a, b ≤ 2. No Python runs per pixel or per marker; the only loops are
+over the two merge-check levels.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from sync.types import Detections
+
+from .params import (CUT, EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL,
+                     BlobParams, VisionError, check_image)
+
+__all__ = ["Measured", "measure_blobs", "detect_in_windows", "to_detections"]
+
+_KERNEL3 = np.ones((3, 3), np.uint8)
+_MAX_PASSES = 3  # candidate windows, then blobs they held besides their own, then once more
+_POWERS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _powers(P: int) -> tuple[np.ndarray, ...]:
+    """Per window side P: (P, 3) float32 columns [1, i, i²] of the window coordinate i;
+    indicator columns [1, i == 0, i == P-1] (x) and [1, i == 1, i == P-1] (y: row 0 is blank)
+    for the mask's area and border pixels; the (P, P) int16 table (i - j)² for the nearest search."""
+    got = _POWERS.get(P)
+    if got is None:
+        i = np.arange(P, dtype=np.float32)
+        one = np.ones(P, np.float32)
+        got = (np.stack([one, i, i * i], axis=1), np.stack([one, i == 0, i == P - 1], axis=1).astype(np.float32),
+               np.stack([one, i == 1, i == P - 1], axis=1).astype(np.float32),
+               ((i[:, None] - i[None, :]) ** 2).astype(np.int16))
+        _POWERS[P] = got
+    return got
+
+
+class Measured(NamedTuple):
+    """Per-blob results, one row per blob found (all (N,) unless said).
+
+    xy (N, 2) px; size px; peak DN above background; roundness minor/major axis ratio;
+    flags uint8; source: index of the window (prediction or candidate) it came from;
+    key: the flat frame index of the blob's first pixel in raster order (its identity).
+    """
+
+    xy: np.ndarray
+    size: np.ndarray
+    peak: np.ndarray
+    roundness: np.ndarray
+    flags: np.ndarray
+    source: np.ndarray
+    key: np.ndarray
+
+
+def _empty() -> Measured:
+    z = np.zeros(0)
+    return Measured(np.zeros((0, 2)), np.zeros(0, np.int64), z, z, np.zeros(0, np.uint8),
+                    np.zeros(0, np.intp), np.zeros(0, np.int64))
+
+
+def _gather(image: np.ndarray, o: np.ndarray, P: int) -> np.ndarray:
+    """(H, W) uint8, origins (K, 2) x, y -> (K, P, P) copies of the windows (one strided fancy index)."""
+    H, W = image.shape
+    s0, s1 = image.strides
+    view = np.ndarray((H - P + 1, W - P + 1, P, P), np.uint8, image, 0, (s0, s1, s0, s1))
+    return view[o[:, 1], o[:, 0]]
+
+
+def _split_peaks(g: np.ndarray, m: np.ndarray, peak_dn: np.ndarray, bg: float, P: int,
+                 levels: tuple) -> np.ndarray:
+    """(J, P, P) windows, blob masks, (J,) peaks -> (J,) bool: the blob splits into ≥ 2 parts at some level."""
+    J = len(g)
+    merged = np.zeros(J, bool)
+    for f in levels:
+        b = ((g > (bg + f * peak_dn)[:, None, None]) & m).view(np.uint8)
+        b[:, 0, :] = 0
+        _, _, stats, _ = cv2.connectedComponentsWithStats(b.reshape(J * P, P), connectivity=8)
+        part = stats[1:, cv2.CC_STAT_AREA] >= 2  # a single noisy pixel is not a second peak
+        merged |= np.bincount(stats[1:, cv2.CC_STAT_TOP][part] // P, minlength=J) >= 2
+    return merged
+
+
+def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr: int,
+                  params: BlobParams, find_extra: bool):
+    """One pass over K windows of side P centred on centres (K, 2) px.
+
+    Returns (arrays per window: found, xy, size, peak, roundness, flags, key, cut) and, when
+    find_extra, the positions (E, 2) of one pixel of each other blob the windows held.
+    """
+    K = len(centres)
+    H, W = image.shape
+    V, Vx, Vy, D2 = _powers(P)
+    c = (centres + 0.5).astype(np.intp)  # centres > -0.5: truncation rounds
+    o = np.minimum(np.maximum(c - P // 2, 0), (W - P, H - P))  # (K, 2) window origins x, y
+    g = _gather(image, o, P)  # (K, P, P)
+    b = cv2.threshold(g.reshape(K * P, P), thr, 1, cv2.THRESH_BINARY)[1]
+    b3 = b.reshape(K, P, P)
+    b3[:, 0, :] = 0  # the blank row between stacked windows
+    _, lab = cv2.connectedComponents(b, connectivity=8, ltype=cv2.CV_32S)
+    lab3 = lab.reshape(K, P, P)
+
+    # The seed's search: the blob holding the lit pixel nearest the prediction's pixel.
+    lc = c - o
+    d2 = D2[lc[:, 1]][:, :, None] + D2[lc[:, 0]][:, None, :]
+    d2 -= b3 * np.int16(4 * P * P)  # any lit pixel beats every unlit one
+    chosen = lab.reshape(K, -1)[np.arange(K), d2.reshape(K, -1).argmin(axis=1)]
+    chosen[chosen == 0] = -1  # nothing lit in the window
+    m = lab3 == chosen[:, None, None]
+
+    # Grow by one pixel (3x3, separable) for the centroid's weights. Shifting the flat stack
+    # wraps only pixels on a window's border (blobs that are cut or on the frame's edge, which
+    # are measured again or flagged); the wrap into the next window lands on its blank row 0.
+    mf = m.reshape(-1)
+    mg = mf.copy()
+    mg[1:] |= mf[:-1]
+    mg[:-1] |= mf[1:]
+    mg2 = mg.copy()
+    mg2[P:] |= mg[:-P]
+    mg2[:-P] |= mg[P:]
+    mg2.reshape(K, P, P)[:, 0, :] = False
+    w = g.astype(np.float32)
+    w -= np.float32(bg)
+    w *= mg2.reshape(K, P, P)
+    M = (np.swapaxes((w.reshape(K * P, P) @ V).reshape(K, P, 3), 1, 2) @ V).astype(np.float64)
+    rows = (m.reshape(K * P, P).astype(np.float32) @ Vx).reshape(K, P, 3)  # per row: pixels, in col 0, in col P-1
+    B = (np.swapaxes(rows, 1, 2) @ Vy).reshape(K, 9)  # sums of rows over [1, y == 1, y == P-1]
+    s = M[:, 0, 0]
+    found = (chosen > 0) & (s > 0)
+    s[~found] = 1.0
+    C = M / s[:, None, None]
+    mx, my = C[:, 1, 0], C[:, 0, 1]
+    vxx = C[:, 2, 0] - mx * mx
+    vyy = C[:, 0, 2] - my * my
+    vxy = C[:, 1, 1] - mx * my
+    half_tr = 0.5 * (vxx + vyy)
+    disc = np.sqrt(0.25 * (vxx - vyy) ** 2 + vxy * vxy)
+    lam1 = half_tr + disc
+    lam1[lam1 <= 0] = 1.0
+    roundness = np.sqrt(np.maximum(half_tr - disc, 0) / lam1)
+
+    size = B[:, 0].astype(np.int64)
+    height = (rows[:, :, 0] > 0).sum(axis=1)
+    peak_raw = (g * m).reshape(K, -1).max(axis=1)
+    first = m.reshape(K, -1).argmax(axis=1)  # raster-first pixel: the blob's identity across windows
+    key = (o[:, 1] + first // P).astype(np.int64) * W + o[:, 0] + first % P
+    touch = B[:, [3, 6, 1, 2]] > 0  # left, right, top, bottom
+    at = o[:, [0, 0, 1, 1]] == (0, W - P, 0, H - P)
+    cut = (touch & ~at).any(axis=1)
+    sat = peak_raw >= params.full_scale
+    flags = (EDGE * (touch & at).any(axis=1)
+             | SATURATED * sat
+             | TOO_SMALL * ((size < params.min_area) | (height < params.row_step))
+             | TOO_LARGE * (size > params.max_area)
+             | SMEAR * (sat & (roundness < params.saturated_min_roundness))).astype(np.uint8)
+    peak = peak_raw - bg
+    check = np.flatnonzero(found & ~sat & ~cut & (roundness < params.merge_check_roundness)
+                           & (size >= params.min_area))
+    if len(check):
+        two = _split_peaks(g[check], m[check], peak[check], bg, P, params.merge_levels)
+        flags[check[two]] |= MERGED
+    # A pair is not round, and neither is a spot cut by the frame's edge; both are kept, flagged.
+    flags |= np.uint8(NOT_ROUND) * ((roundness < params.min_roundness) & (flags & (MERGED | EDGE) == 0))
+    xy = C[:, [1, 0], [0, 1]] + o
+
+    extra = None
+    if find_extra:
+        # Labels run in raster order and windows are stacked, so window k owns a contiguous range.
+        top_label = np.maximum.accumulate(lab3.reshape(K, -1).max(axis=1))
+        busy = np.flatnonzero(np.diff(top_label, prepend=0) > 1)
+        extra = np.zeros((0, 2))
+        if len(busy):
+            sub = lab3[busy]
+            labels, first_at = np.unique(sub, return_index=True)
+            keep = (labels > 0) & ~np.isin(labels, chosen[busy])
+            j, yy, xx = np.unravel_index(first_at[keep], sub.shape)
+            extra = (o[busy][j] + np.stack([xx, yy], axis=1)).astype(float)
+    return (found, xy, size, peak, roundness, flags, key, cut), extra
+
+
+def measure_blobs(image: np.ndarray, centres: np.ndarray, params: BlobParams, background: float,
+                  threshold: int, find_extra: bool = False) -> Measured:
+    """Measures the blob nearest each of centres (K, 2) px in windows around them -> Measured.
+
+    Blobs that reach their window's border are measured again, once, in a window of
+    2 x window_px + 1 around their partial centroid (then CUT if still too big). With
+    find_extra, every other blob that showed in a window gets a window of its own in a next
+    pass (at most _MAX_PASSES): the full-frame search relies on this for markers closer
+    together than its candidate spacing. Duplicates (two windows on one blob) are dropped,
+    keeping the first. Rejected blobs are returned too, flagged; callers filter with REJECTED.
+    """
+    P = params.window_px
+    H, W = image.shape
+    P2 = min(2 * P + 1, (min(H, W) - 1) | 1)
+    out = []
+    todo, src = np.asarray(centres, float), np.arange(len(centres))
+    for n_pass in range(_MAX_PASSES if find_extra else 1):
+        if not len(todo):
+            break
+        (found, xy, size, peak, rnd, flags, key, cut), extra = _measure_pass(
+            image, todo, P, background, threshold, params, find_extra and n_pass + 1 < _MAX_PASSES)
+        redo = np.flatnonzero(found & cut)
+        if len(redo) and P2 > P:
+            (f2, xy2, size2, peak2, rnd2, fl2, key2, cut2), _ = _measure_pass(
+                image, xy[redo], P2, background, threshold, params, False)
+            fl2 = fl2 | np.where(cut2, CUT, 0).astype(np.uint8)
+            found = found.copy()
+            found[redo] = False
+            out.append((xy2[f2], size2[f2], peak2[f2], rnd2[f2], fl2[f2], src[redo][f2], key2[f2]))
+        else:  # a frame too small to widen the window
+            flags = flags | np.where(cut, CUT, 0).astype(np.uint8)
+        out.append((xy[found], size[found], peak[found], rnd[found], flags[found], src[found], key[found]))
+        if extra is None or not len(extra):
+            break
+        seen = np.concatenate([o[6] for o in out])
+        extra = extra[~np.isin(extra[:, 1].astype(np.int64) * W + extra[:, 0].astype(np.int64), seen)]
+        todo, src = extra, np.full(len(extra), -1)
+    if not out:
+        return _empty()
+    cols = [np.concatenate(c) for c in zip(*out)]
+    _, first = np.unique(cols[6], return_index=True)
+    first.sort()
+    cols = [c[first] for c in cols]
+    cut = np.flatnonzero(cols[4] & CUT)
+    if len(cut) > 1:  # pieces of one long blob seen from several windows: its first piece stands for it
+        d = np.abs(cols[0][cut, None, :] - cols[0][None, cut, :]).max(axis=2)
+        dup = np.any(np.tril(d < P2, -1), axis=1)
+        cols = [np.delete(c, cut[dup], axis=0) for c in cols]
+    return Measured(*cols)
+
+
+def to_detections(m: Measured, camera: str, seq: int, keep_rejected: bool) -> Detections:
+    """Measured -> sync.types.Detections, dropping rejected blobs unless keep_rejected."""
+    keep = slice(None) if keep_rejected else (m.flags & REJECTED) == 0
+    return Detections(camera, seq, m.xy[keep], m.size[keep], m.peak[keep], m.roundness[keep], m.flags[keep])
+
+
+def detect_in_windows(image: np.ndarray, predicted: np.ndarray, background: float, noise: float,
+                      params: BlobParams = BlobParams(), camera: str = "", seq: int = 0,
+                      keep_rejected: bool = False) -> tuple[Detections, np.ndarray]:
+    """Window mode: the blob nearest each prediction, searched in a window_px square around it.
+
+    image (H, W) uint8; predicted (K, 2) px (rows with NaN or off the frame are skipped);
+    background, noise: the frame's dark level and its read noise in DN (from a full-frame run,
+    host_sdk.vision.blobs.estimate_background). Returns (Detections with N ≤ K rows,
+    source (N,) index into predicted of the window each detection came from).
+    """
+    image = check_image(image)
+    predicted = np.asarray(predicted, float)
+    if predicted.ndim != 2 or predicted.shape[1] != 2:
+        raise VisionError(f"predicted positions must be (K, 2) px, got shape {predicted.shape}")
+    H, W = image.shape
+    ok = np.flatnonzero(np.all(np.isfinite(predicted), axis=1) & (predicted[:, 0] > -0.5)
+                        & (predicted[:, 0] < W - 0.5) & (predicted[:, 1] > -0.5) & (predicted[:, 1] < H - 0.5))
+    thr = params.threshold(background, noise)
+    m = measure_blobs(image, predicted[ok], params, background, thr)
+    m = m._replace(source=ok[m.source])
+    det = to_detections(m, camera, seq, keep_rejected)
+    if keep_rejected:
+        return det, m.source
+    return det, m.source[(m.flags & REJECTED) == 0]
