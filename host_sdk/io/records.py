@@ -219,14 +219,16 @@ class RecordReader:
                 result.records += 1
                 result.good_bytes = pos
 
-    def read_at(self, offset: int) -> Record:
-        """The record at offset (from a scan), checksum verified."""
-        with open(self.path, "rb") as f:
-            f.seek(offset)
-            rh = f.read(_REC_HEAD.size)
-            length, kind = _REC_HEAD.unpack(rh)
-            payload = f.read(length)
-            (crc,) = _CRC.unpack(f.read(_CRC.size))
+    def read_at(self, offset: int, f: BinaryIO | None = None) -> Record:
+        """The record at offset (from a scan), checksum verified; f: this file, already open."""
+        if f is None:
+            with open(self.path, "rb") as f:
+                return self.read_at(offset, f)
+        f.seek(offset)
+        rh = f.read(_REC_HEAD.size)
+        length, kind = _REC_HEAD.unpack(rh)
+        payload = f.read(length)
+        (crc,) = _CRC.unpack(f.read(_CRC.size))
         if zlib.crc32(payload, zlib.crc32(rh[4:])) != crc:
             raise RecordError(f"{self.path}: record at byte {offset} changed since it was scanned")
         return Record(kind, offset, payload)

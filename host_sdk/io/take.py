@@ -212,7 +212,8 @@ class Take:
     """
 
     def __init__(self, reader: RecordReader, scan: ScanResult, rig: dict, cameras: list[str], strobes: np.ndarray,
-                 framesets_index: list, frames: np.ndarray, events: list, stats: dict | None):
+                 framesets_index: list, fs_seq: np.ndarray, fs_miss: np.ndarray, frames: np.ndarray, events: list,
+                 stats: dict | None):
         self._reader = reader
         self.path = reader.path
         self._scan = scan
@@ -220,6 +221,8 @@ class Take:
         self.cameras = cameras
         self.strobes = strobes
         self._fs_index = framesets_index  # (frameset offset, [(attachment offset, kind)])
+        self._fs_seq = fs_seq             # (F,) strobe seq of each frameset
+        self._fs_miss = fs_miss           # (F, C) uint8: MISSING_* of each camera, 0 if present
         self._frames = frames
         self.events = events
         self.stats = stats
@@ -253,6 +256,8 @@ class Take:
         rig, cameras, stats = None, None, None
         strobes, events, index, pending = [], [], [], []
         frame_rows: list[np.ndarray] = []
+        fs_seq: list[int] = []
+        fs_miss: list[np.ndarray] = []
         try:
             for rec in reader.scan(scan, keep_payload=lambda k: k != IMAGE):
                 k, p = rec.kind, rec.payload
@@ -268,7 +273,10 @@ class Take:
                 elif k == FRAMESET:
                     index.append((rec.offset, pending))
                     pending = []
-                    frame_rows.append(_frameset_rows(p))
+                    rows, seq, miss = _parse_frameset(p, len(cameras))
+                    frame_rows.append(rows)
+                    fs_seq.append(seq)
+                    fs_miss.append(miss)
                 elif k == FRAMES:
                     frame_rows.append(np.frombuffer(p, FRAME_DTYPE))
                 elif k == EVENT:
@@ -283,7 +291,8 @@ class Take:
             cameras, rig = [], {}
         frames = np.concatenate(frame_rows) if frame_rows else np.empty(0, FRAME_DTYPE)
         st = np.concatenate(strobes) if strobes else np.empty((0, 2), np.int64)
-        take = cls(reader, scan, rig, cameras, st, index, frames, events, stats)
+        take = cls(reader, scan, rig, cameras, st, index, np.array(fs_seq, np.int64),
+                   np.array(fs_miss, np.uint8).reshape(len(fs_miss), len(cameras)), frames, events, stats)
         if scan.truncated:
             log.warning("%s: %s; dropped the last %d bytes, kept %d records", path, scan.reason,
                         scan.dropped_bytes, scan.records)
@@ -303,33 +312,23 @@ class Take:
 
     def framesets(self, *, images: bool = True) -> Iterator[FrameSet]:
         """FrameSets in strobe order, with detections and (when recorded and images) raw frames."""
-        for offset, attach in self._fs_index:
-            fs, _ = self._frameset_at(offset, attach, images)
-            yield fs
+        with open(self.path, "rb") as f:
+            for offset, attach in self._fs_index:
+                yield self._frameset_at(f, offset, attach, images)
 
     def missing_reasons(self) -> Iterator[tuple[int, dict]]:
-        """(strobe seq, {camera: MISSING_* }) for every frameset."""
-        for offset, _ in self._fs_index:
-            p = self._reader.read_at(offset).payload
-            seq, _, n_f, n_m = _FS_HEAD.unpack_from(p)
-            o = _FS_HEAD.size + n_f * _FS_FRAME.size
-            yield seq, dict(self._miss(p, o, n_m))
+        """(strobe seq, {camera: MISSING_*}) for every frameset."""
+        for seq, row in zip(self._fs_seq.tolist(), self._fs_miss):
+            yield seq, {self.cameras[i]: int(row[i]) for i in np.flatnonzero(row)}
 
-    def _miss(self, p: bytes, o: int, n_m: int):
-        for _ in range(n_m):
-            cam, why = _FS_MISS.unpack_from(p, o)
-            o += _FS_MISS.size
-            yield self.cameras[cam], why
-
-    def _frameset_at(self, offset: int, attach: list, images: bool) -> tuple[FrameSet, dict]:
-        p = self._reader.read_at(offset).payload
+    def _frameset_at(self, f, offset: int, attach: list, images: bool) -> FrameSet:
+        p = self._reader.read_at(offset, f).payload
         seq, t_board, n_f, n_m = _FS_HEAD.unpack_from(p)
-        o = _FS_HEAD.size
         imgs, dets = {}, {}
         for a, kind in attach:
             if kind == IMAGE and not images:
                 continue
-            rec = self._reader.read_at(a)
+            rec = self._reader.read_at(a, f)
             if kind == IMAGE:
                 cam, s, _ = _IMG_HEAD.unpack_from(rec.payload)
                 if s == seq:
@@ -339,33 +338,23 @@ class Take:
                 if s == seq:
                     dets[det.camera] = det
         frames = {}
+        o = _FS_HEAD.size
         for _ in range(n_f):
             cam, fseq, t_dev, t_host, _fl = _FS_FRAME.unpack_from(p, o)
             o += _FS_FRAME.size
             name = self.cameras[cam]
             frames[name] = Frame(name, fseq, t_dev, t_host, imgs.get(name))
-        reasons = dict(self._miss(p, o, n_m))
-        return FrameSet(Strobe(seq, t_board), frames, dets, tuple(reasons)), reasons
+        missing = tuple(self.cameras[_FS_MISS.unpack_from(p, o + i * _FS_MISS.size)[0]] for i in range(n_m))
+        return FrameSet(Strobe(seq, t_board), frames, dets, missing)
 
     def info(self) -> dict:
         """Summary for `mocap-rig take info`: counts, duration, per-camera frames/missing/gaps."""
         n_cam = len(self.cameras)
         fsr = self._frames[self._frames["extra"] == 0]
-        seqs = np.array([], np.int64)
-        present = np.zeros((0, n_cam), bool)
-        reasons_count = [dict.fromkeys(MISSING_NAMES.values(), 0) for _ in range(n_cam)]
-        if self._fs_index:
-            seq_list, rows = [], []
-            for s, miss in self.missing_reasons():
-                seq_list.append(s)
-                row = np.ones(n_cam, bool)
-                for cam, why in miss.items():
-                    i = self.cameras.index(cam)
-                    row[i] = False
-                    reasons_count[i][MISSING_NAMES.get(why, str(why))] = \
-                        reasons_count[i].get(MISSING_NAMES.get(why, str(why)), 0) + 1
-                rows.append(row)
-            seqs, present = np.array(seq_list, np.int64), np.array(rows, bool).reshape(-1, n_cam)
+        seqs, miss = self._fs_seq, self._fs_miss
+        present = miss == 0
+        reasons_count = [{name: int((miss[:, i] == k).sum()) for k, name in MISSING_NAMES.items()}
+                         for i in range(n_cam)]
         cams = {}
         for i, name in enumerate(self.cameras):
             mine = self._frames[self._frames["camera"] == i]
@@ -405,15 +394,21 @@ class Take:
         }
 
 
-def _frameset_rows(p: bytes) -> np.ndarray:
-    seq, _, n_f, _ = _FS_HEAD.unpack_from(p)
+def _parse_frameset(p: bytes, n_cam: int) -> tuple[np.ndarray, int, np.ndarray]:
+    """FRAMESET payload -> (its frames as FRAME_DTYPE rows, strobe seq, (n_cam,) MISSING_* or 0)."""
+    seq, _, n_f, n_m = _FS_HEAD.unpack_from(p)
     a = np.empty(n_f, FRAME_DTYPE)
     o = _FS_HEAD.size
     for i in range(n_f):
         cam, fseq, t_dev, t_host, fl = _FS_FRAME.unpack_from(p, o)
         o += _FS_FRAME.size
         a[i] = (cam, fseq, t_dev, t_host, seq, fl, 0)
-    return a
+    miss = np.zeros(n_cam, np.uint8)
+    for _ in range(n_m):
+        cam, why = _FS_MISS.unpack_from(p, o)
+        o += _FS_MISS.size
+        miss[cam] = why
+    return a, seq, miss
 
 
 def _runs(s: np.ndarray) -> list[tuple[int, int]]:
