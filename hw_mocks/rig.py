@@ -4,6 +4,14 @@
     board = TriggerBoard.open(rig.board_url)          # a real pty, as for a real board
     cam = open_camera("sim://cam0", rig=rig)
 
+The cameras deliver no image, or what ``render`` draws (the LED panel for sync-test). With a
+scene (``SimRig(scene=Scene.default())`` or ``sim:scene=walk``) every camera films it through its
+own ``CameraModel`` (``rig.camera_models``, a ring round the volume unless given) at the model's
+resolution; strobe k of a run exposes scene time k x period (+ trigger delay); a ``render``
+given as well is laid into the top-left corner (the panel beside the markers).
+Spec option scene: walk (procedural walker + L-frame), wand (wand take + L-frame), or the
+path of a .bvh file (markers on that take).
+
 Fault specs (``--fault`` on the CLI):
     drop:cam=I,rate=R        camera I loses a fraction R of its frames
     slip:cam=I,frames=K      camera I's frame numbering jumps by K (after 100 frames)
@@ -20,10 +28,14 @@ import random
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from host_sdk.cameras.base import CameraError
 from hw_mocks.board import MockTriggerBoard
 from hw_mocks.cameras import CameraSim, FrameScheduler, MockCamera, Renderer
+
+if TYPE_CHECKING:  # the scene machinery loads only for rigs that film a scene
+    from hw_mocks.render import Sensor
 
 log = logging.getLogger(__name__)
 
@@ -87,20 +99,45 @@ def parse_rig_spec(spec: str) -> dict:
     head, _, rest = spec.partition(":")
     if head != "sim":
         raise RigSpecError(f"{spec!r} is not a simulated rig spec (sim or sim:cameras=N,rate=HZ)")
-    return _parse_options(rest, {"cameras": int, "rate": float, "seed": int, "exposure_us": float}, "sim rig")
+    return _parse_options(rest, {"cameras": int, "rate": float, "seed": int, "exposure_us": float, "scene": str},
+                          "sim rig")
+
+
+def scene_from_name(name: str, seed: int = 0):
+    """'walk', 'wand' or a .bvh path -> hw_mocks.scene.Scene; RigSpecError for anything else."""
+    from hw_mocks.scene import Scene  # numpy-heavy: only for rigs that film a scene
+
+    if name == "walk":
+        return Scene.default(seed=seed)
+    if name == "wand":
+        return Scene.calibration(seed=seed)
+    if name.lower().endswith(".bvh"):
+        return Scene.default(bvh=name, seed=seed)
+    raise RigSpecError(f"sim rig scene={name!r}: use walk, wand or the path of a .bvh file")
 
 
 class SimRig:
     """A running simulated rig. Closing it stops the board and every camera."""
 
     def __init__(self, cameras: int = 4, rate: float = 240.0, seed: int = 0, exposure_us: float = 500.0,
-                 faults: list[Fault] | None = None, render: Renderer | None = None, board_jitter_us: float = 5.0):
+                 faults: list[Fault] | None = None, render: Renderer | None = None, board_jitter_us: float = 5.0,
+                 scene=None, camera_models: list | None = None, sensor: Sensor | None = None, blur: bool = True):
         if not 1 <= cameras <= 64:
             raise RigSpecError(f"a sim rig has 1..64 cameras, not {cameras}")
         if not 0 < rate <= 2000:
             raise RigSpecError(f"sim rig rate {rate} Hz is outside 0..2000 Hz")
         self.rate = rate
         self.seed = seed
+        # The scene and its cameras first: a bad one must fail before the board's threads start.
+        self.scene = scene_from_name(scene, seed) if isinstance(scene, str) else scene
+        self.camera_models = None
+        if self.scene is not None:
+            from hw_mocks.scene import ring_layout
+
+            models = list(camera_models) if camera_models is not None else ring_layout(cameras, seed=seed)
+            if len(models) != cameras:
+                raise RigSpecError(f"{len(models)} camera models for a rig of {cameras} cameras")
+            self.camera_models = models
         self.faults = list(faults or [])
         for f in self.faults:
             if f.camera is not None and not 0 <= f.camera < cameras:
@@ -120,12 +157,24 @@ class SimRig:
                 device_offset_us=(1 << 32) - 2_000_000 if i == 0 else rng.randrange(1 << 32)))
         self._apply_faults()
         self._period_ns = round(1e9 / rate)
+        renders = {s.name: render for s in self.sims}
+        if self.scene is not None:
+            renders = self._scene_renderers(sensor, render, blur)
         self._scheduler = FrameScheduler()
-        self._cameras = {s.name: MockCamera(s, self.board, self.period_ns, render, self.epoch_host_ns,
+        self._cameras = {s.name: MockCamera(s, self.board, self.period_ns, renders[s.name], self.epoch_host_ns,
                                             scheduler=self._scheduler) for s in self.sims}
         global _current
         with _current_lock:
             _current = self
+
+    def _scene_renderers(self, sensor, panel, blur) -> dict:
+        from hw_mocks.scene_render import SceneRenderer
+
+        renders = {}
+        for s, model in zip(self.sims, self.camera_models):
+            s.width, s.height = model.size
+            renders[s.name] = SceneRenderer(self.scene, model, sensor, panel=panel, blur=blur, seed=self.seed)
+        return renders
 
     @classmethod
     def from_spec(cls, spec: str, faults: list[str] = (), **kw) -> "SimRig":
