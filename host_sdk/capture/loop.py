@@ -209,17 +209,27 @@ class Capture:
         self._flush_side()
 
     def _collect(self) -> None:
+        """Feed what arrived since the last step to the assembler, in host arrival order.
+
+        In arrival order, not source by source: after a stall of this loop, a batch of one
+        source's later times would let the associator decide strobes before the frames that
+        arrived for them are in.
+        """
         strobes = []
         while self._strobes:
             strobes.append(self._strobes.popleft())
         if strobes and self.take is not None:
             self.take.write_strobes([s for s, _ in strobes])
-        for s, host_ns in strobes:
-            self.asm.add_strobe(s, host_ns)
+        batch = [(host_ns, 0, s) for s, host_ns in strobes]
         for i, g in enumerate(self.grabbers):
-            items = g.drain()
-            if items:
-                self.asm.add_frames(g.name_, items)
+            batch.extend((item.frame.t_host_ns, 1, (g.name_, item)) for item in g.drain())
+        batch.sort(key=lambda b: (b[0], b[1]))
+        for host_ns, kind, what in batch:
+            if kind == 0:
+                self.asm.add_strobe(what, host_ns)
+            else:
+                self.asm.add_frames(what[0], [what[1]])
+        for i, g in enumerate(self.grabbers):
             if g.lost != self._lost_seen[i]:
                 self.asm.add_lost(g.name_, g.lost - self._lost_seen[i])
                 self._lost_seen[i] = g.lost

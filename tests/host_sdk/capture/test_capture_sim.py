@@ -98,7 +98,8 @@ def test_unplugged_camera_mid_take_leaves_a_gap_and_the_others_go_on(tmp_path):
     for n in ("cam0", "cam2", "cam3"):
         assert all(n in fs.frames for fs in got)
     have = [fs.strobe.seq for fs in got if "cam1" in fs.frames]
-    assert have == list(range(have[-1] + 1)) and 300 <= have[-1] < 400  # whole up to the unplug
+    # Whole up to the unplug, which came when frameset 300 went out: at most a deadline (0.7 s) later.
+    assert have == list(range(have[-1] + 1)) and 300 <= have[-1] < 300 + 240
     gone = [e for e in events if e["kind"] == "disconnected"]
     assert len(gone) == 1 and gone[0]["camera"] == "cam1" and "closed" in gone[0]["error"]
 
