@@ -1,0 +1,277 @@
+"""Wand extrinsics: label the wand's blobs, chain pairwise essential-matrix poses over a maximum
+co-visibility spanning tree, fix metric scale from the wand length, bundle-adjust, report quality.
+
+The wand is M collinear markers at known offsets along its axis. With three markers at unequal
+spacing each image identifies them: the middle blob lies between the two ends, and the end nearer
+the middle is the short arm's end (perspective moves the middle's image fraction only a little at
+mocap distances, so a fraction near one half is refused rather than guessed). Frames where a
+camera sees more or fewer blobs than markers are dropped for that camera.
+
+The solution's frame is camera 0's (R = I, t = 0), scale from the wand; ground.py moves it onto the
+floor.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+
+from .bundle import BundleResult, bundle_adjust
+from .camera import CameraModel
+from .errors import CalibrationError
+from .essential import relative_pose
+from .triangulate import normalized_observations, triangulate
+
+__all__ = ["Wand", "WandStats", "WandCalibration", "label_wand_blobs", "covisibility", "spanning_tree",
+           "initial_poses", "calibrate_wand", "wand_stats"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Wand:
+    """offsets: (M,) marker positions along the wand axis, metres, increasing from marker 0."""
+
+    offsets: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        o = np.asarray(self.offsets, float)
+        if o.ndim != 1 or len(o) not in (2, 3) or np.any(np.diff(o) <= 0):
+            raise CalibrationError(f"Wand: offsets must be 2 or 3 increasing positions in metres, got {self.offsets}")
+        if len(o) == 3 and abs((o[1] - o[0]) / (o[2] - o[0]) - 0.5) < 0.1:
+            raise CalibrationError(f"Wand: the middle marker at {o[1] - o[0]:.3f} m of {o[2] - o[0]:.3f} m is too "
+                                   f"near the centre to tell the ends apart; use unequal spacing (e.g. 1:2)")
+
+    @classmethod
+    def three_marker(cls, length_m: float, middle_m: float) -> "Wand":
+        """Markers at 0, middle_m and length_m along the wand."""
+        return cls((0.0, float(middle_m), float(length_m)))
+
+    @property
+    def length(self) -> float:
+        """End-to-end marker distance, metres."""
+        return float(self.offsets[-1] - self.offsets[0])
+
+    @property
+    def n_markers(self) -> int:
+        return len(self.offsets)
+
+    def pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """-> (K, 2) marker index pairs, (K,) their distances in metres (every pair)."""
+        o = np.asarray(self.offsets)
+        p = np.array([(a, b) for a in range(len(o)) for b in range(a + 1, len(o))])
+        return p, o[p[:, 1]] - o[p[:, 0]]
+
+
+def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraModel] | None = None,
+                     line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 2.0) -> np.ndarray:
+    """(C, F, K, 2) unlabelled blob centroids (NaN-padded, K >= M) -> (C, F, M, 2) labelled, NaN if dropped.
+
+    A camera's frame is dropped unless it has exactly M blobs that are collinear within line_tol_px,
+    at least min_length_px long, and (3 markers) whose middle fraction is possible for a wand whose
+    ends' depths differ by at most max_depth_ratio. With cameras given, the tests run on undistorted
+    pixels (lines stay straight); the returned coordinates are the input's.
+    """
+    blobs = np.asarray(blobs, float)
+    if blobs.ndim != 4 or blobs.shape[3] != 2:
+        raise CalibrationError(f"label_wand_blobs: blobs must be (C, F, K, 2) NaN-padded, got shape {blobs.shape}")
+    M = wand.n_markers
+    if M != 3:
+        raise CalibrationError("label_wand_blobs: only 3-marker wands can be labelled per image; "
+                               "use a wand with 3 markers at unequal spacing")
+    C, F, K, _ = blobs.shape
+    out = np.full((C, F, M, 2), np.nan)
+    if K < M:
+        return out
+    finite = np.all(np.isfinite(blobs), axis=3)                      # (C, F, K)
+    count = finite.sum(axis=2)
+    o = np.asarray(wand.offsets)
+    frac = (o[1] - o[0]) / (o[2] - o[0])
+    # image fraction of the middle marker for end depth ratios rho in [1/max, max]
+    lo_f = min(frac * r / ((1 - frac) + frac * r) for r in (1 / max_depth_ratio, max_depth_ratio))
+    hi_f = max(frac * r / ((1 - frac) + frac * r) for r in (1 / max_depth_ratio, max_depth_ratio))
+    for c in range(C):
+        sel = np.flatnonzero(count[c] == M)
+        if not len(sel):
+            continue
+        # the M finite blobs of each selected frame, in their stored order
+        order = np.argsort(~finite[c, sel], axis=1, kind="stable")[:, :M]
+        raw = np.take_along_axis(blobs[c, sel], order[..., None], axis=1)             # (n, 3, 2)
+        pts = raw
+        if cameras is not None:
+            cam = cameras[c]
+            pts = cam.normalized_to_pixels(cam.undistort_points(raw.reshape(-1, 2))).reshape(raw.shape)
+        d = np.linalg.norm(pts[:, :, None] - pts[:, None, :], axis=3)                  # (n, 3, 3)
+        # the ends are the farthest pair; the middle is the third blob
+        pair_ends = np.array([(1, 2), (0, 2), (0, 1)])                                 # indexed by middle
+        far = np.stack([d[:, 1, 2], d[:, 0, 2], d[:, 0, 1]], axis=1)
+        mid = np.argmax(far, axis=1)
+        e1, e2 = pair_ends[mid, 0], pair_ends[mid, 1]
+        idx = np.arange(len(sel))
+        P1, P2, Pm = pts[idx, e1], pts[idx, e2], pts[idx, mid]
+        length = np.linalg.norm(P2 - P1, axis=1)
+        u = (P2 - P1) / np.where(length > 0, length, 1.0)[:, None]
+        rel = Pm - P1
+        off_line = np.abs(rel[:, 0] * u[:, 1] - rel[:, 1] * u[:, 0])
+        t = np.sum(rel * u, axis=1) / np.where(length > 0, length, 1.0)
+        # t: fraction from e1; the marker-0 end is the one whose fraction matches frac
+        from_e1 = (t >= lo_f) & (t <= hi_f)
+        from_e2 = (1 - t >= lo_f) & (1 - t <= hi_f)
+        ok = (off_line <= line_tol_px) & (length >= min_length_px) & (from_e1 ^ from_e2)
+        first = np.where(from_e1, e1, e2)
+        last = np.where(from_e1, e2, e1)
+        lab = np.stack([first, mid, last], axis=1)                                    # (n, 3) blob index per marker
+        labelled = np.take_along_axis(raw, lab[..., None], axis=1)
+        out[c, sel[ok]] = labelled[ok]
+    kept = np.all(np.isfinite(out), axis=(2, 3)).sum(axis=1)
+    log.info("label_wand_blobs: frames kept per camera %s of %d", kept.tolist(), F)
+    return out
+
+
+def covisibility(labelled: np.ndarray) -> np.ndarray:
+    """(C, F, M, 2) labelled wand observations -> (C, C) int frames in which both cameras saw the whole wand."""
+    full = np.all(np.isfinite(labelled), axis=(2, 3)).astype(np.int64)   # (C, F)
+    W = full @ full.T
+    np.fill_diagonal(W, 0)
+    return W
+
+
+def spanning_tree(W: np.ndarray, names: Sequence[str] | None = None) -> list[tuple[int, int]]:
+    """(C, C) co-visibility counts -> tree edges (parent, child) from camera 0, maximising shared frames."""
+    C = W.shape[0]
+    names = list(names) if names is not None else [str(c) for c in range(C)]
+    n_comp, comp = connected_components(csr_matrix(W > 0), directed=False)
+    if n_comp > 1:
+        lost = [names[c] for c in range(C) if comp[c] != comp[0]]
+        raise CalibrationError(f"wand: cameras {lost} never see the wand together with camera {names[0]}'s group; "
+                               f"wave the wand where their views overlap")
+    cost = np.zeros_like(W, dtype=float)
+    cost[W > 0] = 1.0 / W[W > 0]          # a maximum spanning tree over shared frames
+    T = minimum_spanning_tree(csr_matrix(cost)).toarray()
+    T = (T + T.T) > 0
+    edges, seen, queue = [], {0}, deque([0])
+    while queue:
+        p = queue.popleft()
+        for c in np.flatnonzero(T[p]):
+            if int(c) not in seen:
+                seen.add(int(c))
+                edges.append((p, int(c)))
+                queue.append(int(c))
+    return edges
+
+
+def _pair_scale(xa: np.ndarray, xb: np.ndarray, R: np.ndarray, t: np.ndarray, wand: Wand) -> float:
+    """(F, M, 2) normalised obs in a and b, unit-baseline pose -> metres per unit from the wand length."""
+    cams = [CameraModel("a", (1, 1), np.eye(3)), CameraModel("b", (1, 1), np.eye(3), R=R, t=t)]
+    F, M = xa.shape[:2]
+    tri = triangulate(np.stack([xa.reshape(-1, 2), xb.reshape(-1, 2)]), cams, normalized=True, min_angle_deg=0.0)
+    X = tri.points.reshape(F, M, 3)
+    lengths = np.linalg.norm(X[:, -1] - X[:, 0], axis=1)
+    lengths = lengths[np.isfinite(lengths)]
+    if not len(lengths):
+        raise CalibrationError("wand: no frame triangulates for a camera pair; check the labelling")
+    return wand.length / float(np.median(lengths))
+
+
+def initial_poses(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
+                  threshold_px: float = 1.0) -> tuple[list[CameraModel], list[tuple[int, int]]]:
+    """(C, F, M, 2) labelled pixels + cameras (intrinsics used) -> cameras posed in camera 0's frame
+    (metric, from the wand), and the spanning-tree edges used."""
+    C, F, M, _ = labelled.shape
+    xn = normalized_observations(labelled.reshape(C, F * M, 2), cameras).reshape(C, F, M, 2)
+    W = covisibility(labelled)
+    edges = spanning_tree(W, [cam.name for cam in cameras])
+    R = {0: np.eye(3)}
+    t = {0: np.zeros(3)}
+    for p, c in edges:
+        both = np.all(np.isfinite(xn[p]), axis=(1, 2)) & np.all(np.isfinite(xn[c]), axis=(1, 2))
+        f = 0.5 * (cameras[p].K[0, 0] + cameras[c].K[0, 0])
+        rel = relative_pose(xn[p, both].reshape(-1, 2), xn[c, both].reshape(-1, 2), threshold=threshold_px / f)
+        s = _pair_scale(xn[p, both], xn[c, both], rel.R, rel.t, wand)
+        R[c] = rel.R @ R[p]
+        t[c] = rel.R @ t[p] + s * rel.t
+        log.info("wand: %s -> %s over %d frames, %d inliers, scale %.4f m", cameras[p].name, cameras[c].name,
+                 int(both.sum()), rel.n_inliers, s)
+    posed = [CameraModel(cam.name, cam.size, cam.K.copy(), cam.dist.copy(), R[c], t[c]) for c, cam in enumerate(cameras)]
+    return posed, edges
+
+
+@dataclass
+class WandStats:
+    """per_camera_rms_px (C,); rms_px; wand_length_mean_mm, wand_length_sd_mm (end to end, triangulated
+    with the final cameras); samples_per_camera (C,) frames with the whole wand labelled; n_frames used."""
+
+    per_camera_rms_px: np.ndarray
+    rms_px: float
+    wand_length_mean_mm: float
+    wand_length_sd_mm: float
+    samples_per_camera: np.ndarray
+    n_frames: int
+
+    def as_dict(self, names: Sequence[str]) -> dict:
+        return {"rms_px": self.rms_px, "wand_length_mean_mm": self.wand_length_mean_mm,
+                "wand_length_sd_mm": self.wand_length_sd_mm, "n_frames": self.n_frames,
+                "cameras": {n: {"rms_px": float(r), "samples": int(s)}
+                            for n, r, s in zip(names, self.per_camera_rms_px, self.samples_per_camera)}}
+
+
+@dataclass
+class WandCalibration:
+    """cameras in camera 0's frame (metres); stats; edges of the spanning tree; the bundle result."""
+
+    cameras: list[CameraModel]
+    stats: WandStats
+    edges: list[tuple[int, int]]
+    bundle: BundleResult = field(repr=False)
+
+
+def wand_stats(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand) -> WandStats:
+    """(C, F, M, 2) labelled pixels + final cameras -> WandStats (independent DLT triangulation)."""
+    C, F, M, _ = labelled.shape
+    tri = triangulate(labelled.reshape(C, F * M, 2), cameras)
+    X = tri.points.reshape(F, M, 3)
+    L = np.linalg.norm(X[:, -1] - X[:, 0], axis=1)
+    L = L[np.isfinite(L)]
+    res = tri.residuals
+    per_cam = np.array([np.sqrt(np.nanmean(res[c] ** 2)) if np.isfinite(res[c]).any() else np.nan for c in range(C)])
+    r = res[np.isfinite(res)]
+    full = np.all(np.isfinite(labelled), axis=(2, 3))
+    return WandStats(per_cam, float(np.sqrt(np.mean(r * r))) if r.size else float("nan"),
+                     float(np.mean(L) * 1e3) if len(L) else float("nan"),
+                     float(np.std(L, ddof=1) * 1e3) if len(L) > 1 else float("nan"),
+                     full.sum(axis=1), int(len(L)))
+
+
+def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
+                   refine_intrinsics: bool = False, f_scale_px: float = 1.0, min_samples: int = 20,
+                   max_nfev: int = 100) -> WandCalibration:
+    """(C, F, M, 2) labelled wand pixels (label_wand_blobs) + cameras with intrinsics -> WandCalibration.
+
+    No initial extrinsics are needed: essential matrices over the spanning tree give them.
+    """
+    labelled = np.asarray(labelled, float)
+    C = len(cameras)
+    if labelled.ndim != 4 or labelled.shape[0] != C or labelled.shape[2] != wand.n_markers or labelled.shape[3] != 2:
+        raise CalibrationError(f"calibrate_wand: labelled observations must be (C={C}, F, M={wand.n_markers}, 2), "
+                               f"got {labelled.shape}")
+    samples = np.all(np.isfinite(labelled), axis=(2, 3)).sum(axis=1)
+    few = [f"{cameras[c].name} ({samples[c]})" for c in range(C) if samples[c] < min_samples]
+    if few:
+        raise CalibrationError(f"calibrate_wand: cameras with fewer than {min_samples} wand frames: {', '.join(few)}; "
+                               f"wave the wand longer in their view")
+    posed, edges = initial_poses(labelled, cameras, wand)
+    F, M = labelled.shape[1:3]
+    start = triangulate(labelled.reshape(C, F * M, 2), posed, min_angle_deg=0.0)
+    pairs, dists = wand.pairs()
+    ba = bundle_adjust(posed, labelled, start.points.reshape(F, M, 3), fixed_cameras=(0,),
+                       refine_intrinsics=refine_intrinsics, pairs=pairs, distances=dists, f_scale_px=f_scale_px,
+                       max_nfev=max_nfev)
+    log.info("wand: start rms %.3f px -> %.4f px after bundle adjustment", start.rms(), ba.rms)
+    stats = wand_stats(labelled, ba.cameras, wand)
+    return WandCalibration(ba.cameras, stats, edges, ba)
