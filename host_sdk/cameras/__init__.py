@@ -1,6 +1,7 @@
-"""Camera backends chosen by URL: sim://, uvc://, oak://."""
+"""Camera backends chosen by URL: sim://, uvc://, oak://. Each backend's library loads on first open."""
 
 from .base import Camera, CameraDisconnected, CameraError, CameraInfo, CameraTimeout, open_camera, register_scheme
+from .discovery import FoundCamera, find_cameras
 
-__all__ = ["Camera", "CameraDisconnected", "CameraError", "CameraInfo", "CameraTimeout", "open_camera",
-           "register_scheme"]
+__all__ = ["Camera", "CameraDisconnected", "CameraError", "CameraInfo", "CameraTimeout", "FoundCamera",
+           "find_cameras", "open_camera", "register_scheme"]

@@ -44,7 +44,11 @@ class Camera(Protocol):
 
     def configure(self, *, exposure_us: float | None = None, gain: float | None = None,
                   external_trigger: bool = True) -> None:
-        """Set manual exposure (µs) and gain, and trigger mode. Equal exposure on every camera of a rig."""
+        """Set manual exposure (µs) and gain, and trigger mode. Equal exposure on every camera of a rig.
+
+        gain: linear analog gain, 1 = unity (OAK: ISO 100 per unit; UVC: the driver's own unit).
+        external_trigger: expose on the board's strobe; free-running cameras log and ignore it.
+        """
 
     def start(self) -> None:
         """Begin delivering frames."""
@@ -62,6 +66,8 @@ class Camera(Protocol):
 SCHEMES: dict[str, str | Callable[..., Camera]] = {
     # Lazy, so that opening one kind never imports another kind's heavy library.
     "sim": "host_sdk.cameras.sim:open_sim",
+    "uvc": "host_sdk.cameras.uvc:open_uvc",
+    "oak": "host_sdk.cameras.oak:open_oak",
 }
 
 
