@@ -38,8 +38,11 @@ def test_no_identity_switches_on_smooth_paths():
     ids, frames = run(Tracker2D(), truth, rng)
     assert all(len(set(r)) == 1 for r in ids)  # one id per marker for the whole clip
     assert len(set(ids[:, 0])) == truth.shape[0]
-    err = np.concatenate([np.linalg.norm(fr.xy - truth[:, k][np.argsort(ids[:, k])][np.searchsorted(
-        np.sort(ids[:, k]), fr.ids)], axis=1) for k, fr in enumerate(frames)])
+    err = []
+    for k, fr in enumerate(frames):
+        marker = {tid: n for n, tid in enumerate(ids[:, k])}
+        err.append(fr.xy - truth[[marker[i] for i in fr.ids], k])
+    err = np.linalg.norm(np.concatenate(err), axis=1)
     assert np.sqrt(np.mean(err ** 2)) < 0.1  # filtered positions closer than the 0.07 px noise would allow alone
 
 
