@@ -87,6 +87,8 @@ class FrameSetAssembler:
         self.gone: dict[str, int] = {}  # camera -> host ns it went away (read-only outside)
         self._last_due = 0
         self._recent: collections.deque = collections.deque(maxlen=4096)  # (strobe seq, host ns it came)
+        self._sent_drops: set = set()  # (camera, seq) that went out as dropped: a LATE frame withdraws it
+        self._sent_drops_order: collections.deque = collections.deque()
         self.extras: list[tuple] = []    # (camera, Frame, strobe_seq, flags, EXTRA_*) since the last take
         self.events: list[dict] = []     # camera events since the last take
 
@@ -200,6 +202,8 @@ class FrameSetAssembler:
             if why is None:
                 why = MISSING_TIMEOUT if self._waits_for(slot, c) else MISSING_DISCONNECTED
                 slot.reasons[c] = why
+            if why == MISSING_DROPPED:
+                self._remember_drop(c, slot.strobe.seq)
             cc = self.counts[c]
             cc.missing += 1
             cc.missing_disconnected += why == MISSING_DISCONNECTED
@@ -207,6 +211,12 @@ class FrameSetAssembler:
         fs = FrameSet(slot.strobe, {c: slot.frames[c] for c in self.cameras if c in slot.frames},
                       {c: slot.dets[c] for c in self.cameras if c in slot.dets}, tuple(missing))
         return Emitted(fs, {c: slot.reasons[c] for c in missing}, slot.flags)
+
+    def _remember_drop(self, camera: str, seq: int) -> None:
+        self._sent_drops.add((camera, seq))
+        self._sent_drops_order.append((camera, seq))
+        while len(self._sent_drops_order) > 1 << 16:  # strobe memory is bounded in the associator too
+            self._sent_drops.discard(self._sent_drops_order.popleft())
 
     def _slot_for(self, seq: int, t_board_us: float) -> _Slot | None:
         """The pending slot of strobe seq, made if the board never reported it (None if emitted)."""
@@ -260,6 +270,9 @@ class FrameSetAssembler:
             return
         slot = self._slot_for(a.strobe_seq, a.t_board_us - a.residual_us)
         if slot is None:
+            if (camera, a.strobe_seq) in self._sent_drops:
+                self._sent_drops.discard((camera, a.strobe_seq))
+                self.counts[camera].dropped_device -= 1  # not lost: late (the associator withdraws it too)
             self._extra(camera, g, a.strobe_seq, a.flags, EXTRA_LATE)
             return
         if slot.reasons.get(camera) == MISSING_DROPPED:

@@ -348,13 +348,23 @@ class Take:
         return FrameSet(Strobe(seq, t_board), frames, dets, missing)
 
     def info(self) -> dict:
-        """Summary for `mocap-rig take info`: counts, duration, per-camera frames/missing/gaps."""
+        """Summary for `mocap-rig take info`: counts, duration, per-camera frames/missing/gaps.
+
+        missing_by_reason: the reason each missing frame was given when its frameset went out,
+        and "late": how many of those frames did come, after it (they are in frames(), extra LATE).
+        """
         n_cam = len(self.cameras)
         fsr = self._frames[self._frames["extra"] == 0]
         seqs, miss = self._fs_seq, self._fs_miss
         present = miss == 0
-        reasons_count = [{name: int((miss[:, i] == k).sum()) for k, name in MISSING_NAMES.items()}
-                         for i in range(n_cam)]
+        reasons_count = []
+        for i in range(n_cam):
+            counts = {name: int((miss[:, i] == k).sum()) for k, name in MISSING_NAMES.items()}
+            # A frame that came after its frameset went out: missing there, but late, not lost.
+            mine = self._frames[(self._frames["camera"] == i) & (self._frames["extra"] == EXTRA_LATE)]
+            came = np.isin(seqs, mine["strobe_seq"]) & ~present[:, i]
+            counts["late"] = int(came.sum())
+            reasons_count.append(counts)
         cams = {}
         for i, name in enumerate(self.cameras):
             mine = self._frames[self._frames["camera"] == i]

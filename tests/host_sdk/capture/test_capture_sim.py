@@ -14,7 +14,8 @@ import pytest
 from host_sdk.board import TriggerBoard
 from host_sdk.cameras import open_camera
 from host_sdk.capture import Capture
-from host_sdk.io.take import (MISSING_DISCONNECTED, MISSING_DROPPED, MISSING_HOST_BUFFER, Take, TakeWriter)
+from host_sdk.io.take import (EXTRA_LATE, MISSING_DISCONNECTED, MISSING_DROPPED, MISSING_HOST_BUFFER, MISSING_TIMEOUT,
+                              Take, TakeWriter)
 from hw_mocks.render import Sensor, SpotRenderer
 from hw_mocks.rig import SimRig
 from sync.types import Detections
@@ -214,3 +215,30 @@ def test_ctrl_c_in_the_callers_loop_stops_threads_and_flushes_the_take(tmp_path)
     assert seqs == list(range(len(seqs))) and len(seqs) >= 200  # in flight ones flushed too
     assert seqs[:200] == [fs.strobe.seq for fs in got]
     assert len(seqs) == len(take.strobes)  # every strobe the board sent has its frameset
+
+
+def test_frames_later_than_the_deadline_are_kept_as_late_never_placed_wrong(tmp_path):
+    # For 0.5 s, 1.5 s into the run, every frame reaches the host 0.9 s late: past the 0.7 s deadline.
+    with SimRig.from_spec("sim:cameras=2,rate=240", faults=["host-latency:ms=900"], seed=11) as rig:
+        board, cams = open_rig(rig)
+        writer = TakeWriter(tmp_path / "l.take", rig={"version": 1}, cameras=rig.camera_names)
+        with board, Capture(board, cams, rate_hz=240, count=960, take=writer) as cap:
+            got = list(cap.framesets())
+        truth = check_against_truth(rig, got, rig.camera_names)
+        stats = cap.stats()
+    assert cap.deadline_s < 0.9
+    assert [fs.strobe.seq for fs in got] == list(range(960))
+    take = Take.open(tmp_path / "l.take")
+    for i, n in enumerate(rig.camera_names):
+        c = stats["cameras"][n]
+        assert 60 < c["late"] == c["missing"]  # each frame that missed its frameset came, late
+        assert c["dropped_device"] == 0 and c["placed"] + c["late"] == 960
+        assert take.info()["cameras"][n]["missing_by_reason"]["late"] == c["late"]
+        late = take.frames(n)
+        late = late[late["extra"] == EXTRA_LATE]
+        assert len(late) == c["late"]
+        # Kept with the strobe the associator gave it: the one that exposed it.
+        assert all(truth[n][int(f["seq"])] == int(f["strobe_seq"]) for f in late)
+    # Gone out as dropped (the associator's verdict 0.1 s on) or at the deadline, never anything else.
+    reasons = {r for _, m in take.missing_reasons() for r in m.values()}
+    assert reasons and reasons <= {MISSING_TIMEOUT, MISSING_DROPPED}
