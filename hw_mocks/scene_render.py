@@ -26,7 +26,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from host_sdk.geometry.camera import CameraModel
+from host_sdk.geometry.camera import CameraModel, distort_normalized
 from hw_mocks.render import Sensor, SpotRenderer, blur_steps
 from hw_mocks.scene.occlusion import occluded
 from hw_mocks.scene.scene import Scene
@@ -53,7 +53,9 @@ class ViewTruth:
     xy (M, 2) px: mean of the marker's projected path over the exposure (what a centroid of
     its spot measures); NaN where it is not in front of the camera. xyz (M, 3) m: its mean
     world position. visible (M,): drawn and centred inside the image. occluded (M,): hidden
-    by the body. sigma_px, flux_dn (M,): the spot drawn. strays_xy (K, 2) px.
+    by the body. sigma_px, flux_dn (M,): the spot drawn. nearest_px (M,): distance to the
+    closest other drawn spot, marker or stray (inf if none): spots closer than a few sigma
+    merge into one blob. strays_xy (K, 2) px.
     """
 
     camera: str
@@ -68,6 +70,7 @@ class ViewTruth:
     flux_dn: np.ndarray
     strays_xy: np.ndarray
     steps: int
+    nearest_px: np.ndarray
 
 
 @functools.lru_cache(maxsize=256)
@@ -84,14 +87,18 @@ def fold_radius(camera: CameraModel) -> float:
     return _fold_radius_cached(tuple(float(v) for v in camera.dist))
 
 
-def _project(camera: CameraModel, X: np.ndarray) -> np.ndarray:
-    """(..., 3) -> (..., 2) px, NaN behind the camera or outside the lens's usable field."""
-    uv = camera.project(X)
+def _project(camera: CameraModel, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(..., 3) -> ((..., 2) px, NaN behind the camera or outside the lens's usable field;
+    (..., 3) camera coordinates). The same maths as ``CameraModel.project``, done once."""
     xc = camera.to_camera(X)
+    z = xc[..., 2:3]
     with np.errstate(invalid="ignore", divide="ignore"):
-        r = np.hypot(xc[..., 0], xc[..., 1]) / xc[..., 2]
-        uv[~(r < 0.95 * fold_radius(camera))] = np.nan
-    return uv
+        xn = xc[..., :2] / z
+        r = np.hypot(xn[..., 0], xn[..., 1])
+        usable = (z[..., 0] > 1e-6) & (r < 0.95 * fold_radius(camera))
+    uv = camera.normalized_to_pixels(distort_normalized(xn, camera.dist))
+    uv[~usable] = np.nan
+    return uv, xc
 
 
 class _Strays:
@@ -130,23 +137,33 @@ def view_truth(camera: CameraModel, scene: Scene, t0: float, t1: float, *, blur:
         raise ValueError(f"exposure [{t0}, {t1}] s must be finite with t1 >= t0")
     tm = 0.5 * (t0 + t1)
     if blur and t1 > t0:
-        ends = _project(camera, scene.markers_at(np.array([t0, t1])))
-        travel = np.nanmax(np.linalg.norm(ends[1] - ends[0], axis=-1), initial=0.0)
-        steps = int(min(max(blur_steps(travel, optics.lens_sigma_px), 2), optics.max_steps))
+        # Two instants first; their spacing is half the travel over the exposure. Most
+        # exposures need no more than these two (blur_steps), the fast ones get resampled.
+        steps = 2
+        times = _sample_times(t0, t1, steps)
+        X = scene.markers_at(times)
+        uv, xc = _project(camera, X)
+        travel = 2 * np.nanmax(np.linalg.norm(uv[1] - uv[0], axis=-1), initial=0.0)
+        need = int(min(max(blur_steps(travel, optics.lens_sigma_px), 2), optics.max_steps))
+        if need > steps:
+            steps = need
+            times = _sample_times(t0, t1, steps)
+            X = scene.markers_at(times)
+            uv, xc = _project(camera, X)
     else:
         steps = 1
-    times = _sample_times(t0, t1, steps) if steps > 1 else np.array([tm])
-    X = scene.markers_at(times)  # (S, M, 3)
-    uv = _project(camera, X)
+        X = scene.markers_at(np.array([tm]))  # (1, M, 3)
+        uv, xc = _project(camera, X)
     paths = np.swapaxes(uv, 0, 1).copy()  # (M, S, 2)
     drawn = np.all(np.isfinite(paths), axis=(1, 2))
-    Xm = X.mean(axis=0) if steps > 1 else X[0]
+    Xm = X.mean(axis=0)
     a, b, r = scene.capsules_at(tm)
-    occ = occluded(camera.center, np.where(np.isfinite(Xm), Xm, 0.0), a, b, r) & np.all(np.isfinite(Xm), axis=1)
+    exists = np.all(np.isfinite(Xm), axis=1)
+    occ = occluded(camera.center, np.where(exists[:, None], Xm, 0.0), a, b, r) & exists
     drawn &= ~occ
     with np.errstate(invalid="ignore"):
         xy = paths.mean(axis=1)
-    depth = camera.to_camera(Xm)[:, 2]
+    depth = xc[..., 2].mean(axis=0)  # camera coordinates are affine in X: the mean's depth
     f = camera.K[0, 0]
     with np.errstate(invalid="ignore", divide="ignore"):
         diam = 2 * scene.radius * f / depth
@@ -154,10 +171,16 @@ def view_truth(camera: CameraModel, scene: Scene, t0: float, t1: float, *, blur:
         flux = optics.flux_1m * (scene.radius / optics.reference_radius_m) ** 2 / depth ** 2
     visible = drawn & camera.in_image(xy)
     paths[~drawn] = np.nan
-    strays = _strays(camera.name, camera.size, optics, seed)
+    strays_xy = _strays(camera.name, camera.size, optics, seed).at(np.array([tm]))[:, 0] if optics.n_strays \
+        else np.zeros((0, 2))
+    spots = np.concatenate([xy[drawn], strays_xy])
+    nearest = np.full(len(xy), np.inf)
+    if len(spots) > 1:
+        d = np.linalg.norm(xy[drawn][:, None] - spots[None], axis=-1)
+        d[np.arange(drawn.sum()), np.arange(drawn.sum())] = np.inf
+        nearest[drawn] = d.min(axis=1)
     truth = ViewTruth(camera.name, float(t0), float(t1), list(scene.labels), xy, Xm, visible, occ,
-                      np.where(drawn, sigma, np.nan), np.where(drawn, flux, np.nan), strays.at(np.array([tm]))[:, 0],
-                      steps)
+                      np.where(drawn, sigma, np.nan), np.where(drawn, flux, np.nan), strays_xy, steps, nearest)
     return truth, paths
 
 
@@ -189,7 +212,7 @@ def render_view(camera: CameraModel, scene: Scene, t0: float, t1: float, sensor:
     truth, paths = view_truth(camera, scene, t0, t1, blur=blur, optics=optics, seed=seed)
     flux, sigma = truth.flux_dn, truth.sigma_px
     if strays and optics.n_strays:
-        st = _strays(camera.name, camera.size, optics, seed)
+        st = _strays(camera.name, camera.size, optics, seed)  # the ones truth.strays_xy lists
         times = _sample_times(t0, t1, paths.shape[1]) if paths.shape[1] > 1 else np.array([0.5 * (t0 + t1)])
         paths = np.concatenate([paths, st.at(times)])
         flux = np.concatenate([flux, st.flux])

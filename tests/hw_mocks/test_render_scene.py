@@ -123,7 +123,10 @@ def test_body_occlusion_matches_the_image():
             if not np.isfinite(xy[m]).all() or not cam.in_image(xy[m], margin=4):
                 continue
             others = np.delete(xy[truth.visible], np.flatnonzero(np.flatnonzero(truth.visible) == m), axis=0)
-            if len(others) and np.min(np.linalg.norm(others - xy[m], axis=1)) < 8:
+            near = np.min(np.linalg.norm(others - xy[m], axis=1)) if len(others) else np.inf
+            if truth.visible[m]:
+                assert truth.nearest_px[m] == pytest.approx(near)  # no strays here: markers only
+            if near < 8:
                 continue  # another spot nearby: the pixel test would see that one
             x, y = np.round(xy[m]).astype(int)
             peak = int(img[y - 2:y + 3, x - 2:x + 3].max())
