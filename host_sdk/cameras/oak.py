@@ -84,7 +84,7 @@ def require_depthai():
 def open_oak(url: str, *, name: str | None = None, connect=None):
     """oak://MXID -> an open OakCamera (the device booted, the pipeline built on start()).
 
-    connect(settings) -> OakStream replaces the device (tests drive the backend through real
+    connect(settings, on_arrival) -> OakStream replaces the device (tests drive the backend through real
     depthai queues with it).
     """
     device_id, settings = parse_oak_url(url)

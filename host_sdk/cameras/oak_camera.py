@@ -1,7 +1,8 @@
 """The OAK camera behind the Camera interface, and the thin device-only part that feeds it.
 
 OakCamera reads a depthai MessageQueue of GRAY8 ImgFrames; where that queue comes from is a
-`connect(settings) -> OakStream` callable. DeviceLink is the real one (boot the device, build
+`connect(settings, on_arrival) -> OakStream` callable, which registers on_arrival as the
+queue's callback before the first frame can land. DeviceLink is the real one (boot the device, build
 Camera node -> GRAY8 output on the board socket, start); everything else runs without a device.
 """
 
@@ -31,6 +32,7 @@ class OakStream:
     queue: dai.MessageQueue  # ImgFrames out of the camera
     control: dai.MessageQueue | None  # CameraControl into the running camera
     stop: Callable[[], None]
+    callback: int | None = None  # id of the arrival-stamping callback on queue
 
 
 class DeviceLink:
@@ -53,7 +55,7 @@ class DeviceLink:
             raise CameraError(f"{url}: cannot open the device ({str(exc).splitlines()[0]}); "
                               f"is another program using it?") from None
 
-    def __call__(self, s: OakSettings) -> OakStream:
+    def __call__(self, s: OakSettings, on_arrival: Callable) -> OakStream:
         socket = getattr(dai.CameraBoardSocket, s.socket, None)
         if socket is None:
             raise CameraError(f"{self.url}: socket={s.socket!r} is not a board socket; use CAM_A, CAM_B, ...")
@@ -62,9 +64,10 @@ class DeviceLink:
         apply_controls(cam.initialControl, exposure_us=s.exposure_us, iso=iso_of(s.gain), trigger=s.trigger)
         out = cam.requestOutput(s.size, dai.ImgFrame.Type.GRAY8, fps=s.fps)
         queue = out.createOutputQueue(maxSize=s.queue_size, blocking=False)  # full: the oldest goes
+        callback = queue.addCallback(on_arrival)
         control = cam.inputControl.createInputQueue()
         pipeline.start()
-        return OakStream(queue, control, pipeline.stop)
+        return OakStream(queue, control, pipeline.stop, callback)
 
     def close(self) -> None:
         self.device.close()
@@ -74,7 +77,7 @@ class OakCamera:
     """An OAK camera socket (see base.Camera). Pipeline built on start(), since depthai fixes
     the trigger mode and initial exposure when the pipeline starts."""
 
-    def __init__(self, url: str, name: str, settings: OakSettings, connect: Callable[[OakSettings], OakStream]):
+    def __init__(self, url: str, name: str, settings: OakSettings, connect: Callable[..., OakStream]):
         self._url = url
         self._settings = settings
         self._connect = connect
@@ -84,7 +87,6 @@ class OakCamera:
         self._arrivals = ArrivalStamps()
         self._lock = threading.Lock()
         self._stream: OakStream | None = None
-        self._callback: int | None = None
         self._pending: collections.deque[Frame] = collections.deque()  # drained at stop()
         self._closed = False
 
@@ -118,9 +120,7 @@ class OakCamera:
                 raise CameraDisconnected(f"{self._url} is closed")
             if self._stream is not None:
                 return
-            stream = self._connect(self._settings)
-            self._callback = stream.queue.addCallback(self._arrivals)
-            self._stream = stream
+            self._stream = self._connect(self._settings, self._arrivals)
         log.info("%s streaming %dx%d GRAY8, trigger %s", self._url, *self._settings.size, self._settings.trigger)
 
     def stop(self) -> None:
@@ -132,7 +132,8 @@ class OakCamera:
             for msg in stream.queue.tryGetAll():  # delivered before stop: still readable
                 if isinstance(msg, dai.ImgFrame):
                     self._pending.append(to_frame(msg, self.info.name, self._arrivals.pop(msg.getSequenceNum())))
-            stream.queue.removeCallback(self._callback)
+            if stream.callback is not None:
+                stream.queue.removeCallback(stream.callback)
         except (dai.MessageQueue.QueueException, RuntimeError):
             pass  # already closed: nothing left to keep
         stream.stop()
