@@ -18,7 +18,7 @@ import logging
 from dataclasses import dataclass, field
 
 from host_sdk.io.take import (EXTRA_DUPLICATE, EXTRA_LATE, EXTRA_UNEXPECTED, MISSING_DISCONNECTED,
-                              MISSING_DROPPED, MISSING_HOST_BUFFER, MISSING_TIMEOUT)
+                              MISSING_DROPPED, MISSING_HOST_BUFFER, MISSING_TIMEOUT, MISSING_UNSYNCED)
 from sync.associate import DUPLICATE, UNEXPECTED
 from sync.online import Assignment, CameraEvent, Dropped, OnlineAssociator
 from sync.types import FrameSet, Strobe
@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 class CameraCounts:
     """Per camera, over the capture."""
 
-    delivered: int = 0          # frames the host read from the device
+    delivered: int = 0          # frames that reached the capture loop
     placed: int = 0             # frames placed in a frameset
     dropped_device: int = 0     # strobes the associator saw no frame for (device or link loss)
     dropped_host: int = 0       # frames shed by the host's grab ring (or lost past its limit)
@@ -42,6 +42,7 @@ class CameraCounts:
     missing: int = 0            # framesets without this camera, for any reason
     missing_disconnected: int = 0
     missing_timeout: int = 0
+    missing_unsynced: int = 0
     status: str = "ok"          # ok | disconnected | error text
     events: list = field(default_factory=list)
 
@@ -87,6 +88,7 @@ class FrameSetAssembler:
         self.gone: dict[str, int] = {}  # camera -> host ns it went away (read-only outside)
         self._last_due = 0
         self._recent: collections.deque = collections.deque(maxlen=4096)  # (strobe seq, host ns it came)
+        self._unsynced: set = set()  # cameras the associator found not following the strobes
         self._sent_drops: set = set()  # (camera, seq) that went out as dropped: a LATE frame withdraws it
         self._sent_drops_order: collections.deque = collections.deque()
         self.extras: list[tuple] = []    # (camera, Frame, strobe_seq, flags, EXTRA_*) since the last take
@@ -187,7 +189,7 @@ class FrameSetAssembler:
         return gone is None or slot.due_ns - self.deadline_ns <= gone
 
     def _ready(self, slot: _Slot) -> bool:
-        return all(c in slot.decided or not self._waits_for(slot, c) for c in self.cameras)
+        return all(c in slot.decided or c in self._unsynced or not self._waits_for(slot, c) for c in self.cameras)
 
     def _emit(self, slot: _Slot) -> Emitted:
         del self._slots[slot.strobe.seq]
@@ -200,7 +202,8 @@ class FrameSetAssembler:
             missing.append(c)
             why = slot.reasons.get(c)
             if why is None:
-                why = MISSING_TIMEOUT if self._waits_for(slot, c) else MISSING_DISCONNECTED
+                why = MISSING_DISCONNECTED if not self._waits_for(slot, c) else \
+                    MISSING_UNSYNCED if c in self._unsynced else MISSING_TIMEOUT
                 slot.reasons[c] = why
             if why == MISSING_DROPPED:
                 self._remember_drop(c, slot.strobe.seq)
@@ -208,6 +211,7 @@ class FrameSetAssembler:
             cc.missing += 1
             cc.missing_disconnected += why == MISSING_DISCONNECTED
             cc.missing_timeout += why == MISSING_TIMEOUT
+            cc.missing_unsynced += why == MISSING_UNSYNCED
         fs = FrameSet(slot.strobe, {c: slot.frames[c] for c in self.cameras if c in slot.frames},
                       {c: slot.dets[c] for c in self.cameras if c in slot.dets}, tuple(missing))
         return Emitted(fs, {c: slot.reasons[c] for c in missing}, slot.flags)
@@ -257,6 +261,10 @@ class FrameSetAssembler:
                       "value": e.value if isinstance(e.value, (int, float, str)) or e.value is None else str(e.value)}
                 self.counts[e.camera].events.append(ev)
                 self.events.append(ev)
+                if e.kind in ("free_running", "other_rate"):
+                    self._unsynced.add(e.camera)  # its framesets need not wait for it
+                elif e.kind == "locked":
+                    self._unsynced.discard(e.camera)
                 if e.kind in ("free_running", "other_rate", "lost"):
                     log.warning("camera %s: %s at strobe %d", e.camera, e.kind, e.strobe_seq)
 

@@ -283,10 +283,12 @@ class Capture:
         for g in self.grabbers:
             c = self.asm.counts[g.name_]
             cams[g.name_] = {
-                "status": c.status, "error": g.error, "delivered": g.delivered, "placed": c.placed,
+                "status": c.status, "error": g.error, "delivered": c.delivered, "placed": c.placed,
+                "after_end": g.delivered - c.delivered - g.lost,  # read while the capture was shutting down
                 "dropped_device": c.dropped_device, "dropped_host": c.dropped_host, "shed": g.shed, "lost": g.lost,
                 "late": c.late, "duplicate": c.duplicate, "unexpected": c.unexpected, "missing": c.missing,
                 "missing_disconnected": c.missing_disconnected, "missing_timeout": c.missing_timeout,
+                "missing_unsynced": c.missing_unsynced,
                 "detect_errors": g.detect_errors,
             }
         summary = self.assoc.summary()

@@ -45,8 +45,9 @@ MISSING_DROPPED = 1      # the device (or the link) lost it: the associator saw 
 MISSING_HOST_BUFFER = 2  # it reached the host, but the grab ring was full and it was shed
 MISSING_DISCONNECTED = 3  # the camera had gone away
 MISSING_TIMEOUT = 4      # nothing decided by the frameset's deadline (may arrive later: late)
+MISSING_UNSYNCED = 5     # the camera does not follow the strobes (free-running, other rate)
 MISSING_NAMES = {MISSING_DROPPED: "dropped", MISSING_HOST_BUFFER: "host_buffer",
-                 MISSING_DISCONNECTED: "disconnected", MISSING_TIMEOUT: "timeout"}
+                 MISSING_DISCONNECTED: "disconnected", MISSING_TIMEOUT: "timeout", MISSING_UNSYNCED: "unsynced"}
 
 # Why a frame is in no frameset (FRAMES records).
 EXTRA_LATE = 1        # decided after its frameset had gone out

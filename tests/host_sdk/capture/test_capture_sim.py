@@ -242,3 +242,17 @@ def test_frames_later_than_the_deadline_are_kept_as_late_never_placed_wrong(tmp_
     # Gone out as dropped (the associator's verdict 0.1 s on) or at the deadline, never anything else.
     reasons = {r for _, m in take.missing_reasons() for r in m.values()}
     assert reasons and reasons <= {MISSING_TIMEOUT, MISSING_DROPPED}
+
+
+def test_free_running_camera_is_never_waited_for_nor_placed():
+    with SimRig.from_spec("sim:cameras=2,rate=240", faults=["freerun:cam=1,hz=180"], seed=11) as rig:
+        board, cams = open_rig(rig)
+        with board, Capture(board, cams, rate_hz=240, count=600) as cap:
+            got = list(cap.framesets())
+        check_against_truth(rig, got, rig.camera_names)
+        stats = cap.stats()["cameras"]
+    assert all("cam0" in fs.frames and fs.missing == ("cam1",) for fs in got)
+    c = stats["cam1"]
+    assert c["sync"] == "other_rate" and c["placed"] == 0 and c["unexpected"] == c["delivered"] > 300
+    assert c["missing_unsynced"] > 500  # after the associator saw it: no frameset waits for it
+    assert c["missing_unsynced"] + c["missing_timeout"] == 600
