@@ -256,3 +256,21 @@ def test_free_running_camera_is_never_waited_for_nor_placed():
     assert c["sync"] == "other_rate" and c["placed"] == 0 and c["unexpected"] == c["delivered"] > 300
     assert c["missing_unsynced"] > 500  # after the associator saw it: no frameset waits for it
     assert c["missing_unsynced"] + c["missing_timeout"] == 600
+
+
+def test_board_unplugged_mid_take_ends_the_take_cleanly(tmp_path):
+    with SimRig.from_spec("sim:cameras=2,rate=240", seed=12) as rig:
+        board, cams = open_rig(rig)
+        writer = TakeWriter(tmp_path / "b.take", rig={"version": 1}, cameras=rig.camera_names)
+        got = []
+        with board, Capture(board, cams, rate_hz=240, count=960, take=writer) as cap:
+            for fs in cap.framesets():  # no exception leaves the loop
+                got.append(fs)
+                if fs.strobe.seq == 200:
+                    threading.Thread(target=rig.board.close).start()  # the board's cable comes out
+        check_against_truth(rig, got, rig.camera_names)
+    assert cap.board_error and "unplugged" in cap.board_error
+    assert [fs.strobe.seq for fs in got] == list(range(cap.strobes_received)) and 200 < len(got) < 960
+    take = Take.open(tmp_path / "b.take")
+    assert take.ended_cleanly and take.stats["board_error"] == cap.board_error and len(take) == len(got)
+    assert any(e["kind"] == "board_error" for e in take.events)
