@@ -75,6 +75,8 @@ def parse_oak_url(url: str) -> tuple[str, OakSettings]:
 def require_depthai():
     """The depthai module, or a one-line CameraError saying how to install it."""
     os.environ.setdefault("DEPTHAI_SEARCH_TIMEOUT", SEARCH_TIMEOUT_MS)
+    # depthai logs to stdout, where it would corrupt --json output; DEPTHAI_LEVEL=warn shows more.
+    os.environ.setdefault("DEPTHAI_LEVEL", "error")
     try:
         return importlib.import_module("depthai")
     except ImportError:
