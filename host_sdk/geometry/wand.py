@@ -44,7 +44,7 @@ class Wand:
         o = np.asarray(self.offsets, float)
         if o.ndim != 1 or len(o) not in (2, 3) or np.any(np.diff(o) <= 0):
             raise CalibrationError(f"Wand: offsets must be 2 or 3 increasing positions in metres, got {self.offsets}")
-        if len(o) == 3 and abs((o[1] - o[0]) / (o[2] - o[0]) - 0.5) < 0.1:
+        if len(o) == 3 and abs((o[1] - o[0]) / (o[2] - o[0]) - 0.5) < 0.05:
             raise CalibrationError(f"Wand: the middle marker at {o[1] - o[0]:.3f} m of {o[2] - o[0]:.3f} m is too "
                                    f"near the centre to tell the ends apart; use unequal spacing (e.g. 1:2)")
 
@@ -70,7 +70,7 @@ class Wand:
 
 
 def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraModel] | None = None,
-                     line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 2.0) -> np.ndarray:
+                     line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 1.5) -> np.ndarray:
     """(C, F, K, 2) unlabelled blob centroids (NaN-padded, K >= M) -> (C, F, M, 2) labelled, NaN if dropped.
 
     A camera's frame is dropped unless it has exactly M blobs that are collinear within line_tol_px,

@@ -1,0 +1,188 @@
+"""Ground plane and origin from an L-frame: three markers on the floor at the corner, at the end of
+the long arm (+X) and at the end of the short arm (+Y); Z = X x Y is up.
+
+The markers are triangulated with the wand calibration's cameras, told apart by their geometry
+(the corner is opposite the longest side, the long arm is the longer of the other two), and a
+least-squares similarity (Umeyama) maps them onto their nominal floor positions; that transform
+moves every camera into the world frame. The wand already fixed the scale, so by default only a
+rotation and translation are applied and the L-frame's own scale is reported as a check.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from dataclasses import dataclass, replace
+from typing import Sequence
+
+import numpy as np
+
+from .camera import CameraModel
+from .errors import CalibrationError
+from .triangulate import triangulate
+
+__all__ = ["LFrameGeometry", "Similarity", "fit_similarity", "order_lframe", "lframe_points",
+           "ground_transform", "apply_similarity", "ground_from_blobs"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class LFrameGeometry:
+    """long_arm_m: corner to the +X marker; short_arm_m: corner to the +Y marker; marker_height_m:
+    marker centres above the floor (the floor is Z = 0)."""
+
+    long_arm_m: float = 0.40
+    short_arm_m: float = 0.30
+    marker_height_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.long_arm_m > self.short_arm_m > 0:
+            raise CalibrationError(f"L-frame: the long arm ({self.long_arm_m} m) must be longer than the short arm "
+                                   f"({self.short_arm_m} m) and both positive; that is how X is told from Y")
+
+    def nominal(self) -> np.ndarray:
+        """(3, 3) world positions of the corner, +X end and +Y end."""
+        h = self.marker_height_m
+        return np.array([[0.0, 0.0, h], [self.long_arm_m, 0.0, h], [0.0, self.short_arm_m, h]])
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """X_new = scale * R @ X_old + t. R (3, 3), t (3,) metres."""
+
+    scale: float
+    R: np.ndarray
+    t: np.ndarray
+
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        """(..., 3) -> (..., 3)."""
+        return self.scale * np.asarray(X, float) @ self.R.T + self.t
+
+
+def fit_similarity(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -> Similarity:
+    """(N, 3), (N, 3) matched points, N >= 3 not collinear -> Similarity minimising |dst - S(src)|^2 (Umeyama 1991)."""
+    src, dst = np.asarray(src, float), np.asarray(dst, float)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or len(src) < 3:
+        raise CalibrationError(f"fit_similarity: need two (N >= 3, 3) arrays of the same shape, got {src.shape}, {dst.shape}")
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    a, b = src - ms, dst - md
+    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
+    if S[1] < 1e-12 * max(S[0], 1e-300):
+        raise CalibrationError("fit_similarity: the points are collinear; the rotation is undetermined")
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    scale = float(np.trace(np.diag(S) @ D) / np.mean(np.sum(a * a, axis=1))) if with_scale else 1.0
+    return Similarity(scale, R, md - scale * R @ ms)
+
+
+def order_lframe(X: np.ndarray, geometry: LFrameGeometry, tol: float = 0.05) -> np.ndarray:
+    """(3, 3) triangulated L-frame markers in any order -> (3, 3) corner, +X end, +Y end.
+
+    Raises CalibrationError when the side lengths differ from the geometry by more than tol
+    (relative) or the corner angle is far from square: wrong markers, or a wrong geometry.
+    """
+    X = np.asarray(X, float)
+    if X.shape != (3, 3) or not np.all(np.isfinite(X)):
+        raise CalibrationError(f"L-frame: need the three markers triangulated, (3, 3) finite, got {X.shape}")
+    d = {(i, j): np.linalg.norm(X[i] - X[j]) for i, j in itertools.combinations(range(3), 2)}
+    hyp = max(d, key=d.get)
+    corner = ({0, 1, 2} - set(hyp)).pop()
+    ends = sorted(hyp, key=lambda k: -np.linalg.norm(X[k] - X[corner]))
+    out = X[[corner, ends[0], ends[1]]]
+    got = np.array([np.linalg.norm(out[1] - out[0]), np.linalg.norm(out[2] - out[0])])
+    want = np.array([geometry.long_arm_m, geometry.short_arm_m])
+    cos = np.dot(out[1] - out[0], out[2] - out[0]) / np.prod(got)
+    if np.any(np.abs(got / want - 1) > tol) or abs(cos) > np.sin(np.radians(10)):
+        raise CalibrationError(f"L-frame: arms measure {got[0] * 1e3:.1f} and {got[1] * 1e3:.1f} mm at "
+                               f"{np.degrees(np.arccos(np.clip(cos, -1, 1))):.1f} deg, expected "
+                               f"{want[0] * 1e3:.1f} and {want[1] * 1e3:.1f} mm at 90 deg; check --long-arm/--short-arm "
+                               f"and that only the L-frame's markers are in view")
+    return out
+
+
+def lframe_points(blobs: np.ndarray, cameras: Sequence[CameraModel], max_px: float = 2.0) -> np.ndarray:
+    """(C, K, 2) unlabelled blobs of one frame (NaN-padded) -> (3, 3) triangulated markers, unordered.
+
+    Cameras seeing exactly three blobs take part. The first such camera is the reference; every
+    other camera's blobs are matched to it by the permutation whose two-view triangulation
+    reprojects best (a camera whose best match is worse than max_px, or not clearly better than
+    the second best, is left out). Then all matched cameras triangulate together.
+    """
+    blobs = np.asarray(blobs, float)
+    C = len(cameras)
+    if blobs.ndim != 3 or blobs.shape[0] != C or blobs.shape[2] != 2:
+        raise CalibrationError(f"L-frame: blobs must be (C={C}, K, 2), got {blobs.shape}")
+    three = []
+    for c in range(C):
+        b = blobs[c][np.all(np.isfinite(blobs[c]), axis=1)]
+        three.append(b if len(b) == 3 else None)
+    usable = [c for c in range(C) if three[c] is not None]
+    if len(usable) < 2:
+        raise CalibrationError(f"L-frame: only {len(usable)} camera(s) see exactly three markers; need two, "
+                               f"with nothing else bright in view")
+    ref = usable[0]
+    obs = np.full((C, 3, 2), np.nan)
+    obs[ref] = three[ref]
+    for c in usable[1:]:
+        errs = []
+        for perm in itertools.permutations(range(3)):
+            o = np.full((C, 3, 2), np.nan)
+            o[ref], o[c] = three[ref], three[c][list(perm)]
+            tri = triangulate(o, cameras, min_angle_deg=0.0)
+            errs.append((float(np.nanmax(tri.residuals)), perm))
+        errs.sort()
+        if errs[0][0] <= max_px and errs[1][0] > 3 * errs[0][0]:
+            obs[c] = three[c][list(errs[0][1])]
+        else:
+            log.info("L-frame: %s left out (best match %.2f px, next %.2f px)", cameras[c].name, errs[0][0], errs[1][0])
+    tri = triangulate(obs, cameras, min_angle_deg=0.0)
+    if np.any(tri.n_views < 2):
+        raise CalibrationError("L-frame: the markers could not be matched between cameras; check the calibration")
+    return tri.points
+
+
+def ground_transform(measured: np.ndarray, geometry: LFrameGeometry, with_scale: bool = False) -> Similarity:
+    """(3, 3) L-frame markers (any order, wand frame) -> Similarity taking the wand frame to the world."""
+    ordered = order_lframe(measured, geometry)
+    S = fit_similarity(ordered, geometry.nominal(), with_scale=with_scale)
+    fit = fit_similarity(ordered, geometry.nominal(), with_scale=True)
+    log.info("L-frame: scale check %.5f (1 = the wand and the L-frame agree), fit residual %.2f mm", fit.scale,
+             1e3 * float(np.sqrt(np.mean(np.sum((fit.apply(ordered) - geometry.nominal()) ** 2, axis=1)))))
+    return S
+
+
+def apply_similarity(cameras: Sequence[CameraModel], S: Similarity) -> list[CameraModel]:
+    """Cameras in the old frame -> the same cameras in the new frame X_new = s R X_old + t."""
+    out = []
+    for cam in cameras:
+        # x_c = R_c X_old + t_c and X_old = R^T (X_new - t) / s; scaling the camera frame by s keeps
+        # the projection, so x_c' = R_c R^T X_new + (s t_c - R_c R^T t)
+        Rn = cam.R @ S.R.T
+        out.append(replace(cam, R=Rn, t=S.scale * cam.t - Rn @ S.t))
+    return out
+
+
+def ground_from_blobs(blobs: np.ndarray, cameras: Sequence[CameraModel], geometry: LFrameGeometry,
+                      with_scale: bool = False) -> tuple[list[CameraModel], Similarity, np.ndarray]:
+    """(C, F, K, 2) blobs of a static L-frame over F frames + wand-frame cameras ->
+    (cameras in the world frame, the similarity, (3, 3) markers in the world: corner, +X, +Y).
+
+    Each frame is triangulated and ordered on its own; the median over frames is fitted.
+    """
+    blobs = np.asarray(blobs, float)
+    if blobs.ndim != 4:
+        raise CalibrationError(f"L-frame: blobs must be (C, F, K, 2), got {blobs.shape}")
+    per_frame, why = [], ""
+    for f in range(blobs.shape[1]):
+        try:
+            per_frame.append(order_lframe(lframe_points(blobs[:, f], cameras), geometry))
+        except CalibrationError as e:
+            why = str(e)
+            log.debug("L-frame: frame %d skipped: %s", f, e)
+    if not per_frame:
+        raise CalibrationError(f"no frame of {blobs.shape[1]} shows the L-frame; the last one: {why}")
+    X = np.median(np.stack(per_frame), axis=0)
+    S = ground_transform(X, geometry, with_scale=with_scale)
+    return apply_similarity(cameras, S), S, S.apply(X)
+

@@ -1,0 +1,144 @@
+"""Wand extrinsics on a simulated 8-camera ring: labelling, spanning tree, and the whole calibration
+against ground truth. Observations are the scene's wand (hw_mocks.scene) projected with the true
+cameras plus Gaussian noise at the blob detector's precision, so the truth is exact.
+
+The solution lives in camera 0's frame; it is compared with the truth after the rigid transform
+that maps solved camera 0 onto true camera 0 (no scale: the scale is the wand's to get right).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+
+import numpy as np
+import pytest
+
+from host_sdk.geometry.camera import CameraModel
+from host_sdk.geometry.errors import CalibrationError
+from host_sdk.geometry.wand import Wand, calibrate_wand, covisibility, label_wand_blobs, spanning_tree, wand_stats
+from hw_mocks.scene.layout import ring_layout
+from hw_mocks.scene.wand import WAND_SPACING_M
+from hw_mocks.scene.wand import Wand as SceneWand
+
+SIGMA_PX = 0.05  # the blob detector's centroid precision on well-lit markers
+WAND = Wand(WAND_SPACING_M)
+
+
+def intrinsics_only(cameras):
+    """The cameras as an intrinsic calibration hands them over: no pose."""
+    return [CameraModel(c.name, c.size, c.K.copy(), c.dist.copy()) for c in cameras]
+
+
+def wand_observations(cameras, n_frames: int, sigma: float, seed: int, dropout: float = 0.03):
+    """-> true wand points (F, 3, 3) and labelled noisy pixels (C, F, 3, 2), NaN if not seen."""
+    rng = np.random.default_rng(seed)
+    X = SceneWand(seed=seed).positions_at(np.arange(n_frames) * 0.05)
+    obs = np.full((len(cameras), n_frames, 3, 2), np.nan)
+    for c, cam in enumerate(cameras):
+        uv = cam.project(X.reshape(-1, 3)).reshape(n_frames, 3, 2) + rng.normal(0, sigma, (n_frames, 3, 2))
+        vis = cam.in_image(uv, 3.0) & (rng.random((n_frames, 3)) > dropout)
+        obs[c][vis] = uv[vis]
+    return X, obs
+
+
+def scramble(obs: np.ndarray, seed: int, spurious: float = 0.02) -> np.ndarray:
+    """Labelled (C, F, M, 2) -> unlabelled blobs (C, F, M + 1, 2): shuffled, sometimes one extra reflection."""
+    rng = np.random.default_rng(seed)
+    C, F, M, _ = obs.shape
+    out = np.full((C, F, M + 1, 2), np.nan)
+    for c in range(C):
+        for f in range(F):
+            b = obs[c, f][np.all(np.isfinite(obs[c, f]), axis=1)]
+            if rng.random() < spurious:
+                b = np.vstack([b, rng.uniform(0, 800, 2)])
+            out[c, f, :len(b)] = b[rng.permutation(len(b))]
+    return out
+
+
+def align_by_camera0(solved, truth):
+    """Solved cameras (camera 0's frame) -> the same in the true world, via solved camera 0 = true camera 0."""
+    R0, t0 = truth[0].R, truth[0].t
+    # X_solved = R0 X_world + t0, so x_c = R_s X_solved + t_s = (R_s R0) X_world + (R_s t0 + t_s)
+    return [CameraModel(s.name, s.size, s.K, s.dist, s.R @ R0, s.R @ t0 + s.t) for s in solved]
+
+
+def pose_errors(cams, truth):
+    """-> centre errors (C,) mm and rotation errors (C,) degrees."""
+    import cv2
+
+    d_mm = np.array([1e3 * np.linalg.norm(a.center - b.center) for a, b in zip(cams, truth)])
+    d_deg = np.array([np.degrees(np.linalg.norm(cv2.Rodrigues(a.R @ b.R.T)[0])) for a, b in zip(cams, truth)])
+    return d_mm, d_deg
+
+
+@functools.lru_cache(maxsize=None)
+def ring_calibration(n_cameras: int = 8, n_frames: int = 1500, sigma: float = SIGMA_PX, seed: int = 4):
+    """The whole path from unlabelled blobs: -> (truth cameras, labelled, WandCalibration, true points)."""
+    truth = ring_layout(n_cameras)
+    X, obs = wand_observations(truth, n_frames, sigma, seed)
+    labelled = label_wand_blobs(scramble(obs, seed), WAND, truth)
+    return truth, obs, labelled, calibrate_wand(labelled, intrinsics_only(truth), WAND), X
+
+
+def test_labelling_matches_truth_and_drops_ambiguous_frames():
+    truth, obs, labelled, _, _ = ring_calibration()
+    kept = np.all(np.isfinite(labelled), axis=(2, 3))
+    full = np.all(np.isfinite(obs), axis=(2, 3))
+    assert not np.any(kept & ~full)                      # a frame missing a marker is never kept
+    assert np.array_equal(labelled[kept], obs[kept])     # every kept frame labelled as the truth
+    assert kept.sum() >= 0.85 * full.sum()               # and few good frames are lost
+
+
+def test_labelling_refuses_extra_blobs_and_two_marker_wands():
+    truth = ring_layout(2)
+    _, obs = wand_observations(truth, 50, SIGMA_PX, 1, dropout=0.0)
+    blobs = np.concatenate([obs, np.full(obs.shape[:2] + (1, 2), np.nan)], axis=2)
+    blobs[0, :, 3] = [100.0, 100.0]                      # a reflection in every frame of camera 0
+    lab = label_wand_blobs(blobs, WAND, truth)
+    assert np.all(np.isnan(lab[0]))
+    assert np.isfinite(lab[1]).any()
+    with pytest.raises(CalibrationError, match="3 markers"):
+        label_wand_blobs(blobs, Wand((0.0, 0.5)))
+    with pytest.raises(CalibrationError, match="unequal spacing"):
+        Wand((0.0, 0.25, 0.5))
+
+
+def test_spanning_tree_keeps_the_best_shared_edges():
+    W = np.array([[0, 50, 5, 0], [50, 0, 40, 1], [5, 40, 0, 30], [0, 1, 30, 0]])
+    assert sorted(spanning_tree(W)) == [(0, 1), (1, 2), (2, 3)]
+    W2 = np.array([[0, 9, 0], [9, 0, 0], [0, 0, 0]])
+    with pytest.raises(CalibrationError, match=r"\['c'\]"):
+        spanning_tree(W2, ["a", "b", "c"])
+
+
+def test_covisibility_counts_whole_wand_frames():
+    lab = np.full((2, 4, 3, 2), np.nan)
+    lab[:, :3] = 1.0
+    lab[1, 0, 2] = np.nan                                # camera 1 misses a marker in frame 0
+    assert covisibility(lab).tolist() == [[0, 2], [2, 0]]
+
+
+def test_ring_calibration_matches_truth(caplog):
+    caplog.set_level(logging.INFO)
+    truth, _, labelled, cal, _ = ring_calibration()
+    d_mm, d_deg = pose_errors(align_by_camera0(cal.cameras, truth), truth)
+    assert d_mm.max() < 1.0, d_mm
+    assert d_deg.max() < 0.05, d_deg
+    # the noise floor: the same statistics from the true cameras on the same observations
+    floor = wand_stats(labelled, truth, WAND)
+    assert 0.98 * floor.rms_px <= cal.stats.rms_px <= 1.02 * floor.rms_px   # fitting absorbs a little noise
+    assert np.all(cal.stats.per_camera_rms_px <= 1.05 * floor.per_camera_rms_px)
+    assert cal.stats.rms_px < SIGMA_PX * np.sqrt(2)        # the 2D residual norm of pure noise, sqrt(2) sigma
+    assert abs(cal.stats.wand_length_mean_mm - 500.0) < 0.05
+    assert cal.stats.wand_length_sd_mm <= min(0.2, 1.1 * floor.wand_length_sd_mm)
+    assert np.array_equal(cal.stats.samples_per_camera, np.all(np.isfinite(labelled), axis=(2, 3)).sum(axis=1))
+    assert len(cal.edges) == len(truth) - 1
+
+
+def test_calibration_needs_enough_wand_frames():
+    truth = ring_layout(3)
+    _, obs = wand_observations(truth, 300, SIGMA_PX, 2)
+    obs[2, 10:] = np.nan
+    with pytest.raises(CalibrationError, match="cam2"):
+        calibrate_wand(obs, intrinsics_only(truth), WAND)
