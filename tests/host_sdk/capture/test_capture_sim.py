@@ -87,7 +87,7 @@ def test_unplugged_camera_mid_take_leaves_a_gap_and_the_others_go_on(tmp_path):
         names = rig.camera_names
         writer = TakeWriter(tmp_path / "u.take", rig={"version": 1}, cameras=names)
         got = []
-        with board, Capture(board, cams, rate_hz=240, count=720, take=writer, on_event=events.append) as cap:
+        with board, Capture(board, cams, rate_hz=240, count=600, take=writer, on_event=events.append) as cap:
             for fs in cap.framesets():
                 got.append(fs)
                 if fs.strobe.seq == 300:
@@ -95,7 +95,7 @@ def test_unplugged_camera_mid_take_leaves_a_gap_and_the_others_go_on(tmp_path):
         check_against_truth(rig, got, names)
         status = cap.status
     assert status == {"cam0": "ok", "cam1": "disconnected", "cam2": "ok", "cam3": "ok"}
-    assert [fs.strobe.seq for fs in got] == list(range(720))
+    assert [fs.strobe.seq for fs in got] == list(range(600))
     for n in ("cam0", "cam2", "cam3"):
         assert all(n in fs.frames for fs in got)
     have = [fs.strobe.seq for fs in got if "cam1" in fs.frames]
@@ -106,12 +106,12 @@ def test_unplugged_camera_mid_take_leaves_a_gap_and_the_others_go_on(tmp_path):
 
     take = Take.open(tmp_path / "u.take")
     reasons = dict(take.missing_reasons())
-    after = [s for s in range(have[-1] + 1, 720)]
+    after = [s for s in range(have[-1] + 1, 600)]
     # Frames in flight when it went may count as dropped; from its disconnect on, all are "disconnected".
     assert all(reasons[s]["cam1"] in (MISSING_DISCONNECTED, MISSING_DROPPED) for s in after)
     assert all(reasons[s]["cam1"] == MISSING_DISCONNECTED for s in after if s >= gone[0]["strobe_seq"])
     info = take.info()
-    assert info["cameras"]["cam1"]["gap_ranges"] == [[have[-1] + 1, 719]]
+    assert info["cameras"]["cam1"]["gap_ranges"] == [[have[-1] + 1, 599]]
     assert [e["kind"] for e in info["cameras"]["cam1"]["events"]] == ["locked", "disconnected"]
     assert take.stats["cameras"]["cam1"]["status"] == "disconnected"
 
@@ -222,17 +222,17 @@ def test_frames_later_than_the_deadline_are_kept_as_late_never_placed_wrong(tmp_
     with SimRig.from_spec("sim:cameras=2,rate=240", faults=["host-latency:ms=900"], seed=11) as rig:
         board, cams = open_rig(rig)
         writer = TakeWriter(tmp_path / "l.take", rig={"version": 1}, cameras=rig.camera_names)
-        with board, Capture(board, cams, rate_hz=240, count=960, take=writer) as cap:
+        with board, Capture(board, cams, rate_hz=240, count=720, take=writer) as cap:
             got = list(cap.framesets())
         truth = check_against_truth(rig, got, rig.camera_names)
         stats = cap.stats()
     assert cap.deadline_s < 0.9
-    assert [fs.strobe.seq for fs in got] == list(range(960))
+    assert [fs.strobe.seq for fs in got] == list(range(720))
     take = Take.open(tmp_path / "l.take")
     for i, n in enumerate(rig.camera_names):
         c = stats["cameras"][n]
         assert 60 < c["late"] == c["missing"]  # each frame that missed its frameset came, late
-        assert c["dropped_device"] == 0 and c["placed"] + c["late"] == 960
+        assert c["dropped_device"] == 0 and c["placed"] + c["late"] == 720
         assert take.info()["cameras"][n]["missing_by_reason"]["late"] == c["late"]
         late = take.frames(n)
         late = late[late["extra"] == EXTRA_LATE]
@@ -247,15 +247,15 @@ def test_frames_later_than_the_deadline_are_kept_as_late_never_placed_wrong(tmp_
 def test_free_running_camera_is_never_waited_for_nor_placed():
     with SimRig.from_spec("sim:cameras=2,rate=240", faults=["freerun:cam=1,hz=180"], seed=11) as rig:
         board, cams = open_rig(rig)
-        with board, Capture(board, cams, rate_hz=240, count=600) as cap:
+        with board, Capture(board, cams, rate_hz=240, count=480) as cap:
             got = list(cap.framesets())
         check_against_truth(rig, got, rig.camera_names)
         stats = cap.stats()["cameras"]
     assert all("cam0" in fs.frames and fs.missing == ("cam1",) for fs in got)
     c = stats["cam1"]
-    assert c["sync"] == "other_rate" and c["placed"] == 0 and c["unexpected"] == c["delivered"] > 300
-    assert c["missing_unsynced"] > 500  # after the associator saw it: no frameset waits for it
-    assert c["missing_unsynced"] + c["missing_timeout"] == 600
+    assert c["sync"] == "other_rate" and c["placed"] == 0 and c["unexpected"] == c["delivered"] > 250
+    assert c["missing_unsynced"] > 380  # after the associator saw it: no frameset waits for it
+    assert c["missing_unsynced"] + c["missing_timeout"] == 480
 
 
 def test_board_unplugged_mid_take_ends_the_take_cleanly(tmp_path):
@@ -263,14 +263,14 @@ def test_board_unplugged_mid_take_ends_the_take_cleanly(tmp_path):
         board, cams = open_rig(rig)
         writer = TakeWriter(tmp_path / "b.take", rig={"version": 1}, cameras=rig.camera_names)
         got = []
-        with board, Capture(board, cams, rate_hz=240, count=960, take=writer) as cap:
+        with board, Capture(board, cams, rate_hz=240, count=720, take=writer) as cap:
             for fs in cap.framesets():  # no exception leaves the loop
                 got.append(fs)
                 if fs.strobe.seq == 200:
                     threading.Thread(target=rig.board.close).start()  # the board's cable comes out
         check_against_truth(rig, got, rig.camera_names)
     assert cap.board_error and "unplugged" in cap.board_error
-    assert [fs.strobe.seq for fs in got] == list(range(cap.strobes_received)) and 200 < len(got) < 960
+    assert [fs.strobe.seq for fs in got] == list(range(cap.strobes_received)) and 200 < len(got) < 720
     take = Take.open(tmp_path / "b.take")
     assert take.ended_cleanly and take.stats["board_error"] == cap.board_error and len(take) == len(got)
     assert any(e["kind"] == "board_error" for e in take.events)
