@@ -17,6 +17,7 @@ class FoundCamera:
     url: str
     kind: str  # "uvc" or "oak"
     description: str
+    hardware_sync: bool  # exposes on the board's strobe (OAK, FSIN) or free-runs (UVC)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -55,7 +56,7 @@ def find_uvc_cameras(indices: list[int] | None = None) -> list[FoundCamera]:
             finally:
                 cap.release()
         name = _v4l2_name(i) or "UVC camera"
-        found.append(FoundCamera(f"uvc://{i}", "uvc", f"{name} {w}x{h} via {backend}, free-running"))
+        found.append(FoundCamera(f"uvc://{i}", "uvc", f"{name} {w}x{h} via {backend}, free-running", False))
     return found
 
 
@@ -63,7 +64,7 @@ def find_oak_cameras() -> list[FoundCamera]:
     """OAK devices depthai can reach (a short search: a host without any answers in ~0.5 s)."""
     from .oak import find_oak_devices
 
-    return [FoundCamera(f"oak://{dev_id}", "oak", desc) for dev_id, desc in find_oak_devices()]
+    return [FoundCamera(f"oak://{dev_id}", "oak", desc, True) for dev_id, desc in find_oak_devices()]
 
 
 def find_cameras() -> list[FoundCamera]:

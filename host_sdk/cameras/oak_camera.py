@@ -147,7 +147,13 @@ class OakCamera:
                 raise CameraDisconnected(f"{self._url} is closed")
             time.sleep(max(timeout, 0.0))  # stopped: nothing will come
             return None
-        return read_frame(stream.queue, timeout, self.info.name, self._url, self._arrivals)
+        try:
+            return read_frame(stream.queue, timeout, self.info.name, self._url, self._arrivals)
+        except CameraDisconnected:
+            if self._stream is stream or self._closed:
+                raise
+            # stop() on another thread closed the queue under us: a stop, not a disconnect.
+            return self._pending.popleft() if self._pending else None
 
     def close(self) -> None:
         if self._closed:

@@ -7,8 +7,12 @@
 
 A grab thread reads frames as fast as the camera makes them into a small bounded buffer; when
 the host does not keep up the oldest frames go (counted in ``overflowed``), as a USB camera's
-own buffers would. Timestamps are the backend's buffer time where it has one (V4L2: the
-kernel's capture stamp, a file: its position), else the host's.
+own buffers would.
+
+t_device_us is the best clock the backend has: V4L2's buffer timestamp (the kernel's capture
+stamp, CLOCK_MONOTONIC), a file's stream position, and the host's arrival time for image
+sequences and backends without one. seq counts the frames the host received: OpenCV does not
+expose V4L2's buffer sequence, so frames the driver drops are not seen in it.
 """
 
 from __future__ import annotations
@@ -30,8 +34,6 @@ from .base import CameraDisconnected, CameraError, CameraInfo
 
 log = logging.getLogger(__name__)
 
-# Backends with no per-frame clock: CAP_PROP_POS_MSEC is 0 (and warns) for image sequences.
-_NO_CLOCK = {"CV_IMAGES", "CV_MJPEG"}
 _QUERY = {"width": int, "height": int, "fps": float, "buffer": int}
 
 
@@ -73,6 +75,19 @@ def camera_api() -> int:
     return cv2.CAP_V4L2 if sys.platform.startswith("linux") else cv2.CAP_ANY
 
 
+def exposure_value(backend: str, exposure_us: float) -> float:
+    """Exposure in µs -> the CAP_PROP_EXPOSURE value of a backend.
+
+    V4L2 (exposure_time_absolute) counts 100 µs; DirectShow and Media Foundation take
+    log2 of seconds (-7 is 1/128 s); others are passed µs and may refuse.
+    """
+    if backend == "V4L2":
+        return exposure_us / 100.0
+    if backend in ("DSHOW", "MSMF"):
+        return float(np.round(np.log2(exposure_us * 1e-6)))
+    return float(exposure_us)
+
+
 def parse_uvc_url(url: str) -> tuple[int | str, dict]:
     """'uvc://0?fps=60' -> (0, {'fps': 60.0}); 'uvc://file/tmp/a.avi' -> ('/tmp/a.avi', {})."""
     parts = urlsplit(url)
@@ -103,15 +118,16 @@ def parse_uvc_url(url: str) -> tuple[int | str, dict]:
 class UvcCamera:
     """A cv2.VideoCapture behind the Camera interface (see base.Camera)."""
 
-    def __init__(self, url: str, cap: cv2.VideoCapture, name: str, buffer: int = 8, max_failures: int = 3):
+    def __init__(self, url: str, cap: cv2.VideoCapture, name: str, *, clock: str, buffer: int = 8,
+                 max_failures: int = 3):
         if buffer < 1:
             raise CameraError(f"{url}: buffer={buffer}; give at least 1 frame")
         self._cap = cap
         self._url = url
         w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        backend = cap.getBackendName()
-        self.info = CameraInfo(name, url, w, h, hardware_sync=False, model=f"UVC via OpenCV {backend}")
-        self._has_clock = backend not in _NO_CLOCK
+        self._backend = cap.getBackendName()
+        self.info = CameraInfo(name, url, w, h, hardware_sync=False, model=f"UVC via OpenCV {self._backend}")
+        self._clock = clock  # "buffer" (camera), "stream" (file) or "host" (none)
         self._max_failures = max_failures
         self._cond = threading.Condition()
         self._out: collections.deque[Frame] = collections.deque(maxlen=buffer)
@@ -134,9 +150,10 @@ class UvcCamera:
         if exposure_us is not None:
             if not 1 <= exposure_us <= 1e6:
                 raise CameraError(f"exposure {exposure_us} µs is outside 1..1e6 µs")
-            # 1 = manual on V4L2 (V4L2_EXPOSURE_MANUAL); other backends take 0.25 for the same.
+            # 1 = V4L2_EXPOSURE_MANUAL; 0.25 is "manual" where OpenCV normalises the control's range.
             manual = self._cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1) or self._cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 0.25)
-            if not (manual and self._cap.set(cv2.CAP_PROP_EXPOSURE, exposure_us / 100.0)):
+            value = exposure_value(self._backend, exposure_us)
+            if not (manual and self._cap.set(cv2.CAP_PROP_EXPOSURE, value)):
                 log.warning("%s did not take manual exposure %.0f µs; it keeps its own", self._url, exposure_us)
         if gain is not None and not self._cap.set(cv2.CAP_PROP_GAIN, float(gain)):
             log.warning("%s did not take gain %s", self._url, gain)
@@ -150,6 +167,12 @@ class UvcCamera:
                 raise CameraDisconnected(f"{self._url} is closed")
             if self._running:
                 return
+            old = self._thread
+        if old is not None:  # a read that outlived stop() must end before another thread reads
+            old.join(timeout=5.0)
+            if old.is_alive():
+                raise CameraError(f"{self._url}: the previous grab is still stuck in the driver; try again")
+        with self._cond:
             self._running = True
             self._thread = threading.Thread(target=self._grab_loop, name=f"uvc grab {self.info.name}", daemon=True)
             self._thread.start()
@@ -160,7 +183,8 @@ class UvcCamera:
             thread = self._thread
         if thread is not None:
             thread.join(timeout=2.0)  # a read in flight finishes within one frame time
-        self._thread = None
+            if not thread.is_alive():
+                self._thread = None
 
     def read(self, timeout: float) -> Frame | None:
         deadline = time.monotonic() + timeout
@@ -182,11 +206,21 @@ class UvcCamera:
             self._closed = True
             self._gone = self._gone or f"{self._url} is closed"
             self._cond.notify_all()
-        self._cap.release()
+            # Never release under a read in flight: the grab thread releases as it leaves.
+            if self._thread is None or not self._thread.is_alive():
+                self._cap.release()
 
     # ------------------------------------------------------------ grab thread
 
     def _grab_loop(self) -> None:
+        try:
+            self._grab()
+        finally:
+            with self._cond:
+                if self._closed:
+                    self._cap.release()
+
+    def _grab(self) -> None:
         failures = 0
         while True:
             with self._cond:
@@ -218,8 +252,10 @@ class UvcCamera:
         pos = self._cap.get(cv2.CAP_PROP_POS_FRAMES)
         seq = int(pos) - 1 if pos >= 1 else self._count
         self._count += 1
-        t_ms = self._cap.get(cv2.CAP_PROP_POS_MSEC) if self._has_clock else -1.0
-        t_device_us = round(t_ms * 1000) if t_ms >= 0 and (t_ms > 0 or seq == 0) else t_host_ns // 1000
+        t_ms = self._cap.get(cv2.CAP_PROP_POS_MSEC) if self._clock != "host" else -1.0
+        # A file's first frame is at 0 ms; a camera's 0 means "no stamp".
+        ok = t_ms >= 0 if self._clock == "stream" else t_ms > 0
+        t_device_us = round(t_ms * 1000) if ok else t_host_ns // 1000
         return Frame(self.info.name, seq, t_device_us, t_host_ns, to_gray8(image))
 
     def _vanish(self, why: str) -> None:
@@ -234,10 +270,12 @@ def open_uvc(url: str, *, source: int | str | None = None, name: str | None = No
              buffer: int | None = None) -> UvcCamera:
     """uvc://... -> an open UvcCamera; source= (index or path) overrides what the URL names."""
     target, opts = parse_uvc_url(url) if source is None else (source, {})
-    if isinstance(target, int):
-        api = camera_api()
-    else:  # an image pattern: OpenCV's own sequence reader, not FFMPEG's made-up 25 fps clock
-        api = cv2.CAP_IMAGES if "%" in target else cv2.CAP_ANY
+    if isinstance(target, int) or target.startswith("/dev/"):
+        api, clock = camera_api(), "buffer"
+    elif "%" in target:  # an image pattern: OpenCV's own sequence reader, not FFMPEG's made-up 25 fps clock
+        api, clock = cv2.CAP_IMAGES, "host"
+    else:
+        api, clock = cv2.CAP_ANY, "stream"
     with quiet_opencv():
         cap = cv2.VideoCapture(target, api)
     if not cap.isOpened():
@@ -249,4 +287,4 @@ def open_uvc(url: str, *, source: int | str | None = None, name: str | None = No
             log.warning("%s did not take %s=%s", url, key, opts[key])
     if name is None:
         name = f"uvc{target}" if isinstance(target, int) else f"uvc-{target.rstrip('/').rsplit('/', 1)[-1]}"
-    return UvcCamera(url, cap, name, buffer=buffer or opts.get("buffer", 8))
+    return UvcCamera(url, cap, name, clock=clock, buffer=buffer or opts.get("buffer", 8))

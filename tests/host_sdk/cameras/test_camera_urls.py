@@ -41,5 +41,6 @@ def test_devices_json_lists_boards_and_cameras():
     out = json.loads(r.stdout)
     assert isinstance(out["boards"], list) and isinstance(out["cameras"], list)
     for cam in out["cameras"]:
-        assert set(cam) == {"url", "kind", "description"} and cam["url"].startswith(cam["kind"] + "://")
+        assert set(cam) == {"url", "kind", "description", "hardware_sync"}
+        assert cam["url"].startswith(cam["kind"] + "://") and cam["hardware_sync"] == (cam["kind"] == "oak")
     assert "Traceback" not in r.stderr

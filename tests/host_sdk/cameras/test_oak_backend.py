@@ -124,7 +124,11 @@ class Feeder:
         self.control = dai.MessageQueue("control", 8, False)
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
-        return OakStream(self.queue, self.control, self.stopped.set, callback)
+        return OakStream(self.queue, self.control, self.stop, callback)
+
+    def stop(self):  # as pipeline.stop() does: the output queues close
+        self.stopped.set()
+        self.queue.close()
 
     def _run(self):
         w, h = self.settings.size
@@ -180,6 +184,20 @@ def test_stop_keeps_frames_already_delivered():
     assert cam.read(0.0) is None
     cam.configure(external_trigger=False)  # stopped: the trigger mode may change
     assert cam.info.hardware_sync is False
+    cam.close()
+
+
+def test_stop_from_another_thread_ends_a_waiting_read_quietly():
+    feeder = Feeder(n=0)
+    cam = open_camera("oak://TESTMXID?size=4x4", connect=feeder)
+    cam.start()
+    result = []
+    reader = threading.Thread(target=lambda: result.append(cam.read(30.0)))
+    reader.start()
+    time.sleep(0.05)
+    cam.stop()
+    reader.join(timeout=10)
+    assert not reader.is_alive() and result == [None]  # a stop, not CameraDisconnected
     cam.close()
 
 

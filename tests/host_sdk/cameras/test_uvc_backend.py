@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from host_sdk.cameras import CameraDisconnected, CameraError, open_camera
-from host_sdk.cameras.uvc import parse_uvc_url, to_gray8
+from host_sdk.cameras.uvc import exposure_value, parse_uvc_url, to_gray8
 
 
 def bt601(bgr):
@@ -156,3 +156,10 @@ def test_url_forms():
     assert parse_uvc_url("uvc://2?width=1280&height=720&fps=60") == (2, {"width": 1280, "height": 720, "fps": 60.0})
     assert parse_uvc_url("uvc:///dev/video3") == ("/dev/video3", {})
     assert parse_uvc_url("uvc://file/tmp/a b.avi") == ("/tmp/a b.avi", {})
+
+
+def test_exposure_units_per_backend():
+    assert exposure_value("V4L2", 500) == 5.0  # exposure_time_absolute counts 100 µs
+    assert exposure_value("MSMF", 1e6 / 128) == -7.0  # log2 seconds: 1/128 s
+    assert exposure_value("DSHOW", 1e6 / 128) == -7.0
+    assert exposure_value("FFMPEG", 500) == 500.0
