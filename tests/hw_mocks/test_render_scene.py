@@ -157,6 +157,10 @@ def test_render_take_and_the_mock_camera_callback_agree_on_time():
     out = list(render_take(scene, cams, times, exposure_s=500e-6))
     assert [t for t, _, _ in out] == times
     assert out[0][1][0].shape == (800, 1280) and len(out[0][2]) == 2
+    # A take rendered in pieces is the same take.
+    second = next(render_take(scene, cams, times[1:], exposure_s=500e-6, first=1))
+    np.testing.assert_array_equal(second[1][1], out[1][1][1])
+    assert not np.array_equal(out[0][1][0], out[1][1][0])
     r = SceneRenderer(scene, cams[1], t_origin=0.5)
     # Strobe 1 at 120 Hz, exposure 20..520 µs after its edge.
     t0, t1 = r.exposure_times(1, 20_000, 520_000, round(1e9 / 120))
