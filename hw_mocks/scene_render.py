@@ -228,23 +228,6 @@ def render_view(camera: CameraModel, scene: Scene, t0: float, t1: float, sensor:
     return image, truth
 
 
-def _take_frames(scene: Scene, cameras: Sequence[CameraModel], times: Sequence[float], first: int,
-                 exposure_s: float, sensor: Sensor | None, seed: int, blur: bool, optics: Optics) -> list:
-    """Frames first, first + 1, ... of a take: [(t, images, truths)]. Each frame's noise is seeded by
-    (seed, camera, frame number), so any split of the take into chunks renders the same frames."""
-    out = []
-    for i, t in enumerate(times, start=first):
-        images, truths = [], []
-        for cam in cameras:
-            rng = np.random.default_rng([seed, zlib.crc32(cam.name.encode()), i])
-            img, tr = render_view(cam, scene, float(t), float(t) + exposure_s, sensor, rng, blur=blur,
-                                  optics=optics, seed=seed)
-            images.append(img)
-            truths.append(tr)
-        out.append((float(t), images, truths))
-    return out
-
-
 def render_take(scene: Scene, cameras: Sequence[CameraModel], times: Sequence[float], exposure_s: float = 500e-6,
                 sensor: Sensor | None = None, seed: int = 0, blur: bool = True, optics: Optics = Optics(),
                 first: int = 0) -> Iterator[tuple[float, list[np.ndarray], list[ViewTruth]]]:
