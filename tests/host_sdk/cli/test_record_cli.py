@@ -1,6 +1,11 @@
 """`mocap-rig record` and `take info`: a take from the simulated rig and from a rig file; clear errors."""
 
 import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 
@@ -8,6 +13,8 @@ from host_sdk.cli.main import main
 from host_sdk.io.rigfile import CameraEntry, RigFile
 from host_sdk.io.take import Take
 from hw_mocks.rig import SimRig
+
+CLI = [shutil.which("mocap-rig")] if shutil.which("mocap-rig") else [sys.executable, "-m", "host_sdk.cli.main"]
 
 
 def info_json(capsys, path):
@@ -83,3 +90,28 @@ def test_record_with_detection_and_raw_frames(tmp_path, capsys):
             assert f.image.shape == (24, 160) and fs.detections[n].seq == f.seq
     # The simulated cameras see the LED timecode panel: its lit LEDs are the blobs found.
     assert sum(len(d.xy) for fs in fss for d in fs.detections.values()) > 120
+
+
+def test_ctrl_c_stops_the_recording_and_flushes_the_take(tmp_path):
+    out, log = tmp_path / "c.take", tmp_path / "c.log"
+    with open(log, "w") as err:
+        proc = subprocess.Popen([*CLI, "-v", "record", "--rig", "sim:cameras=2,rate=240", "--seconds", "60",
+                                 "--out", str(out), "--json"], stdout=subprocess.PIPE, stderr=err, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while "records synced" not in log.read_text() or Take.open(out).records < 300:
+            assert time.monotonic() < deadline and proc.poll() is None, log.read_text()[-2000:]
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        stdout, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, log.read_text()[-2000:]
+    stats = json.loads(stdout)
+    assert stats["interrupted"] is True
+    take = Take.open(out)
+    assert take.ended_cleanly and not take.truncated and take.stats["interrupted"] is True
+    seqs = [fs.strobe.seq for fs in take.framesets()]
+    assert seqs == list(range(len(seqs))) == list(range(stats["framesets"])) and len(seqs) >= 100
+    assert len(take.strobes) == len(seqs)  # every strobe sent before the stop has its frameset
