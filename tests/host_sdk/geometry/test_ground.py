@@ -1,0 +1,75 @@
+"""Ground plane from the L-frame: the similarity fit, telling the markers apart, and the wand
+calibration moved into the world frame against the true cameras (whose world is the L-frame's)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from host_sdk.geometry.errors import CalibrationError
+from host_sdk.geometry.ground import (LFrameGeometry, Similarity, apply_similarity, fit_similarity,
+                                      ground_from_blobs, order_lframe)
+from hw_mocks.scene.wand import LFRAME_ARMS_M, LFrame
+from test_wand import SIGMA_PX, pose_errors, ring_calibration
+
+GEOMETRY = LFrameGeometry(*LFRAME_ARMS_M, marker_height_m=0.012)
+
+
+def test_fit_similarity_recovers_a_known_transform():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(6, 3))
+    R = Rotation.from_rotvec([0.3, -0.5, 1.1]).as_matrix()
+    dst = 1.7 * src @ R.T + [0.2, -3.0, 1.0]
+    S = fit_similarity(src, dst, with_scale=True)
+    assert np.allclose(S.R, R, atol=1e-12) and abs(S.scale - 1.7) < 1e-12 and np.allclose(S.t, [0.2, -3.0, 1.0])
+    assert fit_similarity(src, dst).scale == 1.0
+    with pytest.raises(CalibrationError, match="collinear"):
+        fit_similarity(np.outer(np.arange(3.0), [1, 2, 3]), np.outer(np.arange(3.0), [1, 0, 0]))
+
+
+def test_order_lframe_any_order_and_wrong_geometry():
+    P = GEOMETRY.nominal() @ Rotation.from_rotvec([0.1, 0.2, 2.0]).as_matrix().T + [1, 2, 3]
+    for perm in ([0, 1, 2], [2, 0, 1], [1, 2, 0], [2, 1, 0]):
+        assert np.allclose(order_lframe(P[perm], GEOMETRY), P)
+    with pytest.raises(CalibrationError, match="expected 500.0 and 300.0 mm"):
+        order_lframe(P, LFrameGeometry(0.5, 0.3))
+
+
+def test_apply_similarity_keeps_every_projection():
+    truth, _, _, cal, X = ring_calibration()
+    S = Similarity(1.3, Rotation.from_rotvec([0.2, 0.1, -0.4]).as_matrix(), np.array([0.5, -1.0, 2.0]))
+    moved = apply_similarity(truth, S)
+    pts = X.reshape(-1, 3)[:50]
+    for a, b in zip(truth, moved):
+        assert np.allclose(a.project(pts), b.project(S.apply(pts)), atol=1e-9)
+
+
+def lframe_blobs(cameras, n_frames: int, seed: int):
+    """Unlabelled, shuffled pixels of the scene's L-frame at the world origin, (C, F, 3, 2)."""
+    rng = np.random.default_rng(seed)
+    P = LFrame(origin=(0.0, 0.0), yaw=0.0, height=GEOMETRY.marker_height_m).points
+    out = np.full((len(cameras), n_frames, 3, 2), np.nan)
+    for c, cam in enumerate(cameras):
+        for f in range(n_frames):
+            uv = cam.project(P) + rng.normal(0, SIGMA_PX, (3, 2))
+            out[c, f] = uv[rng.permutation(3)]
+    return out
+
+
+def test_cameras_match_truth_in_the_world_frame():
+    truth, _, _, cal, _ = ring_calibration()
+    world, S, markers = ground_from_blobs(lframe_blobs(truth, 30, 5), cal.cameras, GEOMETRY)
+    d_mm, d_deg = pose_errors(world, truth)
+    assert d_mm.max() < 1.0, d_mm
+    assert d_deg.max() < 0.05, d_deg
+    assert np.allclose(markers, GEOMETRY.nominal(), atol=1e-4)
+    assert S.scale == 1.0
+
+
+def test_ground_needs_the_lframe_in_view():
+    truth, _, _, cal, _ = ring_calibration()
+    blobs = lframe_blobs(truth, 2, 6)
+    blobs[1:] = np.nan
+    with pytest.raises(CalibrationError, match="only 1 camera"):
+        ground_from_blobs(blobs, cal.cameras, GEOMETRY)
