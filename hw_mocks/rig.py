@@ -10,7 +10,9 @@ own ``CameraModel`` (``rig.camera_models``, a ring round the volume unless given
 resolution; strobe k of a run exposes scene time k x period (+ trigger delay); a ``render``
 given as well is laid into the top-left corner (the panel beside the markers).
 Spec option scene: walk (procedural walker + L-frame), wand (wand take + L-frame), or the
-path of a .bvh file (markers on that take).
+path of a .bvh file (markers on that take). A 1280x800 scene frame costs ~1.5 ms of one core
+(hw_mocks.scene_render), so 8 cameras at 120 Hz fall behind on a small machine: their frames
+arrive late (stamped with their modelled times); render big takes offline with render_take.
 
 Fault specs (``--fault`` on the CLI):
     drop:cam=I,rate=R        camera I loses a fraction R of its frames

@@ -25,7 +25,7 @@ from hw_mocks.render import Sensor
 
 from .motion import SceneError
 
-__all__ = ["Chessboard", "CharucoTarget", "BoardView", "board_pose_in_view", "render_board_view"]
+__all__ = ["Board", "Chessboard", "CharucoTarget", "BoardView", "board_pose_in_view", "render_board_view"]
 
 
 @dataclass(frozen=True)
@@ -99,7 +99,10 @@ class CharucoTarget:
         return tex[row, col].astype(float)
 
 
-def _reflectance(board, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+Board = Chessboard | CharucoTarget
+
+
+def _reflectance(board: Board, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """The board's reflectance with its white quiet zone: 1 in the margin, NaN off the board."""
     w, h = board.pattern_m
     m = board.margin
@@ -122,7 +125,7 @@ class BoardView:
     t: np.ndarray
 
 
-def board_pose_in_view(camera: CameraModel, board, distance: float, at_px=None, tilt_deg=(0.0, 0.0),
+def board_pose_in_view(camera: CameraModel, board: Board, distance: float, at_px=None, tilt_deg=(0.0, 0.0),
                        roll_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """(R (3, 3), t (3,)) placing the board's centre distance m from the camera along the ray
     through pixel at_px (default the principal point), facing the camera, then tilted about
@@ -144,7 +147,7 @@ def board_pose_in_view(camera: CameraModel, board, distance: float, at_px=None, 
     return R, t
 
 
-def render_board_view(camera: CameraModel, board, R: np.ndarray, t: np.ndarray, sensor: Sensor | None = None,
+def render_board_view(camera: CameraModel, board: Board, R: np.ndarray, t: np.ndarray, sensor: Sensor | None = None,
                       rng: np.random.Generator | None = None, *, white_dn: float = 210.0, black_dn: float = 25.0,
                       ambient_dn: float = 70.0, blur_px: float = 1.0, oversample: float = 4.0
                       ) -> tuple[np.ndarray, BoardView]:
