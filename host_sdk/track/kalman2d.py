@@ -32,7 +32,7 @@ class KalmanModel:
     init_speed px/s (spread of a new track's unknown velocity)."""
 
     dt: float = 1 / 120
-    accel_noise: float = 4000.0
+    accel_noise: float = 8000.0
     meas_noise: float = 0.1
     init_speed: float = 600.0
 

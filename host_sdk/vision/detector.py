@@ -1,0 +1,93 @@
+"""One camera's stateful detector for the capture pipeline: ``detector(frame) -> Detections``.
+
+Full-frame detection (host_sdk.vision.blobs) runs when there are no tracks, when a track died
+on the previous frame, and every ``full_every`` frames to pick up markers that came into view;
+in between only windows around the tracks' predictions are searched (host_sdk.vision.windows),
+and the 2D tracks (host_sdk.track.Tracker2D) are stepped with what was found, MERGED blobs
+left out (their tracks coast on the prediction until the pair separates). The dark level
+comes from the last full-frame run. ``tracks.detection`` indexes the returned Detections.
+
+One detector per camera, called from that camera's grab thread: it keeps state between frames
+and is not shared between threads.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from host_sdk.track import TrackFrame, TrackParams, Tracker2D
+from sync.types import Detections, Frame
+
+from .blobs import detect_blobs, estimate_background
+from .params import MERGED, BlobParams, VisionError
+from .windows import detect_in_windows
+
+__all__ = ["CameraDetector"]
+
+log = logging.getLogger(__name__)
+
+
+class CameraDetector:
+    """``CameraDetector(camera, params, track, full_every)(frame) -> Detections``.
+
+    frame: a ``sync.types.Frame`` with an image, or a bare (H, W) uint8 image (then seq counts
+    calls). track: tracking settings, or None to run full-frame detection on every frame.
+    After each call, ``tracks`` holds the TrackFrame (None without tracking) and ``mode`` is
+    "full" or "windows".
+    """
+
+    def __init__(self, camera: str = "", params: BlobParams = BlobParams(),
+                 track: TrackParams | None = TrackParams(), full_every: int = 30):
+        if int(full_every) != full_every or full_every < 1:
+            raise VisionError(f"full_every must be a whole number of frames >= 1, got {full_every!r}")
+        self.camera = camera
+        self.params = params
+        self.full_every = int(full_every)
+        self.tracker = Tracker2D(track) if track is not None else None
+        self.tracks: TrackFrame | None = None
+        self.mode = ""
+        self.frames = 0
+        self.full_frames = 0
+        self._background: tuple[float, float] | None = None
+        self._since_full = 0
+        self._last_seq: int | None = None
+
+    def _dt(self, seq: int) -> float | None:
+        """Frame time from the camera's counter: a dropped frame doubles the step, not the error."""
+        last, self._last_seq = self._last_seq, seq
+        if last is None or seq <= last or self.tracker is None:
+            return None
+        return (seq - last) * self.tracker.params.model.dt
+
+    def __call__(self, frame: Frame | np.ndarray) -> Detections:
+        if isinstance(frame, Frame):
+            image, seq = frame.image, frame.seq
+            if image is None:
+                raise VisionError(f"frame {frame.seq} of camera {frame.camera!r} has no image to detect markers in; "
+                                  "keep images in the capture loop when detection runs")
+        else:
+            image, seq = frame, self.frames
+        self.frames += 1
+        dt = self._dt(seq)
+        tr = self.tracker
+        full = (tr is None or not len(tr) or self._background is None or self._since_full + 1 >= self.full_every
+                or (self.tracks is not None and len(self.tracks.died)))
+        if full:
+            self._background = estimate_background(image)
+            det = detect_blobs(image, self.params, self.camera, seq, background=self._background)
+            self._since_full = 0
+            self.full_frames += 1
+        else:
+            _, pred = tr.predicted(dt)
+            det, _ = detect_in_windows(image, pred, *self._background, params=self.params, camera=self.camera,
+                                       seq=seq)
+            self._since_full += 1
+        self.mode = "full" if full else "windows"
+        if tr is not None:
+            # A merged blob's centroid is no marker's position: its tracks coast on their predictions.
+            use = np.flatnonzero((det.flags & MERGED) == 0)
+            t = tr.step(det.xy[use], dt)
+            self.tracks = t._replace(detection=np.where(t.detection >= 0, use[np.maximum(t.detection, 0)], -1))
+        return det
