@@ -178,6 +178,19 @@ class SimRig:
             renders[s.name] = SceneRenderer(self.scene, model, sensor, panel=panel, blur=blur, seed=self.seed)
         return renders
 
+    def view_truth(self, name: str, k: int):
+        """Ground truth (hw_mocks.scene_render.ViewTruth) of camera name's exposure on strobe k."""
+        if self.scene is None:
+            raise RigSpecError("this sim rig films no scene; start it with scene=... (or sim:scene=walk)")
+        from hw_mocks.scene_render import view_truth
+
+        cam = self.camera(name)
+        delay_ns = round(cam.sim.trigger_delay_us * 1000)
+        t0, t1 = cam._render.exposure_times(k, delay_ns, delay_ns + round(cam.sim.exposure_us * 1000),
+                                            self.period_ns())
+        return view_truth(cam._render.camera, self.scene, t0, t1, blur=cam._render.blur,
+                          optics=cam._render.optics, seed=self.seed)[0]
+
     @classmethod
     def from_spec(cls, spec: str, faults: list[str] = (), **kw) -> "SimRig":
         opts = parse_rig_spec(spec)

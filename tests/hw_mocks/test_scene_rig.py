@@ -33,13 +33,14 @@ def test_rig_frames_show_the_scene_at_each_strobe():
         fs = frames[name]
         assert len(fs) == 12 and fs[0].image.shape == (800, 1280)
         sim = rig.camera(name).sim
-        renderer = rig.camera(name)._render
         for f, (seq, k) in zip(fs, rig.camera(name).exposures):
             assert f.seq == seq
-            delay = round(sim.trigger_delay_us * 1000)
-            t0, t1 = renderer.exposure_times(k, delay, delay + round(sim.exposure_us * 1000), rig.period_ns())
-            assert t0 == pytest.approx(k * rig.period_ns() * 1e-9 + sim.trigger_delay_us * 1e-6, abs=1e-9)
-            truth, _ = view_truth(model, rig.scene, t0, t1)
+            truth = rig.view_truth(name, k)
+            assert truth.t0 == pytest.approx(k * rig.period_ns() * 1e-9 + sim.trigger_delay_us * 1e-6, abs=1e-9)
+            assert truth.t1 - truth.t0 == pytest.approx(sim.exposure_us * 1e-6)
+            # The same truth as the pure function's on that camera model and window.
+            again, _ = view_truth(model, rig.scene, truth.t0, truth.t1)
+            np.testing.assert_array_equal(again.xy, truth.xy)
             assert truth.visible.sum() > 15
             for x, y in np.round(truth.xy[truth.visible]).astype(int):
                 assert f.image[max(y - 2, 0):y + 3, max(x - 2, 0):x + 3].max() > 40
@@ -58,6 +59,9 @@ def test_panel_in_the_corner_when_asked():
 
 def test_scene_spec_errors():
     assert parse_rig_spec("sim:scene=walk") == {"scene": "walk"}
+    with SimRig(cameras=1) as plain:
+        with pytest.raises(RigSpecError, match="films no scene"):
+            plain.view_truth("cam0", 0)
     with pytest.raises(RigSpecError, match="walk, wand"):
         SimRig(cameras=1, scene="dance")
     with pytest.raises(RigSpecError, match="camera models"):
