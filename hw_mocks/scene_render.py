@@ -26,6 +26,7 @@ keep up. For full-size takes render offline with ``render_take``.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import zlib
 from dataclasses import dataclass
@@ -35,6 +36,7 @@ import numpy as np
 
 from host_sdk.geometry.camera import CameraModel, distort_normalized
 from hw_mocks.render import Sensor, SpotRenderer, blur_steps
+from hw_mocks.scene.motion import SceneError
 from hw_mocks.scene.occlusion import occluded
 from hw_mocks.scene.scene import Scene
 
@@ -141,7 +143,7 @@ def view_truth(camera: CameraModel, scene: Scene, t0: float, t1: float, *, blur:
                optics: Optics = Optics(), seed: int = 0) -> tuple[ViewTruth, np.ndarray]:
     """The truth of a view and the (M, S, 2) px paths of the markers to draw (NaN: not drawn)."""
     if not (np.isfinite(t0) and np.isfinite(t1) and t1 >= t0):
-        raise ValueError(f"exposure [{t0}, {t1}] s must be finite with t1 >= t0")
+        raise SceneError(f"exposure [{t0}, {t1}] s must be finite with t1 >= t0")
     tm = 0.5 * (t0 + t1)
     if blur and t1 > t0:
         # Two instants first; their spacing is half the travel over the exposure. Most
@@ -200,7 +202,7 @@ def _sensor_for(camera: CameraModel, sensor: Sensor | None) -> Sensor:
     if sensor is None:
         return Sensor(width=camera.size[0], height=camera.size[1])
     if (sensor.width, sensor.height) != tuple(camera.size):
-        raise ValueError(f"sensor {sensor.width}x{sensor.height} does not match camera {camera.name}'s "
+        raise SceneError(f"sensor {sensor.width}x{sensor.height} does not match camera {camera.name}'s "
                          f"{camera.size[0]}x{camera.size[1]} model; give a Sensor of the camera's size")
     return sensor
 
@@ -216,9 +218,11 @@ def render_view(camera: CameraModel, scene: Scene, t0: float, t1: float, sensor:
     sensor = _sensor_for(camera, sensor)
     if rng is None:
         rng = np.random.default_rng(zlib.crc32(f"{camera.name}-{t0!r}".encode()))
+    if not strays:
+        optics = dataclasses.replace(optics, n_strays=0)
     truth, paths = view_truth(camera, scene, t0, t1, blur=blur, optics=optics, seed=seed)
     flux, sigma = truth.flux_dn, truth.sigma_px
-    if strays and optics.n_strays:
+    if optics.n_strays:
         st = _strays(camera.name, camera.size, optics, seed)  # the ones truth.strays_xy lists
         times = _sample_times(t0, t1, paths.shape[1]) if paths.shape[1] > 1 else np.array([0.5 * (t0 + t1)])
         paths = np.concatenate([paths, st.at(times)])
@@ -240,7 +244,7 @@ def render_take(scene: Scene, cameras: Sequence[CameraModel], times: Sequence[fl
     through a pipe cost as much as rendering it.)
     """
     if not exposure_s > 0:
-        raise ValueError(f"exposure {exposure_s} s must be positive")
+        raise SceneError(f"exposure {exposure_s} s must be positive")
     for i, t in enumerate(times, start=first):
         images, truths = [], []
         for cam in cameras:

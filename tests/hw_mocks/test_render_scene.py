@@ -5,7 +5,7 @@ import pytest
 
 from host_sdk.geometry.camera import CameraModel
 from hw_mocks.render import Sensor
-from hw_mocks.scene import Scene, StaticMarkers, ring_layout
+from hw_mocks.scene import Scene, SceneError, StaticMarkers, ring_layout
 from hw_mocks.scene_render import Optics, SceneRenderer, render_take, render_view, view_truth
 
 STRONG = (-0.38, 0.16, 0.0025, -0.0018, -0.03)  # far more than the default lens: a wrong model shows
@@ -148,6 +148,8 @@ def test_stray_reflections_are_bright_spots_that_are_not_markers():
     # Same seed, same camera: the same reflections a minute later, a few pixels on at most.
     _, later = render_view(cam, scene, 61.0, 61.0005, optics=Optics(n_strays=4))
     assert np.abs(later.strays_xy - truth.strays_xy).max() < 8.1
+    dark, none = render_view(cam, scene, 1.0, 1.0005, optics=Optics(n_strays=4), strays=False)
+    assert none.strays_xy.shape == (0, 2) and dark.max() < 30
 
 
 def test_render_take_and_the_mock_camera_callback_agree_on_time():
@@ -174,7 +176,7 @@ def test_render_take_and_the_mock_camera_callback_agree_on_time():
 def test_bad_exposure_and_sensor_are_clear_errors():
     cam = ring_layout(1)[0]
     scene = Scene.default()
-    with pytest.raises(ValueError, match="exposure"):
+    with pytest.raises(SceneError, match="exposure"):
         render_view(cam, scene, 1.0, 0.5)
-    with pytest.raises(ValueError, match="does not match"):
+    with pytest.raises(SceneError, match="does not match"):
         render_view(cam, scene, 0.0, 1e-3, sensor=Sensor(width=640, height=480))
