@@ -8,8 +8,8 @@ Each frame (``Tracker2D.step(xy)``):
    range (``search_px`` around the prediction) and the Mahalanobis gate (``gate_sigma``);
 3. assigned tracks are updated; a track with nothing in its search range keeps its prediction
    as its value (the seed's occlusion rule) and counts a miss; after ``max_missed`` misses in a
-   row it dies; detections no track took start new tracks; a track that comes within
-   ``merge_px`` of an older one is the same marker twice and ends.
+   row it dies; detections no track took start new tracks; a coasting track within
+   ``merge_px`` of an observed one is the same marker twice and ends.
 
 Ids are never reused within a tracker. ``predicted()`` gives the window detector its search
 centres for the next frame.
@@ -37,9 +37,9 @@ _FORBIDDEN = 1e9  # cost of a pair outside the gates: larger than any sum of all
 class TrackParams:
     """model: the Kalman model (frame time, acceleration noise); search_px: the seed's search
     range around a prediction; gate_sigma: Mahalanobis gate; max_missed: frames a track
-    survives on its prediction alone (occlusion) before it dies; merge_px: two tracks closer
-    than this are one marker counted twice (a track born while the old one coasted), and the
-    younger one ends."""
+    survives on its prediction alone (occlusion) before it dies; merge_px: a coasting track
+    this close to an observed one is that marker counted twice (a track born while the old one
+    coasted, or two markers in one blob) and ends."""
 
     model: KalmanModel = field(default_factory=KalmanModel)
     search_px: float = 10.0
@@ -87,13 +87,14 @@ class Tracker2D:
         X, _ = predict(self.X, self.P, self.params.model, dt)
         return self.ids.copy(), X[:, :2]
 
-    def _duplicates(self, X: np.ndarray) -> np.ndarray:
-        """(T,) bool: tracks within merge_px of an older track (ids grow with age)."""
-        if len(X) < 2:
+    def _duplicates(self, X: np.ndarray, hit: np.ndarray) -> np.ndarray:
+        """(T,) bool: coasting tracks within merge_px of a track that was observed this frame."""
+        if not hit.any() or hit.all():
             return np.zeros(len(X), bool)
-        d2 = np.sum((X[:, None, :2] - X[None, :, :2]) ** 2, axis=2)
-        older = self.ids[None, :] < self.ids[:, None]
-        return np.any((d2 < self.params.merge_px ** 2) & older, axis=1)
+        d2 = np.sum((X[~hit, None, :2] - X[None, hit, :2]) ** 2, axis=2)
+        dup = np.zeros(len(X), bool)
+        dup[~hit] = np.any(d2 < self.params.merge_px ** 2, axis=1)
+        return dup
 
     def step(self, xy: np.ndarray, dt: float | None = None) -> TrackFrame:
         """One frame's detections (N, 2) px (dt s since the last frame, default the model's) -> TrackFrame."""
@@ -122,7 +123,7 @@ class Tracker2D:
         if hit.any():
             X[hit], P[hit] = update(X[hit], P[hit], z[det[hit]], m)
         missed = np.where(hit, 0, self.missed + 1)
-        alive = (missed <= p.max_missed) & ~self._duplicates(X)
+        alive = (missed <= p.max_missed) & ~self._duplicates(X, hit)
         died = self.ids[~alive]
         taken = np.zeros(len(z), bool)
         taken[det[hit]] = True
