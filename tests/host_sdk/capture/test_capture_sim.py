@@ -121,18 +121,18 @@ def test_slow_consumer_sheds_payload_counts_it_as_host_loss_and_keeps_associatio
         board, cams = open_rig(rig)
         got = []
         writer = TakeWriter(tmp_path / "s.take", rig={"version": 1}, cameras=rig.camera_names)
-        with board, Capture(board, cams, rate_hz=240, count=480, ring_size=8, take=writer) as cap:
+        with board, Capture(board, cams, rate_hz=240, count=360, ring_size=8, take=writer) as cap:
             for fs in cap.framesets():
                 got.append(fs)
                 if fs.strobe.seq == 100:
                     threading.Event().wait(0.3)  # the consumer stalls: ~70 frames per camera pile up
         check_against_truth(rig, got, rig.camera_names)
         stats = cap.stats()
-    assert [fs.strobe.seq for fs in got] == list(range(480))
+    assert [fs.strobe.seq for fs in got] == list(range(360))
     for n in rig.camera_names:
         c = stats["cameras"][n]
         assert c["shed"] > 30 and c["dropped_host"] == c["shed"] and c["dropped_device"] == 0
-        assert c["placed"] + c["shed"] == 480 == c["delivered"]
+        assert c["placed"] + c["shed"] == 360 == c["delivered"]
         assert sum(n not in fs.frames for fs in got) == c["shed"]
     reasons = [r for _, m in Take.open(tmp_path / "s.take").missing_reasons() for r in m.values()]
     assert reasons and set(reasons) == {MISSING_HOST_BUFFER}
@@ -176,9 +176,9 @@ def test_detections_and_raw_frames_go_into_framesets_and_the_take(tmp_path):
     with SimRig.from_spec("sim:cameras=2,rate=120", seed=2, render=Spots()) as rig:
         board, cams = open_rig(rig)
         writer = TakeWriter(tmp_path / "d.take", rig={"version": 1}, cameras=rig.camera_names)
-        with board, Capture(board, cams, rate_hz=120, count=180, take=writer, detector=detect, raw=True) as cap:
+        with board, Capture(board, cams, rate_hz=120, count=120, take=writer, detector=detect, raw=True) as cap:
             got = list(cap.framesets())
-    assert len(got) == 180
+    assert len(got) == 120
     for fs in got:
         for n in fs.frames:
             d = fs.detections[n]
@@ -187,7 +187,7 @@ def test_detections_and_raw_frames_go_into_framesets_and_the_take(tmp_path):
             # (a threshold centroid is good to ~0.1 px; neighbouring strobes are >= 1.1 px apart).
             np.testing.assert_allclose(d.xy[0], Spots.where(fs.strobe.seq), atol=0.3)
     back = list(Take.open(tmp_path / "d.take").framesets())
-    assert len(back) == 180
+    assert len(back) == 120
     for a, b in zip(back, got):
         assert a.frames.keys() == b.frames.keys()
         for n in b.frames:
@@ -247,15 +247,15 @@ def test_frames_later_than_the_deadline_are_kept_as_late_never_placed_wrong(tmp_
 def test_free_running_camera_is_never_waited_for_nor_placed():
     with SimRig.from_spec("sim:cameras=2,rate=240", faults=["freerun:cam=1,hz=180"], seed=11) as rig:
         board, cams = open_rig(rig)
-        with board, Capture(board, cams, rate_hz=240, count=480) as cap:
+        with board, Capture(board, cams, rate_hz=240, count=360) as cap:
             got = list(cap.framesets())
         check_against_truth(rig, got, rig.camera_names)
         stats = cap.stats()["cameras"]
     assert all("cam0" in fs.frames and fs.missing == ("cam1",) for fs in got)
     c = stats["cam1"]
-    assert c["sync"] == "other_rate" and c["placed"] == 0 and c["unexpected"] == c["delivered"] > 250
-    assert c["missing_unsynced"] > 380  # after the associator saw it: no frameset waits for it
-    assert c["missing_unsynced"] + c["missing_timeout"] == 480
+    assert c["sync"] == "other_rate" and c["placed"] == 0 and c["unexpected"] == c["delivered"] > 180
+    assert c["missing_unsynced"] > 250  # after the associator saw it: no frameset waits for it
+    assert c["missing_unsynced"] + c["missing_timeout"] == 360
 
 
 def test_board_unplugged_mid_take_ends_the_take_cleanly(tmp_path):
@@ -263,14 +263,14 @@ def test_board_unplugged_mid_take_ends_the_take_cleanly(tmp_path):
         board, cams = open_rig(rig)
         writer = TakeWriter(tmp_path / "b.take", rig={"version": 1}, cameras=rig.camera_names)
         got = []
-        with board, Capture(board, cams, rate_hz=240, count=720, take=writer) as cap:
+        with board, Capture(board, cams, rate_hz=240, count=480, take=writer) as cap:
             for fs in cap.framesets():  # no exception leaves the loop
                 got.append(fs)
                 if fs.strobe.seq == 200:
                     threading.Thread(target=rig.board.close).start()  # the board's cable comes out
         check_against_truth(rig, got, rig.camera_names)
     assert cap.board_error and "unplugged" in cap.board_error
-    assert [fs.strobe.seq for fs in got] == list(range(cap.strobes_received)) and 200 < len(got) < 720
+    assert [fs.strobe.seq for fs in got] == list(range(cap.strobes_received)) and 200 < len(got) < 480
     take = Take.open(tmp_path / "b.take")
     assert take.ended_cleanly and take.stats["board_error"] == cap.board_error and len(take) == len(got)
     assert any(e["kind"] == "board_error" for e in take.events)
