@@ -44,7 +44,7 @@ class Grabber(threading.Thread):
         if ring_size < 1:
             raise ValueError(f"ring_size must be at least 1, got {ring_size}")
         self.camera = camera
-        self.name_ = camera.info.name
+        self.camera_name = camera.info.name
         self.wake = wake
         self.ring_size = ring_size
         self.meta_limit = max(meta_limit, ring_size)
@@ -98,7 +98,7 @@ class Grabber(threading.Thread):
             if not self._halt.is_set():
                 self._end(f"camera error: {exc}")
         except Exception as exc:  # a broken backend must not take the capture down
-            log.exception("grab thread of %s failed", self.name_)
+            log.exception("grab thread of %s failed", self.camera_name)
             self._end(f"grab thread failed: {type(exc).__name__}: {exc}")
         finally:
             self.wake.set()
@@ -106,7 +106,7 @@ class Grabber(threading.Thread):
     def _end(self, why: str) -> None:
         self.ended_ns = time.monotonic_ns()
         self.error = why
-        log.warning("camera %s: %s; the capture goes on without it", self.name_, why)
+        log.warning("camera %s: %s; the capture goes on without it", self.camera_name, why)
 
     def _hand_over(self, frame: Frame) -> None:
         with self._lock:
@@ -134,5 +134,5 @@ class Grabber(threading.Thread):
             self.detect_errors += 1
             if self.detect_errors == 1:
                 log.error("detector failed on %s frame %d: %s (further failures counted only)",
-                          self.name_, frame.seq, exc)
+                          self.camera_name, frame.seq, exc)
             return None

@@ -222,7 +222,7 @@ class Capture:
             self.take.write_strobes([s for s, _ in strobes])
         batch = [(host_ns, 0, s) for s, host_ns in strobes]
         for i, g in enumerate(self.grabbers):
-            batch.extend((item.frame.t_host_ns, 1, (g.name_, item)) for item in g.drain())
+            batch.extend((item.frame.t_host_ns, 1, (g.camera_name, item)) for item in g.drain())
         batch.sort(key=lambda b: (b[0], b[1]))
         for host_ns, kind, what in batch:
             if kind == 0:
@@ -231,10 +231,10 @@ class Capture:
                 self.asm.add_frames(what[0], [what[1]])
         for i, g in enumerate(self.grabbers):
             if g.lost != self._lost_seen[i]:
-                self.asm.add_lost(g.name_, g.lost - self._lost_seen[i])
+                self.asm.add_lost(g.camera_name, g.lost - self._lost_seen[i])
                 self._lost_seen[i] = g.lost
-            if g.gone and g.name_ not in self.asm.gone:
-                self.asm.camera_gone(g.name_, g.ended_ns, g.error)
+            if g.gone and g.camera_name not in self.asm.gone:
+                self.asm.camera_gone(g.camera_name, g.ended_ns, g.error)
 
     def _out(self, emitted: list[Emitted]) -> Iterator[FrameSet]:
         for e in emitted:
@@ -281,8 +281,8 @@ class Capture:
         """The capture's counters (what the take's END record holds)."""
         cams = {}
         for g in self.grabbers:
-            c = self.asm.counts[g.name_]
-            cams[g.name_] = {
+            c = self.asm.counts[g.camera_name]
+            cams[g.camera_name] = {
                 "status": c.status, "error": g.error, "delivered": c.delivered, "placed": c.placed,
                 "after_end": g.delivered - c.delivered - g.lost,  # read while the capture was shutting down
                 "dropped_device": c.dropped_device, "dropped_host": c.dropped_host, "shed": g.shed, "lost": g.lost,
