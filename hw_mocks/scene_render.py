@@ -20,8 +20,9 @@ Speed (one core, 1280x800, 42 markers, measured on the project's shared 2-core V
 load of ~2): ~640 frames/s with motion blur, ~760 without, about 1.5 ms a frame, of which
 ~0.55 ms is the truth (projection, occlusion) and ~0.6 ms the spots. 8 cameras at 120 Hz
 need 960 frames/s, so a live ``SimRig(scene=...)`` of that size falls behind on such a
-machine (frames keep their modelled timestamps, they only arrive late); 4 cameras at 60 Hz
-keep up. For full-size takes render offline with ``render_take``.
+machine (frames keep their modelled timestamps, they only arrive late: p50 0.9 s behind at
+8 x 120 Hz, 0.5 s at 8 x 60 Hz); 240 frames/s (4 cameras at 60 Hz, 2 at 120 Hz) keep up
+(p50 3-7 ms after their modelled arrival). For full-size takes render offline with ``render_take``.
 """
 
 from __future__ import annotations
