@@ -57,7 +57,7 @@ class BlobParams:
     window_px: int = 15
     # Coarse search reads every row_step-th row: any blob at least row_step rows tall is seen,
     # and shorter ones are rejected as TOO_SMALL, so the skip loses nothing that would be kept.
-    row_step: int = 2
+    row_step: int = 3
     # Blobs less round than this are checked for two peaks (MERGED); rounder ones cannot be pairs.
     merge_check_roundness: float = 0.9
     merge_levels: tuple = (0.55, 0.8)  # fractions of the blob's peak at which a pair splits

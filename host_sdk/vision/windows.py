@@ -10,14 +10,15 @@ pixel nearest the prediction.
 Centroids are intensity-weighted over the blob grown by one pixel, with weights ``I - background``
 left signed: growing the mask moves its edge from the lit level (≈2.3 σ for a typical spot) out
 to ≈3 σ, where the truncated tail no longer biases the centroid by the pixel grid, and signed
-weights keep the background noise of the added ring unbiased. Every moment is two matrix
-products over the stacked windows: ``(K, P, P) @ (P, 3)`` then ``(K, 3, P) @ (P, 3)`` give all
-sums of ``w x^a y^b`` for a, b ≤ 2. No Python runs per pixel or per marker; the only loops are
-over the two merge-check levels.
+weights keep the background noise of the added ring unbiased. All moments are one matrix
+product over the stacked windows, ``(K, P²) @ (P², 6)`` against the columns
+[1, x, y, x², y², xy], and the blob's area and border pixels another. No Python runs per pixel
+or per marker; the only loops are over the two merge-check levels and the passes.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import cv2
@@ -32,21 +33,31 @@ __all__ = ["Measured", "measure_blobs", "detect_in_windows", "to_detections"]
 
 _KERNEL3 = np.ones((3, 3), np.uint8)
 _MAX_PASSES = 3  # candidate windows, then blobs they held besides their own, then once more
-_POWERS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+_TABLES: dict[int, tuple[np.ndarray, ...]] = {}
 
 
-def _powers(P: int) -> tuple[np.ndarray, ...]:
-    """Per window side P: (P, 3) float32 columns [1, i, i²] of the window coordinate i;
-    indicator columns [1, i == 0, i == P-1] (x) and [1, i == 1, i == P-1] (y: row 0 is blank)
-    for the mask's area and border pixels; the (P, P) int16 table (i - j)² for the nearest search."""
-    got = _POWERS.get(P)
+def _tables(P: int) -> tuple[np.ndarray, ...]:
+    """Per window side P, over the P² pixels of a window in raster order (x = column, y = row):
+
+    VW (P², 6) float32 columns [1, x, y, x², y², xy]: ``w @ VW`` is every moment of w at once.
+    VM (P², 5 + P) float32 columns [1, x == 0, x == P-1, y == 1, y == P-1, y == 0 .. P-1]: the
+    blob's area, its pixels on each window side (row 0 is the blank row) and per row.
+    PRI (P, P) uint8: 255 at the centre pixel, falling with the distance from it (the nearest
+    lit pixel is the argmax of lit x PRI); D1 (P, P) int32 table (i - j)².
+    """
+    got = _TABLES.get(P)
     if got is None:
-        i = np.arange(P, dtype=np.float32)
-        one = np.ones(P, np.float32)
-        got = (np.stack([one, i, i * i], axis=1), np.stack([one, i == 0, i == P - 1], axis=1).astype(np.float32),
-               np.stack([one, i == 1, i == P - 1], axis=1).astype(np.float32),
-               ((i[:, None] - i[None, :]) ** 2).astype(np.int16))
-        _POWERS[P] = got
+        y, x = np.divmod(np.arange(P * P), P)
+        VW = np.stack([np.ones(P * P), x, y, x * x, y * y, x * y], axis=1).astype(np.float32)
+        VM = np.concatenate([np.stack([np.ones(P * P), x == 0, x == P - 1, y == 1, y == P - 1], axis=1),
+                             y[:, None] == np.arange(P)[None, :]], axis=1).astype(np.float32)
+        i = np.arange(P)
+        D1 = ((i[:, None] - i[None, :]) ** 2).astype(np.int32)
+        d2 = D1[P // 2][:, None] + D1[P // 2][None, :]
+        rank = np.unique(d2, return_inverse=True)[1].reshape(P, P)
+        got = (VW, VM, (255 - rank * 254 // max(rank.max(), 1)).astype(np.uint8) if rank.max() < 255
+               else None, D1)
+        _TABLES[P] = got
     return got
 
 
@@ -71,6 +82,13 @@ def _empty() -> Measured:
     z = np.zeros(0)
     return Measured(np.zeros((0, 2)), np.zeros(0, np.int64), z, z, np.zeros(0, np.uint8),
                     np.zeros(0, np.intp), np.zeros(0, np.int64))
+
+
+@functools.lru_cache(maxsize=16)
+def _offsets(P: int, W: int) -> np.ndarray:
+    """(P²,) int64: flat frame offset of each window pixel from the window's origin."""
+    y, x = np.divmod(np.arange(P * P, dtype=np.int64), P)
+    return y * W + x
 
 
 def _gather(image: np.ndarray, o: np.ndarray, P: int) -> np.ndarray:
@@ -104,23 +122,35 @@ def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr
     """
     K = len(centres)
     H, W = image.shape
-    V, Vx, Vy, D2 = _powers(P)
+    VW, VM, PRI, D1 = _tables(P)
     c = (centres + 0.5).astype(np.intp)  # centres > -0.5: truncation rounds
     o = np.minimum(np.maximum(c - P // 2, 0), (W - P, H - P))  # (K, 2) window origins x, y
     g = _gather(image, o, P)  # (K, P, P)
     b = cv2.threshold(g.reshape(K * P, P), thr, 1, cv2.THRESH_BINARY)[1]
     b3 = b.reshape(K, P, P)
     b3[:, 0, :] = 0  # the blank row between stacked windows
-    _, lab = cv2.connectedComponents(b, connectivity=8, ltype=cv2.CV_32S)
+    n_lab, lab = cv2.connectedComponents(b, connectivity=8, ltype=cv2.CV_32S)
     lab3 = lab.reshape(K, P, P)
 
-    # The seed's search: the blob holding the lit pixel nearest the prediction's pixel.
+    # The seed's search: the blob holding the lit pixel nearest the prediction's pixel (the
+    # window's centre, except where the window was pushed inside the frame).
     lc = c - o
-    d2 = D2[lc[:, 1]][:, :, None] + D2[lc[:, 0]][:, None, :]
-    d2 -= b3 * np.int16(4 * P * P)  # any lit pixel beats every unlit one
-    chosen = lab.reshape(K, -1)[np.arange(K), d2.reshape(K, -1).argmin(axis=1)]
+    labf = lab.reshape(K, -1)
+    if PRI is not None:
+        nearest = (b3 * PRI).reshape(K, -1).argmax(axis=1)  # all unlit: pixel 0, on the blank row
+        shifted = np.flatnonzero((lc != P // 2).any(axis=1))
+    else:
+        shifted = np.arange(K)
+    if len(shifted):
+        d2 = D1[lc[shifted, 1]][:, :, None] + D1[lc[shifted, 0]][:, None, :]
+        d2 = np.where(b3[shifted], d2, 1 << 20).reshape(len(shifted), -1).argmin(axis=1)
+        if PRI is None:
+            nearest = d2
+        else:
+            nearest[shifted] = d2
+    chosen = labf[np.arange(K), nearest]
     chosen[chosen == 0] = -1  # nothing lit in the window
-    m = lab3 == chosen[:, None, None]
+    m = labf == chosen[:, None]  # (K, P²)
 
     # Grow by one pixel (3x3, separable) for the centroid's weights. Shifting the flat stack
     # wraps only pixels on a window's border (blobs that are cut or on the frame's edge, which
@@ -133,67 +163,67 @@ def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr
     mg2[P:] |= mg[:-P]
     mg2[:-P] |= mg[P:]
     mg2.reshape(K, P, P)[:, 0, :] = False
-    w = g.astype(np.float32)
+    w = g.reshape(K, -1).astype(np.float32)
     w -= np.float32(bg)
-    w *= mg2.reshape(K, P, P)
-    M = (np.swapaxes((w.reshape(K * P, P) @ V).reshape(K, P, 3), 1, 2) @ V).astype(np.float64)
-    rows = (m.reshape(K * P, P).astype(np.float32) @ Vx).reshape(K, P, 3)  # per row: pixels, in col 0, in col P-1
-    B = (np.swapaxes(rows, 1, 2) @ Vy).reshape(K, 9)  # sums of rows over [1, y == 1, y == P-1]
-    s = M[:, 0, 0]
+    w *= mg2.reshape(K, -1)
+    M = (w @ VW).astype(np.float64)  # (K, 6): sums of w [1, x, y, x², y², xy]
+    S = m.astype(np.float32) @ VM  # (K, 5 + P): area, left, right, top, bottom, pixels per row
+    s = M[:, 0]
     found = (chosen > 0) & (s > 0)
     s[~found] = 1.0
-    C = M / s[:, None, None]
-    mx, my = C[:, 1, 0], C[:, 0, 1]
-    vxx = C[:, 2, 0] - mx * mx
-    vyy = C[:, 0, 2] - my * my
-    vxy = C[:, 1, 1] - mx * my
+    C = M / s[:, None]
+    mx, my = C[:, 1], C[:, 2]
+    vxx = C[:, 3] - mx * mx
+    vyy = C[:, 4] - my * my
+    vxy = C[:, 5] - mx * my
     half_tr = 0.5 * (vxx + vyy)
     disc = np.sqrt(0.25 * (vxx - vyy) ** 2 + vxy * vxy)
     lam1 = half_tr + disc
     lam1[lam1 <= 0] = 1.0
     roundness = np.sqrt(np.maximum(half_tr - disc, 0) / lam1)
 
-    size = B[:, 0].astype(np.int64)
-    height = (rows[:, :, 0] > 0).sum(axis=1)
-    peak_raw = (g * m).reshape(K, -1).max(axis=1)
-    first = m.reshape(K, -1).argmax(axis=1)  # raster-first pixel: the blob's identity across windows
-    key = (o[:, 1] + first // P).astype(np.int64) * W + o[:, 0] + first % P
-    touch = B[:, [3, 6, 1, 2]] > 0  # left, right, top, bottom
+    size = S[:, 0].astype(np.int64)
+    height = (S[:, 5:] > 0).sum(axis=1)
+    peak_raw = (g.reshape(K, -1) * m).max(axis=1)
+    first = m.argmax(axis=1)  # raster-first pixel: the blob's identity across windows
+    key = o[:, 1].astype(np.int64) * W + o[:, 0] + _offsets(P, W)[first]
+    touch = S[:, 1:5] > 0  # left, right, top, bottom
     at = o[:, [0, 0, 1, 1]] == (0, W - P, 0, H - P)
-    cut = (touch & ~at).any(axis=1)
+    cut = (touch > at).any(axis=1)
+    edge = (touch & at).any(axis=1)
     sat = peak_raw >= params.full_scale
-    flags = (EDGE * (touch & at).any(axis=1)
-             | SATURATED * sat
-             | TOO_SMALL * ((size < params.min_area) | (height < params.row_step))
-             | TOO_LARGE * (size > params.max_area)
-             | SMEAR * (sat & (roundness < params.saturated_min_roundness))).astype(np.uint8)
+    flags = np.zeros(K, np.uint8)
+    flags[edge] = EDGE
+    flags[sat] |= SATURATED
+    flags[(size < params.min_area) | (height < params.row_step)] |= TOO_SMALL
+    flags[size > params.max_area] |= TOO_LARGE
+    flags[sat & (roundness < params.saturated_min_roundness)] |= SMEAR
     peak = peak_raw - bg
-    check = np.flatnonzero(found & ~sat & ~cut & (roundness < params.merge_check_roundness)
-                           & (size >= params.min_area))
-    if len(check):
-        two = _split_peaks(g[check], m[check], peak[check], bg, P, params.merge_levels)
+    odd = found & ~sat & ~cut & (roundness < params.merge_check_roundness) & (size >= params.min_area)
+    if odd.any():
+        check = np.flatnonzero(odd)
+        two = _split_peaks(g[check], m[check].reshape(-1, P, P), peak[check], bg, P, params.merge_levels)
         flags[check[two]] |= MERGED
     # A pair is not round, and neither is a spot cut by the frame's edge; both are kept, flagged.
-    flags |= np.uint8(NOT_ROUND) * ((roundness < params.min_roundness) & (flags & (MERGED | EDGE) == 0))
-    xy = C[:, [1, 0], [0, 1]] + o
+    flags[(roundness < params.min_roundness) & ~edge & (flags & MERGED == 0)] |= NOT_ROUND
+    xy = C[:, 1:3] + o
 
     extra = None
-    if find_extra:
-        # Labels run in raster order and windows are stacked, so window k owns a contiguous range.
-        top_label = np.maximum.accumulate(lab3.reshape(K, -1).max(axis=1))
+    if find_extra and n_lab - 1 > np.count_nonzero(chosen > 0):
+        # Some window held more than one blob. Labels run in raster order and windows are
+        # stacked, so window k owns a contiguous range of labels.
+        top_label = np.maximum.accumulate(labf.max(axis=1))
         busy = np.flatnonzero(np.diff(top_label, prepend=0) > 1)
-        extra = np.zeros((0, 2))
-        if len(busy):
-            sub = lab3[busy]
-            labels, first_at = np.unique(sub, return_index=True)
-            keep = (labels > 0) & ~np.isin(labels, chosen[busy])
-            j, yy, xx = np.unravel_index(first_at[keep], sub.shape)
-            extra = (o[busy][j] + np.stack([xx, yy], axis=1)).astype(float)
+        sub = lab3[busy]
+        labels, first_at = np.unique(sub, return_index=True)
+        keep = (labels > 0) & ~np.isin(labels, chosen[busy])
+        j, yy, xx = np.unravel_index(first_at[keep], sub.shape)
+        extra = (o[busy][j] + np.stack([xx, yy], axis=1)).astype(float)
     return (found, xy, size, peak, roundness, flags, key, cut), extra
 
 
 def measure_blobs(image: np.ndarray, centres: np.ndarray, params: BlobParams, background: float,
-                  threshold: int, find_extra: bool = False) -> Measured:
+                  threshold: int, find_extra: bool = False, keep_rejected: bool = True) -> Measured:
     """Measures the blob nearest each of centres (K, 2) px in windows around them -> Measured.
 
     Blobs that reach their window's border are measured again, once, in a window of
@@ -201,18 +231,33 @@ def measure_blobs(image: np.ndarray, centres: np.ndarray, params: BlobParams, ba
     find_extra, every other blob that showed in a window gets a window of its own in a next
     pass (at most _MAX_PASSES): the full-frame search relies on this for markers closer
     together than its candidate spacing. Duplicates (two windows on one blob) are dropped,
-    keeping the first. Rejected blobs are returned too, flagged; callers filter with REJECTED.
+    keeping the first. Rejected blobs are dropped unless keep_rejected.
     """
     P = params.window_px
     H, W = image.shape
     P2 = min(2 * P + 1, (min(H, W) - 1) | 1)
-    out = []
     todo, src = np.asarray(centres, float), np.arange(len(centres))
+    if not len(todo):
+        return _empty()
+    res, extra = _measure_pass(image, todo, P, background, threshold, params, find_extra)
+    found, cut = res[0], res[7]
+    if extra is None and not (found & cut).any():  # the usual frame: one pass, nothing to redo
+        flags = res[5]
+        sel = np.flatnonzero(found if keep_rejected else found & ((flags & REJECTED) == 0))
+        key = res[6][sel]
+        if len(key) > 1:
+            _, first = np.unique(key, return_index=True)
+            if len(first) < len(sel):
+                sel = sel[np.sort(first)]
+        return Measured(res[1][sel], res[2][sel], res[3][sel], res[4][sel], flags[sel], sel, res[6][sel])
+    out = []
     for n_pass in range(_MAX_PASSES if find_extra else 1):
-        if not len(todo):
-            break
-        (found, xy, size, peak, rnd, flags, key, cut), extra = _measure_pass(
-            image, todo, P, background, threshold, params, find_extra and n_pass + 1 < _MAX_PASSES)
+        if n_pass:
+            if not len(todo):
+                break
+            res, extra = _measure_pass(image, todo, P, background, threshold, params,
+                                       find_extra and n_pass + 1 < _MAX_PASSES)
+        found, xy, size, peak, rnd, flags, key, cut = res
         redo = np.flatnonzero(found & cut)
         if len(redo) and P2 > P:
             (f2, xy2, size2, peak2, rnd2, fl2, key2, cut2), _ = _measure_pass(
@@ -229,8 +274,6 @@ def measure_blobs(image: np.ndarray, centres: np.ndarray, params: BlobParams, ba
         seen = np.concatenate([o[6] for o in out])
         extra = extra[~np.isin(extra[:, 1].astype(np.int64) * W + extra[:, 0].astype(np.int64), seen)]
         todo, src = extra, np.full(len(extra), -1)
-    if not out:
-        return _empty()
     cols = [np.concatenate(c) for c in zip(*out)]
     _, first = np.unique(cols[6], return_index=True)
     first.sort()
@@ -240,13 +283,15 @@ def measure_blobs(image: np.ndarray, centres: np.ndarray, params: BlobParams, ba
         d = np.abs(cols[0][cut, None, :] - cols[0][None, cut, :]).max(axis=2)
         dup = np.any(np.tril(d < P2, -1), axis=1)
         cols = [np.delete(c, cut[dup], axis=0) for c in cols]
+    if not keep_rejected:
+        ok = (cols[4] & REJECTED) == 0
+        cols = [c[ok] for c in cols]
     return Measured(*cols)
 
 
-def to_detections(m: Measured, camera: str, seq: int, keep_rejected: bool) -> Detections:
-    """Measured -> sync.types.Detections, dropping rejected blobs unless keep_rejected."""
-    keep = slice(None) if keep_rejected else (m.flags & REJECTED) == 0
-    return Detections(camera, seq, m.xy[keep], m.size[keep], m.peak[keep], m.roundness[keep], m.flags[keep])
+def to_detections(m: Measured, camera: str, seq: int) -> Detections:
+    """Measured -> sync.types.Detections."""
+    return Detections(camera, seq, m.xy, m.size, m.peak, m.roundness, m.flags)
 
 
 def detect_in_windows(image: np.ndarray, predicted: np.ndarray, background: float, noise: float,
@@ -264,12 +309,8 @@ def detect_in_windows(image: np.ndarray, predicted: np.ndarray, background: floa
     if predicted.ndim != 2 or predicted.shape[1] != 2:
         raise VisionError(f"predicted positions must be (K, 2) px, got shape {predicted.shape}")
     H, W = image.shape
-    ok = np.flatnonzero(np.all(np.isfinite(predicted), axis=1) & (predicted[:, 0] > -0.5)
-                        & (predicted[:, 0] < W - 0.5) & (predicted[:, 1] > -0.5) & (predicted[:, 1] < H - 0.5))
-    thr = params.threshold(background, noise)
-    m = measure_blobs(image, predicted[ok], params, background, thr)
-    m = m._replace(source=ok[m.source])
-    det = to_detections(m, camera, seq, keep_rejected)
-    if keep_rejected:
-        return det, m.source
-    return det, m.source[(m.flags & REJECTED) == 0]
+    inside = np.all((predicted > -0.5) & (predicted < (W - 0.5, H - 0.5)), axis=1)  # NaN compares False
+    ok = None if inside.all() else np.flatnonzero(inside)
+    m = measure_blobs(image, predicted if ok is None else predicted[ok], params, background,
+                      params.threshold(background, noise), keep_rejected=keep_rejected)
+    return to_detections(m, camera, seq), m.source if ok is None else ok[m.source]
