@@ -11,8 +11,9 @@ w.r.t. rvec, t, f, c, distortion; a point's block is d/dt @ R).
   jac_sparsity (jac='2-point'); steps by LSMR.
 - method='reduced' (default): the points are eliminated, as the Schur complement does in every
   production bundle adjuster. Each evaluation solves every group's points for the current cameras
-  (vectorised Gauss-Newton with the loss's IRLS weights, 3M unknowns per group) and least_squares
-  sees the camera parameters only, with the reduced Jacobian J_c - J_p (J_p' W J_p)^-1 J_p' W J_c.
+  (vectorised Newton steps on the robust cost, 3M unknowns per group) and least_squares
+  sees the camera parameters only, with the reduced Jacobian J_c - J_p (J_p' H J_p)^-1 J_p' H J_c
+  (H: the loss's Newton weights).
   At the inner optimum its gradient is the full problem's (envelope theorem), so both methods reach
   the same minimum; the reduced one needs a few exact dense steps instead of many LSMR iterations.
 
@@ -182,17 +183,36 @@ class _Cams:
         return uv, np.concatenate(blocks, axis=-1) if blocks else np.zeros((len(X), 2, 0)), dX
 
 
-def _irls_weight(loss: str, z: np.ndarray) -> np.ndarray:
-    """rho'(z) for least_squares' losses, z = (r / f_scale)^2."""
+def _loss_weights(loss: str, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """z = (r / f_scale)^2 -> rho'(z) (gradient weight) and the Newton weight rho'(z) + 2 z rho''(z),
+    floored at rho'(z) / 2: exact for residuals within f_scale, damped like IRLS beyond, where the
+    loss flattens and a pure Newton step on a point would run off."""
     if loss == "linear":
-        return np.ones_like(z)
+        one = np.ones_like(z)
+        return one, one
     if loss == "soft_l1":
-        return 1.0 / np.sqrt(1.0 + z)
+        g = 1.0 / np.sqrt(1.0 + z)
+        h = g / (1.0 + z)
+    elif loss == "huber":
+        g = np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
+        h = np.where(z <= 1.0, 1.0, 0.0)
+    elif loss == "cauchy":
+        g = 1.0 / (1.0 + z)
+        h = g * (1.0 - z) / (1.0 + z)
+    else:
+        raise CalibrationError(f"bundle_adjust: loss must be linear, soft_l1, huber or cauchy, got {loss!r}")
+    return g, np.maximum(h, 0.5 * g)
+
+
+def _rho(loss: str, z: np.ndarray) -> np.ndarray:
+    """least_squares' loss functions rho(z), z = (r / f_scale)^2."""
+    if loss == "linear":
+        return z
+    if loss == "soft_l1":
+        return 2.0 * (np.sqrt(1.0 + z) - 1.0)
     if loss == "huber":
-        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
-    if loss == "cauchy":
-        return 1.0 / (1.0 + z)
-    raise CalibrationError(f"bundle_adjust: loss must be linear, soft_l1, huber or cauchy, got {loss!r}")
+        return np.where(z <= 1.0, z, 2.0 * np.sqrt(np.maximum(z, 1.0)) - 1.0)
+    return np.log1p(z)  # cauchy; the name was checked by _loss_weights
 
 
 class _Reduced:
@@ -209,18 +229,20 @@ class _Reduced:
         self._key: bytes | None = None
         self._S = None
 
-    def _linearise(self, x: np.ndarray, X: np.ndarray, want_camera: bool = True):
-        """-> r (C, G, M, 2), Jp (C, G, M, 2, 3), Jc [C x (G, M, 2, k_c)] or None (zero where unseen);
-        distance residuals rd (G, K) and their d/dX_a u (G, K, 3)."""
-        G, M = self.G, self.M
+    def _linearise(self, x: np.ndarray, X: np.ndarray, want_camera: bool = True, groups=slice(None)):
+        """X (G', M, 3) points of the groups given -> r (C, G', M, 2), Jp (C, G', M, 2, 3), Jc
+        [C x (G', M, 2, k_c)] or None (zero where unseen); distance residuals rd (G', K) and their
+        d/dX_a u (G', K, 3)."""
+        G, M = X.shape[0], self.M
+        seen, obs0 = self.seen[:, groups], self.obs0[:, groups]
         r = np.empty((self.C, G, M, 2))
         Jp = np.empty((self.C, G, M, 2, 3))
         Jc = []
         flat = X.reshape(-1, 3)
         for c in range(self.C):
             proj, jc, jp = self.cams.project(x, c, flat, want_camera)
-            m = self.seen[c][..., None]
-            r[c] = np.where(m, proj.reshape(G, M, 2) - self.obs0[c], 0.0)
+            m = seen[c][..., None]
+            r[c] = np.where(m, proj.reshape(G, M, 2) - obs0[c], 0.0)
             Jp[c] = np.where(m[..., None], jp.reshape(G, M, 2, 3), 0.0)
             if want_camera:
                 Jc.append(np.where(m[..., None], jc.reshape(G, M, 2, -1), 0.0))
@@ -230,22 +252,23 @@ class _Reduced:
         u = self.weight * d / np.where(n > 0, n, 1.0)[..., None]
         return r, Jp, Jc if want_camera else None, rd, u
 
-    def _normal(self, r, Jp, rd, u):
-        """IRLS normal equations of every group's points -> A (G, 3M, 3M), g (G, 3M), W, Wd."""
-        G, M = self.G, self.M
-        W = _irls_weight(self.loss, (r / self.f_scale) ** 2)
-        Wd = _irls_weight(self.loss, (rd / self.f_scale) ** 2)
-        JW = Jp * W[..., None]
+    def _normal(self, r, Jp, rd, u, newton: bool = True):
+        """Normal equations of every group's points for the robust cost -> A (G, 3M, 3M), gradient
+        g (G, 3M), and the weights used, w (C, G, M, 2): Newton's, or with newton=False rho' (IRLS)."""
+        G, M, C = r.shape[1], self.M, self.C
+        w, H = _loss_weights(self.loss, (r / self.f_scale) ** 2)
+        wd, Hd = _loss_weights(self.loss, (rd / self.f_scale) ** 2)
+        if not newton:
+            H, Hd = w, wd
         # sum over cameras and u/v rows as one batched matmul: (G M, 3, 2C) @ (G M, 2C, 3)
-        C = self.C
-        JWt = JW.transpose(1, 2, 4, 0, 3).reshape(G * M, 3, 2 * C)
-        Am = np.matmul(JWt, Jp.transpose(1, 2, 0, 3, 4).reshape(G * M, 2 * C, 3)).reshape(G, M, 3, 3)
-        gm = np.matmul(JWt, r.transpose(1, 2, 0, 3).reshape(G * M, 2 * C, 1)).reshape(G, M, 3)
+        JH = (Jp * H[..., None]).transpose(1, 2, 4, 0, 3).reshape(G * M, 3, 2 * C)
+        Am = np.matmul(JH, Jp.transpose(1, 2, 0, 3, 4).reshape(G * M, 2 * C, 3)).reshape(G, M, 3, 3)
+        gm = np.einsum("cgmji,cgmj->gmi", Jp, w * r)
         A = np.zeros((G, M, 3, M, 3))
         for m in range(M):
             A[:, m, :, m, :] = Am[:, m]
-        uu = Wd[..., None, None] * u[..., :, None] * u[..., None, :]
-        gd = (Wd * rd)[..., None] * u
+        uu = Hd[..., None, None] * u[..., :, None] * u[..., None, :]
+        gd = (wd * rd)[..., None] * u
         for k, (a, b) in enumerate(self.pairs):
             A[:, a, :, a, :] += uu[:, k]
             A[:, b, :, b, :] += uu[:, k]
@@ -254,53 +277,79 @@ class _Reduced:
             gm[:, a] += gd[:, k]
             gm[:, b] -= gd[:, k]
         A = A.reshape(G, 3 * M, 3 * M) + 1e-12 * np.eye(3 * M)
-        return A, gm.reshape(G, 3 * M), W, Wd
+        return A, gm.reshape(G, 3 * M), H
 
-    def solve_points(self, x: np.ndarray, max_iter: int = 10, tol: float = 1e-8):
+    def solve_points(self, x: np.ndarray, max_iter: int = 10, tol: float = 1e-7):
         """Points for cameras x by IRLS Gauss-Newton from the last solution -> linearisation at them."""
         X = self.points
         if self._S is not None:      # first-order prediction from the last Jacobian: d points / d cameras
             X = self._X_lin + (self._S @ (x - self._x_lin)).reshape(X.shape)
+        X = X.copy()
+        active = np.arange(self.G)      # groups still moving: a few slow ones must not cost the rest
         for it in range(max_iter):
-            lin = self._linearise(x, X, want_camera=False)
-            A, g, _, _ = self._normal(lin[0], lin[1], lin[3], lin[4])
+            lin = self._linearise(x, X[active], want_camera=False, groups=active)
+            A, g, _ = self._normal(lin[0], lin[1], lin[3], lin[4])
             step = -np.linalg.solve(A, g[..., None])[..., 0]
-            X = X + step.reshape(X.shape)
-            if np.max(np.abs(step), initial=0.0) < tol:
+            X[active] += step.reshape(-1, self.M, 3)
+            active = active[np.max(np.abs(step), axis=1) >= tol]
+            if not len(active):
                 break
         lin = self._linearise(x, X)
-        log.debug("points solved in %d iterations, last step %.2g m", it + 1, np.max(np.abs(step), initial=0.0))
+        log.debug("points solved in %d iterations, %d groups short of %.0e m", it + 1, len(active), tol)
         self.points = X
         return lin
 
     def _at(self, x: np.ndarray):
         key = x.tobytes()
         if key != self._key:
-            self._cache = self.solve_points(x)
+            self._cache = self._compressed(x)
             self._key = key
         return self._cache
 
+    def _compressed(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """-> f (n + 1,), J (n + 1, n): the reduced problem at x, compressed to n + 1 rows.
+
+        With w = rho'(z) (IRLS weights), the reduced camera system M = J_r' W J_r (the Schur complement
+        Jc' W Jc - B' A^-1 B, never forming J_r) and gradient b = J_r' W r give J = [R; 0] with
+        R' R = M and f = [R'^-1 b; e], e chosen so that |f|^2 = sum f_scale^2 rho(z), the robust cost.
+        least_squares then sees exactly the cost, its gradient and a Gauss-Newton model, in n + 1 rows
+        instead of one per observation. (e is real: b' M^-1 b <= sum w r^2 <= the cost, rho concave.)
+        """
+        import scipy.linalg as sl
+
+        r, Jp, Jc, rd, u = self.solve_points(x)
+        G, M, n = self.G, self.M, self.cams.n
+        fs2 = self.f_scale ** 2
+        cost2 = fs2 * (np.sum(_rho(self.loss, (r / self.f_scale) ** 2)) + np.sum(_rho(self.loss, (rd / self.f_scale) ** 2)))
+        A, gp, w = self._normal(r, Jp, rd, u, newton=False)
+        B = np.zeros((G, M, 3, n))
+        Mc = np.zeros((n, n))
+        bc = np.zeros(n)
+        for c in range(self.C):
+            cols = self.cams.cols(c)
+            if not len(cols):
+                continue
+            B[..., cols] += np.matmul((Jp[c] * w[c][..., None]).swapaxes(2, 3), Jc[c])
+            jc = Jc[c].reshape(-1, len(cols))
+            ww = w[c].reshape(-1)
+            Mc[np.ix_(cols, cols)] += (jc * ww[:, None]).T @ jc
+            bc[cols] += jc.T @ (ww * r[c].reshape(-1))
+        B = B.reshape(G * 3 * M, n)
+        AiB = np.linalg.solve(A, B.reshape(G, 3 * M, n)).reshape(G * 3 * M, n)
+        self._S, self._X_lin, self._x_lin = -AiB, self.points.copy(), x.copy()    # d points / d cameras
+        Mr = Mc - B.T @ AiB
+        b = bc - AiB.T @ gp.reshape(-1)
+        Mr = 0.5 * (Mr + Mr.T) + 1e-12 * np.trace(Mr) / max(n, 1) * np.eye(n)
+        R = sl.cholesky(Mr, lower=False)
+        head = sl.solve_triangular(R, b, trans="T", lower=False)
+        e = np.sqrt(max(cost2 - head @ head, 0.0))
+        return np.r_[head, e], np.vstack([R, np.zeros((1, n))])
+
     def fun(self, x: np.ndarray) -> np.ndarray:
-        r, _, _, rd, _ = self._at(x)
-        return np.concatenate([r[c][self.seen[c]].ravel() for c in range(self.C)] + [rd.ravel()])
+        return self._at(x)[0]
 
     def jac(self, x: np.ndarray) -> np.ndarray:
-        r, Jp, Jc, rd, u = self._at(x)
-        G, M, n = self.G, self.M, self.cams.n
-        A, _, W, Wd = self._normal(r, Jp, rd, u)
-        B = np.zeros((G, M, 3, n))
-        for c in range(self.C):
-            B[..., self.cams.cols(c)] += np.matmul((Jp[c] * W[c][..., None]).swapaxes(2, 3), Jc[c])
-        S = np.linalg.solve(A, B.reshape(G, 3 * M, n)).reshape(G, M, 3, n)      # d points / d cameras
-        self._S, self._X_lin, self._x_lin = -S.reshape(-1, n), self.points.copy(), x.copy()
-        rows = []
-        for c in range(self.C):
-            Jr = -np.matmul(Jp[c], S)                                            # (G, M, 2, n)
-            Jr[..., self.cams.cols(c)] += Jc[c]
-            rows.append(Jr[self.seen[c]].reshape(-1, n))
-        a, b = self.pairs[:, 0], self.pairs[:, 1]
-        rows.append(-np.einsum("gki,gkin->gkn", u, S[:, a] - S[:, b]).reshape(-1, n))
-        return np.concatenate(rows)
+        return self._at(x)[1]
 
 
 class _Full:
@@ -358,7 +407,7 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
                   pairs: np.ndarray | None = None, distances: np.ndarray | None = None,
                   distance_weight: float = 1000.0, loss: str = "soft_l1", f_scale_px: float = 1.0,
                   method: str = "reduced", jac: str = "analytic", max_nfev: int = 100,
-                  ftol: float = 1e-8, xtol: float = 1e-10) -> BundleResult:
+                  ftol: float = 1e-6, xtol: float = 1e-10) -> BundleResult:
     """Refine C cameras and G x M points from (C, G, M, 2) distorted-pixel observations (NaN: not seen).
 
     (C, P, 2) observations with (P, 3) points are read as M = 1. points: (G, M, 3) start, metres.
@@ -389,7 +438,7 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
     if method not in ("reduced", "full") or jac not in ("analytic", "2-point"):
         raise CalibrationError(f"bundle_adjust: method must be 'reduced' or 'full' and jac 'analytic' or '2-point', "
                                f"got {method!r}, {jac!r}")
-    _irls_weight(loss, np.zeros(1))
+    _loss_weights(loss, np.zeros(1))
     seen = np.all(np.isfinite(obs), axis=3)
     use = np.all(seen.sum(axis=0) >= 2, axis=1) & np.all(np.isfinite(points), axis=(1, 2))   # (G,)
     if not use.any():
@@ -400,7 +449,8 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
               ftol=ftol, xtol=xtol, gtol=1e-12)
     if method == "reduced":
         prob = _Reduced(cams, o, p, pairs, dists, distance_weight, loss, f_scale_px)
-        sol = least_squares(prob.fun, cams.pack(), jac=prob.jac, tr_solver="lsmr", **kw)
+        # the robust loss is inside the compressed residuals (see _Reduced._compressed)
+        sol = least_squares(prob.fun, cams.pack(), jac=prob.jac, tr_solver="exact", **{**kw, "loss": "linear"})
         prob._at(sol.x)
         x_cam, solved = sol.x, prob.points
     else:
