@@ -16,7 +16,7 @@ import time
 import cv2
 import numpy as np
 
-from host_sdk.vision import detect_blobs, detect_in_windows, estimate_background
+from host_sdk.vision import CameraDetector, detect_blobs, detect_in_windows, estimate_background
 from hw_mocks.render import Sensor, SpotRenderer
 
 
@@ -79,6 +79,20 @@ def main() -> None:
     print(f"SimpleBlobDetector default / ours full frame: {sbd_t / full:6.1f}x (target >= 10x)")
     print(f"ours full frame / cv2.threshold:              {full / thr:6.1f}x (target <= 3x)")
     print(f"ours full frame / ours windows:               {full / win:6.1f}x (target >= 5x)")
+    # The capture pipeline's per-camera callable on a moving scene: full frames every 30, windows between.
+    clip = []
+    for k in range(120):
+        xy = pts + 40 * np.stack([np.sin(k / 20 + pts[:, 1]), np.cos(k / 25 + pts[:, 0])], axis=1)
+        clip.append(SpotRenderer(Sensor()).render(xy, np.full(len(xy), 2500.0), 1.5, rng))
+    best = np.inf
+    for _ in range(3):
+        det = CameraDetector("c")
+        t0 = time.perf_counter()
+        for img_k in clip:
+            det(img_k)
+        best = min(best, (time.perf_counter() - t0) / len(clip))
+    print(f"CameraDetector on a 120-frame clip (full every 30, windows between): {best * 1e3:.3f} ms/frame, "
+          f"{full / best:.1f}x less than full frame on every frame")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ Shapes: X (T, 4) as [x, y, vx, vy]; P (T, 3); Z (T, 2).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,12 +69,20 @@ def predict(X: np.ndarray, P: np.ndarray, model: KalmanModel, dt: float | None =
             ) -> tuple[np.ndarray, np.ndarray]:
     """X (T, 4), P (T, 3) -> one step ahead: X = F X, P = F P Fᵀ + Q (new arrays)."""
     d = model.dt if dt is None else float(dt)
-    q = model.Q(d)
+    A, q = _propagation(model, d)
     Xn = X.copy()
     Xn[:, :2] += d * X[:, 2:]
-    pp, pv, vv = P[:, 0], P[:, 1], P[:, 2]
-    Pn = np.stack([pp + 2 * d * pv + d * d * vv + q[0, 0], pv + d * vv + q[0, 1], vv + q[1, 1]], axis=1)
+    Pn = P @ A
+    Pn += q
     return Xn, Pn
+
+
+@functools.lru_cache(maxsize=64)
+def _propagation(model: KalmanModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(3, 3) A with (p_pp, p_pv, p_vv) @ A the entries of F P Fᵀ, and (3,) the entries of Q."""
+    A = np.array([[1.0, 0.0, 0.0], [2 * dt, 1.0, 0.0], [dt * dt, dt, 1.0]])
+    Q = model.Q(dt)
+    return A, np.array([Q[0, 0], Q[0, 1], Q[1, 1]])
 
 
 def innovation_variance(P: np.ndarray, model: KalmanModel) -> np.ndarray:

@@ -105,38 +105,49 @@ class Tracker2D:
             raise TrackError(f"dt must be a positive number of seconds, got {dt!r}")
         p, m = self.params, self.params.model
         X, P = predict(self.X, self.P, m, dt)
-        good = np.flatnonzero(np.all(np.isfinite(z), axis=1))
-        det = np.full(len(X), -1, np.int64)
-        if len(X) and len(good):
-            zg = z[good]
-            nu2 = np.sum((zg[None, :, :] - X[:, None, :2]) ** 2, axis=2)  # (T, N) px²
-            d2 = nu2 / innovation_variance(P, m)[:, None]
-            ok = (nu2 <= p.search_px ** 2) & (d2 <= p.gate_sigma ** 2)
-            rows = np.flatnonzero(ok.any(axis=1))
-            cols = np.flatnonzero(ok.any(axis=0))
-            if len(rows):
-                sub = np.where(ok[np.ix_(rows, cols)], d2[np.ix_(rows, cols)], _FORBIDDEN)
+        T, N = len(X), len(z)
+        det = np.full(T, -1, np.int64)
+        if T and N:
+            nu2 = (z[None, :, 0] - X[:, :1]) ** 2 + (z[None, :, 1] - X[:, 1:2]) ** 2  # (T, N) px²; NaN rows never pass
+            S = innovation_variance(P, m)
+            ok = (nu2 <= p.search_px ** 2) & (nu2 <= (p.gate_sigma ** 2) * S[:, None])
+            per_row = ok.sum(axis=1)
+            if per_row.max(initial=0) <= 1 and ok.sum(axis=0).max(initial=0) <= 1:
+                r, c = np.nonzero(ok)  # no track or detection has a rival: nothing to assign
+                det[r] = c
+            else:
+                rows, cols = np.flatnonzero(per_row), np.flatnonzero(ok.any(axis=0))
+                okr = ok[np.ix_(rows, cols)]
+                sub = np.where(okr, nu2[np.ix_(rows, cols)] / S[rows, None], _FORBIDDEN)
                 r, c = linear_sum_assignment(sub)
-                keep = sub[r, c] < _FORBIDDEN
-                det[rows[r[keep]]] = good[cols[c[keep]]]
+                keep = okr[r, c]
+                det[rows[r[keep]]] = cols[c[keep]]
         hit = det >= 0
-        if hit.any():
+        if hit.all():
+            X, P = update(X, P, z[det], m)
+        elif hit.any():
             X[hit], P[hit] = update(X[hit], P[hit], z[det[hit]], m)
         missed = np.where(hit, 0, self.missed + 1)
-        alive = (missed <= p.max_missed) & ~self._duplicates(X, hit)
-        died = self.ids[~alive]
-        taken = np.zeros(len(z), bool)
+        alive = missed <= p.max_missed
+        if not hit.all():
+            alive &= ~self._duplicates(X, hit)
+        taken = np.zeros(N, bool)
         taken[det[hit]] = True
-        new = np.flatnonzero(~taken & np.all(np.isfinite(z), axis=1))
-        Xb, Pb = init_state(z[new], m)
+        new = np.flatnonzero(~taken & np.isfinite(z[:, 0]) & np.isfinite(z[:, 1]))
         born = np.arange(self._next_id, self._next_id + len(new), dtype=np.int64)
-        self._next_id += len(new)
-        self.ids = np.concatenate([self.ids[alive], born])
-        self.X = np.concatenate([X[alive], Xb])
-        self.P = np.concatenate([P[alive], Pb])
-        self.missed = np.concatenate([missed[alive], np.zeros(len(new), np.int64)])
-        detection = np.concatenate([det[alive], new])
-        if len(died) or len(born):
+        if alive.all() and not len(new):
+            died = born  # empty
+            self.X, self.P, self.missed = X, P, missed
+            detection = det
+        else:
+            died = self.ids[~alive]
+            Xb, Pb = init_state(z[new], m)
+            self._next_id += len(new)
+            self.ids = np.concatenate([self.ids[alive], born])
+            self.X = np.concatenate([X[alive], Xb])
+            self.P = np.concatenate([P[alive], Pb])
+            self.missed = np.concatenate([missed[alive], np.zeros(len(new), np.int64)])
+            detection = np.concatenate([det[alive], new])
             log.debug("tracks: %d born, %d died, %d alive", len(born), len(died), len(self.ids))
         return TrackFrame(self.ids.copy(), self.X[:, :2].copy(), detection >= 0, detection, self.missed.copy(),
                           born, died)

@@ -20,10 +20,13 @@ import numpy as np
 
 from sync.types import Detections
 
-from .params import BlobParams, check_image
+from .params import (CUT, EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL,  # noqa: F401
+                     BlobParams, check_image)
 from .windows import measure_blobs, to_detections
 
-__all__ = ["estimate_background", "find_candidates", "detect_blobs"]
+# The flag bits live in params.py and are named here too, where sync.types.Detections points.
+__all__ = ["estimate_background", "find_candidates", "detect_blobs", "MERGED", "SATURATED", "EDGE", "CUT",
+           "TOO_SMALL", "TOO_LARGE", "NOT_ROUND", "SMEAR", "REJECTED"]
 
 log = logging.getLogger(__name__)
 
