@@ -11,23 +11,24 @@ round is kept, which is what a shared machine lets one measure.
 
 from __future__ import annotations
 
+import sys
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np
 
-from host_sdk.vision import CameraDetector, detect_blobs, detect_in_windows, estimate_background
-from hw_mocks.render import Sensor, SpotRenderer
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "host_sdk" / "vision"))
+from marker_frames import spread_points  # noqa: E402
+
+from host_sdk.vision import CameraDetector, detect_blobs, detect_in_windows, estimate_background  # noqa: E402
+from hw_mocks.render import Sensor, SpotRenderer  # noqa: E402
 
 
 def frame(rng: np.random.Generator, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
     """A default-sensor frame with n round σ = 1.5 px markers of 1500-3000 DN (unsaturated), 20 px apart at least."""
     s = Sensor()
-    pts = np.zeros((0, 2))
-    while len(pts) < n:
-        p = rng.uniform(12, (s.width - 12, s.height - 12))
-        if not len(pts) or np.min(np.hypot(*(pts - p).T)) > 20:
-            pts = np.vstack([pts, p])
+    pts = spread_points(rng, n, margin=12, gap=20.0, size=(s.width, s.height))
     img = SpotRenderer(s).render(pts, rng.uniform(1500, 3000, n), 1.5, rng)
     return img, pts
 
@@ -91,8 +92,8 @@ def main() -> None:
         for img_k in clip:
             det(img_k)
         best = min(best, (time.perf_counter() - t0) / len(clip))
-    print(f"CameraDetector on a 120-frame clip (full every 30, windows between): {best * 1e3:.3f} ms/frame, "
-          f"{full / best:.1f}x less than full frame on every frame")
+    print(f"CameraDetector (detection + 2D tracking) on a 120-frame clip, full frame every 30, windows "
+          f"between: {best * 1e3:.3f} ms/frame, {best / full:.2f}x the cost of full-frame detection alone")
 
 
 if __name__ == "__main__":

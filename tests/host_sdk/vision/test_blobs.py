@@ -10,18 +10,9 @@ import pytest
 from host_sdk.vision import (EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL, BlobParams,
                              VisionError, detect_blobs, estimate_background)
 from hw_mocks.render import Sensor, SpotRenderer, blur_steps
+from marker_frames import spread_points
 
 R = SpotRenderer()
-
-
-def spread_points(rng, n, margin=12, gap=20.0, size=(1280, 800)):
-    """n points inside the frame, at least gap px apart (separate blobs)."""
-    pts = np.zeros((0, 2))
-    while len(pts) < n:
-        p = rng.uniform(margin, (size[0] - margin, size[1] - margin))
-        if not len(pts) or np.min(np.hypot(*(pts - p).T)) > gap:
-            pts = np.vstack([pts, p])
-    return pts
 
 
 def match(found, truth):

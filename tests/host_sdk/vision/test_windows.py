@@ -9,7 +9,7 @@ from host_sdk.vision import (MERGED, CameraDetector, VisionError, detect_blobs, 
 from hw_mocks.render import SpotRenderer
 from sync.types import Frame
 
-from .test_blobs import spread_points
+from marker_frames import spread_points
 
 R = SpotRenderer()
 
