@@ -68,15 +68,12 @@ def run_anipose(obs: np.ndarray, start) -> tuple[float, list[CameraModel]]:
                 for c, g in zip(start, group.cameras)]
 
 
-EXTRA: dict = {}
-
-
 def run_ours(obs: np.ndarray, start, method: str) -> tuple[float, list[CameraModel]]:
     C, F, M, _ = obs.shape
     pairs, dists = WAND.pairs()
     t0 = time.perf_counter()
     points = triangulate(obs.reshape(C, F * M, 2), start, min_angle_deg=0.0).points.reshape(F, M, 3)
-    res = bundle_adjust(start, obs, points, pairs=pairs, distances=dists, method=method, **EXTRA)
+    res = bundle_adjust(start, obs, points, pairs=pairs, distances=dists, method=method)
     return time.perf_counter() - t0, res.cameras
 
 

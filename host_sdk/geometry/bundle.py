@@ -1,21 +1,25 @@
 """Bundle adjustment: camera extrinsics (Rodrigues + t), optionally intrinsics (f, cx, cy, k1, k2),
 and 3D points in groups (wand frames) with within-group distance constraints (the wand's lengths).
 
-Both methods minimise the same robust cost with scipy's least_squares ('trf', x_scale='jac', loss
-with f_scale in pixels); the Jacobian values come analytically from cv2.projectPoints (derivatives
-w.r.t. rvec, t, f, c, distortion; a point's block is d/dt @ R).
+Both methods minimise the same robust cost, sum f_scale^2 rho((r / f_scale)^2) over reprojection
+residuals (px) and weighted distance residuals, with scipy's least_squares ('trf', x_scale='jac').
+Projection derivatives are analytic (project_with_jacobian: OpenCV's model and cv2.projectPoints'
+Jacobian, in numpy; a point's block is d/dt @ R).
 
-- method='full': every camera and point parameter in one sparse problem. A reprojection row
-  touches its camera's parameters and its point; a distance row its two points. The Jacobian is
-  assembled straight into CSR (jac='analytic') or left to grouped finite differences over the same
-  jac_sparsity (jac='2-point'); steps by LSMR.
 - method='reduced' (default): the points are eliminated, as the Schur complement does in every
   production bundle adjuster. Each evaluation solves every group's points for the current cameras
-  (vectorised Newton steps on the robust cost, 3M unknowns per group) and least_squares
-  sees the camera parameters only, with the reduced Jacobian J_c - J_p (J_p' H J_p)^-1 J_p' H J_c
-  (H: the loss's Newton weights).
-  At the inner optimum its gradient is the full problem's (envelope theorem), so both methods reach
-  the same minimum; the reduced one needs a few exact dense steps instead of many LSMR iterations.
+  (vectorised IRLS Gauss-Newton on the robust cost, 3M unknowns per group, warm-started from the last
+  solution moved by d points / d cameras), then forms the reduced camera system and hands it to
+  least_squares compressed to n + 1 rows (n camera parameters): residuals whose squared norm is
+  the robust cost, whose gradient is the reduced gradient and whose Gauss-Newton model is the
+  Schur complement with IRLS weights. The robust loss is thus applied inside (least_squares itself
+  runs with loss='linear' on the compressed rows). At the inner optimum the gradient is the full
+  problem's (envelope theorem), so it reaches the full method's minimum.
+- method='full': every camera and point parameter in one sparse problem, least_squares' own robust
+  loss, LSMR steps. A reprojection row touches its camera's parameters and its point; a distance
+  row its two points. The Jacobian is assembled straight into CSR (jac='analytic') or left to
+  grouped finite differences over the same jac_sparsity (jac='2-point'). The reference the
+  reduced method is tested against; many times slower (benchmarks/bench_bundle_adjustment.py).
 
 Gauge: the cameras in fixed_cameras keep their extrinsics; with one fixed camera the scale must
 come from distance constraints (as the wand gives), or a second camera must be fixed.
@@ -183,25 +187,18 @@ class _Cams:
         return uv, np.concatenate(blocks, axis=-1) if blocks else np.zeros((len(X), 2, 0)), dX
 
 
-def _loss_weights(loss: str, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """z = (r / f_scale)^2 -> rho'(z) (gradient weight) and the Newton weight rho'(z) + 2 z rho''(z),
-    floored at rho'(z) / 2: exact for residuals within f_scale, damped like IRLS beyond, where the
-    loss flattens and a pure Newton step on a point would run off."""
+def _loss_weight(loss: str, z: np.ndarray) -> np.ndarray:
+    """z = (r / f_scale)^2 -> rho'(z), the IRLS weight. (Newton's rho' + 2 z rho'' is negative or tiny
+    beyond f_scale, where it sends a point with large residuals off; IRLS always descends.)"""
     if loss == "linear":
-        one = np.ones_like(z)
-        return one, one
+        return np.ones_like(z)
     if loss == "soft_l1":
-        g = 1.0 / np.sqrt(1.0 + z)
-        h = g / (1.0 + z)
-    elif loss == "huber":
-        g = np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
-        h = np.where(z <= 1.0, 1.0, 0.0)
-    elif loss == "cauchy":
-        g = 1.0 / (1.0 + z)
-        h = g * (1.0 - z) / (1.0 + z)
-    else:
-        raise CalibrationError(f"bundle_adjust: loss must be linear, soft_l1, huber or cauchy, got {loss!r}")
-    return g, np.maximum(h, 0.5 * g)
+        return 1.0 / np.sqrt(1.0 + z)
+    if loss == "huber":
+        return np.where(z <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(z, 1.0)))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + z)
+    raise CalibrationError(f"bundle_adjust: loss must be linear, soft_l1, huber or cauchy, got {loss!r}")
 
 
 def _rho(loss: str, z: np.ndarray) -> np.ndarray:
@@ -212,7 +209,7 @@ def _rho(loss: str, z: np.ndarray) -> np.ndarray:
         return 2.0 * (np.sqrt(1.0 + z) - 1.0)
     if loss == "huber":
         return np.where(z <= 1.0, z, 2.0 * np.sqrt(np.maximum(z, 1.0)) - 1.0)
-    return np.log1p(z)  # cauchy; the name was checked by _loss_weights
+    return np.log1p(z)  # cauchy; the name was checked by _loss_weight
 
 
 class _Reduced:
@@ -252,14 +249,12 @@ class _Reduced:
         u = self.weight * d / np.where(n > 0, n, 1.0)[..., None]
         return r, Jp, Jc if want_camera else None, rd, u
 
-    def _normal(self, r, Jp, rd, u, newton: bool = True):
-        """Normal equations of every group's points for the robust cost -> A (G, 3M, 3M), gradient
-        g (G, 3M), and the weights used, w (C, G, M, 2): Newton's, or with newton=False rho' (IRLS)."""
+    def _normal(self, r, Jp, rd, u):
+        """IRLS normal equations of every group's points for the robust cost -> A (G, 3M, 3M),
+        gradient g (G, 3M), and the weights w (C, G, M, 2)."""
         G, M, C = r.shape[1], self.M, self.C
-        w, H = _loss_weights(self.loss, (r / self.f_scale) ** 2)
-        wd, Hd = _loss_weights(self.loss, (rd / self.f_scale) ** 2)
-        if not newton:
-            H, Hd = w, wd
+        H = w = _loss_weight(self.loss, (r / self.f_scale) ** 2)
+        Hd = wd = _loss_weight(self.loss, (rd / self.f_scale) ** 2)
         # sum over cameras and u/v rows as one batched matmul: (G M, 3, 2C) @ (G M, 2C, 3)
         JH = (Jp * H[..., None]).transpose(1, 2, 4, 0, 3).reshape(G * M, 3, 2 * C)
         Am = np.matmul(JH, Jp.transpose(1, 2, 0, 3, 4).reshape(G * M, 2 * C, 3)).reshape(G, M, 3, 3)
@@ -280,7 +275,7 @@ class _Reduced:
         return A, gm.reshape(G, 3 * M), H
 
     def solve_points(self, x: np.ndarray, max_iter: int = 10, tol: float = 1e-7):
-        """Points for cameras x by IRLS Gauss-Newton from the last solution -> linearisation at them."""
+        """Points for cameras x by IRLS Gauss-Newton steps from the predicted solution -> linearisation at them."""
         X = self.points
         if self._S is not None:      # first-order prediction from the last Jacobian: d points / d cameras
             X = self._X_lin + (self._S @ (x - self._x_lin)).reshape(X.shape)
@@ -321,7 +316,7 @@ class _Reduced:
         G, M, n = self.G, self.M, self.cams.n
         fs2 = self.f_scale ** 2
         cost2 = fs2 * (np.sum(_rho(self.loss, (r / self.f_scale) ** 2)) + np.sum(_rho(self.loss, (rd / self.f_scale) ** 2)))
-        A, gp, w = self._normal(r, Jp, rd, u, newton=False)
+        A, gp, w = self._normal(r, Jp, rd, u)
         B = np.zeros((G, M, 3, n))
         Mc = np.zeros((n, n))
         bc = np.zeros(n)
@@ -438,7 +433,7 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
     if method not in ("reduced", "full") or jac not in ("analytic", "2-point"):
         raise CalibrationError(f"bundle_adjust: method must be 'reduced' or 'full' and jac 'analytic' or '2-point', "
                                f"got {method!r}, {jac!r}")
-    _loss_weights(loss, np.zeros(1))
+    _loss_weight(loss, np.zeros(1))
     seen = np.all(np.isfinite(obs), axis=3)
     use = np.all(seen.sum(axis=0) >= 2, axis=1) & np.all(np.isfinite(points), axis=(1, 2))   # (G,)
     if not use.any():
