@@ -42,8 +42,9 @@ def _tables(P: int) -> tuple[np.ndarray, ...]:
     VW (P², 6) float32 columns [1, x, y, x², y², xy]: ``w @ VW`` is every moment of w at once.
     VM (P², 5 + P) float32 columns [1, x == 0, x == P-1, y == 1, y == P-1, y == 0 .. P-1]: the
     blob's area, its pixels on each window side (row 0 is the blank row) and per row.
-    PRI (P, P) uint8: 255 at the centre pixel, falling with the distance from it (the nearest
-    lit pixel is the argmax of lit x PRI); D1 (P, P) int32 table (i - j)².
+    PRI (P, P) float32: highest at the centre pixel, falling with the distance from it (the
+    nearest lit pixel is the argmax of lit x PRI; float, as numpy's argmax is fastest on it);
+    D1 (P, P) int32 table (i - j)².
     """
     got = _TABLES.get(P)
     if got is None:
@@ -54,9 +55,7 @@ def _tables(P: int) -> tuple[np.ndarray, ...]:
         i = np.arange(P)
         D1 = ((i[:, None] - i[None, :]) ** 2).astype(np.int32)
         d2 = D1[P // 2][:, None] + D1[P // 2][None, :]
-        rank = np.unique(d2, return_inverse=True)[1].reshape(P, P)
-        got = (VW, VM, (255 - rank * 254 // max(rank.max(), 1)).astype(np.uint8) if rank.max() < 255
-               else None, D1)
+        got = (VW, VM, (2.0 * P * P - d2).astype(np.float32), D1)
         _TABLES[P] = got
     return got
 
@@ -136,18 +135,11 @@ def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr
     # window's centre, except where the window was pushed inside the frame).
     lc = c - o
     labf = lab.reshape(K, -1)
-    if PRI is not None:
-        nearest = (b3 * PRI).reshape(K, -1).argmax(axis=1)  # all unlit: pixel 0, on the blank row
+    nearest = (b3 * PRI).reshape(K, -1).argmax(axis=1)  # all unlit: pixel 0, on the blank row
+    if (lc != P // 2).any():  # windows pushed inside the frame: their prediction is off-centre
         shifted = np.flatnonzero((lc != P // 2).any(axis=1))
-    else:
-        shifted = np.arange(K)
-    if len(shifted):
         d2 = D1[lc[shifted, 1]][:, :, None] + D1[lc[shifted, 0]][:, None, :]
-        d2 = np.where(b3[shifted], d2, 1 << 20).reshape(len(shifted), -1).argmin(axis=1)
-        if PRI is None:
-            nearest = d2
-        else:
-            nearest[shifted] = d2
+        nearest[shifted] = np.where(b3[shifted], d2, 1 << 20).reshape(len(shifted), -1).argmin(axis=1)
     chosen = labf[np.arange(K), nearest]
     chosen[chosen == 0] = -1  # nothing lit in the window
     m = labf == chosen[:, None]  # (K, P²)
@@ -184,21 +176,20 @@ def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr
 
     size = S[:, 0].astype(np.int64)
     height = (S[:, 5:] > 0).sum(axis=1)
-    peak_raw = (g.reshape(K, -1) * m).max(axis=1)
+    peak = w.max(axis=1).astype(np.float64)  # the brightest pixel is lit, so inside the blob
     first = m.argmax(axis=1)  # raster-first pixel: the blob's identity across windows
     key = o[:, 1].astype(np.int64) * W + o[:, 0] + _offsets(P, W)[first]
     touch = S[:, 1:5] > 0  # left, right, top, bottom
     at = o[:, [0, 0, 1, 1]] == (0, W - P, 0, H - P)
     cut = (touch > at).any(axis=1)
     edge = (touch & at).any(axis=1)
-    sat = peak_raw >= params.full_scale
+    sat = peak > params.full_scale - bg - 0.5
     flags = np.zeros(K, np.uint8)
     flags[edge] = EDGE
     flags[sat] |= SATURATED
     flags[(size < params.min_area) | (height < params.row_step)] |= TOO_SMALL
     flags[size > params.max_area] |= TOO_LARGE
     flags[sat & (roundness < params.saturated_min_roundness)] |= SMEAR
-    peak = peak_raw - bg
     odd = found & ~sat & ~cut & (roundness < params.merge_check_roundness) & (size >= params.min_area)
     if odd.any():
         check = np.flatnonzero(odd)
