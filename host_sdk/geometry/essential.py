@@ -1,4 +1,4 @@
-"""Relative pose of a camera pair from the essential matrix (OpenCV's 5-point RANSAC + cheirality).
+"""Relative pose of a camera pair from the essential matrix (OpenCV's 5-point USAC + cheirality).
 
 Works on undistorted normalised coordinates, so each camera keeps its own intrinsics and
 distortion. The translation comes back with unit length: metric scale is fixed elsewhere (wand).
@@ -56,7 +56,9 @@ def relative_pose(xn_a: np.ndarray, xn_b: np.ndarray, threshold: float = 1e-3,
     a = np.ascontiguousarray(xn_a[ok]).reshape(-1, 1, 2)
     b = np.ascontiguousarray(xn_b[ok]).reshape(-1, 1, 2)
     K = np.eye(3)
-    E, mask = cv2.findEssentialMat(a, b, K, method=cv2.RANSAC, prob=prob, threshold=threshold)
+    # USAC_ACCURATE: 5-point RANSAC with local optimisation and a final fit on the inliers; plain
+    # RANSAC keeps the best minimal sample (tenths of a degree off at 0.1 px noise here)
+    E, mask = cv2.findEssentialMat(a, b, K, method=cv2.USAC_ACCURATE, prob=prob, threshold=threshold)
     if E is None or E.shape[0] < 3:
         raise CalibrationError("relative_pose: no essential matrix found; the wand points may be degenerate "
                                "(all on one plane or line): wave the wand through the whole volume")

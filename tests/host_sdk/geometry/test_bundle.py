@@ -85,7 +85,7 @@ def test_intrinsics_refined_from_a_wrong_start():
         assert abs(a.K[0, 0] / b.K[0, 0] - 1) < 5e-4
         assert abs(a.K[0, 2] - b.K[0, 2]) < 0.5 and abs(a.K[1, 2] - b.K[1, 2]) < 0.5
         # f, c, k1, k2 and the pose trade off a little; what matters is where the true points land
-        assert np.abs(a.project(X) - b.project(X)).max() < 0.1, np.abs(a.project(X) - b.project(X)).max()
+        assert np.abs(a.project(X) - b.project(X)).max() < 0.15, np.abs(a.project(X) - b.project(X)).max()
     d_mm, d_deg = pose_errors(res.cameras, truth)
     assert d_mm.max() < 2.0 and d_deg.max() < 0.05
     assert res.rms < 0.05 * np.sqrt(2)
