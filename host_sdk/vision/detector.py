@@ -7,13 +7,16 @@ and the 2D tracks (host_sdk.track.Tracker2D) are stepped with what was found, ME
 left out (their tracks coast on the prediction until the pair separates). The dark level
 comes from the last full-frame run. ``tracks.detection`` indexes the returned Detections.
 
-One detector per camera, called from that camera's grab thread: it keeps state between frames
-and is not shared between threads.
+One CameraDetector per camera, called from that camera's grab thread (it keeps state between
+frames; a lock keeps a stray second caller from interleaving). ``RigDetector`` is the single
+callable that ``host_sdk.capture.Capture(detector=...)`` shares between all grab threads: it
+keeps one CameraDetector per ``frame.camera``.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 
 import numpy as np
 
@@ -24,7 +27,7 @@ from .blobs import detect_blobs, estimate_background
 from .params import MERGED, BlobParams, VisionError
 from .windows import detect_in_windows
 
-__all__ = ["CameraDetector"]
+__all__ = ["CameraDetector", "RigDetector"]
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +56,7 @@ class CameraDetector:
         self._background: tuple[float, float] | None = None
         self._since_full = 0
         self._last_seq: int | None = None
+        self._lock = threading.Lock()
 
     def _dt(self, seq: int) -> float | None:
         """Frame time from the camera's counter: a dropped frame doubles the step, not the error."""
@@ -62,6 +66,10 @@ class CameraDetector:
         return (seq - last) * self.tracker.params.model.dt
 
     def __call__(self, frame: Frame | np.ndarray) -> Detections:
+        with self._lock:
+            return self._detect(frame)
+
+    def _detect(self, frame: Frame | np.ndarray) -> Detections:
         if isinstance(frame, Frame):
             image, seq = frame.image, frame.seq
             if image is None:
@@ -91,3 +99,28 @@ class CameraDetector:
             t = tr.step(det.xy[use], dt)
             self.tracks = t._replace(detection=np.where(t.detection >= 0, use[np.maximum(t.detection, 0)], -1))
         return det
+
+
+class RigDetector:
+    """``RigDetector(params, track, full_every)(frame) -> Detections`` for every camera of a rig.
+
+    Keeps one CameraDetector per ``frame.camera`` (made on its first frame), so one object can be
+    handed to the capture loop for all grab threads; ``cameras`` maps names to them.
+    """
+
+    def __init__(self, params: BlobParams = BlobParams(), track: TrackParams | None = TrackParams(),
+                 full_every: int = 30):
+        CameraDetector("", params, track, full_every)  # settings errors now, not on the first frame
+        self._settings = (params, track, full_every)
+        self.cameras: dict[str, CameraDetector] = {}
+        self._lock = threading.Lock()
+
+    def __call__(self, frame: Frame) -> Detections:
+        if not isinstance(frame, Frame):
+            raise VisionError(f"RigDetector needs sync.types.Frame (it picks the camera by frame.camera), "
+                              f"got {type(frame).__name__}; use CameraDetector for bare images")
+        det = self.cameras.get(frame.camera)
+        if det is None:
+            with self._lock:
+                det = self.cameras.setdefault(frame.camera, CameraDetector(frame.camera, *self._settings))
+        return det(frame)

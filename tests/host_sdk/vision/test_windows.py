@@ -1,10 +1,12 @@
 """Window mode and the per-camera detector, against full-frame detection and rendered truth."""
 
+import threading
+
 import numpy as np
 import pytest
 
 from host_sdk.track import TrackParams
-from host_sdk.vision import (MERGED, CameraDetector, VisionError, detect_blobs, detect_in_windows,
+from host_sdk.vision import (MERGED, CameraDetector, RigDetector, VisionError, detect_blobs, detect_in_windows,
                              estimate_background)
 from hw_mocks.render import SpotRenderer
 from sync.types import Frame
@@ -112,3 +114,28 @@ def test_frame_without_image_is_a_clear_error():
         CameraDetector("c")(Frame("c", 1, 0, 0, None))
     with pytest.raises(VisionError, match="full_every"):
         CameraDetector("c", full_every=0)
+
+
+def test_rig_detector_keeps_each_cameras_tracks_apart_across_threads():
+    rng = np.random.default_rng(16)
+    paths = {"a": walk(rng, n=5, frames=20), "b": walk(rng, n=8, frames=20)}
+    clips = {c: [R.render(xy, np.full(len(xy), 2500.0), 1.5, rng) for xy in p] for c, p in paths.items()}
+    rig = RigDetector()
+    out = {}
+
+    def grab(cam):
+        out[cam] = [rig(Frame(cam, k, 0, 0, img)) for k, img in enumerate(clips[cam])]
+
+    threads = [threading.Thread(target=grab, args=(c,)) for c in clips]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for cam, dets in out.items():
+        solo = CameraDetector(cam)
+        for k, d in enumerate(dets):  # the same as one camera's detector alone
+            ref = solo(Frame(cam, k, 0, 0, clips[cam][k]))
+            assert d.camera == cam and np.array_equal(d.xy, ref.xy)
+        assert len(rig.cameras[cam].tracks.ids) == len(paths[cam][0])
+    with pytest.raises(VisionError, match="Frame"):
+        rig(clips["a"][0])
