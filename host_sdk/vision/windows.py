@@ -31,7 +31,6 @@ from .params import (CUT, EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, T
 
 __all__ = ["Measured", "measure_blobs", "detect_in_windows", "to_detections"]
 
-_KERNEL3 = np.ones((3, 3), np.uint8)
 _MAX_PASSES = 3  # candidate windows, then blobs they held besides their own, then once more
 _TABLES: dict[int, tuple[np.ndarray, ...]] = {}
 
