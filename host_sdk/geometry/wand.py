@@ -4,8 +4,9 @@ co-visibility spanning tree, fix metric scale from the wand length, bundle-adjus
 The wand is M collinear markers at known offsets along its axis. With three markers at unequal
 spacing each image identifies them: the middle blob lies between the two ends, and the end nearer
 the middle is the short arm's end (perspective moves the middle's image fraction only a little at
-mocap distances, so a fraction near one half is refused rather than guessed). Frames where a
-camera sees more or fewer blobs than markers are dropped for that camera.
+mocap distances, so a fraction near one half is refused rather than guessed). Among more blobs
+(reflections, the L-frame left on the floor) the wand is the one triple that fits; a camera's frame
+with none or several is dropped.
 
 The solution's frame is camera 0's (R = I, t = 0), scale from the wand; ground.py moves it onto the
 floor.
@@ -69,15 +70,43 @@ class Wand:
         return p, o[p[:, 1]] - o[p[:, 0]]
 
 
+def _triples(pts: np.ndarray, frac_lo: float, frac_hi: float, line_tol_px: float, min_length_px: float):
+    """(..., 3, 2) candidate triples -> (ok (...,), (..., 3) the triple's indices as markers 0, 1, 2)."""
+    d = np.linalg.norm(pts[..., :, None, :] - pts[..., None, :, :], axis=-1)        # (..., 3, 3)
+    # the ends are the farthest pair; the middle is the third blob
+    far = np.stack([d[..., 1, 2], d[..., 0, 2], d[..., 0, 1]], axis=-1)
+    mid = np.argmax(far, axis=-1)
+    pair_ends = np.array([(1, 2), (0, 2), (0, 1)])                                  # indexed by middle
+    e1, e2 = pair_ends[mid, 0], pair_ends[mid, 1]
+    take = lambda i: np.take_along_axis(pts, i[..., None, None], axis=-2)[..., 0, :]  # noqa: E731
+    P1, P2, Pm = take(e1), take(e2), take(mid)
+    length = np.linalg.norm(P2 - P1, axis=-1)
+    safe = np.where(length > 0, length, 1.0)
+    u = (P2 - P1) / safe[..., None]
+    rel = Pm - P1
+    off_line = np.abs(rel[..., 0] * u[..., 1] - rel[..., 1] * u[..., 0])
+    t = np.sum(rel * u, axis=-1) / safe                       # the middle's fraction from e1
+    with np.errstate(invalid="ignore"):
+        from_e1 = (t >= frac_lo) & (t <= frac_hi)             # marker 0 is e1
+        from_e2 = (1 - t >= frac_lo) & (1 - t <= frac_hi)
+        ok = (off_line <= line_tol_px) & (length >= min_length_px) & (from_e1 ^ from_e2)
+    lab = np.stack([np.where(from_e1, e1, e2), mid, np.where(from_e1, e2, e1)], axis=-1)
+    return ok, lab
+
+
 def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraModel] | None = None,
                      line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 1.5) -> np.ndarray:
     """(C, F, K, 2) unlabelled blob centroids (NaN-padded, K >= M) -> (C, F, M, 2) labelled, NaN if dropped.
 
-    A camera's frame is dropped unless it has exactly M blobs that are collinear within line_tol_px,
-    at least min_length_px long, and (3 markers) whose middle fraction is possible for a wand whose
-    ends' depths differ by at most max_depth_ratio. With cameras given, the tests run on undistorted
-    pixels (lines stay straight); the returned coordinates are the input's.
+    Every triple of a camera's blobs is a candidate: collinear within line_tol_px, at least
+    min_length_px long, and with a middle fraction possible for a wand whose ends' depths differ
+    by at most max_depth_ratio. A frame is kept only when exactly one triple qualifies, so a
+    stray reflection or a static marker (the L-frame) is ignored, but a missing wand marker or a
+    second wand-like line drops the frame. With cameras given, the tests run on undistorted pixels
+    (lines stay straight); the returned coordinates are the input's.
     """
+    from itertools import combinations
+
     blobs = np.asarray(blobs, float)
     if blobs.ndim != 4 or blobs.shape[3] != 2:
         raise CalibrationError(f"label_wand_blobs: blobs must be (C, F, K, 2) NaN-padded, got shape {blobs.shape}")
@@ -89,46 +118,27 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
     out = np.full((C, F, M, 2), np.nan)
     if K < M:
         return out
-    finite = np.all(np.isfinite(blobs), axis=3)                      # (C, F, K)
-    count = finite.sum(axis=2)
     o = np.asarray(wand.offsets)
     frac = (o[1] - o[0]) / (o[2] - o[0])
     # image fraction of the middle marker for end depth ratios rho in [1/max, max]
-    lo_f = min(frac * r / ((1 - frac) + frac * r) for r in (1 / max_depth_ratio, max_depth_ratio))
-    hi_f = max(frac * r / ((1 - frac) + frac * r) for r in (1 / max_depth_ratio, max_depth_ratio))
+    f_ends = [frac * r / ((1 - frac) + frac * r) for r in (1 / max_depth_ratio, max_depth_ratio)]
+    T = np.array(list(combinations(range(K), 3)))                                   # (T, 3)
+    count = np.all(np.isfinite(blobs), axis=3).sum(axis=2)
     for c in range(C):
-        sel = np.flatnonzero(count[c] == M)
+        sel = np.flatnonzero(count[c] >= M)
         if not len(sel):
             continue
-        # the M finite blobs of each selected frame, in their stored order
-        order = np.argsort(~finite[c, sel], axis=1, kind="stable")[:, :M]
-        raw = np.take_along_axis(blobs[c, sel], order[..., None], axis=1)             # (n, 3, 2)
+        raw = blobs[c, sel]                                                          # (n, K, 2)
         pts = raw
         if cameras is not None:
             cam = cameras[c]
             pts = cam.normalized_to_pixels(cam.undistort_points(raw.reshape(-1, 2))).reshape(raw.shape)
-        d = np.linalg.norm(pts[:, :, None] - pts[:, None, :], axis=3)                  # (n, 3, 3)
-        # the ends are the farthest pair; the middle is the third blob
-        pair_ends = np.array([(1, 2), (0, 2), (0, 1)])                                 # indexed by middle
-        far = np.stack([d[:, 1, 2], d[:, 0, 2], d[:, 0, 1]], axis=1)
-        mid = np.argmax(far, axis=1)
-        e1, e2 = pair_ends[mid, 0], pair_ends[mid, 1]
-        idx = np.arange(len(sel))
-        P1, P2, Pm = pts[idx, e1], pts[idx, e2], pts[idx, mid]
-        length = np.linalg.norm(P2 - P1, axis=1)
-        u = (P2 - P1) / np.where(length > 0, length, 1.0)[:, None]
-        rel = Pm - P1
-        off_line = np.abs(rel[:, 0] * u[:, 1] - rel[:, 1] * u[:, 0])
-        t = np.sum(rel * u, axis=1) / np.where(length > 0, length, 1.0)
-        # t: fraction from e1; the marker-0 end is the one whose fraction matches frac
-        from_e1 = (t >= lo_f) & (t <= hi_f)
-        from_e2 = (1 - t >= lo_f) & (1 - t <= hi_f)
-        ok = (off_line <= line_tol_px) & (length >= min_length_px) & (from_e1 ^ from_e2)
-        first = np.where(from_e1, e1, e2)
-        last = np.where(from_e1, e2, e1)
-        lab = np.stack([first, mid, last], axis=1)                                    # (n, 3) blob index per marker
-        labelled = np.take_along_axis(raw, lab[..., None], axis=1)
-        out[c, sel[ok]] = labelled[ok]
+        ok, lab = _triples(pts[:, T], min(f_ends), max(f_ends), line_tol_px, min_length_px)   # (n, T)
+        one = ok.sum(axis=1) == 1
+        best = np.argmax(ok, axis=1)
+        idx = T[best][np.arange(len(sel))[:, None], lab[np.arange(len(sel)), best]]    # (n, 3) blob per marker
+        labelled = np.take_along_axis(raw, idx[..., None], axis=1)
+        out[c, sel[one]] = labelled[one]
     kept = np.all(np.isfinite(out), axis=(2, 3)).sum(axis=1)
     log.info("label_wand_blobs: frames kept per camera %s of %d", kept.tolist(), F)
     return out

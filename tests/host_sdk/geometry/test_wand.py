@@ -90,14 +90,20 @@ def test_labelling_matches_truth_and_drops_ambiguous_frames():
     assert kept.sum() >= 0.85 * full.sum()               # and few good frames are lost
 
 
-def test_labelling_refuses_extra_blobs_and_two_marker_wands():
+def test_labelling_ignores_strays_but_not_a_second_wand_or_a_missing_marker():
     truth = ring_layout(2)
     _, obs = wand_observations(truth, 50, SIGMA_PX, 1, dropout=0.0)
-    blobs = np.concatenate([obs, np.full(obs.shape[:2] + (1, 2), np.nan)], axis=2)
-    blobs[0, :, 3] = [100.0, 100.0]                      # a reflection in every frame of camera 0
+    full = np.all(np.isfinite(obs), axis=(2, 3))
+    blobs = np.full(obs.shape[:2] + (6, 2), np.nan)
+    blobs[:, :, :3] = obs
+    blobs[0, :, 3] = [100.0, 100.0]                      # camera 0: a reflection in every frame
+    blobs[1, :, 3:] = obs[1] + [0.0, 40.0]               # camera 1: a second wand-like line
+    blobs[0, :5, 1] = np.nan                             # camera 0, frames 0-4: the middle marker missed
     lab = label_wand_blobs(blobs, WAND, truth)
-    assert np.all(np.isnan(lab[0]))
-    assert np.isfinite(lab[1]).any()
+    keep0 = full[0] & (np.arange(50) >= 5)
+    assert keep0.sum() > 30 and np.array_equal(lab[0][keep0], obs[0][keep0])
+    assert np.all(np.isnan(lab[0, :5]))
+    assert np.all(np.isnan(lab[1]))
     with pytest.raises(CalibrationError, match="3 markers"):
         label_wand_blobs(blobs, Wand((0.0, 0.5)))
     with pytest.raises(CalibrationError, match="unequal spacing"):

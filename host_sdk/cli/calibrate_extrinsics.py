@@ -1,0 +1,171 @@
+"""`mocap-rig calibrate wand` and `mocap-rig calibrate ground`: extrinsics from a recorded take.
+
+    mocap-rig calibrate wand --take wand.take --intrinsics intrinsics.toml --wand-length 500 --out calibration.toml
+    mocap-rig calibrate ground --take lframe.take --calibration calibration.toml
+
+`wand` reads the marker detections of a take in which the 3-marker wand was waved through the
+volume, labels them, and solves every camera's pose (essential matrices over a spanning tree,
+scale from the wand, bundle adjustment); the result is in the first camera's frame. `ground`
+then reads a take of the L-frame lying on the floor and moves the calibration into the world
+frame: origin at the corner, +X along the long arm, Z up. Register with
+`calibrate.SUBCOMMAND_HOOKS.append(add_commands)`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from .common import emit
+
+__all__ = ["add_commands", "blobs_from_take", "run_wand", "run_ground"]
+
+log = logging.getLogger(__name__)
+
+
+def add_commands(csub) -> None:
+    """Add `wand` and `ground` to the `calibrate` group's subparsers."""
+    from .calibrate import add_gate_args
+
+    p = csub.add_parser("wand", help="camera poses from a take of the 3-marker wand waved through the volume",
+                        description="Solve every camera's pose from a wand take. The wand's markers sit at 0, "
+                                    "--wand-middle and --wand-length mm along it; the calibration is in the first "
+                                    "camera's frame until `calibrate ground`.")
+    p.add_argument("--take", required=True, help="the recorded take (with marker detections)")
+    p.add_argument("--intrinsics", required=True, metavar="TOML",
+                   help="calibration file with every camera's intrinsics (from `calibrate intrinsics`)")
+    p.add_argument("--wand-length", type=float, required=True, metavar="MM", help="end-to-end marker distance, mm")
+    p.add_argument("--wand-middle", type=float, metavar="MM",
+                   help="distance of the middle marker from the end nearer to it, mm (default 0.4 x length)")
+    p.add_argument("--refine-intrinsics", action="store_true", help="also refine f, cx, cy, k1, k2 of every camera")
+    p.add_argument("--out", metavar="TOML", help="write the calibration file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_gate_args(p)
+    p.set_defaults(func=run_wand)
+
+    p = csub.add_parser("ground", help="move a calibration onto the floor from a take of the L-frame",
+                        description="Origin at the L-frame's corner, +X along its long arm, Z up.")
+    p.add_argument("--take", required=True, help="a take of the L-frame lying still on the floor")
+    p.add_argument("--calibration", required=True, metavar="TOML", help="the wand calibration to move")
+    p.add_argument("--long-arm", type=float, default=400.0, metavar="MM", help="corner to +X marker, mm (default 400)")
+    p.add_argument("--short-arm", type=float, default=300.0, metavar="MM", help="corner to +Y marker, mm (default 300)")
+    p.add_argument("--marker-height", type=float, default=12.0, metavar="MM",
+                   help="marker centres above the floor, mm (default 12)")
+    p.add_argument("--out", metavar="TOML", help="where to write the result (default: over --calibration)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run_ground)
+
+
+def blobs_from_take(take, max_blobs: int) -> np.ndarray:
+    """A Take's detections -> (C, F, max_blobs + 1, 2) NaN-padded blob centroids, one row per frameset.
+
+    A camera's frame with more than max_blobs usable blobs keeps max_blobs + 1 of them (so the
+    labelling drops it); one with a merged or edge-cut blob is left empty (its centroids are off).
+    """
+    from host_sdk.vision.params import EDGE, MERGED, REJECTED
+
+    cams = list(take.cameras)
+    rows = []
+    for fs in take.framesets(images=False):
+        row = np.full((len(cams), max_blobs + 1, 2), np.nan)
+        for name, det in fs.detections.items():
+            flags = np.asarray(det.flags, int)
+            xy = np.asarray(det.xy, float).reshape(-1, 2)[(flags & REJECTED) == 0]
+            if np.any(flags[(flags & REJECTED) == 0] & (MERGED | EDGE)):
+                continue
+            n = min(len(xy), max_blobs + 1)
+            row[cams.index(name), :n] = xy[:n]
+        rows.append(row)
+    if not rows:
+        raise ValueError(f"{take.path}: the take has no framesets; record the wand or L-frame first")
+    return np.stack(rows, axis=1)
+
+
+def _open_take(path: str):
+    from host_sdk.io.take import Take
+
+    take = Take.open(path)
+    if not take.cameras:
+        raise ValueError(f"{path}: no rig record; is this a take file?")
+    return take
+
+
+def _cameras_for(take, cal, what: str) -> list:
+    missing = [n for n in take.cameras if n not in cal.cameras]
+    if missing:
+        raise ValueError(f"{what} has no camera(s) {', '.join(missing)} of the take (it has "
+                         f"{', '.join(cal.cameras)}); calibrate their intrinsics first")
+    return [cal.cameras[n] for n in take.cameras]
+
+
+def run_wand(args) -> int:
+    from host_sdk.geometry.calibration import Calibration, CameraResiduals, WandStats
+    from host_sdk.geometry.wand import Wand, calibrate_wand, label_wand_blobs
+    from host_sdk.io.calibfile import load_calibration, save_calibration
+
+    from .calibrate import gates_from_args
+
+    if not args.wand_length > 0:
+        raise ValueError(f"--wand-length must be positive (mm), got {args.wand_length}")
+    middle = args.wand_middle if args.wand_middle is not None else 0.4 * args.wand_length
+    if not 0 < middle < args.wand_length:
+        raise ValueError(f"--wand-middle {middle} mm must lie between the ends (0 and {args.wand_length} mm)")
+    wand = Wand.three_marker(args.wand_length / 1e3, middle / 1e3)
+    take = _open_take(args.take)
+    cameras = _cameras_for(take, load_calibration(args.intrinsics, max_age_days=None), args.intrinsics)
+    labelled = label_wand_blobs(blobs_from_take(take, wand.n_markers), wand, cameras)
+    result = calibrate_wand(labelled, cameras, wand, refine_intrinsics=args.refine_intrinsics)
+    st = result.stats
+    res = result.bundle.residuals
+    residuals = {}
+    for c, cam in enumerate(result.cameras):
+        r = res[c][np.isfinite(res[c])]
+        residuals[cam.name] = CameraResiduals(rms_px=float(st.per_camera_rms_px[c]),
+                                              max_px=float(r.max()) if r.size else math.nan,
+                                              samples=int(r.size), views=int(st.samples_per_camera[c]))
+    cal = Calibration({c.name: c for c in result.cameras}, residuals,
+                      WandStats(st.wand_length_mean_mm / 1e3, st.wand_length_sd_mm / 1e3, st.n_frames, wand.length),
+                      method="wand")
+    warnings = cal.quality_warnings(gates_from_args(args))
+    if args.out:
+        save_calibration(cal, args.out)
+    names = [c.name for c in result.cameras]
+    lines = [f"wand calibration of {len(names)} cameras from {labelled.shape[1]} framesets of {args.take}",
+             f"  reprojection RMS {st.rms_px:.4f} px; wand {st.wand_length_mean_mm:.2f} mm mean, "
+             f"{st.wand_length_sd_mm:.3f} mm SD over {st.n_frames} frames",
+             f"  spanning tree: {', '.join(f'{names[a]}-{names[b]}' for a, b in result.edges)}"]
+    lines += [f"  {n}: {st.per_camera_rms_px[i]:.4f} px over {st.samples_per_camera[i]} wand frames, "
+              f"centre {np.round(result.cameras[i].center, 4).tolist()} m" for i, n in enumerate(names)]
+    lines += [f"warning: {w}" for w in warnings]
+    if args.out:
+        lines.append(f"calibration written to {args.out} (camera {names[0]}'s frame: run `calibrate ground` next)")
+    emit({**st.as_dict(names), "edges": [[names[a], names[b]] for a, b in result.edges],
+          "warnings": warnings, "out": args.out}, args.json, lines)
+    return 0
+
+
+def run_ground(args) -> int:
+    from dataclasses import replace
+
+    from host_sdk.geometry.ground import LFrameGeometry, ground_from_blobs
+    from host_sdk.io.calibfile import load_calibration, save_calibration
+
+    geometry = LFrameGeometry(args.long_arm / 1e3, args.short_arm / 1e3, args.marker_height / 1e3)
+    cal = load_calibration(args.calibration, max_age_days=None)
+    take = _open_take(args.take)
+    cameras = _cameras_for(take, cal, args.calibration)
+    world, S, markers = ground_from_blobs(blobs_from_take(take, 3), cameras, geometry)
+    moved = dict(cal.cameras)
+    moved.update({c.name: c for c in world})
+    out = args.out or args.calibration
+    save_calibration(replace(cal, cameras=moved), out)
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(S.R) - 1) / 2, -1, 1))))
+    lines = [f"ground plane from {args.take}: world origin at the L-frame corner, +X along the long arm, Z up",
+             f"  the wand frame turned {angle:.2f} deg and moved {np.linalg.norm(S.t):.4f} m",
+             "  markers in the world (mm): " + "; ".join(" ".join(f"{v * 1e3:.1f}" for v in p) for p in markers),
+             f"calibration written to {out}"]
+    emit({"rotation_deg": angle, "translation_m": S.t.tolist(), "markers_m": markers.tolist(), "out": out},
+         args.json, lines)
+    return 0
