@@ -25,24 +25,29 @@ from host_sdk.vision import CameraDetector, detect_blobs, detect_in_windows, est
 from hw_mocks.render import Sensor, SpotRenderer  # noqa: E402
 
 
-def frame(rng: np.random.Generator, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
-    """A default-sensor frame with n round σ = 1.5 px markers of 1500-3000 DN (unsaturated), 20 px apart at least."""
+def frame(rng: np.random.Generator, n: int = 40, copies: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Default-sensor frames with n round σ = 1.5 px markers of 1500-3000 DN (unsaturated), 20 px
+    apart at least: (H, W) uint8, or (copies, H, W) of the same markers in fresh noise; and (n, 2) px."""
     s = Sensor()
     pts = spread_points(rng, n, margin=12, gap=20.0, size=(s.width, s.height))
-    img = SpotRenderer(s).render(pts, rng.uniform(1500, 3000, n), 1.5, rng)
-    return img, pts
+    flux = rng.uniform(1500, 3000, n)
+    imgs = np.stack([SpotRenderer(s).render(pts, flux, 1.5, rng) for _ in range(copies)])
+    return (imgs[0] if copies == 1 else imgs), pts
 
 
-def best_of(fns: dict, rounds: int = 15, batch: int = 20) -> dict:
-    """name -> best mean seconds per call over interleaved rounds."""
+def best_of(fns: dict, frames=None, rounds: int = 15, batch: int = 20) -> dict:
+    """name -> best mean seconds per call over interleaved rounds.
+
+    With frames (F, H, W), each call gets the next frame, as a capture loop gets a new frame
+    from the camera every time (not one that sits in the cache); without, fns take no argument.
+    """
     best = {k: np.inf for k in fns}
-    for f in fns.values():
-        f()
+    n = 1 if frames is None else len(frames)
     for _ in range(rounds):
         for k, f in fns.items():
             t0 = time.perf_counter()
-            for _ in range(batch):
-                f()
+            for i in range(batch):
+                f() if frames is None else f(frames[i % n])
             best[k] = min(best[k], (time.perf_counter() - t0) / batch)
     return best
 
@@ -50,7 +55,8 @@ def best_of(fns: dict, rounds: int = 15, batch: int = 20) -> dict:
 def main() -> None:
     cv2.setNumThreads(1)
     rng = np.random.default_rng(5)
-    img, pts = frame(rng)
+    frames, pts = frame(rng, copies=24)  # 24 MB: a new frame each call is not in the L2 cache
+    img = frames[0]
     bg = estimate_background(img)
     predicted = pts + rng.normal(0, 0.7, pts.shape)  # a tracker's predictions, sub-pixel to a pixel off
     sbd = cv2.SimpleBlobDetector_create()
@@ -58,32 +64,40 @@ def main() -> None:
     p.blobColor = 255
     p.minArea = 5
     sbd_bright = cv2.SimpleBlobDetector_create(p)
-    n_ours = len(detect_blobs(img).xy)
-    n_win = len(detect_in_windows(img, predicted, *bg)[0].xy)
-    n_sbd, n_sbd_bright = len(sbd.detect(img)), len(sbd_bright.detect(img))
+    p_color = cv2.SimpleBlobDetector_Params()
+    p_color.blobColor = 255  # bright blobs, every other parameter at its default (minArea 25)
+    found = {"SimpleBlobDetector default": len(sbd.detect(img)),
+             "SimpleBlobDetector blobColor=255 minArea=5": len(sbd_bright.detect(img)),
+             "ours full frame": len(detect_blobs(img).xy),
+             "ours windows (40 predictions)": len(detect_in_windows(img, predicted, *bg)[0].xy)}
     fns = {
-        "cv2.threshold (floor)": lambda: cv2.threshold(img, 20, 255, cv2.THRESH_BINARY),
-        "SimpleBlobDetector default": lambda: sbd.detect(img),
-        "SimpleBlobDetector blobColor=255 minArea=5": lambda: sbd_bright.detect(img),
-        "ours full frame": lambda: detect_blobs(img),
-        "ours windows (40 predictions)": lambda: detect_in_windows(img, predicted, *bg),
+        "cv2.threshold (floor)": lambda im: cv2.threshold(im, 20, 255, cv2.THRESH_BINARY),
+        "SimpleBlobDetector default": lambda im: sbd.detect(im),
+        "SimpleBlobDetector blobColor=255 minArea=5": lambda im: sbd_bright.detect(im),
+        "ours full frame": lambda im: detect_blobs(im),
+        "ours windows (40 predictions)": lambda im: detect_in_windows(im, predicted, *bg),
     }
-    t = best_of(fns)
-    found = {"SimpleBlobDetector default": n_sbd, "SimpleBlobDetector blobColor=255 minArea=5": n_sbd_bright,
-             "ours full frame": n_ours, "ours windows (40 predictions)": n_win}
+    cached = best_of(fns, frames[:1])
+    fresh = best_of(fns, frames)
     print(f"1280x800 frame, {len(pts)} markers, OpenCV {cv2.__version__} on 1 thread")
-    for k, v in t.items():
+    print(f"  SimpleBlobDetector finds {found['SimpleBlobDetector default']} at its defaults (it looks for dark "
+          f"blobs), {len(cv2.SimpleBlobDetector_create(p_color).detect(img))} with blobColor=255 alone (minArea "
+          f"25 px is bigger than these spots)")
+    print(f"  {'':44s} {'same frame':>11s} {'new frame':>11s}")
+    for k in fns:
         extra = f"   found {found[k]}" if k in found else ""
-        print(f"  {k:44s} {v * 1e3:8.3f} ms{extra}")
-    full, win, thr, sbd_t = (t["ours full frame"], t["ours windows (40 predictions)"],
-                             t["cv2.threshold (floor)"], t["SimpleBlobDetector default"])
-    print(f"SimpleBlobDetector default / ours full frame: {sbd_t / full:6.1f}x (target >= 10x)")
-    print(f"ours full frame / cv2.threshold:              {full / thr:6.1f}x (target <= 3x)")
-    print(f"ours full frame / ours windows:               {full / win:6.1f}x (target >= 5x)")
-    # The capture pipeline's per-camera callable on a moving scene: full frames every 30, windows between.
+        print(f"  {k:44s} {cached[k] * 1e3:8.3f} ms {fresh[k] * 1e3:8.3f} ms{extra}")
+    for name, t in (("same frame", cached), ("new frame each call", fresh)):
+        full, win, thr, sbd_t = (t["ours full frame"], t["ours windows (40 predictions)"],
+                                 t["cv2.threshold (floor)"], t["SimpleBlobDetector default"])
+        print(f"{name}: SimpleBlobDetector default / ours full frame {sbd_t / full:5.1f}x (target >= 10x), "
+              f"ours full frame / cv2.threshold {full / thr:5.1f}x (target <= 3x), "
+              f"ours full frame / ours windows {full / win:4.1f}x (target >= 5x)")
+    # The capture pipeline's per-camera callable on a moving scene: full frames every 30, windows
+    # between. The markers (20+ px apart) sway by ±8 px at up to 1 px/frame and never touch.
     clip = []
     for k in range(120):
-        xy = pts + 40 * np.stack([np.sin(k / 20 + pts[:, 1]), np.cos(k / 25 + pts[:, 0])], axis=1)
+        xy = pts + 8 * np.stack([np.sin(k / 8 + pts[:, 1]), np.cos(k / 10 + pts[:, 0])], axis=1)
         clip.append(SpotRenderer(Sensor()).render(xy, np.full(len(xy), 2500.0), 1.5, rng))
     best = np.inf
     for _ in range(3):
@@ -92,8 +106,9 @@ def main() -> None:
         for img_k in clip:
             det(img_k)
         best = min(best, (time.perf_counter() - t0) / len(clip))
-    print(f"CameraDetector (detection + 2D tracking) on a 120-frame clip, full frame every 30, windows "
-          f"between: {best * 1e3:.3f} ms/frame, {best / full:.2f}x the cost of full-frame detection alone")
+    print(f"CameraDetector (detection + 2D tracking) on a 120-frame clip of swaying markers, full frame "
+          f"every 30, windows between: {best * 1e3:.3f} ms/frame, {best / fresh['ours full frame']:.2f}x "
+          f"full-frame detection alone on new frames")
 
 
 if __name__ == "__main__":
