@@ -139,3 +139,16 @@ def test_rig_detector_keeps_each_cameras_tracks_apart_across_threads():
         assert len(rig.cameras[cam].tracks.ids) == len(paths[cam][0])
     with pytest.raises(VisionError, match="Frame"):
         rig(clips["a"][0])
+
+
+def test_blob_at_the_window_border_is_measured_again_whole():
+    rng = np.random.default_rng(17)
+    pts = spread_points(rng, 20, margin=40, gap=40)
+    img = R.render(pts, np.full(20, 2500.0), 1.5, rng)
+    off = rng.choice([-1, 1], (20, 2)) * rng.uniform(4.5, 6.0, (20, 2))  # the blob reaches the 15 px window's edge
+    det, src = detect_in_windows(img, pts + off, *estimate_background(img))
+    assert len(det.xy) == 20
+    full = detect_blobs(img)
+    order = np.argmin(np.linalg.norm(full.xy[:, None] - det.xy[None], axis=2), axis=0)
+    np.testing.assert_allclose(det.xy, full.xy[order], atol=1e-4)  # the widened window saw all of it
+    np.testing.assert_array_less(np.linalg.norm(det.xy - pts[src], axis=1), 0.1)
