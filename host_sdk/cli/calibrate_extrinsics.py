@@ -24,6 +24,8 @@ __all__ = ["add_commands", "blobs_from_take", "run_wand", "run_ground"]
 
 log = logging.getLogger(__name__)
 
+MAX_WAND_BLOBS = 12  # the wand among reflections and the L-frame; more in one image is too cluttered
+
 
 def add_commands(csub) -> None:
     """Add `wand` and `ground` to the `calibrate` group's subparsers."""
@@ -59,24 +61,23 @@ def add_commands(csub) -> None:
 
 
 def blobs_from_take(take, max_blobs: int) -> np.ndarray:
-    """A Take's detections -> (C, F, max_blobs + 1, 2) NaN-padded blob centroids, one row per frameset.
+    """A Take's detections -> (C, F, max_blobs, 2) NaN-padded blob centroids, one row per frameset.
 
-    A camera's frame with more than max_blobs usable blobs keeps max_blobs + 1 of them (so the
-    labelling drops it); one with a merged or edge-cut blob is left empty (its centroids are off).
+    A camera's frame with more usable blobs than max_blobs (too cluttered to search), or with a
+    merged or edge-cut blob (its centroid is off), is left empty.
     """
     from host_sdk.vision.params import EDGE, MERGED, REJECTED
 
     cams = list(take.cameras)
     rows = []
     for fs in take.framesets(images=False):
-        row = np.full((len(cams), max_blobs + 1, 2), np.nan)
+        row = np.full((len(cams), max_blobs, 2), np.nan)
         for name, det in fs.detections.items():
-            flags = np.asarray(det.flags, int)
-            xy = np.asarray(det.xy, float).reshape(-1, 2)[(flags & REJECTED) == 0]
-            if np.any(flags[(flags & REJECTED) == 0] & (MERGED | EDGE)):
-                continue
-            n = min(len(xy), max_blobs + 1)
-            row[cams.index(name), :n] = xy[:n]
+            flags = np.asarray(det.flags, int).reshape(-1)
+            keep = (flags & REJECTED) == 0
+            xy = np.asarray(det.xy, float).reshape(-1, 2)[keep]
+            if len(xy) <= max_blobs and not np.any(flags[keep] & (MERGED | EDGE)):
+                row[cams.index(name), :len(xy)] = xy
         rows.append(row)
     if not rows:
         raise ValueError(f"{take.path}: the take has no framesets; record the wand or L-frame first")
@@ -115,7 +116,7 @@ def run_wand(args) -> int:
     wand = Wand.three_marker(args.wand_length / 1e3, middle / 1e3)
     take = _open_take(args.take)
     cameras = _cameras_for(take, load_calibration(args.intrinsics, max_age_days=None), args.intrinsics)
-    labelled = label_wand_blobs(blobs_from_take(take, wand.n_markers), wand, cameras)
+    labelled = label_wand_blobs(blobs_from_take(take, MAX_WAND_BLOBS), wand, cameras)
     result = calibrate_wand(labelled, cameras, wand, refine_intrinsics=args.refine_intrinsics)
     st = result.stats
     res = result.bundle.residuals

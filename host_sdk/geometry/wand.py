@@ -30,7 +30,7 @@ from .essential import relative_pose
 from .triangulate import normalized_observations, triangulate
 
 __all__ = ["Wand", "WandStats", "WandCalibration", "label_wand_blobs", "covisibility", "spanning_tree",
-           "initial_poses", "calibrate_wand", "wand_stats"]
+           "initial_poses", "calibrate_wand", "wand_stats", "static_blobs"]
 
 log = logging.getLogger(__name__)
 
@@ -94,15 +94,42 @@ def _triples(pts: np.ndarray, frac_lo: float, frac_hi: float, line_tol_px: float
     return ok, lab
 
 
+def static_blobs(blobs: np.ndarray, min_fraction: float = 0.5, cell_px: float = 0.5) -> np.ndarray:
+    """(F, K, 2) one camera's blobs (NaN-padded) -> (F, K) bool: blobs at a spot that holds a blob in at
+    least min_fraction of the frames (markers lying still, reflections); the wand never stays put."""
+    F, K, _ = blobs.shape
+    ok = np.all(np.isfinite(blobs), axis=2)
+    out = np.zeros((F, K), bool)
+    if not ok.any():
+        return out
+    cell = np.floor(blobs[ok] / cell_px).astype(np.int64)
+    frame = np.broadcast_to(np.arange(F)[:, None], (F, K))[ok]
+    span = 1 << 20
+
+    def key(c):
+        return (c[:, 0] + span // 2) * span + (c[:, 1] + span // 2)
+
+    # frames holding a blob in each cell, counted once per frame; a blob's spot is its cell and the 8 around
+    keys, counts = np.unique(np.unique(np.column_stack([key(cell), frame]), axis=0)[:, 0], return_counts=True)
+    near = np.zeros(len(cell), np.int64)
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            k = key(cell + [dx, dy])
+            i = np.clip(np.searchsorted(keys, k), 0, len(keys) - 1)
+            near += np.where(keys[i] == k, counts[i], 0)
+    out[ok] = near >= min_fraction * F
+    return out
+
+
 def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraModel] | None = None,
                      line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 1.5) -> np.ndarray:
     """(C, F, K, 2) unlabelled blob centroids (NaN-padded, K >= M) -> (C, F, M, 2) labelled, NaN if dropped.
 
     Every triple of a camera's blobs is a candidate: collinear within line_tol_px, at least
     min_length_px long, and with a middle fraction possible for a wand whose ends' depths differ
-    by at most max_depth_ratio. A frame is kept only when exactly one triple qualifies, so a
-    stray reflection or a static marker (the L-frame) is ignored, but a missing wand marker or a
-    second wand-like line drops the frame. With cameras given, the tests run on undistorted pixels
+    by at most max_depth_ratio. Blobs that stay put (static_blobs: the L-frame, fixed reflections)
+    are set aside first. A frame is kept only when exactly one triple qualifies, so a stray
+    reflection is ignored, but a missing wand marker or a second wand-like line drops the frame. With cameras given, the tests run on undistorted pixels
     (lines stay straight); the returned coordinates are the input's.
     """
     from itertools import combinations
@@ -123,6 +150,9 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
     # image fraction of the middle marker for end depth ratios rho in [1/max, max]
     f_ends = [frac * r / ((1 - frac) + frac * r) for r in (1 / max_depth_ratio, max_depth_ratio)]
     T = np.array(list(combinations(range(K), 3)))                                   # (T, 3)
+    blobs = blobs.copy()
+    for c in range(C):
+        blobs[c][static_blobs(blobs[c])] = np.nan
     count = np.all(np.isfinite(blobs), axis=3).sum(axis=2)
     for c in range(C):
         sel = np.flatnonzero(count[c] >= M)

@@ -8,7 +8,9 @@ that maps solved camera 0 onto true camera 0 (no scale: the scale is the wand's 
 
 from __future__ import annotations
 
+import argparse
 import functools
+import json
 import logging
 
 import numpy as np
@@ -20,6 +22,15 @@ from host_sdk.geometry.wand import Wand, calibrate_wand, covisibility, label_wan
 from hw_mocks.scene.layout import ring_layout
 from hw_mocks.scene.wand import WAND_SPACING_M
 from hw_mocks.scene.wand import Wand as SceneWand
+
+from host_sdk.cli.calibrate_extrinsics import add_commands, blobs_from_take
+from host_sdk.geometry.calibration import Calibration
+from host_sdk.io.calibfile import load_calibration, save_calibration
+from host_sdk.io.take import Take, TakeWriter
+from host_sdk.vision import detect_blobs
+from hw_mocks.scene import Scene
+from hw_mocks.scene_render import render_take
+from sync.types import Frame, FrameSet, Strobe
 
 SIGMA_PX = 0.05  # the blob detector's centroid precision on well-lit markers
 WAND = Wand(WAND_SPACING_M)
@@ -148,3 +159,80 @@ def test_calibration_needs_enough_wand_frames():
     obs[2, 10:] = np.nan
     with pytest.raises(CalibrationError, match="cam2"):
         calibrate_wand(obs, intrinsics_only(truth), WAND)
+
+
+# --- the real path: frames rendered by the mock cameras' renderer, markers found by the detector,
+# --- a take on disk, the CLI.
+
+RENDER_PERIOD_S = 0.1      # one frame in twelve of a 120 Hz take: the wand moves between them
+
+
+@functools.lru_cache(maxsize=None)
+def rendered(n_wand: int = 300, n_lframe: int = 6):
+    """The scene's calibration take rendered (hw_mocks.scene_render) and detected (host_sdk.vision).
+
+    The wand is waved for n_wand frames, then leaves; the L-frame lies at the world origin
+    throughout. -> (true cameras, scene, frame times (F,), [{camera: Detections}] per frame).
+    """
+    cams = ring_layout(8)
+    t_end = n_wand * RENDER_PERIOD_S
+    scene = Scene.calibration(seed=3, present=(-1.0, t_end))
+    times = np.r_[np.arange(n_wand) * RENDER_PERIOD_S, t_end + 1.0 + np.arange(n_lframe) * RENDER_PERIOD_S]
+    dets = [{cam.name: detect_blobs(img, camera=cam.name, seq=i) for cam, img in zip(cams, images)}
+            for i, (_, images, _) in enumerate(render_take(scene, cams, times))]
+    return cams, scene, times, dets
+
+
+def write_take(path, cams, dets, times) -> str:
+    """Detections per frame -> a take file, as `mocap-rig record --detect` writes one."""
+    w = TakeWriter(path, rig={"name": "sim-ring"}, cameras=[c.name for c in cams])
+    strobes = [Strobe(i, int(round(t * 1e6))) for i, t in enumerate(times)]
+    w.write_strobes(strobes)
+    for s, d in zip(strobes, dets):
+        frames = {n: Frame(n, s.seq, s.t_board_us, 0, None) for n in d}
+        w.write_frameset(FrameSet(s, frames, d, ()))
+    w.close()
+    return str(path)
+
+
+def write_intrinsics(path, cams) -> str:
+    """The rig's intrinsic calibration file (as `calibrate intrinsics` leaves it): no poses."""
+    save_calibration(Calibration({c.name: c for c in intrinsics_only(cams)}, method="intrinsics"), path)
+    return str(path)
+
+
+def cli(capsys, *argv) -> dict:
+    """Run one of our calibrate subcommands with --json -> its JSON output."""
+    ap = argparse.ArgumentParser()
+    add_commands(ap.add_subparsers())
+    args = ap.parse_args([*argv, "--json"])
+    assert args.func(args) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def wand_cli(tmp_path, capsys):
+    """A wand take of the rendered frames through `calibrate wand` -> (truth, take path, JSON, calibration)."""
+    cams, scene, times, dets = rendered()
+    n = int(np.sum(times < scene.part("wand").present[1]))
+    take = write_take(tmp_path / "wand.take", cams, dets[:n], times[:n])
+    out = tmp_path / "calibration.toml"
+    js = cli(capsys, "wand", "--take", take, "--intrinsics", write_intrinsics(tmp_path / "intrinsics.toml", cams),
+             "--wand-length", "500", "--wand-middle", "200", "--out", str(out))
+    return cams, take, js, load_calibration(out, max_age_days=None)
+
+
+def test_rendered_wand_take_through_detection_matches_truth(tmp_path, capsys):
+    truth, take, js, cal = wand_cli(tmp_path, capsys)
+    solved = [cal.cameras[c.name] for c in truth]
+    d_mm, d_deg = pose_errors(align_by_camera0(solved, truth), truth)
+    assert d_mm.max() < 1.0, d_mm
+    assert d_deg.max() < 0.05, d_deg
+    # the noise floor: the true cameras on the same labelled detections
+    labelled = label_wand_blobs(blobs_from_take(Take.open(take), 12), WAND, truth)
+    floor = wand_stats(labelled, truth, WAND)
+    assert js["rms_px"] <= 1.02 * floor.rms_px
+    assert js["wand_length_sd_mm"] <= min(0.2, 1.1 * floor.wand_length_sd_mm)
+    assert abs(js["wand_length_mean_mm"] - 500.0) < 0.1
+    assert min(c["samples"] for c in js["cameras"].values()) >= 200
+    assert cal.method == "wand" and abs(cal.wand.length_mean_m - 0.5) < 1e-4
+    assert not js["warnings"]
