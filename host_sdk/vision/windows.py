@@ -159,19 +159,13 @@ def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr
     w *= mg2.reshape(K, -1)
     M = (w @ VW).astype(np.float64)  # (K, 6): sums of w [1, x, y, x², y², xy]
     S = m.astype(np.float32) @ VM  # (K, 5 + P): area, left, right, top, bottom, pixels per row
-    s = M[:, 0]
-    found = (chosen > 0) & (s > 0)
-    s[~found] = 1.0
-    C = M / s[:, None]
-    mx, my = C[:, 1], C[:, 2]
-    vxx = C[:, 3] - mx * mx
-    vyy = C[:, 4] - my * my
-    vxy = C[:, 5] - mx * my
+    found = (chosen > 0) & (M[:, 0] > 0)
+    C = M / np.where(found, M[:, 0], 1.0)[:, None]
+    vxx, vyy, vxy = (C[:, 3:6] - C[:, [1, 2, 1]] * C[:, [1, 2, 2]]).T  # second moments about the centroid
     half_tr = 0.5 * (vxx + vyy)
-    disc = np.sqrt(0.25 * (vxx - vyy) ** 2 + vxy * vxy)
-    lam1 = half_tr + disc
-    lam1[lam1 <= 0] = 1.0
-    roundness = np.sqrt(np.maximum(half_tr - disc, 0) / lam1)
+    disc = np.hypot(0.5 * (vxx - vyy), vxy)
+    lam1 = np.maximum(half_tr + disc, 1e-12)
+    roundness = np.sqrt(np.maximum(half_tr - disc, 0) / lam1)  # minor / major axis
 
     size = S[:, 0].astype(np.int64)
     height = (S[:, 5:] > 0).sum(axis=1)
