@@ -24,7 +24,7 @@ __all__ = ["add_commands", "blobs_from_take", "run_wand", "run_ground"]
 
 log = logging.getLogger(__name__)
 
-MAX_WAND_BLOBS = 12  # the wand among reflections and the L-frame; more in one image is too cluttered
+MAX_WAND_BLOBS = 12  # the wand (or L-frame) among reflections; more in one image is too cluttered
 
 
 def add_commands(csub) -> None:
@@ -157,7 +157,7 @@ def run_ground(args) -> int:
     cal = load_calibration(args.calibration, max_age_days=None)
     take = _open_take(args.take)
     cameras = _cameras_for(take, cal, args.calibration)
-    world, S, markers = ground_from_blobs(blobs_from_take(take, 3), cameras, geometry)
+    world, S, markers = ground_from_blobs(blobs_from_take(take, MAX_WAND_BLOBS), cameras, geometry)
     moved = dict(cal.cameras)
     moved.update({c.name: c for c in world})
     out = args.out or args.calibration

@@ -1,7 +1,8 @@
 """Ground plane and origin from an L-frame: three markers on the floor at the corner, at the end of
 the long arm (+X) and at the end of the short arm (+Y); Z = X x Y is up.
 
-The markers are triangulated with the wand calibration's cameras, told apart by their geometry
+The markers are found among the blobs as the points several cameras agree on (reflections drop
+out), triangulated with the wand calibration's cameras, told apart by their geometry
 (the corner is opposite the longest side, the long arm is the longer of the other two), and a
 least-squares similarity (Umeyama) maps them onto their nominal floor positions; that transform
 moves every camera into the world frame. The wand already fixed the scale, so by default only a
@@ -21,7 +22,7 @@ from .camera import CameraModel
 from .errors import CalibrationError
 from .triangulate import triangulate
 
-__all__ = ["LFrameGeometry", "Similarity", "fit_similarity", "order_lframe", "lframe_points",
+__all__ = ["LFrameGeometry", "Similarity", "fit_similarity", "order_lframe", "marker_points", "find_lframe",
            "ground_transform", "apply_similarity", "ground_from_blobs"]
 
 log = logging.getLogger(__name__)
@@ -101,45 +102,72 @@ def order_lframe(X: np.ndarray, geometry: LFrameGeometry, tol: float = 0.05) -> 
     return out
 
 
-def lframe_points(blobs: np.ndarray, cameras: Sequence[CameraModel], max_px: float = 2.0) -> np.ndarray:
-    """(C, K, 2) unlabelled blobs of one frame (NaN-padded) -> (3, 3) triangulated markers, unordered.
+def _worst(tri) -> np.ndarray:
+    """(N,) each point's worst reprojection residual, px; inf for a point not triangulated."""
+    r = np.where(np.isnan(tri.residuals), -np.inf, tri.residuals).max(axis=0)
+    return np.where(np.isfinite(tri.points[:, 0]) & np.isfinite(r), r, np.inf)
 
-    Cameras seeing exactly three blobs take part. The first such camera is the reference; every
-    other camera's blobs are matched to it by the permutation whose two-view triangulation
-    reprojects best (a camera whose best match is worse than max_px, or not clearly better than
-    the second best, is left out). Then all matched cameras triangulate together.
+
+def marker_points(blobs: np.ndarray, cameras: Sequence[CameraModel], max_px: float = 1.5, min_views: int = 3,
+                  merge_m: float = 0.005) -> np.ndarray:
+    """(C, K, 2) unlabelled blobs of one frame (NaN-padded) -> (P, 3) markers seen consistently by min_views
+    cameras (P may be 0). Reflections and flares, which no two cameras agree on, drop out.
+
+    Each camera in turn is the reference: every one of its blobs is matched in each other camera
+    to the blob whose two-view triangulation reprojects best (within max_px, and clearly better
+    than the next), then triangulated from all its matches. Points within merge_m are one marker.
     """
     blobs = np.asarray(blobs, float)
     C = len(cameras)
     if blobs.ndim != 3 or blobs.shape[0] != C or blobs.shape[2] != 2:
         raise CalibrationError(f"L-frame: blobs must be (C={C}, K, 2), got {blobs.shape}")
-    three = []
-    for c in range(C):
-        b = blobs[c][np.all(np.isfinite(blobs[c]), axis=1)]
-        three.append(b if len(b) == 3 else None)
-    usable = [c for c in range(C) if three[c] is not None]
-    if len(usable) < 2:
-        raise CalibrationError(f"L-frame: only {len(usable)} camera(s) see exactly three markers; need two, "
-                               f"with nothing else bright in view")
-    ref = usable[0]
-    obs = np.full((C, 3, 2), np.nan)
-    obs[ref] = three[ref]
-    for c in usable[1:]:
-        errs = []
-        for perm in itertools.permutations(range(3)):
-            o = np.full((C, 3, 2), np.nan)
-            o[ref], o[c] = three[ref], three[c][list(perm)]
-            tri = triangulate(o, cameras, min_angle_deg=0.0)
-            errs.append((float(np.nanmax(tri.residuals)), perm))
-        errs.sort()
-        if errs[0][0] <= max_px and errs[1][0] > 3 * errs[0][0]:
-            obs[c] = three[c][list(errs[0][1])]
-        else:
-            log.info("L-frame: %s left out (best match %.2f px, next %.2f px)", cameras[c].name, errs[0][0], errs[1][0])
-    tri = triangulate(obs, cameras, min_angle_deg=0.0)
-    if np.any(tri.n_views < 2):
-        raise CalibrationError("L-frame: the markers could not be matched between cameras; check the calibration")
-    return tri.points
+    K = blobs.shape[1]
+    ok = np.all(np.isfinite(blobs), axis=2)
+    found = []
+    for ref in range(C):
+        ri = np.flatnonzero(ok[ref])
+        if not len(ri):
+            continue
+        matched = np.full((C, len(ri), 2), np.nan)
+        matched[ref] = blobs[ref, ri]
+        for c in range(C):
+            if c == ref or not ok[c].any():
+                continue
+            # every (reference blob, blob of c) pair at once: (len(ri) * K) two-view points
+            o = np.full((C, len(ri), K, 2), np.nan)
+            o[ref] = blobs[ref, ri][:, None]
+            o[c] = blobs[c][None]
+            err = _worst(triangulate(o.reshape(C, -1, 2), cameras, min_angle_deg=0.0)).reshape(len(ri), K)
+            order = np.argsort(err, axis=1)
+            best, second = np.take_along_axis(err, order[:, :2], axis=1).T if K > 1 else (err[:, 0], np.full(len(ri), np.inf))
+            good = (best <= max_px) & (second > 3 * best)
+            matched[c, good] = blobs[c, order[good, 0]]
+        tri = triangulate(matched, cameras, min_angle_deg=0.0)
+        keep = (tri.n_views >= min_views) & (_worst(tri) <= max_px)
+        found += list(tri.points[keep])
+    merged: list[np.ndarray] = []
+    for p in found:
+        if not any(np.linalg.norm(p - q) < merge_m for q in merged):
+            merged.append(p)
+    return np.array(merged).reshape(-1, 3)
+
+
+def find_lframe(points: np.ndarray, geometry: LFrameGeometry, tol: float = 0.05) -> np.ndarray:
+    """(P, 3) markers -> (3, 3) the L-frame's corner, +X end, +Y end: the one triple with its geometry."""
+    points = np.asarray(points, float).reshape(-1, 3)
+    if len(points) < 3:
+        raise CalibrationError(f"L-frame: {len(points)} marker(s) seen by enough cameras, need its three; "
+                               f"put the L-frame where at least three cameras see it")
+    fits, why = [], ""
+    for tri in itertools.combinations(range(len(points)), 3):
+        try:
+            fits.append(order_lframe(points[list(tri)], geometry, tol))
+        except CalibrationError as e:
+            why = str(e)
+    if len(fits) != 1:
+        raise CalibrationError(why if not fits else f"L-frame: {len(fits)} triples of markers fit its geometry; "
+                                                    f"take other markers out of view")
+    return fits[0]
 
 
 def ground_transform(measured: np.ndarray, geometry: LFrameGeometry, with_scale: bool = False) -> Similarity:
@@ -176,7 +204,7 @@ def ground_from_blobs(blobs: np.ndarray, cameras: Sequence[CameraModel], geometr
     per_frame, why = [], ""
     for f in range(blobs.shape[1]):
         try:
-            per_frame.append(order_lframe(lframe_points(blobs[:, f], cameras), geometry))
+            per_frame.append(find_lframe(marker_points(blobs[:, f], cameras), geometry))
         except CalibrationError as e:
             why = str(e)
             log.debug("L-frame: frame %d skipped: %s", f, e)

@@ -11,7 +11,8 @@ from host_sdk.geometry.errors import CalibrationError
 from host_sdk.geometry.ground import (LFrameGeometry, Similarity, apply_similarity, fit_similarity,
                                       ground_from_blobs, order_lframe)
 from hw_mocks.scene.wand import LFRAME_ARMS_M, LFrame
-from test_wand import SIGMA_PX, pose_errors, ring_calibration
+from host_sdk.io.calibfile import load_calibration
+from test_wand import SIGMA_PX, cli, pose_errors, rendered, ring_calibration, wand_cli, write_take
 
 GEOMETRY = LFrameGeometry(*LFRAME_ARMS_M, marker_height_m=0.012)
 
@@ -71,5 +72,33 @@ def test_ground_needs_the_lframe_in_view():
     truth, _, _, cal, _ = ring_calibration()
     blobs = lframe_blobs(truth, 2, 6)
     blobs[1:] = np.nan
-    with pytest.raises(CalibrationError, match="only 1 camera"):
+    with pytest.raises(CalibrationError, match="0 marker.s. seen by enough cameras"):
         ground_from_blobs(blobs, cal.cameras, GEOMETRY)
+
+
+def test_rendered_lframe_take_puts_the_cameras_in_the_world(tmp_path, capsys):
+    """Rendered, detected, on disk, through `calibrate wand` then `calibrate ground`: the scene's
+    world (floor Z = 0, L-frame corner at the origin) is the truth's."""
+    truth, _, _, cal = wand_cli(tmp_path, capsys)
+    cams, scene, times, dets = rendered()
+    still = times > scene.part("wand").present[1]
+    take = write_take(tmp_path / "lframe.take", cams, [d for d, s in zip(dets, still) if s], times[still])
+    out = tmp_path / "world.toml"
+    js = cli(capsys, "ground", "--take", take, "--calibration", str(tmp_path / "calibration.toml"), "--out", str(out))
+    world = load_calibration(out, max_age_days=None)
+    d_mm, d_deg = pose_errors([world.cameras[c.name] for c in truth], truth)
+    assert d_mm.max() < 1.0, d_mm
+    assert d_deg.max() < 0.05, d_deg
+    assert np.allclose(js["markers_m"], GEOMETRY.nominal(), atol=2e-4)
+    # the rest of the file is kept
+    assert world.wand.length_sd_m == cal.wand.length_sd_m and world.method == "wand"
+    assert all(world.residuals[n].rms_px == cal.residuals[n].rms_px for n in cal.cameras)
+
+
+def test_ground_cli_says_what_is_wrong(tmp_path, capsys):
+    truth, _, _, _ = wand_cli(tmp_path, capsys)
+    cams, scene, times, dets = rendered()
+    still = times > scene.part("wand").present[1]
+    take = write_take(tmp_path / "lframe.take", cams, [d for d, s in zip(dets, still) if s], times[still])
+    with pytest.raises(CalibrationError, match="expected 500.0 and 300.0 mm"):
+        cli(capsys, "ground", "--take", take, "--calibration", str(tmp_path / "calibration.toml"), "--long-arm", "500")

@@ -168,7 +168,7 @@ RENDER_PERIOD_S = 0.1      # one frame in twelve of a 120 Hz take: the wand move
 
 
 @functools.lru_cache(maxsize=None)
-def rendered(n_wand: int = 300, n_lframe: int = 6):
+def rendered(n_wand: int = 300, n_lframe: int = 30):
     """The scene's calibration take rendered (hw_mocks.scene_render) and detected (host_sdk.vision).
 
     The wand is waved for n_wand frames, then leaves; the L-frame lies at the world origin
