@@ -95,18 +95,34 @@ def main() -> None:
 
     n_obs = int(np.all(np.isfinite(obs), axis=3).sum())
     print(f"{args.cameras} cameras x {args.frames} wand frames (3 markers), {n_obs} observations, "
-          f"noise {SIGMA_PX} px; start: essential-matrix spanning tree, RMS {final_rms(obs, start):.4f} px")
+          f"noise {SIGMA_PX} px")
     print(f"aniposelib warm-up (numba/jax JIT, small problem): {t_warm:.2f} s, not counted")
-    t_a, cams_a = run_anipose(obs, start)
-    t_o, cams_o = run_ours(obs, start, "reduced")
-    e_a, e_o = final_rms(obs, cams_a), final_rms(obs, cams_o)
-    print(f"{'solver':44s} {'time s':>8s} {'final RMS px':>13s}")
-    print(f"{'aniposelib CameraGroup.bundle_adjust':44s} {t_a:8.2f} {e_a:13.5f}")
-    print(f"{'mocap-rig bundle_adjust (reduced cameras)':44s} {t_o:8.2f} {e_o:13.5f}")
-    if args.full:
-        t_f, cams_f = run_ours(obs, start, "full")
-        print(f"{'mocap-rig bundle_adjust (full sparse)':44s} {t_f:8.2f} {final_rms(obs, cams_f):13.5f}")
-    print(f"speed-up over aniposelib: {t_a / t_o:.1f}x; final RMS ratio ours/aniposelib {e_o / e_a:.4f}")
+    starts = [("essential-matrix spanning tree", start),
+              ("the same, cameras 1.. moved 20 mm and turned 0.5 deg", perturbed(start, 20.0, 0.5, seed=13))]
+    for label, cams0 in starts:
+        print(f"\nstart: {label}, RMS {final_rms(obs, cams0):.4f} px")
+        t_a, cams_a = run_anipose(obs, cams0)
+        t_o, cams_o = run_ours(obs, cams0, "reduced")
+        e_a, e_o = final_rms(obs, cams_a), final_rms(obs, cams_o)
+        print(f"{'solver':44s} {'time s':>8s} {'final RMS px':>13s}")
+        print(f"{'aniposelib CameraGroup.bundle_adjust':44s} {t_a:8.2f} {e_a:13.5f}")
+        print(f"{'mocap-rig bundle_adjust (reduced cameras)':44s} {t_o:8.2f} {e_o:13.5f}")
+        if args.full:
+            t_f, cams_f = run_ours(obs, cams0, "full")
+            print(f"{'mocap-rig bundle_adjust (full sparse)':44s} {t_f:8.2f} {final_rms(obs, cams_f):13.5f}")
+        print(f"speed-up over aniposelib: {t_a / t_o:.1f}x; final RMS ratio ours/aniposelib {e_o / e_a:.4f}")
+
+
+def perturbed(cameras, mm: float, deg: float, seed: int):
+    """Cameras 1.. moved by about mm and turned by about deg (camera 0, the gauge, kept)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    out = [cameras[0]]
+    for c in cameras[1:]:
+        dR = cv2.Rodrigues(np.radians(deg) * rng.normal(size=3) / np.sqrt(3))[0]
+        out.append(CameraModel(c.name, c.size, c.K, c.dist, dR @ c.R, c.t + 1e-3 * mm * rng.normal(size=3) / np.sqrt(3)))
+    return out
 
 
 if __name__ == "__main__":
