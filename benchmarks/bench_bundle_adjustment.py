@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "host_sdk" / "geometry"))
+from test_bundle import perturbed  # noqa: E402
 from test_wand import SIGMA_PX, WAND, intrinsics_only, wand_observations  # noqa: E402
 
 from host_sdk.geometry.bundle import bundle_adjust  # noqa: E402
@@ -98,7 +99,7 @@ def main() -> None:
           f"noise {SIGMA_PX} px")
     print(f"aniposelib warm-up (numba/jax JIT, small problem): {t_warm:.2f} s, not counted")
     starts = [("essential-matrix spanning tree", start),
-              ("the same, cameras 1.. moved 20 mm and turned 0.5 deg", perturbed(start, 20.0, 0.5, seed=13))]
+              ("the same, cameras 1.. moved 20 mm and turned 0.5 deg", perturbed(start, 13, mm=20.0, deg=0.5))]
     for label, cams0 in starts:
         print(f"\nstart: {label}, RMS {final_rms(obs, cams0):.4f} px")
         t_a, cams_a = run_anipose(obs, cams0)
@@ -111,18 +112,6 @@ def main() -> None:
             t_f, cams_f = run_ours(obs, cams0, "full")
             print(f"{'mocap-rig bundle_adjust (full sparse)':44s} {t_f:8.2f} {final_rms(obs, cams_f):13.5f}")
         print(f"speed-up over aniposelib: {t_a / t_o:.1f}x; final RMS ratio ours/aniposelib {e_o / e_a:.4f}")
-
-
-def perturbed(cameras, mm: float, deg: float, seed: int):
-    """Cameras 1.. moved by about mm and turned by about deg (camera 0, the gauge, kept)."""
-    import cv2
-
-    rng = np.random.default_rng(seed)
-    out = [cameras[0]]
-    for c in cameras[1:]:
-        dR = cv2.Rodrigues(np.radians(deg) * rng.normal(size=3) / np.sqrt(3))[0]
-        out.append(CameraModel(c.name, c.size, c.K, c.dist, dR @ c.R, c.t + 1e-3 * mm * rng.normal(size=3) / np.sqrt(3)))
-    return out
 
 
 if __name__ == "__main__":

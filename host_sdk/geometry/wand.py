@@ -154,21 +154,22 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
     for c in range(C):
         blobs[c][static_blobs(blobs[c])] = np.nan
     count = np.all(np.isfinite(blobs), axis=3).sum(axis=2)
+    chunk = max(1, 400_000 // len(T))    # frames per pass: the (frames, triples, 3, 2) array stays small
     for c in range(C):
-        sel = np.flatnonzero(count[c] >= M)
-        if not len(sel):
-            continue
-        raw = blobs[c, sel]                                                          # (n, K, 2)
-        pts = raw
-        if cameras is not None:
-            cam = cameras[c]
-            pts = cam.normalized_to_pixels(cam.undistort_points(raw.reshape(-1, 2))).reshape(raw.shape)
-        ok, lab = _triples(pts[:, T], min(f_ends), max(f_ends), line_tol_px, min_length_px)   # (n, T)
-        one = ok.sum(axis=1) == 1
-        best = np.argmax(ok, axis=1)
-        idx = T[best][np.arange(len(sel))[:, None], lab[np.arange(len(sel)), best]]    # (n, 3) blob per marker
-        labelled = np.take_along_axis(raw, idx[..., None], axis=1)
-        out[c, sel[one]] = labelled[one]
+        for sel in np.array_split(np.flatnonzero(count[c] >= M), max(1, int(np.ceil((count[c] >= M).sum() / chunk)))):
+            if not len(sel):
+                continue
+            raw = blobs[c, sel]                                                      # (n, K, 2)
+            pts = raw
+            if cameras is not None:
+                cam = cameras[c]
+                pts = cam.normalized_to_pixels(cam.undistort_points(raw.reshape(-1, 2))).reshape(raw.shape)
+            ok, lab = _triples(pts[:, T], min(f_ends), max(f_ends), line_tol_px, min_length_px)   # (n, T)
+            one = ok.sum(axis=1) == 1
+            best = np.argmax(ok, axis=1)
+            n = np.arange(len(sel))
+            idx = T[best][n[:, None], lab[n, best]]                                  # (n, 3) blob per marker
+            out[c, sel[one]] = np.take_along_axis(raw, idx[..., None], axis=1)[one]
     kept = np.all(np.isfinite(out), axis=(2, 3)).sum(axis=1)
     log.info("label_wand_blobs: frames kept per camera %s of %d", kept.tolist(), F)
     return out
