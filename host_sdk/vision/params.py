@@ -7,6 +7,7 @@ reason (REJECTED bits); a normal call never returns those.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,7 +75,7 @@ class BlobParams:
 
     def threshold(self, background: float, noise: float) -> int:
         """The lit level: pixels strictly above it are lit (an integer, for uint8 compares)."""
-        return int(np.floor(background + max(self.threshold_sigma * noise, self.threshold_min_dn)))
+        return math.floor(background + max(self.threshold_sigma * noise, self.threshold_min_dn))
 
 
 def check_image(image: np.ndarray) -> np.ndarray:
