@@ -236,3 +236,23 @@ def test_rendered_wand_take_through_detection_matches_truth(tmp_path, capsys):
     assert min(c["samples"] for c in js["cameras"].values()) >= 200
     assert cal.method == "wand" and abs(cal.wand.length_mean_m - 0.5) < 1e-4
     assert not js["warnings"]
+
+
+@pytest.mark.long
+def test_live_sim_recording_calibrates_to_truth(tmp_path, capsys):
+    """`mocap-rig record` on the simulated rig filming the wand (real time: 30 s), then wand and
+    ground on that one take (the L-frame lies in view throughout)."""
+    from host_sdk.cli.main import main
+
+    take = str(tmp_path / "live.take")
+    assert main(["record", "--rig", "sim:scene=wand,cameras=8,rate=10", "--seconds", "30", "--detect",
+                 "--out", take]) == 0
+    capsys.readouterr()
+    truth = ring_layout(8, seed=0)
+    js = cli(capsys, "wand", "--take", take, "--intrinsics", write_intrinsics(tmp_path / "i.toml", truth),
+             "--wand-length", "500", "--wand-middle", "200", "--out", str(tmp_path / "c.toml"))
+    assert js["wand_length_sd_mm"] <= 0.2
+    cli(capsys, "ground", "--take", take, "--calibration", str(tmp_path / "c.toml"), "--out", str(tmp_path / "w.toml"))
+    world = load_calibration(tmp_path / "w.toml", max_age_days=None)
+    d_mm, d_deg = pose_errors([world.cameras[c.name] for c in truth], truth)
+    assert d_mm.max() < 1.0 and d_deg.max() < 0.05, (d_mm, d_deg)
