@@ -17,7 +17,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .params import EDGE, MERGED, NOT_ROUND, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL
+from .params import EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL
 
 __all__ = ["background_kernel", "scan_kernel", "measure_kernel", "warm_up"]
 
@@ -77,8 +77,16 @@ def scan_kernel(image, threshold, row_step):
     runs on a row are disjoint and sorted, so that is the only one that can. A tree of linked
     runs is a blob or part of one; its candidate is the middle of its longest run (the first
     in raster order among equals). Candidates come in raster order of their trees' top runs.
+
+    Dark stretches are skipped 64 pixels at a time with a SIMD-within-a-register test on
+    8-byte words ("any byte > threshold"), which holds for thresholds up to 127; brighter
+    thresholds and widths that are not a multiple of 8 take the byte loop everywhere.
     """
     H, W = image.shape
+    words = image.reshape(-1).view(np.uint64) if W % 8 == 0 else np.zeros(0, np.uint64)
+    swar = W % 8 == 0 and threshold <= 127
+    add = np.uint64(0x0101010101010101) * np.uint64(127 - min(max(threshold, 0), 127))
+    hi = np.uint64(0x8080808080808080)
     cap = 4096
     x0 = np.empty(cap, np.int64)
     x1 = np.empty(cap, np.int64)
@@ -88,6 +96,7 @@ def scan_kernel(image, threshold, row_step):
     prev0 = 0
     prev1 = 0  # runs of the previous sampled row: [prev0, prev1)
     thr = np.uint8(min(max(threshold, 0), 255))
+    WW = W // 8
     for y in range(0, H, row_step):
         if n + W // 2 + 1 > cap:
             cap = 2 * cap + W
@@ -101,16 +110,19 @@ def scan_kernel(image, threshold, row_step):
         a = 0
         for xb in range(0, W, _BLOCK):
             xe = min(xb + _BLOCK, W)
-            m = np.uint8(0)
-            for x in range(xb, xe):
-                m = max(m, row[x])
-            if m <= thr:
-                if in_run:
-                    x0[n] = a
-                    x1[n] = xb - 1
-                    n += 1
-                    in_run = False
-                continue
+            if swar:
+                acc = np.uint64(0)
+                w0 = y * WW + xb // 8
+                for t in range(w0, w0 + (xe - xb) // 8):
+                    v = words[t]
+                    acc |= (v + add) | v
+                if not acc & hi:
+                    if in_run:
+                        x0[n] = a
+                        x1[n] = xb - 1
+                        n += 1
+                        in_run = False
+                    continue
             for x in range(xb, xe):
                 lit = row[x] > thr
                 if lit and not in_run:
@@ -162,68 +174,110 @@ def _grow(a, cap):
     return b
 
 
+# Window rows as bit masks: bit j of a row is column j (P <= 63 columns, so int64 with the sign
+# bit clear; BlobParams caps window_px so that the widened window fits).
+
 @numba.njit(**_JIT)
-def _fill(lab, i0, j0, label, stack):
-    """8-connected flood fill of the pixels marked -1 in lab (P, P) from (i0, j0) with label; -> pixel count."""
-    P = lab.shape[1]
-    R = lab.shape[0]
-    lab[i0, j0] = label
-    stack[0] = i0 * P + j0
-    top = 1
-    count = 0
-    while top:
-        top -= 1
-        q = stack[top]
-        i = q // P
-        j = q - i * P
-        count += 1
-        for di in range(-1, 2):
-            ii = i + di
-            if ii < 0 or ii >= R:
-                continue
-            for dj in range(-1, 2):
-                jj = j + dj
-                if 0 <= jj < P and lab[ii, jj] == -1:
-                    lab[ii, jj] = label
-                    stack[top] = ii * P + jj
-                    top += 1
-    return count
+def _popcount(x):
+    x = x - ((x >> 1) & 0x5555555555555555)
+    x = (x & 0x3333333333333333) + ((x >> 2) & 0x3333333333333333)
+    x = (x + (x >> 4)) & 0x0F0F0F0F0F0F0F0F
+    return (x * 0x0101010101010101) >> 56
+
+
+@numba.njit(**_JIT)
+def _spread(x, full):
+    return (x | (x << 1) | (x >> 1)) & full
+
+
+@numba.njit(**_JIT)
+def _component(L, i0, seed, full, C):
+    """C (R,) <- the 8-connected component of the set bits of L (R,) that holds bit seed of row i0; -> pixels."""
+    R = len(L)
+    C[:] = 0
+    s = 1 << seed
+    while True:  # along the run
+        t = _spread(s, full) & L[i0]
+        if t == s:
+            break
+        s = t
+    C[i0] = s
+    changed = True
+    while changed:  # down and up sweeps until nothing grows
+        changed = False
+        for i in range(1, R):
+            s = C[i] | (_spread(C[i - 1], full) & L[i])
+            if s != C[i]:
+                while True:
+                    t = _spread(s, full) & L[i]
+                    if t == s:
+                        break
+                    s = t
+                C[i] = s
+                changed = True
+        for i in range(R - 2, -1, -1):
+            s = C[i] | (_spread(C[i + 1], full) & L[i])
+            if s != C[i]:
+                while True:
+                    t = _spread(s, full) & L[i]
+                    if t == s:
+                        break
+                    s = t
+                C[i] = s
+                changed = True
+    n = 0
+    for i in range(R):
+        n += _popcount(C[i])
+    return n
+
+
+@numba.njit(**_JIT)
+def _first_bit(L):
+    """(row, column) of the first set bit of L (R,) in raster order, or (-1, -1)."""
+    for i in range(len(L)):
+        if L[i]:
+            return i, _popcount((L[i] & -L[i]) - 1)
+    return -1, -1
 
 
 @numba.njit(**_JIT)
 def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_area, row_step, min_round,
-                   sat_min_round, merge_round, levels, find_extra):
-    """Measures the blob nearest each centre in a P x P window around it.
+                   sat_min_round, merge_round, levels, find_extra, select, keep_rejected):
+    """Measures the blob nearest each centre in a P x P window around it (P <= 63).
 
-    image (H, W) uint8; centres (K, 2) px (rows with NaN or off the frame give found = False).
-    Returns per window: found (K,) bool, xy (K, 2) px, size (K,) int64, peak (K,) DN above bg,
-    roundness (K,), flags (K,) uint8, key (K,) int64 (flat frame index of the blob's first pixel
-    in raster order), cut (K,) bool (reaches the window's border where the frame goes on),
-    first (K,) bool (found and no earlier window found the same blob); and extra (E, 2) px:
-    the first pixel of each other blob a window held (E = 0 unless find_extra).
+    image (H, W) uint8; centres (K, 2) px (rows with NaN or off the frame find nothing).
+    Returns (simple, xy (N, 2) px, size (N,) px, peak (N,) DN above bg, roundness (N,),
+    flags (N,) uint8, source (N,) window index, key (N,) flat frame index of the blob's first
+    pixel in raster order, cut (N,) bool: reaches the window's border where the frame goes on,
+    extra (E, 2) px: the first pixel of each other blob a window held, E = 0 unless find_extra).
 
-    The blob is the 8-connected set of lit pixels holding the lit pixel nearest the centre's
-    pixel (first in raster order among equals). Its centroid and second moments are weighted
-    by I - bg, signed, over the blob grown by one pixel (3 x 3).
+    The rows are the windows that found a blob, in window order. simple: no extra blobs and no
+    cut one; then, if select, only the first window of each blob is returned, and only blobs
+    without REJECTED flags unless keep_rejected (what a one-pass detection returns).
+
+    The blob is the 8-connected set of lit pixels (> threshold) holding the lit pixel nearest
+    the centre's pixel (first in raster order among equals). Its centroid and second moments
+    are weighted by I - bg, signed, over the blob grown by one pixel (3 x 3).
     """
     H, W = image.shape
     K = centres.shape[0]
     half = P // 2
+    full = ~((-1) << P)
     found = np.zeros(K, np.bool_)
-    xy = np.full((K, 2), np.nan)
+    xy = np.empty((K, 2))
     size = np.zeros(K, np.int64)
     peak = np.zeros(K)
     rnd = np.zeros(K)
     flags = np.zeros(K, np.uint8)
     key = np.full(K, -1, np.int64)
     cut = np.zeros(K, np.bool_)
-    first = np.zeros(K, np.bool_)
     q = (P + 1) // 2
     extra = np.empty((K * q * q if find_extra else 0, 2))
     n_extra = 0
-    lab = np.empty((P, P), np.int32)
-    grown = np.empty((P, P), np.bool_)
-    stack = np.empty(P * P, np.int64)
+    any_cut = False
+    L = np.zeros(P, np.int64)  # lit pixels per window row; row 0 stays dark (see the module doc)
+    C = np.zeros(P, np.int64)
+    D = np.zeros(P, np.int64)
     thr = np.uint8(min(max(threshold, 0), 255))
     for k in range(K):
         fx = centres[k, 0] + 0.5
@@ -239,51 +293,49 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         bi = -1
         bj = -1
         bd = 1 << 30
-        for j in range(P):
-            lab[0, j] = 0
         for i in range(1, P):
-            row = image[oy + i]
-            di = (i - ly) * (i - ly)
+            row = image[oy + i, ox:ox + P]
+            b = 0
             for j in range(P):
-                if row[ox + j] > thr:
-                    lab[i, j] = -1
-                    d = di + (j - lx) * (j - lx)
-                    if d < bd:
-                        bd = d
-                        bi = i
-                        bj = j
-                else:
-                    lab[i, j] = 0
+                b |= np.int64(row[j] > thr) << j
+            L[i] = b
+            di = (i - ly) * (i - ly)
+            if b and di < bd:  # the nearest lit pixel of this row, left before right
+                for dj in range(P):
+                    if di + dj * dj >= bd:
+                        break
+                    if lx - dj >= 0 and (b >> (lx - dj)) & 1:
+                        bd, bi, bj = di + dj * dj, i, lx - dj
+                        break
+                    if lx + dj < P and (b >> (lx + dj)) & 1:
+                        bd, bi, bj = di + dj * dj, i, lx + dj
+                        break
         if bi < 0:
             continue
-        n = _fill(lab, bi, bj, 1, stack)
-        # The blob's extent, first pixel, borders touched, and its mask grown by one pixel.
-        grown[:] = False
-        top_i = P
-        top_j = 0
+        n = _component(L, bi, bj, full, C)
+        if find_extra:  # every other blob in the window: its first pixel in raster order
+            for i in range(P):
+                L[i] &= ~C[i]
+            while True:
+                i, j = _first_bit(L)
+                if i < 0:
+                    break
+                extra[n_extra, 0] = ox + j
+                extra[n_extra, 1] = oy + i
+                n_extra += 1
+                _component(L, i, j, full, D)
+                for r in range(P):
+                    L[r] &= ~D[r]
         rows = 0
+        top_i = -1
+        for i in range(1, P):
+            if C[i]:
+                rows += 1
+                if top_i < 0:
+                    top_i = i
+        top_j = _popcount((C[top_i] & -C[top_i]) - 1)
         t_left = False
         t_right = False
-        t_top = False
-        t_bottom = False
-        for i in range(1, P):
-            in_row = False
-            for j in range(P):
-                if lab[i, j] == 1:
-                    if not in_row:
-                        in_row = True
-                        rows += 1
-                        if top_i == P:
-                            top_i = i
-                            top_j = j
-                    t_left |= j == 0
-                    t_right |= j == P - 1
-                    for ii in range(max(i - 1, 1), min(i + 2, P)):
-                        for jj in range(max(j - 1, 0), min(j + 2, P)):
-                            grown[ii, jj] = True
-            if in_row:
-                t_top |= i == 1
-                t_bottom |= i == P - 1
         s0 = 0.0
         sx = 0.0
         sy = 0.0
@@ -292,17 +344,30 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         sxy = 0.0
         pk = 0.0
         for i in range(1, P):
-            row = image[oy + i]
+            c = C[i]
+            t_left |= (c & 1) != 0
+            t_right |= (c >> (P - 1)) != 0
+            g = c | C[i - 1] | (C[i + 1] if i + 1 < P else 0)
+            if g == 0:
+                continue
+            g = _spread(g, full)
+            row = image[oy + i, ox:ox + P]
+            r0 = 0.0
+            r1 = 0.0
+            r2 = 0.0
             for j in range(P):
-                if grown[i, j]:
-                    w = row[ox + j] - bg
-                    s0 += w
-                    sx += w * j
-                    sy += w * i
-                    sxx += w * j * j
-                    syy += w * i * i
-                    sxy += w * i * j
+                if (g >> j) & 1:
+                    w = row[j] - bg
+                    r0 += w
+                    r1 += w * j
+                    r2 += w * j * j
                     pk = max(pk, w)
+            s0 += r0
+            sx += r1
+            sxx += r2
+            sy += r0 * i
+            syy += r0 * i * i
+            sxy += r1 * i
         if not s0 > 0:
             continue
         found[k] = True
@@ -320,6 +385,8 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         peak[k] = pk
         rnd[k] = roundness
         key[k] = (oy + top_i) * W + ox + top_j
+        t_top = C[1] != 0
+        t_bottom = C[P - 1] != 0
         at_l = ox == 0
         at_r = ox == W - P
         at_t = oy == 0
@@ -327,6 +394,7 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         is_cut = (t_left and not at_l) or (t_right and not at_r) or (t_top and not at_t) or (t_bottom and not at_b)
         edge = (t_left and at_l) or (t_right and at_r) or (t_top and at_t) or (t_bottom and at_b)
         cut[k] = is_cut
+        any_cut |= is_cut
         sat = pk > full_scale - bg - 0.5
         f = 0
         if edge:
@@ -340,46 +408,54 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         if sat and roundness < sat_min_round:
             f |= SMEAR
         if not sat and not is_cut and roundness < merge_round and n >= min_area:
-            if _two_peaks(image, lab, ox, oy, bg, pk, levels, stack):
+            if _two_peaks(image, C, ox, oy, bg, pk, levels, full, L, D):
                 f |= MERGED
         if roundness < min_round and not edge and not f & MERGED:
             f |= NOT_ROUND
         flags[k] = f
-        first[k] = True
-        for kk in range(k):
-            if found[kk] and key[kk] == key[k]:
-                first[k] = False
-                break
-        if find_extra:  # every other blob in the window: its first pixel in raster order
-            for i in range(1, P):
-                for j in range(P):
-                    if lab[i, j] == -1:
-                        extra[n_extra, 0] = ox + j
-                        extra[n_extra, 1] = oy + i
-                        n_extra += 1
-                        _fill(lab, i, j, 2, stack)
-    return found, xy, size, peak, rnd, flags, key, cut, first, extra[:n_extra]
+    simple = n_extra == 0 and not any_cut
+    keep = found.copy()
+    if simple and select:
+        for k in range(K):
+            if keep[k] and not keep_rejected and flags[k] & REJECTED:
+                keep[k] = False
+            if keep[k]:
+                for kk in range(k):
+                    if keep[kk] and key[kk] == key[k]:
+                        keep[k] = False
+                        break
+    idx = np.flatnonzero(keep)
+    return (simple, xy[idx], size[idx], peak[idx], rnd[idx], flags[idx], idx, key[idx], cut[idx],
+            extra[:n_extra])
 
 
 @numba.njit(**_JIT)
-def _two_peaks(image, lab, ox, oy, bg, pk, levels, stack):
-    """The blob (label 1 in lab) splits into two or more parts of >= 2 pixels above bg + f x pk for some f."""
-    P = lab.shape[1]
-    sub = np.empty_like(lab)
+def _two_peaks(image, C, ox, oy, bg, pk, levels, full, B, D):
+    """The blob C (P,) splits into two or more parts of >= 2 pixels above bg + f x pk for some f.
+
+    B, D (P,): scratch rows.
+    """
+    P = len(C)
     for f in levels:
         level = bg + f * pk
         for i in range(P):
-            row = image[oy + i]
-            for j in range(P):
-                sub[i, j] = -1 if lab[i, j] == 1 and row[ox + j] > level else 0
+            c = C[i]
+            b = 0
+            if c:
+                row = image[oy + i, ox:ox + P]
+                for j in range(P):
+                    if (c >> j) & 1 and row[j] > level:
+                        b |= 1 << j
+            B[i] = b
         parts = 0
-        label = 1
-        for i in range(P):
-            for j in range(P):
-                if sub[i, j] == -1:
-                    if _fill(sub, i, j, label, stack) >= 2:  # one noisy pixel is not a second peak
-                        parts += 1
-                    label += 1
+        while True:
+            i, j = _first_bit(B)
+            if i < 0:
+                break
+            if _component(B, i, j, full, D) >= 2:  # one noisy pixel is not a second peak
+                parts += 1
+            for r in range(P):
+                B[r] &= ~D[r]
         if parts >= 2:
             return True
     return False
@@ -394,5 +470,6 @@ def warm_up() -> None:
     scan_kernel(img, 20, 3)
     levels = np.array([0.55, 0.8])
     for extra in (False, True):
-        measure_kernel(img, np.array([[11.5, 11.5]]), 15, 1.0, 20, 255, 5, 400, 3, 0.5, 0.75, 0.9, levels, extra)
+        measure_kernel(img, np.array([[11.5, 11.5]]), 15, 1.0, 20, 255, 5, 400, 3, 0.5, 0.75, 0.9, levels, extra,
+                       True, False)
 

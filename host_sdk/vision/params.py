@@ -64,8 +64,9 @@ class BlobParams:
     merge_levels: tuple = (0.55, 0.8)  # fractions of the blob's peak at which a pair splits
 
     def __post_init__(self) -> None:
-        if self.window_px < 7 or self.window_px % 2 == 0:
-            raise VisionError(f"window_px must be odd and at least 7, got {self.window_px}")
+        if not 7 <= self.window_px <= 31 or self.window_px % 2 == 0:
+            # 31: the widened retry window (2 x 31 + 1 px) is as wide as the kernels' 63-bit row masks
+            raise VisionError(f"window_px must be odd, 7..31, got {self.window_px}")
         if not 1 <= self.row_step <= 4:
             raise VisionError(f"row_step must be 1..4, got {self.row_step}")
         if not 0 < self.min_roundness <= 1 or not 0 < self.saturated_min_roundness <= 1:

@@ -52,28 +52,19 @@ def _empty() -> Measured:
                     np.zeros(0, np.intp), np.zeros(0, np.int64))
 
 
-def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr: int,
-                  params: BlobParams, find_extra: bool):
-    """One pass over K windows of side P centred on centres (K, 2) px.
-
-    Returns (arrays per window: found, xy, size, peak, roundness, flags, key, cut, first) and,
-    when find_extra, the positions (E, 2) of one pixel of each other blob the windows held
-    (None when there were none).
-    """
-    *res, extra = measure_kernel(image, centres, P, bg, thr, params.full_scale, params.min_area, params.max_area,
-                                 params.row_step, params.min_roundness, params.saturated_min_roundness,
-                                 params.merge_check_roundness, _levels(params), find_extra)
-    return res, (extra if len(extra) else None)
+def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr: int, params: BlobParams,
+                  find_extra: bool, select: bool = False, keep_rejected: bool = True) -> tuple:
+    """One pass over K windows of side P centred on centres (K, 2) px: kernels.measure_kernel's result."""
+    got = _SETTINGS.get(id(params))
+    if got is None or got[0] is not params:  # the kernel's argument types, fixed once per BlobParams
+        got = _SETTINGS[id(params)] = (params, (
+            int(params.full_scale), int(params.min_area), int(params.max_area), int(params.row_step),
+            float(params.min_roundness), float(params.saturated_min_roundness),
+            float(params.merge_check_roundness), np.asarray(params.merge_levels, np.float64).reshape(-1)))
+    return measure_kernel(image, centres, P, bg, thr, *got[1], find_extra, select, keep_rejected)
 
 
-def _levels(params: BlobParams) -> np.ndarray:
-    lv = _LEVELS.get(params.merge_levels)
-    if lv is None:
-        lv = _LEVELS[params.merge_levels] = np.asarray(params.merge_levels, np.float64).reshape(-1)
-    return lv
-
-
-_LEVELS: dict[tuple, np.ndarray] = {}
+_SETTINGS: dict[int, tuple] = {}
 
 
 def measure_blobs(image: np.ndarray, centres: np.ndarray, params: BlobParams, background: float,
@@ -85,42 +76,41 @@ def measure_blobs(image: np.ndarray, centres: np.ndarray, params: BlobParams, ba
     find_extra, every other blob that showed in a window gets a window of its own in a next
     pass (at most _MAX_PASSES): the full-frame search relies on this for markers closer
     together than its candidate spacing. Duplicates (two windows on one blob) are dropped,
-    keeping the first. Rejected blobs are dropped unless keep_rejected.
+    keeping the first. Rejected blobs are dropped unless keep_rejected. Centres with NaN or off
+    the frame find nothing.
     """
     P = params.window_px
     H, W = image.shape
     P2 = min(2 * P + 1, (min(H, W) - 1) | 1)
-    todo, src = np.ascontiguousarray(centres, np.float64), None
+    todo = np.ascontiguousarray(centres, np.float64)
     if not len(todo):
         return _empty()
     background, threshold = float(background), int(threshold)
-    res, extra = _measure_pass(image, todo, P, background, threshold, params, find_extra)
-    found, cut = res[0], res[7]
-    if extra is None and not (found & cut).any():  # the usual frame: one pass, nothing to redo
-        flags, first = res[5], res[8]
-        sel = np.flatnonzero(first if keep_rejected else first & ((flags & REJECTED) == 0))
-        return Measured(res[1][sel], res[2][sel], res[3][sel], res[4][sel], flags[sel], sel, res[6][sel])
-    src = np.arange(len(todo))
+    simple, *res, cut, extra = _measure_pass(image, todo, P, background, threshold, params, find_extra, True,
+                                             keep_rejected)
+    if simple:  # the usual frame: one pass, nothing to redo, selected in the kernel
+        return Measured(*res)
     out = []
+    src = np.arange(len(todo))
     for n_pass in range(_MAX_PASSES if find_extra else 1):
         if n_pass:
             if not len(todo):
                 break
-            res, extra = _measure_pass(image, todo, P, background, threshold, params,
-                                       find_extra and n_pass + 1 < _MAX_PASSES)
-        found, xy, size, peak, rnd, flags, key, cut, _ = res
-        redo = np.flatnonzero(found & cut)
+            _, *res, cut, extra = _measure_pass(image, todo, P, background, threshold, params,
+                                                find_extra and n_pass + 1 < _MAX_PASSES)
+        xy, size, peak, rnd, flags, win, key = res
+        win = src[win]
+        redo = np.flatnonzero(cut)
         if len(redo) and P2 > P:
-            (f2, xy2, size2, peak2, rnd2, fl2, key2, cut2, _), _ = _measure_pass(
+            _, xy2, size2, peak2, rnd2, fl2, w2, key2, cut2, _ = _measure_pass(
                 image, xy[redo], P2, background, threshold, params, False)
             fl2 = fl2 | np.where(cut2, CUT, 0).astype(np.uint8)
-            found = found.copy()
-            found[redo] = False
-            out.append((xy2[f2], size2[f2], peak2[f2], rnd2[f2], fl2[f2], src[redo][f2], key2[f2]))
+            out.append((xy2, size2, peak2, rnd2, fl2, win[redo][w2], key2))
+            keep = ~cut
+            out.append((xy[keep], size[keep], peak[keep], rnd[keep], flags[keep], win[keep], key[keep]))
         else:  # a frame too small to widen the window
-            flags = flags | np.where(cut, CUT, 0).astype(np.uint8)
-        out.append((xy[found], size[found], peak[found], rnd[found], flags[found], src[found], key[found]))
-        if extra is None or not len(extra):
+            out.append((xy, size, peak, rnd, flags | np.where(cut, CUT, 0).astype(np.uint8), win, key))
+        if not len(extra):
             break
         seen = np.concatenate([o[6] for o in out])
         extra = extra[~np.isin(extra[:, 1].astype(np.int64) * W + extra[:, 0].astype(np.int64), seen)]
