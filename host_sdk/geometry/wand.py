@@ -6,7 +6,8 @@ spacing each image identifies them: the middle blob lies between the two ends, a
 the middle is the short arm's end (perspective moves the middle's image fraction only a little at
 mocap distances, so a fraction near one half is refused rather than guessed). Among more blobs
 (reflections, the L-frame left on the floor) the wand is the one triple that fits; a camera's frame
-with none or several is dropped.
+with none or several is dropped. A 2-marker wand is labelled across cameras by epipolar geometry
+(label_two_marker_wand).
 
 The solution's frame is camera 0's (R = I, t = 0), scale from the wand; ground.py moves it onto the
 floor.
@@ -30,7 +31,7 @@ from .essential import relative_pose
 from .triangulate import normalized_observations, triangulate
 
 __all__ = ["Wand", "WandStats", "WandCalibration", "label_wand_blobs", "covisibility", "spanning_tree",
-           "initial_poses", "calibrate_wand", "wand_stats", "static_blobs"]
+           "initial_poses", "calibrate_wand", "wand_stats", "static_blobs", "label_two_marker_wand"]
 
 log = logging.getLogger(__name__)
 
@@ -125,7 +126,7 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
                      line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 1.5) -> np.ndarray:
     """(C, F, K, 2) unlabelled blob centroids (NaN-padded, K >= M) -> (C, F, M, 2) labelled, NaN if dropped.
 
-    Every triple of a camera's blobs is a candidate: collinear within line_tol_px, at least
+    A 2-marker wand goes to label_two_marker_wand (needs the cameras). For 3 markers, every triple of a camera's blobs is a candidate: collinear within line_tol_px, at least
     min_length_px long, and with a middle fraction possible for a wand whose ends' depths differ
     by at most max_depth_ratio. Blobs that stay put (static_blobs: the L-frame, fixed reflections)
     are set aside first. A frame is kept only when exactly one triple qualifies, so a stray
@@ -138,9 +139,11 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
     if blobs.ndim != 4 or blobs.shape[3] != 2:
         raise CalibrationError(f"label_wand_blobs: blobs must be (C, F, K, 2) NaN-padded, got shape {blobs.shape}")
     M = wand.n_markers
-    if M != 3:
-        raise CalibrationError("label_wand_blobs: only 3-marker wands can be labelled per image; "
-                               "use a wand with 3 markers at unequal spacing")
+    if M == 2:
+        if cameras is None:
+            raise CalibrationError("label_wand_blobs: a 2-marker wand is labelled by epipolar geometry; "
+                                   "give the cameras (intrinsics)")
+        return label_two_marker_wand(blobs, cameras)
     C, F, K, _ = blobs.shape
     out = np.full((C, F, M, 2), np.nan)
     if K < M:
@@ -172,6 +175,65 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
             out[c, sel[one]] = np.take_along_axis(raw, idx[..., None], axis=1)[one]
     kept = np.all(np.isfinite(out), axis=(2, 3)).sum(axis=1)
     log.info("label_wand_blobs: frames kept per camera %s of %d", kept.tolist(), F)
+    return out
+
+
+def _sampson(E: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(3, 3), (N, 2), (N, 2) normalised points -> (N,) squared Sampson distance of b^T E a = 0."""
+    ah = np.column_stack([a, np.ones(len(a))])
+    bh = np.column_stack([b, np.ones(len(b))])
+    Ea, Etb = ah @ E.T, bh @ E
+    return np.sum(bh * Ea, axis=1) ** 2 / (Ea[:, 0] ** 2 + Ea[:, 1] ** 2 + Etb[:, 0] ** 2 + Etb[:, 1] ** 2)
+
+
+def label_two_marker_wand(blobs: np.ndarray, cameras: Sequence[CameraModel], threshold_px: float = 1.0) -> np.ndarray:
+    """(C, F, K, 2) unlabelled blobs of a 2-marker wand -> (C, F, 2, 2), the same marker first in every camera.
+
+    One image cannot tell the two markers apart, and need not (the wand is symmetric): what must
+    hold is that index 0 is the same marker in every camera. Camera 0's stored order names them;
+    down the co-visibility spanning tree each camera's two blobs are matched to its parent's by
+    the essential matrix (estimated over both matchings of every shared frame: the wrong half are
+    outliers to RANSAC), keeping frames where one matching fits and the other clearly does not.
+    A camera's frame with other than two (non-static) blobs, or not seen by its parent, is dropped.
+    """
+    from .essential import relative_pose
+
+    blobs = np.asarray(blobs, float).copy()
+    C, F = blobs.shape[:2]
+    for c in range(C):
+        blobs[c][static_blobs(blobs[c])] = np.nan
+    fin = np.all(np.isfinite(blobs), axis=3)
+    two = np.full((C, F, 2, 2), np.nan)
+    for c in range(C):
+        sel = np.flatnonzero(fin[c].sum(axis=1) == 2)
+        order = np.argsort(~fin[c, sel], axis=1, kind="stable")[:, :2]
+        two[c, sel] = np.take_along_axis(blobs[c, sel], order[..., None], axis=1)
+    has = np.all(np.isfinite(two), axis=(2, 3))
+    xn = np.stack([cam.undistort_points(two[c].reshape(-1, 2)).reshape(F, 2, 2) for c, cam in enumerate(cameras)])
+    out = np.full_like(two, np.nan)
+    out[0][has[0]] = two[0][has[0]]
+    W = has.astype(np.int64) @ has.T.astype(np.int64)
+    np.fill_diagonal(W, 0)
+    for p, c in spanning_tree(W, [cam.name for cam in cameras]):
+        both = np.flatnonzero(np.all(np.isfinite(out[p]), axis=(1, 2)) & has[c])
+        if len(both) < 8:
+            continue
+        xp = cameras[p].undistort_points(out[p, both].reshape(-1, 2)).reshape(-1, 2, 2)
+        xc = xn[c, both]
+        a = np.concatenate([xp[:, 0], xp[:, 1], xp[:, 0], xp[:, 1]])
+        b = np.concatenate([xc[:, 0], xc[:, 1], xc[:, 1], xc[:, 0]])
+        f = 0.5 * (cameras[p].K[0, 0] + cameras[c].K[0, 0])
+        rel = relative_pose(a, b, threshold=threshold_px / f)
+        tx = np.array([[0, -rel.t[2], rel.t[1]], [rel.t[2], 0, -rel.t[0]], [-rel.t[1], rel.t[0], 0]])
+        err = _sampson(tx @ rel.R, a, b).reshape(4, -1)
+        straight, swapped = err[0] + err[1], err[2] + err[3]
+        tol = (threshold_px / f) ** 2
+        keep_s = (straight < 2 * tol) & (swapped > 16 * straight) & (swapped > 2 * tol)
+        keep_w = (swapped < 2 * tol) & (straight > 16 * swapped) & (straight > 2 * tol)
+        out[c, both[keep_s]] = two[c, both[keep_s]]
+        out[c, both[keep_w]] = two[c, both[keep_w]][:, ::-1]
+    kept = np.all(np.isfinite(out), axis=(2, 3)).sum(axis=1)
+    log.info("label_two_marker_wand: frames kept per camera %s of %d", kept.tolist(), F)
     return out
 
 

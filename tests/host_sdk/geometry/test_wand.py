@@ -41,14 +41,16 @@ def intrinsics_only(cameras):
     return [CameraModel(c.name, c.size, c.K.copy(), c.dist.copy()) for c in cameras]
 
 
-def wand_observations(cameras, n_frames: int, sigma: float, seed: int, dropout: float = 0.03):
-    """-> true wand points (F, 3, 3) and labelled noisy pixels (C, F, 3, 2), NaN if not seen."""
+def wand_observations(cameras, n_frames: int, sigma: float, seed: int, dropout: float = 0.03,
+                      spacing=WAND_SPACING_M):
+    """-> true wand points (F, M, 3) and labelled noisy pixels (C, F, M, 2), NaN if not seen."""
     rng = np.random.default_rng(seed)
-    X = SceneWand(seed=seed).positions_at(np.arange(n_frames) * 0.05)
-    obs = np.full((len(cameras), n_frames, 3, 2), np.nan)
+    X = SceneWand(seed=seed, spacing=spacing).positions_at(np.arange(n_frames) * 0.05)
+    M = len(spacing)
+    obs = np.full((len(cameras), n_frames, M, 2), np.nan)
     for c, cam in enumerate(cameras):
-        uv = cam.project(X.reshape(-1, 3)).reshape(n_frames, 3, 2) + rng.normal(0, sigma, (n_frames, 3, 2))
-        vis = cam.in_image(uv, 3.0) & (rng.random((n_frames, 3)) > dropout)
+        uv = cam.project(X.reshape(-1, 3)).reshape(n_frames, M, 2) + rng.normal(0, sigma, (n_frames, M, 2))
+        vis = cam.in_image(uv, 3.0) & (rng.random((n_frames, M)) > dropout)
         obs[c][vis] = uv[vis]
     return X, obs
 
@@ -115,10 +117,30 @@ def test_labelling_ignores_strays_but_not_a_second_wand_or_a_missing_marker():
     assert keep0.sum() > 30 and np.array_equal(lab[0][keep0], obs[0][keep0])
     assert np.all(np.isnan(lab[0, :5]))
     assert np.all(np.isnan(lab[1]))
-    with pytest.raises(CalibrationError, match="3 markers"):
+    with pytest.raises(CalibrationError, match="give the cameras"):
         label_wand_blobs(blobs, Wand((0.0, 0.5)))
     with pytest.raises(CalibrationError, match="unequal spacing"):
         Wand((0.0, 0.25, 0.5))
+
+
+def test_two_marker_wand_labelled_by_epipolar_geometry_and_calibrated():
+    truth = ring_layout(8)
+    wand2 = Wand((0.0, 0.5))
+    _, obs = wand_observations(truth, 1200, SIGMA_PX, 6, spacing=wand2.offsets)
+    lab = label_wand_blobs(scramble(obs, 6), wand2, truth)
+    kept = np.all(np.isfinite(lab), axis=(2, 3))
+    full = np.all(np.isfinite(obs), axis=(2, 3))
+    assert not np.any(kept & ~full) and kept.sum() >= 0.8 * full.sum()
+    # index 0 is one marker in every camera of a frame (which one is camera 0's stored order)
+    same = np.all(np.isclose(lab, obs), axis=(2, 3))
+    swapped = np.all(np.isclose(lab, obs[:, :, ::-1]), axis=(2, 3))
+    assert np.all(same | swapped | ~kept)
+    mixed = (same & kept).any(axis=0) & (swapped & kept).any(axis=0)
+    assert not mixed.any()
+    cal = calibrate_wand(lab, intrinsics_only(truth), wand2)
+    d_mm, d_deg = pose_errors(align_by_camera0(cal.cameras, truth), truth)
+    assert d_mm.max() < 1.0 and d_deg.max() < 0.05, (d_mm, d_deg)
+    assert abs(cal.stats.wand_length_mean_mm - 500.0) < 0.05 and cal.stats.wand_length_sd_mm <= 0.2
 
 
 def test_spanning_tree_keeps_the_best_shared_edges():
