@@ -33,14 +33,15 @@ def add_commands(csub) -> None:
 
     p = csub.add_parser("wand", help="camera poses from a take of the 3-marker wand waved through the volume",
                         description="Solve every camera's pose from a wand take. The wand's markers sit at 0, "
-                                    "--wand-middle and --wand-length mm along it; the calibration is in the first "
-                                    "camera's frame until `calibrate ground`.")
+                                    "--wand-middle and --wand-length mm along it (with --markers 2: at its two "
+                                    "ends); the calibration is in the first camera's frame until `calibrate ground`.")
     p.add_argument("--take", required=True, help="the recorded take (with marker detections)")
     p.add_argument("--intrinsics", required=True, metavar="TOML",
                    help="calibration file with every camera's intrinsics (from `calibrate intrinsics`)")
     p.add_argument("--wand-length", type=float, required=True, metavar="MM", help="end-to-end marker distance, mm")
     p.add_argument("--wand-middle", type=float, metavar="MM",
                    help="distance of the middle marker from the end nearer to it, mm (default 0.4 x length)")
+    p.add_argument("--markers", type=int, choices=(2, 3), default=3, help="markers on the wand (default 3)")
     p.add_argument("--refine-intrinsics", action="store_true", help="also refine f, cx, cy, k1, k2 of every camera")
     p.add_argument("--out", metavar="TOML", help="write the calibration file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -110,10 +111,13 @@ def run_wand(args) -> int:
 
     if not args.wand_length > 0:
         raise ValueError(f"--wand-length must be positive (mm), got {args.wand_length}")
-    middle = args.wand_middle if args.wand_middle is not None else 0.4 * args.wand_length
-    if not 0 < middle < args.wand_length:
-        raise ValueError(f"--wand-middle {middle} mm must lie between the ends (0 and {args.wand_length} mm)")
-    wand = Wand.three_marker(args.wand_length / 1e3, middle / 1e3)
+    if args.markers == 2:
+        wand = Wand((0.0, args.wand_length / 1e3))
+    else:
+        middle = args.wand_middle if args.wand_middle is not None else 0.4 * args.wand_length
+        if not 0 < middle < args.wand_length:
+            raise ValueError(f"--wand-middle {middle} mm must lie between the ends (0 and {args.wand_length} mm)")
+        wand = Wand.three_marker(args.wand_length / 1e3, middle / 1e3)
     take = _open_take(args.take)
     cameras = _cameras_for(take, load_calibration(args.intrinsics, max_age_days=None), args.intrinsics)
     labelled = label_wand_blobs(blobs_from_take(take, MAX_WAND_BLOBS), wand, cameras)
