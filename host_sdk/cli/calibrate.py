@@ -1,46 +1,34 @@
-"""`mocap-rig calibrate`: the calibration command group (this module: `intrinsics`).
-
-Other modules add their subcommands (`wand`, `ground`, ...) to the group without editing this one:
-append a function `f(csub)` to `SUBCOMMAND_HOOKS` before the parser is built; `add_subcommands`
-calls every hook with the group's subparsers object.
+"""`mocap-rig calibrate`: the calibration command group; `intrinsics` lives here, `wand` and
+`ground` in calibrate_extrinsics.py.
 """
 
 from __future__ import annotations
 
-import argparse
 import glob
 import logging
 import time
 from pathlib import Path
-from typing import Callable
 
 from host_sdk.geometry.calibration import QualityGates
 from host_sdk.geometry.errors import CalibrationError
 
+from . import calibrate_extrinsics
 from .common import emit
 
-__all__ = ["SUBCOMMAND_HOOKS", "add_subcommands", "add_parser", "expand_images", "gates_from_args"]
+__all__ = ["add_parser", "expand_images", "gates_from_args"]
 
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
-# functions (csub) -> None that add subcommands to `mocap-rig calibrate`; others append to this
-SUBCOMMAND_HOOKS: list[Callable[[argparse._SubParsersAction], None]] = []
-
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("calibrate", help="calibrate cameras: intrinsics (chessboard/ChArUco), and more")
+    p = sub.add_parser("calibrate", help="calibrate cameras: intrinsics (chessboard/ChArUco), wand extrinsics, "
+                                         "ground plane")
     csub = p.add_subparsers(dest="calibrate_command", metavar="SUBCOMMAND")
     csub.required = True
-    add_subcommands(csub)
-
-
-def add_subcommands(csub) -> None:
-    """Add `intrinsics`, then every subcommand registered in SUBCOMMAND_HOOKS."""
     _add_intrinsics(csub)
-    for hook in SUBCOMMAND_HOOKS:
-        hook(csub)
+    calibrate_extrinsics.add_commands(csub)
 
 
 def add_gate_args(p) -> None:

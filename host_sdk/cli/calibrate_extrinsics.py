@@ -7,8 +7,8 @@
 volume, labels them, and solves every camera's pose (essential matrices over a spanning tree,
 scale from the wand, bundle adjustment); the result is in the first camera's frame. `ground`
 then reads a take of the L-frame lying on the floor and moves the calibration into the world
-frame: origin at the corner, +X along the long arm, Z up. Register with
-`calibrate.SUBCOMMAND_HOOKS.append(add_commands)`.
+frame: origin at the corner, +X along the long arm, Z up. The `calibrate` group adds them with
+`add_commands`.
 """
 
 from __future__ import annotations

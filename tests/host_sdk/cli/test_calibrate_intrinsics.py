@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from host_sdk.cameras.base import SCHEMES, CameraInfo
-from host_sdk.cli import calibrate
 from host_sdk.cli.main import build_parser, main
 from host_sdk.io.calibfile import load_calibration
 from sync.types import Frame
@@ -122,15 +121,10 @@ def test_bad_pattern_syntax(tmp_path, capsys, spec):
     _one_line_error(capsys, ["calibrate", "intrinsics", str(tmp_path), "--pattern", spec], "pattern")
 
 
-def test_other_modules_can_add_subcommands():
-    def add_wand(csub):
-        csub.add_parser("wand").set_defaults(func=lambda args: 0)
-
-    calibrate.SUBCOMMAND_HOOKS.append(add_wand)
-    try:
-        args = build_parser().parse_args(["calibrate", "wand"])
-        assert args.calibrate_command == "wand"
-    finally:
-        calibrate.SUBCOMMAND_HOOKS.remove(add_wand)
+def test_calibrate_group_has_every_subcommand():
+    for cmd, extra in (("intrinsics", ["x.png", "--pattern", "chessboard:9x6:1"]),
+                       ("wand", ["--take", "t", "--intrinsics", "i.toml", "--wand-length", "500"]),
+                       ("ground", ["--take", "t", "--calibration", "c.toml"])):
+        assert build_parser().parse_args(["calibrate", cmd, *extra]).calibrate_command == cmd
     with pytest.raises(SystemExit):
-        build_parser().parse_args(["calibrate", "wand"])
+        build_parser().parse_args(["calibrate", "nonsense"])
