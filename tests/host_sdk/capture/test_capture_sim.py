@@ -43,7 +43,10 @@ def test_eight_cameras_240hz_10s_with_a_dropping_camera(tmp_path):
         board, cams = open_rig(rig)
         names = rig.camera_names
         writer = TakeWriter(tmp_path / "t.take", rig={"version": 1, "sim": "sim:cameras=8,rate=240"}, cameras=names)
-        with board, Capture(board, cams, rate_hz=240, count=2400, take=writer) as cap:
+        # A generous deadline: this checks placement and accounting, and a loaded 2-core machine
+        # can stall the simulator's threads for longer than the default 0.7 s (late frames have
+        # their own test).
+        with board, Capture(board, cams, rate_hz=240, count=2400, take=writer, deadline_s=5.0) as cap:
             got = list(cap.framesets())
         stats = cap.stats()
         truth = check_against_truth(rig, got, names)
