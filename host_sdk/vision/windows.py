@@ -3,7 +3,7 @@
 ``detect_in_windows(image, predicted, ...)`` searches only around K predicted positions (the
 seed's 8-connected search around the estimate): per window of ``window_px`` square, the lit
 pixels, the 8-connected blob holding the lit pixel nearest the prediction, its moments and
-flags, all in one compiled pass over the K windows (host_sdk.vision.kernels.measure_kernel).
+flags, all in one compiled pass over the K windows (host_sdk.vision.window_kernel.measure_kernel).
 
 Centroids are intensity-weighted over the blob grown by one pixel, with weights ``I - background``
 left signed: growing the mask moves its edge from the lit level (≈2.3 σ for a typical spot) out
@@ -21,7 +21,7 @@ import numpy as np
 
 from sync.types import Detections
 
-from .kernels import measure_kernel
+from .window_kernel import measure_kernel
 from .params import CUT, REJECTED, BlobParams, VisionError, check_image
 
 __all__ = ["Measured", "measure_blobs", "detect_in_windows", "to_detections"]
@@ -54,7 +54,7 @@ def _empty() -> Measured:
 
 def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr: int, params: BlobParams,
                   find_extra: bool, select: bool = False, keep_rejected: bool = True) -> tuple:
-    """One pass over K windows of side P centred on centres (K, 2) px: kernels.measure_kernel's result."""
+    """One pass over K windows of side P centred on centres (K, 2) px: window_kernel.measure_kernel's result."""
     got = _SETTINGS.get(id(params))
     if got is None or got[0] is not params:  # the kernel's argument types, fixed once per BlobParams
         got = _SETTINGS[id(params)] = (params, (
@@ -86,8 +86,8 @@ def measure_blobs(image: np.ndarray, centres: np.ndarray, params: BlobParams, ba
     if not len(todo):
         return _empty()
     background, threshold = float(background), int(threshold)
-    simple, *res, cut, extra = _measure_pass(image, todo, P, background, threshold, params, find_extra, True,
-                                             keep_rejected)
+    simple, *res, extra = _measure_pass(image, todo, P, background, threshold, params, find_extra, True,
+                                        keep_rejected)
     if simple:  # the usual frame: one pass, nothing to redo, selected in the kernel
         return Measured(*res)
     out = []
@@ -96,20 +96,20 @@ def measure_blobs(image: np.ndarray, centres: np.ndarray, params: BlobParams, ba
         if n_pass:
             if not len(todo):
                 break
-            _, *res, cut, extra = _measure_pass(image, todo, P, background, threshold, params,
-                                                find_extra and n_pass + 1 < _MAX_PASSES)
+            _, *res, extra = _measure_pass(image, todo, P, background, threshold, params,
+                                           find_extra and n_pass + 1 < _MAX_PASSES)
         xy, size, peak, rnd, flags, win, key = res
         win = src[win]
+        cut = (flags & CUT) != 0  # the kernel marks blobs that reach their window's border
         redo = np.flatnonzero(cut)
-        if len(redo) and P2 > P:
-            _, xy2, size2, peak2, rnd2, fl2, w2, key2, cut2, _ = _measure_pass(
+        if len(redo) and P2 > P:  # measured again in the wider window, CUT if still cut there
+            _, xy2, size2, peak2, rnd2, fl2, w2, key2, _ = _measure_pass(
                 image, xy[redo], P2, background, threshold, params, False)
-            fl2 = fl2 | np.where(cut2, CUT, 0).astype(np.uint8)
             out.append((xy2, size2, peak2, rnd2, fl2, win[redo][w2], key2))
             keep = ~cut
             out.append((xy[keep], size[keep], peak[keep], rnd[keep], flags[keep], win[keep], key[keep]))
-        else:  # a frame too small to widen the window
-            out.append((xy, size, peak, rnd, flags | np.where(cut, CUT, 0).astype(np.uint8), win, key))
+        else:  # a frame too small to widen the window: they stay CUT
+            out.append((xy, size, peak, rnd, flags, win, key))
         if not len(extra):
             break
         seen = np.concatenate([o[6] for o in out])

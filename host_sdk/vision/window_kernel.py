@@ -1,0 +1,326 @@
+"""The compiled window measurement (numba): the blob nearest each of K centres, measured in one call.
+
+Window conventions (kept from the array version this kernel replaces, pinned by the tests):
+a window of side P has its origin clamped inside the frame; its row 0 is never lit (it was
+the blank row between stacked windows), so a window holds P - 1 usable rows. Each window row
+is an int64 bit mask (bit j = column j, P <= 63 so the sign bit stays clear; BlobParams caps
+window_px so that the widened retry window fits): 8-connected components, their areas and
+their grown masks are a few bit operations per row.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from .bits import clz, ctz, popcount
+from .kernels import JIT
+from .params import CUT, EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL
+
+__all__ = ["measure_kernel"]
+
+
+@numba.njit(**JIT)
+def _spread(x, full):
+    return (x | (x << 1) | (x >> 1)) & full
+
+
+@numba.njit(**JIT)
+def _run_fill(s, lit, full):
+    """The runs of lit (one row) that hold a bit of s."""
+    while True:
+        t = _spread(s, full) & lit
+        if t == s:
+            return s
+        s = t
+
+
+@numba.njit(**JIT)
+def _component(L, i0, j0, full, C, lo, hi):
+    """C <- the 8-connected component of the set bits of L that holds bit j0 of row i0; -> its pixel count.
+
+    L, C (P,) row masks; only rows lo..hi of L hold set bits (C is cleared there).
+    """
+    for i in range(lo, hi + 1):
+        C[i] = 0
+    C[i0] = _run_fill(1 << j0, L[i0], full)
+    changed = True
+    while changed:  # down and up sweeps until nothing grows
+        changed = False
+        for i in range(lo + 1, hi + 1):
+            s = C[i] | (_spread(C[i - 1], full) & L[i])
+            if s != C[i]:
+                C[i] = _run_fill(s, L[i], full)
+                changed = True
+        for i in range(hi - 1, lo - 1, -1):
+            s = C[i] | (_spread(C[i + 1], full) & L[i])
+            if s != C[i]:
+                C[i] = _run_fill(s, L[i], full)
+                changed = True
+    n = 0
+    for i in range(lo, hi + 1):
+        n += popcount(C[i])
+    return n
+
+
+@numba.njit(**JIT)
+def _first_bit(L, lo, hi):
+    """(row, column) of the first set bit of rows lo..hi of L in raster order, or (-1, -1)."""
+    for i in range(lo, hi + 1):
+        if L[i]:
+            return i, ctz(L[i])
+    return -1, -1
+
+
+@numba.njit(**JIT)
+def _two_peaks(image, C, ox, oy, bg, pk, levels, full, B, D, lo, hi):
+    """The blob C (P,) splits into two or more parts of >= 2 pixels above bg + f x pk for some f.
+
+    B, D (P,): scratch rows; the blob lies in rows lo..hi.
+    """
+    P = len(C)
+    for f in levels:
+        level = bg + f * pk
+        for i in range(lo, hi + 1):
+            c = C[i]
+            b = 0
+            if c:
+                row = image[oy + i, ox:ox + P]
+                for j in range(ctz(c), 64 - clz(c)):
+                    if (c >> j) & 1 and row[j] > level:
+                        b |= 1 << j
+            B[i] = b
+        parts = 0
+        while True:
+            i, j = _first_bit(B, lo, hi)
+            if i < 0:
+                break
+            if _component(B, i, j, full, D, lo, hi) >= 2:  # one noisy pixel is not a second peak
+                parts += 1
+            for r in range(lo, hi + 1):
+                B[r] &= ~D[r]
+        if parts >= 2:
+            return True
+    return False
+
+
+@numba.njit(**JIT)
+def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_area, row_step, min_round,
+                   sat_min_round, merge_round, levels, find_extra, select, keep_rejected):
+    """Measures the blob nearest each centre in a P x P window around it (P <= 63).
+
+    image (H, W) uint8; centres (K, 2) px (rows with NaN or off the frame find nothing).
+    Returns (simple, xy (N, 2) px, size (N,) px, peak (N,) DN above bg, roundness (N,),
+    flags (N,) uint8, source (N,) window index, key (N,) flat frame index of the blob's first
+    pixel in raster order, extra (E, 2) px: the first pixel of each other blob a window held,
+    E = 0 unless find_extra). flags has CUT where the blob reaches the window's border where
+    the frame goes on (to be measured again in a wider window).
+
+    The rows are the windows that found a blob, in window order. simple: no extra blobs and no
+    cut one; then, if select, only the first window of each blob is returned, and only blobs
+    without REJECTED flags unless keep_rejected (what a one-pass detection returns).
+
+    The blob is the 8-connected set of lit pixels (> threshold) holding the lit pixel nearest
+    the centre's pixel (first in raster order among equals). Its centroid and second moments
+    are weighted by I - bg, signed, over the blob grown by one pixel (3 x 3).
+    """
+    H, W = image.shape
+    K = centres.shape[0]
+    half = P // 2
+    full = ~((-1) << P)
+    xy = np.empty((K, 2))
+    size = np.empty(K, np.int64)
+    peak = np.empty(K)
+    rnd = np.empty(K)
+    flags = np.empty(K, np.uint8)
+    src = np.empty(K, np.int64)
+    key = np.empty(K, np.int64)
+    q = (P + 1) // 2
+    extra = np.empty((K * q * q if find_extra else 0, 2))
+    n_extra = 0
+    any_cut = False
+    rows3 = np.zeros((3, P), np.int64)
+    L = rows3[0]  # lit pixels per window row; row 0 stays dark (see the module doc)
+    C = rows3[1]
+    D = rows3[2]
+    thr = np.uint8(min(max(threshold, 0), 255))
+    # Touch every window row first: on a frame fresh from the camera these are cache misses,
+    # and independent loads let the memory system serve many of them at once.
+    touch = 0
+    for k in range(K):
+        fx = centres[k, 0] + 0.5
+        fy = centres[k, 1] + 0.5
+        if fx > 0.0 and fy > 0.0 and fx < W and fy < H:
+            ox = min(max(int(fx) - half, 0), W - P)
+            oy = min(max(int(fy) - half, 0), H - P)
+            for i in range(1, P):
+                touch += image[oy + i, ox] + image[oy + i, ox + P - 1]
+    n = 0
+    for k in range(K):
+        fx = centres[k, 0] + 0.5
+        fy = centres[k, 1] + 0.5
+        if not (fx > 0.0 and fy > 0.0 and fx < W and fy < H):  # NaN compares False
+            continue
+        cx = int(fx)
+        cy = int(fy)
+        ox = min(max(cx - half, 0), W - P)
+        oy = min(max(cy - half, 0), H - P)
+        lx = cx - ox
+        ly = cy - oy
+        bi = -1
+        bj = -1
+        bd = 1 << 30
+        lo = P
+        hi = 0
+        left_mask = (2 << lx) - 1  # columns 0..lx
+        for i in range(1, P):
+            row = image[oy + i, ox:ox + P]
+            b = 0
+            for j in range(P):
+                b |= np.int64(row[j] > thr) << j
+            L[i] = b
+            if not b:
+                continue
+            lo = min(lo, i)
+            hi = i
+            di = (i - ly) * (i - ly)
+            if di < bd:  # the nearest lit pixel of this row: left of the centre first among equals
+                bl = b & left_mask
+                br = b >> lx
+                dl = lx - (63 - clz(bl)) if bl else P
+                dr = ctz(br) if br else P
+                dj = dl if dl <= dr else dr
+                if di + dj * dj < bd:
+                    bd = di + dj * dj
+                    bi = i
+                    bj = lx - dl if dl <= dr else lx + dr
+        if bi < 0:
+            continue
+        npx = _component(L, bi, bj, full, C, lo, hi)
+        if find_extra:  # every other blob in the window: its first pixel in raster order
+            for i in range(lo, hi + 1):
+                L[i] &= ~C[i]
+            while True:
+                i, j = _first_bit(L, lo, hi)
+                if i < 0:
+                    break
+                extra[n_extra, 0] = ox + j
+                extra[n_extra, 1] = oy + i
+                n_extra += 1
+                _component(L, i, j, full, D, lo, hi)
+                for r in range(lo, hi + 1):
+                    L[r] &= ~D[r]
+        # The blob's rows, and its moments over the blob grown by one pixel.
+        rows = 0
+        top_i = -1
+        t_left = False
+        t_right = False
+        s0 = 0.0
+        sx = 0.0
+        sy = 0.0
+        sxx = 0.0
+        syy = 0.0
+        sxy = 0.0
+        pk = 0.0
+        for i in range(max(lo - 1, 1), min(hi + 2, P)):
+            c = C[i] if lo <= i <= hi else 0
+            if c:
+                rows += 1
+                if top_i < 0:
+                    top_i = i
+                t_left |= (c & 1) != 0
+                t_right |= (c >> (P - 1)) != 0
+            g = c | (C[i - 1] if i - 1 >= lo else 0) | (C[i + 1] if i + 1 <= hi else 0)
+            if not g:
+                continue
+            g = _spread(g, full)
+            row = image[oy + i, ox:ox + P]
+            r0 = 0.0
+            r1 = 0.0
+            r2 = 0.0
+            for j in range(ctz(g), 64 - clz(g)):
+                if (g >> j) & 1:
+                    w = row[j] - bg
+                    r0 += w
+                    r1 += w * j
+                    r2 += w * j * j
+                    pk = max(pk, w)
+            s0 += r0
+            sx += r1
+            sxx += r2
+            sy += r0 * i
+            syy += r0 * i * i
+            sxy += r1 * i
+        if not s0 > 0:
+            continue
+        mx = sx / s0
+        my = sy / s0
+        vxx = sxx / s0 - mx * mx
+        vyy = syy / s0 - my * my
+        vxy = sxy / s0 - mx * my
+        half_tr = 0.5 * (vxx + vyy)
+        disc = np.hypot(0.5 * (vxx - vyy), vxy)
+        roundness = np.sqrt(max(half_tr - disc, 0.0) / max(half_tr + disc, 1e-12))
+        t_top = top_i == 1
+        t_bottom = hi == P - 1 and C[P - 1] != 0
+        at_l = ox == 0
+        at_r = ox == W - P
+        at_t = oy == 0
+        at_b = oy == H - P
+        cut = (t_left and not at_l) or (t_right and not at_r) or (t_top and not at_t) or (t_bottom and not at_b)
+        edge = (t_left and at_l) or (t_right and at_r) or (t_top and at_t) or (t_bottom and at_b)
+        any_cut |= cut
+        sat = pk > full_scale - bg - 0.5
+        f = 0
+        if cut:
+            f |= CUT
+        if edge:
+            f |= EDGE
+        if sat:
+            f |= SATURATED
+        if npx < min_area or rows < row_step:
+            f |= TOO_SMALL
+        if npx > max_area:
+            f |= TOO_LARGE
+        if sat and roundness < sat_min_round:
+            f |= SMEAR
+        if not sat and not cut and roundness < merge_round and npx >= min_area:
+            if _two_peaks(image, C, ox, oy, bg, pk, levels, full, L, D, lo, hi):
+                f |= MERGED
+        if roundness < min_round and not edge and not f & MERGED:
+            f |= NOT_ROUND
+        xy[n, 0] = mx + ox
+        xy[n, 1] = my + oy
+        size[n] = npx
+        peak[n] = pk
+        rnd[n] = roundness
+        flags[n] = f
+        src[n] = k
+        key[n] = (oy + top_i) * W + ox + ctz(C[top_i])
+        n += 1
+    simple = n_extra == 0 and not any_cut
+    if simple and select:  # drop rejected blobs and second windows on one blob, in place
+        m = 0
+        for r in range(n):
+            if not keep_rejected and flags[r] & REJECTED:
+                continue
+            dup = False
+            for rr in range(m):
+                if key[rr] == key[r]:
+                    dup = True
+                    break
+            if dup:
+                continue
+            xy[m, 0] = xy[r, 0]
+            xy[m, 1] = xy[r, 1]
+            size[m] = size[r]
+            peak[m] = peak[r]
+            rnd[m] = rnd[r]
+            flags[m] = flags[r]
+            src[m] = src[r]
+            key[m] = key[r]
+            m += 1
+        n = m
+    if touch < 0:  # never: keeps the touching loop from being optimised away
+        n = 0
+    return simple, xy[:n], size[:n], peak[:n], rnd[:n], flags[:n], src[:n], key[:n], extra[:n_extra]
