@@ -15,7 +15,7 @@ from .common import emit
 
 log = logging.getLogger(__name__)
 
-DEFAULT_DETECTOR = "blobs"  # host_sdk.vision.detect_blobs on every full frame
+DEFAULT_DETECTOR = "tracked"  # host_sdk.vision.RigDetector: windows around each camera's 2D tracks
 
 
 def add_parser(sub) -> None:
@@ -25,7 +25,8 @@ def add_parser(sub) -> None:
     p.add_argument("--out", required=True, metavar="TAKE", help="take file to write (must not exist)")
     p.add_argument("--raw", action="store_true", help="also store every raw frame (PNG)")
     p.add_argument("--detect", nargs="?", const=DEFAULT_DETECTOR, default=None, metavar="MODULE:FUNCTION",
-                   help="detect markers on every frame: host_sdk.vision's blobs by default, or any "
+                   help="detect markers on every frame: host_sdk.vision's tracked detector by default (search windows "
+                        "around each camera's 2D tracks, the full frame when they are lost), or any "
                         "MODULE:FUNCTION taking a frame and returning Detections")
     p.add_argument("--rate", type=float, default=None, help="strobe rate, Hz (default: the rig's)")
     p.add_argument("--cameras", type=int, default=None, help="simulated rig: number of cameras")
@@ -38,26 +39,15 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _blobs_detector():
-    try:
-        from host_sdk.vision import detect_blobs
-    except ImportError as exc:
-        raise ValueError(f"--detect: the marker detector host_sdk.vision is not available ({exc}); "
-                         "give --detect MODULE:FUNCTION, a function frame -> Detections") from None
-
-    def detect(frame):
-        return detect_blobs(frame.image, camera=frame.camera, seq=frame.seq)
-
-    return detect
-
-
 def load_detector(spec: str):
-    """'blobs' or 'module:function' -> frame -> Detections; a clear error if it is not there."""
+    """'tracked' or 'module:function' -> frame -> Detections; a clear error if it is not there."""
     if spec == DEFAULT_DETECTOR:
-        return _blobs_detector()
+        from host_sdk.vision import RigDetector
+
+        return RigDetector()
     mod, _, fn = spec.partition(":")
     if not mod or not fn:
-        raise ValueError(f"--detect {spec!r}: give MODULE:FUNCTION (or no value, for host_sdk.vision's blobs)")
+        raise ValueError(f"--detect {spec!r}: give MODULE:FUNCTION (or no value, for host_sdk.vision's tracked detector)")
     try:
         f = getattr(importlib.import_module(mod), fn)
     except ImportError as exc:

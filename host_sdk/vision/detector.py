@@ -97,7 +97,9 @@ class CameraDetector:
             # A merged blob's centroid is no marker's position: its tracks coast on their predictions.
             use = np.flatnonzero((det.flags & MERGED) == 0)
             t = tr.step(det.xy[use], dt)
-            self.tracks = t._replace(detection=np.where(t.detection >= 0, use[np.maximum(t.detection, 0)], -1))
+            # Map tracker indices (into det.xy[use]) back to det; none matched when use is empty.
+            back = np.append(use, -1)
+            self.tracks = t._replace(detection=back[np.where(t.detection >= 0, t.detection, len(use))])
         return det
 
 

@@ -78,7 +78,6 @@ def test_bad_input_is_one_line(tmp_path, capsys, argv, message):
 
 
 def test_record_with_detection_and_raw_frames(tmp_path, capsys):
-    pytest.importorskip("host_sdk.vision", reason="host_sdk.vision (the marker detector) is not in this tree")
     out = tmp_path / "d.take"
     assert main(["record", "--rig", "sim:cameras=2,rate=120", "--seconds", "1", "--out", str(out),
                  "--detect", "--raw", "--json"]) == 0
