@@ -18,6 +18,12 @@ def add_parser(sub) -> None:
     b.add_argument("--seed", type=int, default=None, help="random seed for jitter and faults")
     b.add_argument("--board-id", default="sim-0001", help="board id reported in INFO")
     b.set_defaults(func=run_board)
+    i = simsub.add_parser("intrinsics", help="write the simulated cameras' factory intrinsics (no poses) to a "
+                                             "calibration file, as an OAK camera's own calibration is read off it")
+    i.add_argument("--rig", default="sim", help="sim:cameras=N[,seed=S] (the rig whose cameras to describe)")
+    i.add_argument("--cameras", type=int, default=None, help="number of cameras (overrides the spec)")
+    i.add_argument("--out", required=True, help="calibration file (TOML) to write")
+    i.set_defaults(func=run_intrinsics)
 
 
 def run_board(args) -> int:
@@ -34,4 +40,22 @@ def run_board(args) -> int:
             print(f"linked at {args.link}", file=sys.stderr, flush=True)
         print("serving a mock trigger board; Ctrl-C to stop", file=sys.stderr, flush=True)
         stop.wait()
+    return 0
+
+
+def run_intrinsics(args) -> int:
+    """The lens and sensor of each simulated camera, for `calibrate wand --intrinsics`."""
+    from host_sdk.geometry.calibration import Calibration
+    from host_sdk.geometry.camera import CameraModel
+    from host_sdk.io.calibfile import save_calibration
+    from hw_mocks.rig import parse_rig_spec
+    from hw_mocks.scene import ring_layout
+
+    opts = parse_rig_spec(args.rig)
+    n = args.cameras or opts.get("cameras", 4)
+    # The same layout a SimRig with this spec films its scene through (hw_mocks.rig).
+    cams = ring_layout(n, seed=opts.get("seed", 0))
+    cal = Calibration({c.name: CameraModel(c.name, c.size, c.K, c.dist) for c in cams}, method="factory")
+    save_calibration(cal, args.out)
+    print(f"wrote the factory intrinsics of {n} simulated cameras to {args.out}", file=sys.stderr)
     return 0

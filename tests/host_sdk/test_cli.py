@@ -84,3 +84,25 @@ def test_sim_board_serves_a_serial_port_for_any_program(tmp_path):
         proc.wait(timeout=5)
     assert proc.returncode == 0
     assert not link.exists(), "the symlink is removed when the board stops"
+
+
+def test_sim_intrinsics_are_the_simulated_lenses_without_poses(tmp_path):
+    import numpy as np
+
+    from host_sdk.io.calibfile import load_calibration
+    from hw_mocks.scene import ring_layout
+
+    from host_sdk.cli.main import main
+
+    out = tmp_path / "intrinsics.toml"
+    assert main(["sim", "intrinsics", "--rig", "sim:cameras=3,seed=2", "--out", str(out)]) == 0
+    cal = load_calibration(out)
+    truth = ring_layout(3, seed=2)
+    assert sorted(cal.cameras) == [c.name for c in truth] and cal.method == "factory"
+    for c in truth:
+        got = cal.cameras[c.name]
+        np.testing.assert_array_equal(got.K, c.K)
+        np.testing.assert_array_equal(got.dist, c.dist)
+        assert got.size == c.size
+        np.testing.assert_array_equal(got.R, np.eye(3))  # poses come from the wand, not from here
+        np.testing.assert_array_equal(got.t, np.zeros(3))
