@@ -45,7 +45,17 @@ def _component(L, i0, j0, full, C, lo, hi):
         C[i] = 0
     C[i0] = _run_fill(1 << j0, L[i0], full)
     changed = True
+    sweeps = 0
     while changed:  # down and up sweeps until nothing grows
+        if sweeps == 1:  # the usual window: one blob, which the first sweeps filled
+            whole = True
+            for i in range(lo, hi + 1):
+                if C[i] != L[i]:
+                    whole = False
+                    break
+            if whole:
+                break
+        sweeps += 1
         changed = False
         for i in range(lo + 1, hi + 1):
             s = C[i] | (_spread(C[i - 1], full) & L[i])
@@ -221,7 +231,7 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         sxx = 0.0
         syy = 0.0
         sxy = 0.0
-        pk = 0.0
+        vmax = 0
         for i in range(max(lo - 1, 1), min(hi + 2, P)):
             c = C[i] if lo <= i <= hi else 0
             if c:
@@ -235,29 +245,41 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
                 continue
             g = _spread(g, full)
             row = image[oy + i, ox:ox + P]
-            r0 = 0.0
-            r1 = 0.0
-            r2 = 0.0
+            # Sums of I, I j, I j^2 and of 1, j, j^2 over the row's pixels, in integers (exact,
+            # and no chain of floating-point additions); the background comes off at the row's end.
+            v0 = 0
+            v1 = 0
+            v2 = 0
+            c0 = 0
+            c1 = 0
+            c2 = 0
             for j in range(ctz(g), 64 - clz(g)):
                 if (g >> j) & 1:
-                    w = row[j] - bg
-                    r0 += w
-                    r1 += w * j
-                    r2 += w * j * j
-                    pk = max(pk, w)
+                    v = np.int64(row[j])
+                    v0 += v
+                    v1 += v * j
+                    v2 += v * j * j
+                    c0 += 1
+                    c1 += j
+                    c2 += j * j
+                    vmax = max(vmax, v)
+            r0 = v0 - bg * c0
+            r1 = v1 - bg * c1
             s0 += r0
             sx += r1
-            sxx += r2
+            sxx += v2 - bg * c2
             sy += r0 * i
             syy += r0 * i * i
             sxy += r1 * i
+        pk = max(vmax - bg, 0.0)
         if not s0 > 0:
             continue
-        mx = sx / s0
-        my = sy / s0
-        vxx = sxx / s0 - mx * mx
-        vyy = syy / s0 - my * my
-        vxy = sxy / s0 - mx * my
+        inv = 1.0 / s0
+        mx = sx * inv
+        my = sy * inv
+        vxx = sxx * inv - mx * mx
+        vyy = syy * inv - my * my
+        vxy = sxy * inv - mx * my
         half_tr = 0.5 * (vxx + vyy)
         disc = np.hypot(0.5 * (vxx - vyy), vxy)
         roundness = np.sqrt(max(half_tr - disc, 0.0) / max(half_tr + disc, 1e-12))
