@@ -31,7 +31,7 @@ from .essential import relative_pose
 from .triangulate import normalized_observations, triangulate
 
 __all__ = ["Wand", "WandStats", "WandCalibration", "label_wand_blobs", "covisibility", "spanning_tree",
-           "initial_poses", "calibrate_wand", "wand_stats", "static_blobs", "label_two_marker_wand"]
+           "initial_poses", "calibrate_wand", "reject_inconsistent", "wand_stats", "static_blobs", "label_two_marker_wand"]
 
 log = logging.getLogger(__name__)
 
@@ -305,6 +305,81 @@ def initial_poses(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wa
     return posed, edges
 
 
+def _frame_residuals(xn: np.ndarray, cameras: Sequence[CameraModel]) -> np.ndarray:
+    """(C, F, M, 2) normalised obs -> (C, F) each camera's worst marker residual (px) against the points
+    triangulated from every camera given, NaN where the camera is out or a point is not solvable."""
+    C, F, M, _ = xn.shape
+    tri = triangulate(xn.reshape(C, F * M, 2), cameras, normalized=True, min_angle_deg=0.0)
+    res = tri.residuals.reshape(C, F, M)
+    X = tri.points.reshape(F, M, 3)
+    for c, cam in enumerate(cameras):
+        behind = np.any(cam.to_camera(X)[..., 2] <= 0, axis=1)   # a DLT point behind a camera fits nothing
+        res[c, behind & np.isfinite(xn[c, :, 0, 0])] = np.inf
+    fin = np.isfinite(res) | np.isinf(res)
+    worst = np.where(fin, res, -1.0).max(axis=2)
+    return np.where(worst >= 0, worst, np.nan)
+
+
+def reject_inconsistent(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand, floor_px: float = 2.0,
+                        k_median: float = 10.0, length_tol_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(C, F, M, 2) labelled pixels + posed cameras -> (labelled with the rejects NaN, (C, F) bool rejected).
+
+    One image cannot rule out an impostor triple (a wand marker lined up with two reflections while the
+    other wand markers went undetected); the other cameras can. A frame whose worst residual after
+    triangulating from all its cameras exceeds max(floor_px, k_median x the median frame's) loses the
+    camera whose removal leaves the rest most consistent, until it fits or fewer than two cameras remain.
+    A frame whose triangulated wand distances miss the wand's by more than length_tol_m (default
+    the median absolute deviation's tenfold, at least 1 mm) is dropped from every camera.
+    """
+    lab = np.array(labelled, float)
+    C, F, M, _ = lab.shape
+    xn = normalized_observations(lab.reshape(C, F * M, 2), cameras).reshape(C, F, M, 2)
+    seen0 = np.any(np.isfinite(xn[..., 0]), axis=2)
+    for _ in range(C):
+        res = _frame_residuals(xn, cameras)
+        worst = np.fmax.reduce(np.where(np.isnan(res), -1.0, res), axis=0)          # (F,)
+        ok = worst >= 0
+        if not ok.any():
+            break
+        typical = worst[ok & np.isfinite(worst)]
+        thr = max(floor_px, k_median * float(np.median(typical))) if typical.size else floor_px
+        bad = np.flatnonzero(ok & (worst > thr))
+        if not len(bad):
+            break
+        # for each bad frame: the rest's worst residual without each of its cameras in turn
+        without = np.full((C, len(bad)), np.inf)
+        sub = xn[:, bad]
+        for c in range(C):
+            if not np.isfinite(sub[c, :, 0, 0]).any():
+                continue
+            trial = sub.copy()
+            trial[c] = np.nan
+            r = _frame_residuals(trial, cameras)
+            w = np.fmax.reduce(np.where(np.isnan(r), -1.0, r), axis=0)
+            two = np.isfinite(trial[..., 0, 0]).sum(axis=0) >= 2
+            without[c] = np.where(np.isfinite(sub[c, :, 0, 0]) & two, np.where(w >= 0, w, np.inf), np.inf)
+        seen = np.isfinite(sub[..., 0, 0])
+        culprit = np.argmin(np.where(seen, without, np.inf), axis=0)
+        lone = ~np.isfinite(without[culprit, np.arange(len(bad))])     # two cameras that disagree: drop both
+        xn[culprit, bad] = np.nan
+        xn[:, bad[lone]] = np.nan
+    pairs, dists = wand.pairs()
+    tri = triangulate(xn.reshape(C, F * M, 2), cameras, normalized=True, min_angle_deg=0.0)
+    X = tri.points.reshape(F, M, 3)
+    dev = np.abs(np.linalg.norm(X[:, pairs[:, 0]] - X[:, pairs[:, 1]], axis=2) - dists).max(axis=1)    # (F,)
+    fin = np.isfinite(dev)
+    if fin.any():
+        tol = length_tol_m if length_tol_m is not None else \
+            max(1e-3, 10 * 1.4826 * float(np.median(np.abs(dev[fin] - np.median(dev[fin])))) + float(np.median(dev[fin])))
+        xn[:, fin & (dev > tol)] = np.nan
+    rejected = seen0 & ~np.any(np.isfinite(xn[..., 0]), axis=2)
+    lab[rejected] = np.nan
+    if rejected.any():
+        log.info("wand: %d camera-frames inconsistent with the other cameras or the wand length set aside "
+                 "(per camera %s)", int(rejected.sum()), rejected.sum(axis=1).tolist())
+    return lab, rejected
+
+
 @dataclass
 class WandStats:
     """per_camera_rms_px (C,); rms_px; wand_length_mean_mm, wand_length_sd_mm (end to end, triangulated
@@ -326,12 +401,14 @@ class WandStats:
 
 @dataclass
 class WandCalibration:
-    """cameras in camera 0's frame (metres); stats; edges of the spanning tree; the bundle result."""
+    """cameras in camera 0's frame (metres); stats; edges of the spanning tree; the bundle result;
+    rejected (C, F) camera-frames set aside as inconsistent with the other cameras (reject_inconsistent)."""
 
     cameras: list[CameraModel]
     stats: WandStats
     edges: list[tuple[int, int]]
     bundle: BundleResult = field(repr=False)
+    rejected: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool), repr=False)
 
 
 def wand_stats(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand) -> WandStats:
@@ -353,10 +430,14 @@ def wand_stats(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand)
 
 def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
                    refine_intrinsics: bool = False, f_scale_px: float = 1.0, min_samples: int = 20,
-                   max_nfev: int = 100) -> WandCalibration:
+                   max_nfev: int = 100, start_gate_px: float = 3.0, start_length_tol: float = 0.05,
+                   gate_px: float = 1.0) -> WandCalibration:
     """(C, F, M, 2) labelled wand pixels (label_wand_blobs) + cameras with intrinsics -> WandCalibration.
 
-    No initial extrinsics are needed: essential matrices over the spanning tree give them.
+    No initial extrinsics are needed: essential matrices over the spanning tree give them. Camera-frames
+    that disagree with the other cameras (reject_inconsistent) are set aside before the bundle adjustment
+    (residual gate start_gate_px, wand distances within start_length_tol of the wand's length) and again
+    after it (gate_px), with a second adjustment; stats are over what is kept.
     """
     labelled = np.asarray(labelled, float)
     C = len(cameras)
@@ -370,11 +451,30 @@ def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: W
                                f"wave the wand longer in their view")
     posed, edges = initial_poses(labelled, cameras, wand)
     F, M = labelled.shape[1:3]
-    start = triangulate(labelled.reshape(C, F * M, 2), posed, min_angle_deg=0.0)
     pairs, dists = wand.pairs()
-    ba = bundle_adjust(posed, labelled, start.points.reshape(F, M, 3), fixed_cameras=(0,),
-                       refine_intrinsics=refine_intrinsics, pairs=pairs, distances=dists, f_scale_px=f_scale_px,
-                       max_nfev=max_nfev)
-    log.info("wand: start rms %.3f px -> %.4f px after bundle adjustment", start.rms(), ba.rms)
-    stats = wand_stats(labelled, ba.cameras, wand)
-    return WandCalibration(ba.cameras, stats, edges, ba)
+
+    def adjust(lab, start_cams):
+        start = triangulate(lab.reshape(C, F * M, 2), start_cams, min_angle_deg=0.0)
+        ba = bundle_adjust(start_cams, lab, start.points.reshape(F, M, 3), fixed_cameras=(0,),
+                           refine_intrinsics=refine_intrinsics, pairs=pairs, distances=dists, f_scale_px=f_scale_px,
+                           max_nfev=max_nfev)
+        log.info("wand: start rms %.3f px -> %.4f px after bundle adjustment", start.rms(), ba.rms)
+        return ba
+
+    # the start poses are good to a few px: set aside gross misfits (impostor triples) before BA, then
+    # the finer ones the refined cameras reveal, and adjust again without them
+    clean, rejected = reject_inconsistent(labelled, posed, wand, floor_px=start_gate_px,
+                                          length_tol_m=start_length_tol * wand.length)
+    ba = adjust(clean, posed)
+    clean2, rejected2 = reject_inconsistent(clean, ba.cameras, wand, floor_px=gate_px)
+    if rejected2.any():
+        clean, rejected = clean2, rejected | rejected2
+        ba = adjust(clean, ba.cameras)
+    few = [f"{cameras[c].name} ({n})" for c, n in enumerate(np.all(np.isfinite(clean), axis=(2, 3)).sum(axis=1))
+           if n < min_samples]
+    if few:
+        raise CalibrationError(f"calibrate_wand: after setting aside frames that disagree with the other cameras, "
+                               f"cameras with fewer than {min_samples} wand frames: {', '.join(few)}; check the "
+                               f"labelling (reflections lined up with the wand?) or wave the wand longer")
+    stats = wand_stats(clean, ba.cameras, wand)
+    return WandCalibration(ba.cameras, stats, edges, ba, rejected)
