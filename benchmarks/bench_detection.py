@@ -6,12 +6,19 @@ one thread (``cv2.setNumThreads(1)``) for all of them, ours included, so that th
 compare work rather than core counts. Every method is timed in interleaved rounds and the best
 round is kept, which is what a shared machine lets one measure.
 
-    python benchmarks/bench_detection.py
+Our detectors are numba kernels: they are warmed up (compiled, or loaded from numba's cache)
+before anything is timed, and the cost of a process's first detection is measured on its own
+in fresh processes: with the cache as it is, and compiling from nothing (an empty cache dir).
+
+    python benchmarks/bench_detection.py [--no-cold]
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -22,7 +29,34 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "host_
 from marker_frames import spread_points  # noqa: E402
 
 from host_sdk.vision import CameraDetector, detect_blobs, detect_in_windows, estimate_background  # noqa: E402
+from host_sdk.vision.kernels import warm_up  # noqa: E402
 from hw_mocks.render import Sensor, SpotRenderer  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+_FIRST_CALL = """
+import time
+t0 = time.perf_counter()
+import numpy as np
+from host_sdk.vision import detect_blobs
+t1 = time.perf_counter()
+img = np.full((800, 1280), 10, np.uint8)
+img[400:406, 600:606] = 200
+n = len(detect_blobs(img).xy)
+t2 = time.perf_counter()
+detect_blobs(img)
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2, n)
+"""
+
+
+def first_call(cache_dir: str | None = None) -> tuple[float, float, float]:
+    """(import s, first detect_blobs s, second detect_blobs s) in a fresh process."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    if cache_dir is not None:
+        env["NUMBA_CACHE_DIR"] = cache_dir
+    out = subprocess.run([sys.executable, "-c", _FIRST_CALL], env=env, cwd=ROOT, capture_output=True, text=True,
+                         check=True).stdout.split()
+    return float(out[0]), float(out[1]), float(out[2])
 
 
 def frame(rng: np.random.Generator, n: int = 40, copies: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -54,6 +88,20 @@ def best_of(fns: dict, frames=None, rounds: int = 15, batch: int = 20) -> dict:
 
 def main() -> None:
     cv2.setNumThreads(1)
+    t0 = time.perf_counter()
+    warm_up()
+    print(f"numba kernels warmed up in {time.perf_counter() - t0:.2f} s before timing (compiled or loaded from cache)")
+    runs = [("numba cache as it is", None)]
+    tmp = None
+    if "--no-cold" not in sys.argv:
+        tmp = tempfile.TemporaryDirectory()
+        runs.append(("empty numba cache (compiles)", tmp.name))
+    for label, cache in runs:
+        imp, first, second = first_call(cache)
+        print(f"first detection in a fresh process, {label}: import {imp:.2f} s, first detect_blobs {first:.2f} s, "
+              f"second {second * 1e3:.2f} ms")
+    if tmp is not None:
+        tmp.cleanup()
     rng = np.random.default_rng(5)
     frames, pts = frame(rng, copies=24)  # 24 MB: a new frame each call is not in the L2 cache
     img = frames[0]

@@ -7,6 +7,8 @@ and the 2D tracks (host_sdk.track.Tracker2D) are stepped with what was found, ME
 left out (their tracks coast on the prediction until the pair separates). The dark level
 comes from the last full-frame run. ``tracks.detection`` indexes the returned Detections.
 
+Making a detector loads the compiled kernels (host_sdk.vision.kernels.warm_up: well under a
+second from numba's cache, some seconds the first time after an install or a change).
 One CameraDetector per camera, called from that camera's grab thread (it keeps state between
 frames; a lock keeps a stray second caller from interleaving). ``RigDetector`` is the single
 callable that ``host_sdk.capture.Capture(detector=...)`` shares between all grab threads: it
@@ -24,6 +26,7 @@ from host_sdk.track import TrackFrame, TrackParams, Tracker2D
 from sync.types import Detections, Frame
 
 from .blobs import detect_blobs, estimate_background
+from .kernels import warm_up
 from .params import MERGED, BlobParams, VisionError
 from .windows import detect_in_windows
 
@@ -45,6 +48,7 @@ class CameraDetector:
                  track: TrackParams | None = TrackParams(), full_every: int = 30):
         if int(full_every) != full_every or full_every < 1:
             raise VisionError(f"full_every must be a whole number of frames >= 1, got {full_every!r}")
+        warm_up()  # the compiled kernels load (or compile) now, not in a grab thread on the first frame
         self.camera = camera
         self.params = params
         self.full_every = int(full_every)

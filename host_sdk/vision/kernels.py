@@ -200,15 +200,25 @@ def _grow(a, cap):
     return b
 
 
+_warm = False
+
+
 def warm_up() -> None:
-    """Compiles (or loads from the cache) every kernel for the argument types detection uses."""
+    """Compiles (or loads from the cache) every kernel for the argument types detection uses.
+
+    Once per process; later calls return at once.
+    """
+    global _warm
+    if _warm:
+        return
     from .window_kernel import measure_kernel
     img = np.zeros((32, 64), np.uint8)
     img[10:14, 10:14] = 200
     img[20:23, 20:24] = 100
     background_kernel(img, 8)
     scan_kernel(img, 20, 3)
-    levels = np.array([0.55, 0.8])
-    for extra in (False, True):
-        measure_kernel(img, np.array([[11.5, 11.5]]), 15, 1.0, 20, 255, 5, 400, 3, 0.5, 0.75, 0.9, levels, extra,
-                       True, False)
+    measure_kernel(img, np.array([[11.5, 11.5]]), 15, 1.0, 20, 255, 5, 400, 3, 0.5, 0.75, 0.9, np.array([0.55, 0.8]),
+                   True, True, False)
+    # A read-only frame (one wrapping a driver's buffer) is another array type to numba: it compiles
+    # on first use, once, and is cached like these.
+    _warm = True
