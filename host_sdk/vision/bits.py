@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from llvmlite import ir
-from numba.core import types
+from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-__all__ = ["ctz", "clz", "popcount"]
+__all__ = ["ctz", "clz", "popcount", "prefetch"]
 
 
 @intrinsic
@@ -31,3 +31,18 @@ def clz(typingctx, x):
     def codegen(context, builder, sig, args):
         return builder.ctlz(args[0], ir.Constant(ir.IntType(1), 0))
     return types.int64(types.int64), codegen
+
+
+@intrinsic
+def prefetch(typingctx, arr, offset):
+    """Asks for the cache line holding element offset of a C-contiguous array (no load, no wait)."""
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, args[0])
+        i8p = ir.IntType(8).as_pointer()
+        ptr = builder.bitcast(builder.gep(ary.data, [args[1]]), i8p)
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0i8")
+        builder.call(fn, [ptr, ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])  # read, keep, data
+        return context.get_dummy_value()
+    return types.void(arr, types.int64), codegen

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .bits import clz, ctz, popcount
+from .bits import clz, ctz, popcount, prefetch
 from .kernels import JIT
 from .params import CUT, EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL
 
@@ -154,9 +154,8 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
     C = rows3[1]
     D = rows3[2]
     thr = np.uint8(min(max(threshold, 0), 255))
-    # Touch every window row first: on a frame fresh from the camera these are cache misses,
-    # and independent loads let the memory system serve many of them at once.
-    touch = 0
+    # Ask for every window row first: on a frame fresh from the camera these are cache misses,
+    # and requests made together are served together.
     for k in range(K):
         fx = centres[k, 0] + 0.5
         fy = centres[k, 1] + 0.5
@@ -164,7 +163,8 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
             ox = min(max(int(fx) - half, 0), W - P)
             oy = min(max(int(fy) - half, 0), H - P)
             for i in range(1, P):
-                touch += image[oy + i, ox] + image[oy + i, ox + P - 1]
+                prefetch(image, (oy + i) * W + ox)
+                prefetch(image, (oy + i) * W + ox + P - 1)
     n = 0
     for k in range(K):
         fx = centres[k, 0] + 0.5
@@ -343,6 +343,4 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
             key[m] = key[r]
             m += 1
         n = m
-    if touch < 0:  # never: keeps the touching loop from being optimised away
-        n = 0
     return simple, xy[:n], size[:n], peak[:n], rnd[:n], flags[:n], src[:n], key[:n], extra[:n_extra]
