@@ -141,12 +141,17 @@ def run_wand(args) -> int:
              f"  reprojection RMS {st.rms_px:.4f} px; wand {st.wand_length_mean_mm:.2f} mm mean, "
              f"{st.wand_length_sd_mm:.3f} mm SD over {st.n_frames} frames",
              f"  spanning tree: {', '.join(f'{names[a]}-{names[b]}' for a, b in result.edges)}"]
+    set_aside = result.rejected.sum(axis=1) if result.rejected.size else np.zeros(len(names), int)
+    if set_aside.any():
+        lines.append(f"  {int(set_aside.sum())} camera-frames set aside as inconsistent with the other cameras: "
+                     + ", ".join(f"{n} {k}" for n, k in zip(names, set_aside) if k))
     lines += [f"  {n}: {st.per_camera_rms_px[i]:.4f} px over {st.samples_per_camera[i]} wand frames, "
               f"centre {np.round(result.cameras[i].center, 4).tolist()} m" for i, n in enumerate(names)]
     lines += [f"warning: {w}" for w in warnings]
     if args.out:
         lines.append(f"calibration written to {args.out} (camera {names[0]}'s frame: run `calibrate ground` next)")
     emit({**st.as_dict(names), "edges": [[names[a], names[b]] for a, b in result.edges],
+          "set_aside": {n: int(k) for n, k in zip(names, set_aside)},
           "warnings": warnings, "out": args.out}, args.json, lines)
     return 0
 

@@ -31,7 +31,7 @@ from .essential import relative_pose
 from .triangulate import normalized_observations, triangulate
 
 __all__ = ["Wand", "WandStats", "WandCalibration", "label_wand_blobs", "covisibility", "spanning_tree",
-           "initial_poses", "calibrate_wand", "reject_inconsistent", "wand_stats", "static_blobs", "label_two_marker_wand"]
+           "initial_poses", "calibrate_wand", "reject_inconsistent", "pairwise_epipolar_px", "wand_stats", "static_blobs", "label_two_marker_wand"]
 
 log = logging.getLogger(__name__)
 
@@ -245,6 +245,13 @@ def covisibility(labelled: np.ndarray) -> np.ndarray:
     return W
 
 
+def _without(W: np.ndarray, edges) -> np.ndarray:
+    W = W.copy()
+    for a, b in edges:
+        W[a, b] = W[b, a] = 0
+    return W
+
+
 def spanning_tree(W: np.ndarray, names: Sequence[str] | None = None) -> list[tuple[int, int]]:
     """(C, C) co-visibility counts -> tree edges (parent, child) from camera 0, maximising shared frames."""
     C = W.shape[0]
@@ -283,12 +290,13 @@ def _pair_scale(xa: np.ndarray, xb: np.ndarray, R: np.ndarray, t: np.ndarray, wa
 
 
 def initial_poses(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
-                  threshold_px: float = 1.0) -> tuple[list[CameraModel], list[tuple[int, int]]]:
+                  threshold_px: float = 1.0, avoid: Sequence[tuple[int, int]] = ()
+                  ) -> tuple[list[CameraModel], list[tuple[int, int]]]:
     """(C, F, M, 2) labelled pixels + cameras (intrinsics used) -> cameras posed in camera 0's frame
-    (metric, from the wand), and the spanning-tree edges used."""
+    (metric, from the wand), and the spanning-tree edges used (never one of the camera pairs in avoid)."""
     C, F, M, _ = labelled.shape
     xn = normalized_observations(labelled.reshape(C, F * M, 2), cameras).reshape(C, F, M, 2)
-    W = covisibility(labelled)
+    W = _without(covisibility(labelled), avoid)
     edges = spanning_tree(W, [cam.name for cam in cameras])
     R = {0: np.eye(3)}
     t = {0: np.zeros(3)}
@@ -326,7 +334,7 @@ def reject_inconsistent(labelled: np.ndarray, cameras: Sequence[CameraModel], wa
 
     One image cannot rule out an impostor triple (a wand marker lined up with two reflections while the
     other wand markers went undetected); the other cameras can. A frame whose worst residual after
-    triangulating from all its cameras exceeds max(floor_px, k_median x the median frame's) loses the
+    triangulating from all its cameras exceeds max(floor_px, k_median x the median camera-frame's) loses the
     camera whose removal leaves the rest most consistent, until it fits or fewer than two cameras remain.
     A frame whose triangulated wand distances miss the wand's by more than length_tol_m (default
     the median absolute deviation's tenfold, at least 1 mm) is dropped from every camera.
@@ -341,7 +349,7 @@ def reject_inconsistent(labelled: np.ndarray, cameras: Sequence[CameraModel], wa
         ok = worst >= 0
         if not ok.any():
             break
-        typical = worst[ok & np.isfinite(worst)]
+        typical = res[np.isfinite(res)]         # over camera-frames: one camera posed wrong does not lift it
         thr = max(floor_px, k_median * float(np.median(typical))) if typical.size else floor_px
         bad = np.flatnonzero(ok & (worst > thr))
         if not len(bad):
@@ -378,6 +386,53 @@ def reject_inconsistent(labelled: np.ndarray, cameras: Sequence[CameraModel], wa
         log.info("wand: %d camera-frames inconsistent with the other cameras or the wand length set aside "
                  "(per camera %s)", int(rejected.sum()), rejected.sum(axis=1).tolist())
     return lab, rejected
+
+
+def pairwise_epipolar_px(labelled: np.ndarray, cameras: Sequence[CameraModel]) -> np.ndarray:
+    """(C, F, M, 2) labelled pixels + posed cameras -> (C, C) median Sampson distance (px) of the wand's
+    shared observations to the epipolar geometry the two poses imply (NaN: fewer than 8 shared)."""
+    C, F, M, _ = labelled.shape
+    xn = normalized_observations(labelled.reshape(C, F * M, 2), cameras)
+    fin = np.all(np.isfinite(xn), axis=2)
+    out = np.full((C, C), np.nan)
+    for a in range(C):
+        for b in range(a + 1, C):
+            m = fin[a] & fin[b]
+            if m.sum() < 8:
+                continue
+            R = cameras[b].R @ cameras[a].R.T
+            t = cameras[b].t - R @ cameras[a].t
+            tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+            f = 0.5 * (cameras[a].K[0, 0] + cameras[b].K[0, 0])
+            out[a, b] = out[b, a] = f * float(np.sqrt(np.median(_sampson(tx @ R, xn[a, m], xn[b, m]))))
+    return out
+
+
+def _misposed(labelled: np.ndarray, cameras: Sequence[CameraModel], gate_px: float) -> np.ndarray:
+    """-> (C,) bool: cameras whose poses disagree with most others' (each edge checked against every
+    other camera): median pairwise epipolar error above gate_px and five times the median pair's."""
+    E = pairwise_epipolar_px(labelled, cameras)
+    if not np.isfinite(E).any():
+        return np.zeros(len(cameras), bool)
+    with np.errstate(all="ignore"):
+        per = np.nanmedian(np.where(np.isfinite(E), E, np.nan), axis=1)
+    return np.isfinite(per) & (per > max(gate_px, 5 * float(np.nanmedian(E))))
+
+
+def _restart_avoiding(W: np.ndarray, edges, suspect: np.ndarray, avoid, cameras) -> list[tuple[int, int]]:
+    """Cameras that disagree with the rest were posed wrong along their tree edges -> the edges into the
+    wrong subtrees' roots, to build the next tree without ([] if no spanning tree would be left)."""
+    roots = [(p, c) for p, c in edges if suspect[c] and not suspect[p]] or [(p, c) for p, c in edges if suspect[c]]
+    try:
+        spanning_tree(_without(W, [*avoid, *roots]))
+    except CalibrationError:
+        log.warning("wand: cameras %s disagree with the others, but no other spanning tree avoids %s",
+                    [cameras[c].name for c in np.flatnonzero(suspect)], roots)
+        return []
+    log.warning("wand: cameras %s disagree with the others after the start from tree %s; restarting without %s",
+                [cameras[c].name for c in np.flatnonzero(suspect)], [(cameras[p].name, cameras[c].name) for p, c in edges],
+                [(cameras[p].name, cameras[c].name) for p, c in roots])
+    return roots
 
 
 @dataclass
@@ -431,13 +486,17 @@ def wand_stats(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand)
 def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
                    refine_intrinsics: bool = False, f_scale_px: float = 1.0, min_samples: int = 20,
                    max_nfev: int = 100, start_gate_px: float = 3.0, start_length_tol: float = 0.05,
-                   gate_px: float = 1.0) -> WandCalibration:
+                   gate_px: float = 1.0, max_reject_fraction: float = 0.2, max_restarts: int = 2) -> WandCalibration:
     """(C, F, M, 2) labelled wand pixels (label_wand_blobs) + cameras with intrinsics -> WandCalibration.
 
     No initial extrinsics are needed: essential matrices over the spanning tree give them. Camera-frames
     that disagree with the other cameras (reject_inconsistent) are set aside before the bundle adjustment
     (residual gate start_gate_px, wand distances within start_length_tol of the wand's length) and again
-    after it (gate_px), with a second adjustment; stats are over what is kept.
+    after it (gate_px), with a second adjustment; stats are over what is kept. A camera whose start pose
+    disagrees with most other cameras' (pairwise epipolar error above start_gate_px), or that loses more
+    than max_reject_fraction of its frames so, or whose RMS after adjustment stays above gate_px and five
+    times the median camera's, was posed wrong from its tree edge: the start is rebuilt from a spanning
+    tree without that edge (at most max_restarts times).
     """
     labelled = np.asarray(labelled, float)
     C = len(cameras)
@@ -449,7 +508,6 @@ def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: W
     if few:
         raise CalibrationError(f"calibrate_wand: cameras with fewer than {min_samples} wand frames: {', '.join(few)}; "
                                f"wave the wand longer in their view")
-    posed, edges = initial_poses(labelled, cameras, wand)
     F, M = labelled.shape[1:3]
     pairs, dists = wand.pairs()
 
@@ -461,15 +519,33 @@ def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: W
         log.info("wand: start rms %.3f px -> %.4f px after bundle adjustment", start.rms(), ba.rms)
         return ba
 
-    # the start poses are good to a few px: set aside gross misfits (impostor triples) before BA, then
-    # the finer ones the refined cameras reveal, and adjust again without them
-    clean, rejected = reject_inconsistent(labelled, posed, wand, floor_px=start_gate_px,
-                                          length_tol_m=start_length_tol * wand.length)
-    ba = adjust(clean, posed)
-    clean2, rejected2 = reject_inconsistent(clean, ba.cameras, wand, floor_px=gate_px)
-    if rejected2.any():
-        clean, rejected = clean2, rejected | rejected2
-        ba = adjust(clean, ba.cameras)
+    W = covisibility(labelled)
+    avoid: list[tuple[int, int]] = []
+    for attempt in range(max_restarts + 1):
+        posed, edges = initial_poses(labelled, cameras, wand, avoid=avoid)
+        # the start poses are good to a few px: set aside gross misfits (impostor triples) before BA, then
+        # the finer ones the refined cameras reveal, and adjust again without them
+        suspect = _misposed(labelled, posed, start_gate_px)
+        last = attempt == max_restarts
+        if suspect.any() and not last and (more := _restart_avoiding(W, edges, suspect, avoid, cameras)):
+            avoid += more
+            continue
+        clean, rejected = reject_inconsistent(labelled, posed, wand, floor_px=start_gate_px,
+                                              length_tol_m=start_length_tol * wand.length)
+        suspect = rejected.sum(axis=1) > max_reject_fraction * samples
+        if suspect.any() and not last and (more := _restart_avoiding(W, edges, suspect, avoid, cameras)):
+            avoid += more
+            continue
+        ba = adjust(clean, posed)
+        clean2, rejected2 = reject_inconsistent(clean, ba.cameras, wand, floor_px=gate_px)
+        if rejected2.any():
+            clean, rejected = clean2, rejected | rejected2
+            ba = adjust(clean, ba.cameras)
+        rms = ba.per_camera_rms
+        suspect = np.isfinite(rms) & (rms > max(gate_px, 5 * float(np.nanmedian(rms))))
+        if not suspect.any() or last or not (more := _restart_avoiding(W, edges, suspect, avoid, cameras)):
+            break
+        avoid += more
     few = [f"{cameras[c].name} ({n})" for c, n in enumerate(np.all(np.isfinite(clean), axis=(2, 3)).sum(axis=1))
            if n < min_samples]
     if few:

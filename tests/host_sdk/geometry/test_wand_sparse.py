@@ -141,3 +141,36 @@ def test_sparse_take_calibrates_to_truth():
     wrong = wrong_labels(lab, obs)
     assert np.all(cal.rejected[wrong])                     # every impostor set aside
     assert cal.rejected.sum() <= wrong.sum() + 3           # and hardly a true wand frame with them
+
+
+def test_a_poisoned_tree_edge_is_replaced_by_another_tree(monkeypatch, caplog):
+    """An essential matrix gone wrong along one spanning-tree edge (30 deg off, as an outlier-poisoned
+    start can give) is caught by the other cameras and the tree is rebuilt without that edge."""
+    import cv2
+    import host_sdk.geometry.wand as wand_mod
+    from host_sdk.geometry.triangulate import normalized_observations
+
+    cams, obs, blobs, _ = sparse_take()
+    lab = label_wand_blobs(blobs, WAND, cams)
+    C, F = lab.shape[:2]
+    edges = wand_mod.spanning_tree(wand_mod.covisibility(lab))
+    p, c = next(e for e in edges if e[0] != 0)              # an inner edge: its child's subtree goes wrong with it
+    xn = normalized_observations(lab.reshape(C, F * 3, 2), cams).reshape(C, F, 3, 2)
+    both = np.all(np.isfinite(xn[p]), axis=(1, 2)) & np.all(np.isfinite(xn[c]), axis=(1, 2))
+    poisoned_a = xn[p, both].reshape(-1, 2)
+    real = wand_mod.relative_pose
+
+    def poisoned(a, b, **kw):
+        rel = real(a, b, **kw)
+        if a.shape == poisoned_a.shape and np.allclose(a, poisoned_a, equal_nan=True):
+            rel.R = cv2.Rodrigues(np.radians([30.0, 0.0, 0.0]))[0] @ rel.R
+        return rel
+
+    monkeypatch.setattr(wand_mod, "relative_pose", poisoned)
+    caplog.set_level("WARNING", logger="host_sdk.geometry.wand")
+    cal = calibrate_wand(lab, intrinsics_only(cams), WAND)
+    assert (p, c) not in cal.edges and (c, p) not in cal.edges
+    assert f"restarting without [('{cams[p].name}', '{cams[c].name}')]" in caplog.text
+    d_mm, d_deg = pose_errors(align_by_camera0(cal.cameras, cams), cams)
+    assert d_mm.max() < 1.0 and d_deg.max() < 0.05, (d_mm, d_deg)
+    assert cal.stats.wand_length_sd_mm <= 0.2
