@@ -6,7 +6,7 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-__all__ = ["ctz", "clz", "popcount", "prefetch"]
+__all__ = ["ctz", "clz", "popcount", "prefetch", "load8"]
 
 
 @intrinsic
@@ -46,3 +46,13 @@ def prefetch(typingctx, arr, offset):
         builder.call(fn, [ptr, ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])  # read, keep, data
         return context.get_dummy_value()
     return types.void(arr, types.int64), codegen
+
+
+@intrinsic
+def load8(typingctx, arr, offset):
+    """The 8 bytes of a C-contiguous uint8 array from element offset, as a little-endian uint64 (any alignment)."""
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, args[0])
+        ptr = builder.bitcast(builder.gep(ary.data, [args[1]]), ir.IntType(64).as_pointer())
+        return builder.load(ptr, align=1)
+    return types.uint64(arr, types.int64), codegen

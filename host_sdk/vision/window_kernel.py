@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from .bits import clz, ctz, popcount, prefetch
+from .bits import clz, ctz, load8, popcount, prefetch
 from .kernels import JIT
 from .params import CUT, EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL
 
@@ -33,6 +33,18 @@ def _run_fill(s, lit, full):
         if t == s:
             return s
         s = t
+
+
+@numba.njit(**JIT)
+def _lit8(v, add):
+    """8 pixels in a little-endian word -> 8 bits, bit k set if byte k is above the threshold in add.
+
+    add = 0x01..01 x (127 - threshold): a byte's low 7 bits plus 127 - threshold carry into its
+    high bit exactly when it is above the threshold (no carry leaves the byte); bytes >= 128
+    have the bit already. The multiply gathers the 8 high bits into the top byte.
+    """
+    t = (((v & np.uint64(0x7F7F7F7F7F7F7F7F)) + add) | v) & np.uint64(0x8080808080808080)
+    return np.int64(((t >> np.uint64(7)) * np.uint64(0x0102040810204080)) >> np.uint64(56))
 
 
 @numba.njit(**JIT)
@@ -154,6 +166,9 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
     C = rows3[1]
     D = rows3[2]
     thr = np.uint8(min(max(threshold, 0), 255))
+    flat = image.reshape(-1)
+    small = P <= 16 and threshold <= 127  # rows in two words, and the word compare's range
+    add = np.uint64(0x0101010101010101) * np.uint64(127 - min(max(threshold, 0), 127))
     # Ask for every window row first: on a frame fresh from the camera these are cache misses,
     # and requests made together are served together.
     for k in range(K):
@@ -183,11 +198,17 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         lo = P
         hi = 0
         left_mask = (2 << lx) - 1  # columns 0..lx
+        words = small and (oy + P - 1) * W + ox + 16 <= H * W
         for i in range(1, P):
-            row = image[oy + i, ox:ox + P]
-            b = 0
-            for j in range(P):
-                b |= np.int64(row[j] > thr) << j
+            if words:  # 16 pixels as two 8-byte words, compared all at once
+                at = (oy + i) * W + ox
+                b = _lit8(load8(flat, at), add) | (_lit8(load8(flat, at + 8), add) << 8)
+                b &= full
+            else:
+                row = image[oy + i, ox:ox + P]
+                b = 0
+                for j in range(P):
+                    b |= np.int64(row[j] > thr) << j
             L[i] = b
             if not b:
                 continue
