@@ -1,4 +1,4 @@
-"""Bit-counting intrinsics for the compiled kernels (LLVM's cttz, ctlz, ctpop: one instruction each on x86-64)."""
+"""LLVM intrinsics for the compiled kernels: bit counts (cttz, ctlz, ctpop), prefetch, unaligned 8-byte load."""
 
 from __future__ import annotations
 
@@ -9,28 +9,23 @@ from numba.extending import intrinsic
 __all__ = ["ctz", "clz", "popcount", "prefetch", "load8"]
 
 
-@intrinsic
-def ctz(typingctx, x):
-    """Index of the lowest set bit of an int64 (64 for 0)."""
-    def codegen(context, builder, sig, args):
-        return builder.cttz(args[0], ir.Constant(ir.IntType(1), 0))
-    return types.int64(types.int64), codegen
+_NOT_UNDEF = ir.Constant(ir.IntType(1), 0)  # a zero input is defined: the count is 64
 
 
-@intrinsic
-def popcount(typingctx, x):
-    """Number of set bits of an int64."""
-    def codegen(context, builder, sig, args):
-        return builder.ctpop(args[0])
-    return types.int64(types.int64), codegen
+def _count(name: str, build, doc: str):
+    """An int64 -> int64 intrinsic that is one LLVM instruction, build(builder, x)."""
+    def typer(typingctx, x):
+        def codegen(context, builder, sig, args):
+            return build(builder, args[0])
+        return types.int64(types.int64), codegen
+    typer.__name__ = typer.__qualname__ = name
+    typer.__doc__ = doc
+    return intrinsic(typer)
 
 
-@intrinsic
-def clz(typingctx, x):
-    """Number of zero bits above the highest set bit of an int64 (64 for 0)."""
-    def codegen(context, builder, sig, args):
-        return builder.ctlz(args[0], ir.Constant(ir.IntType(1), 0))
-    return types.int64(types.int64), codegen
+ctz = _count("ctz", lambda b, x: b.cttz(x, _NOT_UNDEF), "Index of the lowest set bit of an int64 (64 for 0).")
+clz = _count("clz", lambda b, x: b.ctlz(x, _NOT_UNDEF), "Zero bits above the highest set bit of an int64 (64 for 0).")
+popcount = _count("popcount", lambda b, x: b.ctpop(x), "Number of set bits of an int64.")
 
 
 @intrinsic

@@ -5,6 +5,9 @@ the Python around them (blobs.py, windows.py) is per-frame glue. The window meas
 in window_kernel.py. ``nogil=True``: the grab threads of several cameras detect concurrently.
 ``cache=True``: the machine code is kept next to this file (or in numba's user cache) so that
 a new process loads it instead of compiling it; ``warm_up()`` does either ahead of the first frame.
+numba keys a cached kernel on its own source file only: the flag bits (params.py) and the
+intrinsics (bits.py) are compiled into window_kernel.py's kernel, so after changing those
+delete ``host_sdk/vision/__pycache__/*.nbi`` (tests/host_sdk/vision/test_kernels.py would fail).
 
 Coordinates: x = column, y = row, pixel (0, 0) the centre of the top-left pixel.
 """
