@@ -1,12 +1,17 @@
 """Wand extrinsics: label the wand's blobs, chain pairwise essential-matrix poses over a maximum
-co-visibility spanning tree, fix metric scale from the wand length, bundle-adjust, report quality.
+co-visibility spanning tree, fix metric scale from the wand length, check the start against every
+camera pair (a misposed camera restarts from another tree), set aside camera-frames the other
+cameras contradict, bundle-adjust, report quality.
 
 The wand is M collinear markers at known offsets along its axis. With three markers at unequal
 spacing each image identifies them: the middle blob lies between the two ends, and the end nearer
 the middle is the short arm's end (perspective moves the middle's image fraction only a little at
 mocap distances, so a fraction near one half is refused rather than guessed). Among more blobs
 (reflections, the L-frame left on the floor) the wand is the one triple that fits; a camera's frame
-with none or several is dropped. A 2-marker wand is labelled across cameras by epipolar geometry
+with none or several is dropped. One image cannot refuse an impostor, though: where the tracker lost
+wand markers, a surviving one can line up with two reflections (which flicker and drift, so
+static_blobs misses them) into the only qualifying triple; calibrate_wand sets such camera-frames
+aside by the other cameras' view of the frame (reject_inconsistent). A 2-marker wand is labelled across cameras by epipolar geometry
 (label_two_marker_wand).
 
 The solution's frame is camera 0's (R = I, t = 0), scale from the wand; ground.py moves it onto the
@@ -313,6 +318,11 @@ def initial_poses(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wa
     return posed, edges
 
 
+def _present(x: np.ndarray) -> np.ndarray:
+    """(..., M, 2) -> (...,) bool: any marker observed."""
+    return np.any(np.isfinite(x[..., 0]), axis=-1)
+
+
 def _frame_residuals(xn: np.ndarray, cameras: Sequence[CameraModel]) -> np.ndarray:
     """(C, F, M, 2) normalised obs -> (C, F) each camera's worst marker residual (px) against the points
     triangulated from every camera given, NaN where the camera is out or a point is not solvable."""
@@ -322,7 +332,7 @@ def _frame_residuals(xn: np.ndarray, cameras: Sequence[CameraModel]) -> np.ndarr
     X = tri.points.reshape(F, M, 3)
     for c, cam in enumerate(cameras):
         behind = np.any(cam.to_camera(X)[..., 2] <= 0, axis=1)   # a DLT point behind a camera fits nothing
-        res[c, behind & np.isfinite(xn[c, :, 0, 0])] = np.inf
+        res[c, behind & _present(xn[c])] = np.inf
     fin = np.isfinite(res) | np.isinf(res)
     worst = np.where(fin, res, -1.0).max(axis=2)
     return np.where(worst >= 0, worst, np.nan)
@@ -342,7 +352,7 @@ def reject_inconsistent(labelled: np.ndarray, cameras: Sequence[CameraModel], wa
     lab = np.array(labelled, float)
     C, F, M, _ = lab.shape
     xn = normalized_observations(lab.reshape(C, F * M, 2), cameras).reshape(C, F, M, 2)
-    seen0 = np.any(np.isfinite(xn[..., 0]), axis=2)
+    seen0 = _present(xn)
     for _ in range(C):
         res = _frame_residuals(xn, cameras)
         worst = np.fmax.reduce(np.where(np.isnan(res), -1.0, res), axis=0)          # (F,)
@@ -358,15 +368,15 @@ def reject_inconsistent(labelled: np.ndarray, cameras: Sequence[CameraModel], wa
         without = np.full((C, len(bad)), np.inf)
         sub = xn[:, bad]
         for c in range(C):
-            if not np.isfinite(sub[c, :, 0, 0]).any():
+            if not _present(sub[c]).any():
                 continue
             trial = sub.copy()
             trial[c] = np.nan
             r = _frame_residuals(trial, cameras)
             w = np.fmax.reduce(np.where(np.isnan(r), -1.0, r), axis=0)
-            two = np.isfinite(trial[..., 0, 0]).sum(axis=0) >= 2
-            without[c] = np.where(np.isfinite(sub[c, :, 0, 0]) & two, np.where(w >= 0, w, np.inf), np.inf)
-        seen = np.isfinite(sub[..., 0, 0])
+            two = _present(trial).sum(axis=0) >= 2
+            without[c] = np.where(_present(sub[c]) & two, np.where(w >= 0, w, np.inf), np.inf)
+        seen = _present(sub)
         culprit = np.argmin(np.where(seen, without, np.inf), axis=0)
         lone = ~np.isfinite(without[culprit, np.arange(len(bad))])     # two cameras that disagree: drop both
         xn[culprit, bad] = np.nan
@@ -380,7 +390,7 @@ def reject_inconsistent(labelled: np.ndarray, cameras: Sequence[CameraModel], wa
         tol = length_tol_m if length_tol_m is not None else \
             max(1e-3, 10 * 1.4826 * float(np.median(np.abs(dev[fin] - np.median(dev[fin])))) + float(np.median(dev[fin])))
         xn[:, fin & (dev > tol)] = np.nan
-    rejected = seen0 & ~np.any(np.isfinite(xn[..., 0]), axis=2)
+    rejected = seen0 & ~_present(xn)
     lab[rejected] = np.nan
     if rejected.any():
         log.info("wand: %d camera-frames inconsistent with the other cameras or the wand length set aside "
