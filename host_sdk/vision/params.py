@@ -43,9 +43,9 @@ class BlobParams:
     """What counts as a marker. Pixel units, DN for intensities.
 
     A pixel is lit when it exceeds background + max(threshold_sigma x noise, threshold_min_dn);
-    blobs are 8-connected lit pixels. window_px is the side of the square each blob is measured
-    in (full frame: around each candidate; window mode: around each prediction); blobs that
-    reach the border are measured again in a window of 2 x window_px + 1.
+    blobs are 8-connected lit pixels. window_px (odd, 7..31) is the side of the square each blob
+    is measured in (full frame: around each candidate; window mode: around each prediction);
+    blobs that reach the border are measured again in a window of 2 x window_px + 1.
     """
 
     threshold_sigma: float = 6.0

@@ -178,5 +178,7 @@ def test_bad_frames_get_a_clear_error(bad):
 def test_bad_params_get_a_clear_error():
     with pytest.raises(VisionError, match="window_px"):
         BlobParams(window_px=14)
+    with pytest.raises(VisionError, match="7..31"):
+        BlobParams(window_px=33)  # the widened window would not fit the kernels' 63-bit rows
     with pytest.raises(VisionError, match="min_area"):
         BlobParams(min_area=50, max_area=10)
