@@ -141,23 +141,41 @@ def main() -> None:
         print(f"{name}: SimpleBlobDetector default / ours full frame {sbd_t / full:5.1f}x (target >= 10x), "
               f"ours full frame / cv2.threshold {full / thr:5.1f}x (target <= 3x), "
               f"ours full frame / ours windows {full / win:4.1f}x (target >= 5x)")
-    # The capture pipeline's per-camera callable on a moving scene: full frames every 30, windows
-    # between. The markers (20+ px apart) sway by ±8 px at up to 1 px/frame and never touch.
+    tracked(pts, rng, fresh["ours full frame"], fresh["ours windows (40 predictions)"])
+
+
+def tracked(pts: np.ndarray, rng: np.random.Generator, full_s: float, windows_s: float) -> None:
+    """The capture pipeline's per-camera callable on a moving scene, frame by frame.
+
+    120 frames of the 40 markers swaying by ±8 px at up to 1 px/frame (20+ px apart, they never
+    touch). Steady state: the windowed frames (windows around 40 predictions, the rolling band,
+    2D tracking), each call timed alone, best of 5 passes per frame, then the median over frames.
+    """
     clip = []
     for k in range(120):
         xy = pts + 8 * np.stack([np.sin(k / 8 + pts[:, 1]), np.cos(k / 10 + pts[:, 0])], axis=1)
         clip.append(SpotRenderer(Sensor()).render(xy, np.full(len(xy), 2500.0), 1.5, rng))
-    best = np.inf
-    for _ in range(3):
+    per = np.full((len(clip), 2), np.inf)  # (frame, [windows?, seconds])
+    whole = np.inf
+    for _ in range(5):
         det = CameraDetector("c")
-        t0 = time.perf_counter()
-        for img_k in clip:
+        t_all = time.perf_counter()
+        for k, img_k in enumerate(clip):
+            t0 = time.perf_counter()
             det(img_k)
-        best = min(best, (time.perf_counter() - t0) / len(clip))
-    print(f"CameraDetector (detection + 2D tracking) on a 120-frame clip of swaying markers, full frame "
-          f"every 30, windows between: {best * 1e3:.3f} ms/frame, {best / fresh['ours full frame']:.2f}x "
-          f"full-frame detection alone on new frames")
-
+            dt = time.perf_counter() - t0
+            per[k] = (det.mode == "windows", min(per[k, 1], dt))
+        whole = min(whole, (time.perf_counter() - t_all) / len(clip))
+    win = per[per[:, 0] == 1, 1]
+    steady = float(np.median(win))
+    print(f"CameraDetector (detection + 2D tracking), 120 new frames of 40 swaying markers, "
+          f"{len(win)} of them windowed (band 1/{det.band_frames} of the rows):")
+    print(f"  {'ours full frame (detect_blobs alone)':44s} {full_s * 1e3:8.3f} ms")
+    print(f"  {'ours windows alone (detect_in_windows)':44s} {windows_s * 1e3:8.3f} ms")
+    print(f"  {'ours tracked, steady state (windowed frame)':44s} {steady * 1e3:8.3f} ms   "
+          f"{full_s / steady:4.1f}x cheaper than full frame")
+    print(f"  {'ours tracked, whole clip (full every 30)':44s} {whole * 1e3:8.3f} ms   "
+          f"{det.full_frames} full frames of {det.frames}")
 
 if __name__ == "__main__":
     main()

@@ -22,7 +22,7 @@ from sync.types import Detections
 
 from .kernels import background_kernel, scan_kernel
 from .params import (CUT, EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL,  # noqa: F401
-                     BlobParams, check_image)
+                     BlobParams, VisionError, check_image)
 from .windows import measure_blobs, to_detections
 
 # The flag bits live in params.py and are named here too, where sync.types.Detections points.
@@ -48,14 +48,27 @@ def estimate_background(image: np.ndarray) -> tuple[float, float]:
     return float(bg), float(noise)
 
 
-def find_candidates(image: np.ndarray, threshold: int, params: BlobParams) -> np.ndarray:
+def find_candidates(image: np.ndarray, threshold: int, params: BlobParams,
+                    rows: tuple[int, int] | None = None) -> np.ndarray:
     """(H, W) uint8 -> (S, 2) px: one candidate near the middle of each lit blob (sometimes two).
 
     Lit runs on every row_step-th row are linked to the run they touch on the sampled row
     above; each tree of linked runs (a blob, or part of one) gives the middle of its longest
     run. Every lit blob at least row_step rows tall has a run, so it gets a candidate.
+    rows: (y0, y1) scans only that band of rows (y0 a multiple of row_step, so the band samples
+    the rows a full scan does); candidates are still in frame coordinates.
     """
-    return scan_kernel(check_image(image), int(threshold), int(params.row_step))
+    image = check_image(image)
+    step = int(params.row_step)
+    if rows is None:
+        return scan_kernel(image, int(threshold), step)
+    y0, y1 = int(rows[0]), min(int(rows[1]), image.shape[0])
+    if y0 < 0 or y0 % step or y1 <= y0:
+        raise VisionError(f"candidate band rows {rows} must be 0 <= y0 < y1 with y0 a multiple of "
+                          f"row_step {step}")
+    out = scan_kernel(image[y0:y1], int(threshold), step)  # a row slice: same C-contiguous array type
+    out[:, 1] += y0
+    return out
 
 
 def detect_blobs(image: np.ndarray, params: BlobParams = BlobParams(), camera: str = "", seq: int = 0,

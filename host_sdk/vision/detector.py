@@ -1,11 +1,24 @@
 """One camera's stateful detector for the capture pipeline: ``detector(frame) -> Detections``.
 
-Full-frame detection (host_sdk.vision.blobs) runs when there are no tracks, when a track died
-on the previous frame, and every ``full_every`` frames to pick up markers that came into view;
-in between only windows around the tracks' predictions are searched (host_sdk.vision.windows),
-and the 2D tracks (host_sdk.track.Tracker2D) are stepped with what was found, MERGED blobs
-left out (their tracks coast on the prediction until the pair separates). The dark level
-comes from the last full-frame run. ``tracks.detection`` indexes the returned Detections.
+Policy, per frame:
+
+- **Full frame** (host_sdk.vision.blobs) when there are no tracks, on the frame after a track
+  died, every ``full_every`` frames, and -- on the same frame -- whenever a track that was
+  observed on the previous frame finds nothing in its window (a fresh loss: the marker moved
+  out of its window or went behind something; the full pass finds it wherever it is). Tracks
+  that are already coasting do not trigger it, so a marker hidden for many frames costs one
+  full pass when it disappears, not one per frame.
+- **Windows** otherwise: windows around the tracks' 2D predictions (host_sdk.track) plus a
+  rolling band: the candidate scan of the full-frame detector over 1/``band_frames`` of the
+  frame's rows, a different band each windowed frame, its candidates measured in windows of
+  their own. A marker that comes into view (out of an occlusion, into the frame, or one a
+  lost track no longer covers) is found within ``band_frames`` windowed frames wherever it
+  is, and on the very frame it appears when it shows up near its coasting track's prediction.
+  The band costs about 1/``band_frames`` of a full scan.
+
+The 2D tracks (host_sdk.track.Tracker2D) are stepped with what was found, MERGED blobs left out
+(their tracks coast on the prediction until the pair separates). The dark level comes from the
+last full-frame run. ``tracks.detection`` indexes the returned Detections.
 
 Making a detector loads the compiled kernels (host_sdk.vision.kernels.warm_up: well under a
 second from numba's cache, some seconds the first time after an install or a change).
@@ -25,10 +38,10 @@ import numpy as np
 from host_sdk.track import TrackFrame, TrackParams, Tracker2D
 from sync.types import Detections, Frame
 
-from .blobs import detect_blobs, estimate_background
+from .blobs import detect_blobs, estimate_background, find_candidates
 from .kernels import warm_up
-from .params import MERGED, BlobParams, VisionError
-from .windows import detect_in_windows
+from .params import MERGED, BlobParams, VisionError, check_image
+from .windows import measure_blobs, to_detections
 
 __all__ = ["CameraDetector", "RigDetector"]
 
@@ -36,30 +49,40 @@ log = logging.getLogger(__name__)
 
 
 class CameraDetector:
-    """``CameraDetector(camera, params, track, full_every)(frame) -> Detections``.
+    """``CameraDetector(camera, params, track, full_every, band_frames)(frame) -> Detections``.
 
     frame: a ``sync.types.Frame`` with an image, or a bare (H, W) uint8 image (then seq counts
     calls). track: tracking settings, or None to run full-frame detection on every frame.
-    After each call, ``tracks`` holds the TrackFrame (None without tracking) and ``mode`` is
-    "full" or "windows".
+    band_frames: windowed frames the rolling band takes to cover the frame once (the module
+    docstring has the policy). After each call, ``tracks`` holds the TrackFrame (None without
+    tracking), ``mode`` is "full" or "windows" and ``band`` the rows (y0, y1) the band scanned
+    (None on a full frame); ``full_frames`` and ``loss_frames`` count full passes, and those of
+    them a fresh loss asked for.
     """
 
     def __init__(self, camera: str = "", params: BlobParams = BlobParams(),
-                 track: TrackParams | None = TrackParams(), full_every: int = 30):
+                 track: TrackParams | None = TrackParams(), full_every: int = 30, band_frames: int = 4):
         if int(full_every) != full_every or full_every < 1:
             raise VisionError(f"full_every must be a whole number of frames >= 1, got {full_every!r}")
+        if int(band_frames) != band_frames or band_frames < 1:
+            raise VisionError(f"band_frames must be a whole number of frames >= 1, got {band_frames!r}")
         warm_up()  # the compiled kernels load (or compile) now, not in a grab thread on the first frame
         self.camera = camera
         self.params = params
         self.full_every = int(full_every)
+        self.band_frames = int(band_frames)
         self.tracker = Tracker2D(track) if track is not None else None
         self.tracks: TrackFrame | None = None
         self.mode = ""
         self.frames = 0
         self.full_frames = 0
+        self.loss_frames = 0
+        self.band: tuple[int, int] | None = None
+        self._band_index = 0
         self._background: tuple[float, float] | None = None
         self._since_full = 0
         self._last_seq: int | None = None
+        self._seq = 0
         self._lock = threading.Lock()
 
     def _dt(self, seq: int) -> float | None:
@@ -73,6 +96,32 @@ class CameraDetector:
         with self._lock:
             return self._detect(frame)
 
+    def _band_rows(self, height: int) -> tuple[int, int]:
+        """The next band (y0, y1): the sampled rows (every row_step-th) cut into band_frames parts."""
+        step = self.params.row_step
+        sampled = -(-height // step)
+        per = -(-sampled // self.band_frames) * step  # rows per band, a multiple of row_step
+        k = self._band_index % -(-height // per)
+        self._band_index += 1
+        return k * per, min((k + 1) * per, height)
+
+    def _windows(self, image: np.ndarray, pred: np.ndarray) -> tuple[Detections | None, bool]:
+        """Windows around pred (T, 2) and the band's candidates -> (Detections, fresh loss)."""
+        params, (bg, noise) = self.params, self._background
+        thr = params.threshold(bg, noise)
+        self.band = self._band_rows(image.shape[0])
+        cands = find_candidates(image, thr, params, self.band)
+        m = measure_blobs(image, np.concatenate([pred, cands]), params, bg, thr, keep_rejected=False)
+        prev = self.tracks
+        if prev is not None and prev.observed.any():
+            # Found: a blob within the track's search range (from whichever window measured it:
+            # a blob on the band's edge may be kept from the band's window rather than the track's).
+            was = pred[prev.observed]
+            d2 = np.sum((was[:, None, :] - m.xy[None, :, :]) ** 2, axis=2).min(axis=1, initial=np.inf)
+            if np.any(d2 > self.tracker.params.search_px ** 2):
+                return None, True
+        return to_detections(m, self.camera, self._seq), False
+
     def _detect(self, frame: Frame | np.ndarray) -> Detections:
         if isinstance(frame, Frame):
             image, seq = frame.image, frame.seq
@@ -81,21 +130,28 @@ class CameraDetector:
                                   "keep images in the capture loop when detection runs")
         else:
             image, seq = frame, self.frames
+        image = check_image(image)
         self.frames += 1
+        self._seq = seq
         dt = self._dt(seq)
         tr = self.tracker
         full = (tr is None or not len(tr) or self._background is None or self._since_full + 1 >= self.full_every
                 or (self.tracks is not None and len(self.tracks.died)))
+        det = None
+        if not full:
+            _, pred = tr.predicted(dt)
+            det, lost = self._windows(image, pred)
+            if lost:
+                full = True
+                self.loss_frames += 1
+            else:
+                self._since_full += 1
         if full:
             self._background = estimate_background(image)
             det = detect_blobs(image, self.params, self.camera, seq, background=self._background)
             self._since_full = 0
             self.full_frames += 1
-        else:
-            _, pred = tr.predicted(dt)
-            det, _ = detect_in_windows(image, pred, *self._background, params=self.params, camera=self.camera,
-                                       seq=seq)
-            self._since_full += 1
+            self.band = None
         self.mode = "full" if full else "windows"
         if tr is not None:
             # A merged blob's centroid is no marker's position: its tracks coast on their predictions.
@@ -108,16 +164,16 @@ class CameraDetector:
 
 
 class RigDetector:
-    """``RigDetector(params, track, full_every)(frame) -> Detections`` for every camera of a rig.
+    """``RigDetector(params, track, full_every, band_frames)(frame) -> Detections`` for every camera of a rig.
 
     Keeps one CameraDetector per ``frame.camera`` (made on its first frame), so one object can be
     handed to the capture loop for all grab threads; ``cameras`` maps names to them.
     """
 
     def __init__(self, params: BlobParams = BlobParams(), track: TrackParams | None = TrackParams(),
-                 full_every: int = 30):
-        CameraDetector("", params, track, full_every)  # settings errors now, not on the first frame
-        self._settings = (params, track, full_every)
+                 full_every: int = 30, band_frames: int = 4):
+        CameraDetector("", params, track, full_every, band_frames)  # settings errors now, not on the first frame
+        self._settings = (params, track, full_every, band_frames)
         self.cameras: dict[str, CameraDetector] = {}
         self._lock = threading.Lock()
 
