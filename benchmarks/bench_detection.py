@@ -28,7 +28,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "host_sdk" / "vision"))
 from marker_frames import spread_points  # noqa: E402
 
-from host_sdk.vision import CameraDetector, detect_blobs, detect_in_windows, estimate_background  # noqa: E402
+from host_sdk.vision import BlobParams, CameraDetector, detect_blobs, detect_in_windows, estimate_background  # noqa: E402
+from host_sdk.vision.detector import windows_and_band  # noqa: E402
 from host_sdk.vision.kernels import warm_up  # noqa: E402
 from hw_mocks.render import Sensor, SpotRenderer  # noqa: E402
 
@@ -107,6 +108,10 @@ def main() -> None:
     img = frames[0]
     bg = estimate_background(img)
     predicted = pts + rng.normal(0, 0.7, pts.shape)  # a tracker's predictions, sub-pixel to a pixel off
+
+    def band(im: np.ndarray):  # a windowed frame's detection in CameraDetector (its default 1/4 band)
+        return windows_and_band(im, predicted, *bg, BlobParams(), (201, 402))
+
     sbd = cv2.SimpleBlobDetector_create()
     p = cv2.SimpleBlobDetector_Params()
     p.blobColor = 255
@@ -117,13 +122,15 @@ def main() -> None:
     found = {"SimpleBlobDetector default": len(sbd.detect(img)),
              "SimpleBlobDetector blobColor=255 minArea=5": len(sbd_bright.detect(img)),
              "ours full frame": len(detect_blobs(img).xy),
-             "ours windows (40 predictions)": len(detect_in_windows(img, predicted, *bg)[0].xy)}
+             "ours windows (40 predictions)": len(detect_in_windows(img, predicted, *bg)[0].xy),
+             "ours windows + band of 1/4 rows": len(band(img).xy)}
     fns = {
         "cv2.threshold (floor)": lambda im: cv2.threshold(im, 20, 255, cv2.THRESH_BINARY),
         "SimpleBlobDetector default": lambda im: sbd.detect(im),
         "SimpleBlobDetector blobColor=255 minArea=5": lambda im: sbd_bright.detect(im),
         "ours full frame": lambda im: detect_blobs(im),
         "ours windows (40 predictions)": lambda im: detect_in_windows(im, predicted, *bg),
+        "ours windows + band of 1/4 rows": band,
     }
     cached = best_of(fns, frames[:1])
     fresh = best_of(fns, frames)
@@ -173,7 +180,7 @@ def tracked(pts: np.ndarray, rng: np.random.Generator, full_s: float, windows_s:
     print(f"  {'ours full frame (detect_blobs alone)':44s} {full_s * 1e3:8.3f} ms")
     print(f"  {'ours windows alone (detect_in_windows)':44s} {windows_s * 1e3:8.3f} ms")
     print(f"  {'ours tracked, steady state (windowed frame)':44s} {steady * 1e3:8.3f} ms   "
-          f"{full_s / steady:4.1f}x cheaper than full frame")
+          f"{steady / full_s:4.2f}x full frame (detection and Tracker2D.step)")
     print(f"  {'ours tracked, whole clip (full every 30)':44s} {whole * 1e3:8.3f} ms   "
           f"{det.full_frames} full frames of {det.frames}")
 

@@ -14,7 +14,11 @@ Policy, per frame:
   their own. A marker that comes into view (out of an occlusion, into the frame, or one a
   lost track no longer covers) is found within ``band_frames`` windowed frames wherever it
   is, and on the very frame it appears when it shows up near its coasting track's prediction.
-  The band costs about 1/``band_frames`` of a full scan.
+  The band costs about 1/``band_frames`` of a full scan. Default 4: on the rendered walk at
+  240 Hz (tests/host_sdk/capture/test_capture_detect.py) it leaves 8 of 3317 lone markers
+  unfound on their first frames, against 16 with 8 bands and 67 with neither band nor the
+  fresh-loss pass, for a few
+  microseconds more than 8 bands per frame (benchmarks/bench_detection.py).
 
 The 2D tracks (host_sdk.track.Tracker2D) are stepped with what was found, MERGED blobs left out
 (their tracks coast on the prediction until the pair separates). The dark level comes from the
@@ -33,19 +37,52 @@ from __future__ import annotations
 import logging
 import threading
 
+import numba
 import numpy as np
 
 from host_sdk.track import TrackFrame, TrackParams, Tracker2D
 from sync.types import Detections, Frame
 
 from .blobs import detect_blobs, estimate_background, find_candidates
-from .kernels import warm_up
+from .kernels import JIT, warm_up
 from .params import MERGED, BlobParams, VisionError, check_image
-from .windows import measure_blobs, to_detections
+from .windows import Measured, measure_blobs, to_detections
 
-__all__ = ["CameraDetector", "RigDetector"]
+__all__ = ["CameraDetector", "RigDetector", "windows_and_band"]
 
 log = logging.getLogger(__name__)
+
+
+@numba.njit(**JIT)
+def _outside(points, centres, half):
+    """(C,) bool: points (C, 2) farther than half px (either axis) from every centre (T, 2).
+
+    A loop, compiled: the (C, T) array version cost as much as the window pass itself.
+    """
+    out = np.ones(len(points), np.bool_)
+    for i in range(len(points)):
+        for j in range(len(centres)):
+            if abs(points[i, 0] - centres[j, 0]) <= half and abs(points[i, 1] - centres[j, 1]) <= half:
+                out[i] = False
+                break
+    return out
+
+
+def windows_and_band(image: np.ndarray, predicted: np.ndarray, background: float, noise: float,
+                     params: BlobParams, rows: tuple[int, int]) -> Measured:
+    """A windowed frame's search: (H, W) uint8, predicted (T, 2) px, the band rows (y0, y1) -> Measured.
+
+    The blob nearest each prediction in its window, and every blob the candidate scan finds on
+    the band's rows outside the predictions' windows, measured in a window of its own.
+    """
+    thr = params.threshold(background, noise)
+    cands = find_candidates(image, thr, params, rows)
+    if len(cands) and len(predicted):
+        # A candidate inside a track's window is that window's blob (or beside it, so not a
+        # lone marker): measuring it again costs a second pass whenever the band's edge cuts
+        # the blob, which is what most of them would give.
+        cands = cands[_outside(cands, predicted, params.window_px // 2)]
+    return measure_blobs(image, np.concatenate([predicted, cands]), params, background, thr, keep_rejected=False)
 
 
 class CameraDetector:
@@ -67,6 +104,7 @@ class CameraDetector:
         if int(band_frames) != band_frames or band_frames < 1:
             raise VisionError(f"band_frames must be a whole number of frames >= 1, got {band_frames!r}")
         warm_up()  # the compiled kernels load (or compile) now, not in a grab thread on the first frame
+        _outside(np.zeros((1, 2)), np.zeros((1, 2)), 7)
         self.camera = camera
         self.params = params
         self.full_every = int(full_every)
@@ -106,12 +144,9 @@ class CameraDetector:
         return k * per, min((k + 1) * per, height)
 
     def _windows(self, image: np.ndarray, pred: np.ndarray) -> tuple[Detections | None, bool]:
-        """Windows around pred (T, 2) and the band's candidates -> (Detections, fresh loss)."""
-        params, (bg, noise) = self.params, self._background
-        thr = params.threshold(bg, noise)
+        """Windows around pred (T, 2) and the next band -> (Detections, fresh loss)."""
         self.band = self._band_rows(image.shape[0])
-        cands = find_candidates(image, thr, params, self.band)
-        m = measure_blobs(image, np.concatenate([pred, cands]), params, bg, thr, keep_rejected=False)
+        m = windows_and_band(image, pred, *self._background, self.params, self.band)
         prev = self.tracks
         if prev is not None and prev.observed.any():
             # Found: a blob within the track's search range (from whichever window measured it:
