@@ -31,13 +31,14 @@ def add_parser(sub) -> None:
     calibrate_extrinsics.add_commands(csub)
 
 
-def add_gate_args(p) -> None:
+def add_gate_args(p, min_coverage: float | None = None) -> None:
     """The quality-gate thresholds as options (shared by every calibrate subcommand)."""
     g = QualityGates()
+    cover = g.min_coverage if min_coverage is None else min_coverage
     p.add_argument("--max-rms", type=float, default=g.max_rms_px, metavar="PX",
                    help=f"warn above this reprojection RMS, px (default {g.max_rms_px:g})")
-    p.add_argument("--min-coverage", type=float, default=g.min_coverage, metavar="FRACTION",
-                   help=f"warn below this fraction of the image covered (default {g.min_coverage:g})")
+    p.add_argument("--min-coverage", type=float, default=cover, metavar="FRACTION",
+                   help=f"warn below this fraction of the image covered (default {cover:g})")
 
 
 def gates_from_args(args) -> QualityGates:

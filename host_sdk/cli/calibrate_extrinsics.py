@@ -24,6 +24,7 @@ __all__ = ["add_commands", "blobs_from_take", "run_wand", "run_ground"]
 
 log = logging.getLogger(__name__)
 
+WAND_MIN_COVERAGE = 0.15  # of each camera's image (8 x 6 grid), see add_commands
 MAX_WAND_BLOBS = 12  # the wand (or L-frame) among reflections; more in one image is too cluttered
 
 
@@ -44,8 +45,12 @@ def add_commands(csub) -> None:
     p.add_argument("--markers", type=int, choices=(2, 3), default=3, help="markers on the wand (default 3)")
     p.add_argument("--refine-intrinsics", action="store_true", help="also refine f, cx, cy, k1, k2 of every camera")
     p.add_argument("--out", metavar="TOML", help="write the calibration file")
+    p.add_argument("--report", metavar="PNG", help="write the quality report (RMS, samples, coverage, wand lengths)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    add_gate_args(p)
+    # The wand fills the capture volume, which is smaller than each camera's view; the lens's edges
+    # were measured on boards (`calibrate intrinsics`, gate 50 %). Below this the wand stayed in a
+    # corner of the view and the pose rests on a narrow cone of rays.
+    add_gate_args(p, min_coverage=WAND_MIN_COVERAGE)
     p.set_defaults(func=run_wand)
 
     p = csub.add_parser("ground", help="move a calibration onto the floor from a take of the L-frame",
@@ -103,7 +108,8 @@ def _cameras_for(take, cal, what: str) -> list:
 
 
 def run_wand(args) -> int:
-    from host_sdk.geometry.calibration import Calibration, CameraResiduals, WandStats
+    from host_sdk.geometry.calibration import Calibration, CameraResiduals, WandStats, coverage_fraction
+    from host_sdk.geometry.report import plot_calibration_report
     from host_sdk.geometry.wand import Wand, calibrate_wand, label_wand_blobs
     from host_sdk.io.calibfile import load_calibration, save_calibration
 
@@ -127,15 +133,21 @@ def run_wand(args) -> int:
     residuals = {}
     for c, cam in enumerate(result.cameras):
         r = res[c][np.isfinite(res[c])]
+        seen = labelled[c].reshape(-1, 2)
         residuals[cam.name] = CameraResiduals(rms_px=float(st.per_camera_rms_px[c]),
                                               max_px=float(r.max()) if r.size else math.nan,
-                                              samples=int(r.size), views=int(st.samples_per_camera[c]))
+                                              samples=int(r.size), views=int(st.samples_per_camera[c]),
+                                              coverage=coverage_fraction(seen[np.isfinite(seen).all(axis=1)],
+                                                                         cam.size))
     cal = Calibration({c.name: c for c in result.cameras}, residuals,
                       WandStats(st.wand_length_mean_mm / 1e3, st.wand_length_sd_mm / 1e3, st.n_frames, wand.length),
                       method="wand")
-    warnings = cal.quality_warnings(gates_from_args(args))
+    gates = gates_from_args(args)
+    warnings = cal.quality_warnings(gates)
     if args.out:
         save_calibration(cal, args.out)
+    if args.report:
+        plot_calibration_report(cal, args.report, gates, wand_lengths_m=st.lengths_mm / 1e3)
     names = [c.name for c in result.cameras]
     lines = [f"wand calibration of {len(names)} cameras from {labelled.shape[1]} framesets of {args.take}",
              f"  reprojection RMS {st.rms_px:.4f} px; wand {st.wand_length_mean_mm:.2f} mm mean, "
@@ -150,7 +162,12 @@ def run_wand(args) -> int:
     lines += [f"warning: {w}" for w in warnings]
     if args.out:
         lines.append(f"calibration written to {args.out} (camera {names[0]}'s frame: run `calibrate ground` next)")
-    emit({**st.as_dict(names), "edges": [[names[a], names[b]] for a, b in result.edges],
+    if args.report:
+        lines.append(f"quality report written to {args.report}")
+    out = st.as_dict(names)
+    for n in names:
+        out["cameras"][n]["coverage"] = residuals[n].coverage
+    emit({**out, "edges": [[names[a], names[b]] for a, b in result.edges],
           "set_aside": {n: int(k) for n, k in zip(names, set_aside)},
           "warnings": warnings, "out": args.out}, args.json, lines)
     return 0

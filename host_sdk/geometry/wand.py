@@ -448,7 +448,8 @@ def _restart_avoiding(W: np.ndarray, edges, suspect: np.ndarray, avoid, cameras)
 @dataclass
 class WandStats:
     """per_camera_rms_px (C,); rms_px; wand_length_mean_mm, wand_length_sd_mm (end to end, triangulated
-    with the final cameras); samples_per_camera (C,) frames with the whole wand labelled; n_frames used."""
+    with the final cameras); samples_per_camera (C,) frames with the whole wand labelled; n_frames used;
+    lengths_mm (n_frames,) each frame's triangulated end-to-end length, for the report's histogram."""
 
     per_camera_rms_px: np.ndarray
     rms_px: float
@@ -456,6 +457,7 @@ class WandStats:
     wand_length_sd_mm: float
     samples_per_camera: np.ndarray
     n_frames: int
+    lengths_mm: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
 
     def as_dict(self, names: Sequence[str]) -> dict:
         return {"rms_px": self.rms_px, "wand_length_mean_mm": self.wand_length_mean_mm,
@@ -490,7 +492,7 @@ def wand_stats(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand)
     return WandStats(per_cam, float(np.sqrt(np.mean(r * r))) if r.size else float("nan"),
                      float(np.mean(L) * 1e3) if len(L) else float("nan"),
                      float(np.std(L, ddof=1) * 1e3) if len(L) > 1 else float("nan"),
-                     full.sum(axis=1), int(len(L)))
+                     full.sum(axis=1), int(len(L)), L * 1e3)
 
 
 def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,

@@ -239,7 +239,8 @@ def wand_cli(tmp_path, capsys):
     take = write_take(tmp_path / "wand.take", cams, dets[:n], times[:n])
     out = tmp_path / "calibration.toml"
     js = cli(capsys, "wand", "--take", take, "--intrinsics", write_intrinsics(tmp_path / "intrinsics.toml", cams),
-             "--wand-length", "500", "--wand-middle", "200", "--out", str(out))
+             "--wand-length", "500", "--wand-middle", "200", "--out", str(out), "--report", str(tmp_path / "q.png"))
+    assert (tmp_path / "q.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"  # the quality report
     return cams, take, js, load_calibration(out, max_age_days=None)
 
 
@@ -256,6 +257,7 @@ def test_rendered_wand_take_through_detection_matches_truth(tmp_path, capsys):
     assert js["wand_length_sd_mm"] <= min(0.2, 1.1 * floor.wand_length_sd_mm)
     assert abs(js["wand_length_mean_mm"] - 500.0) < 0.1
     assert min(c["samples"] for c in js["cameras"].values()) >= 200
+    assert all(0.15 <= c["coverage"] <= 1 for c in js["cameras"].values())
     assert cal.method == "wand" and abs(cal.wand.length_mean_m - 0.5) < 1e-4
     assert not js["warnings"]
 
