@@ -17,8 +17,8 @@ Policy, per frame:
   The band costs about 1/``band_frames`` of a full scan. Default 4: on the rendered walk at
   240 Hz (tests/host_sdk/capture/test_capture_detect.py) it leaves 8 of 3317 lone markers
   unfound on their first frames, against 16 with 8 bands and 67 with neither band nor the
-  fresh-loss pass, for a few
-  microseconds more than 8 bands per frame (benchmarks/bench_detection.py).
+  fresh-loss pass, for a few microseconds more than 8 bands per frame
+  (benchmarks/bench_detection.py).
 
 The 2D tracks (host_sdk.track.Tracker2D) are stepped with what was found, MERGED blobs left out
 (their tracks coast on the prediction until the pair separates). The dark level comes from the
