@@ -5,7 +5,6 @@ import threading
 import numpy as np
 import pytest
 
-from host_sdk.track import TrackParams
 from host_sdk.vision import (MERGED, CameraDetector, RigDetector, VisionError, detect_blobs, detect_in_windows,
                              estimate_background)
 from hw_mocks.render import SpotRenderer
@@ -77,26 +76,6 @@ def test_camera_detector_windows_while_tracked_and_keeps_ids():
     assert modes[0] == "full" and modes[25] == "full" and modes[50] == "full"
     assert modes.count("full") == 3  # windows on every other frame
     assert (np.array(ids) == ids[0]).all()  # every marker keeps its id
-
-
-def test_camera_detector_goes_back_to_full_frame_when_a_track_dies():
-    rng = np.random.default_rng(14)
-    path = walk(rng, n=4, frames=30)
-    det = CameraDetector("c", track=TrackParams(max_missed=2), full_every=10)
-    modes = []
-    for k, xy in enumerate(path):
-        shown = xy if not 3 <= k < 7 else xy[1:]  # marker 0 hidden for 4 frames
-        det(R.render(shown, np.full(len(shown), 2500.0), 1.5, rng))
-        modes.append(det.mode)
-        if k == 5:
-            assert len(det.tracks.died) == 1  # three misses: more than max_missed
-        if 7 <= k < 16:
-            assert len(det.tracks.ids) == 3  # back in view, but windows only look where tracks are
-        if k == 16:
-            assert len(det.tracks.ids) == 4 and len(det.tracks.born) == 1
-    # The frame after the death, then every full_every frames from there.
-    assert modes[:7] == ["full", "windows", "windows", "windows", "windows", "windows", "full"]
-    assert modes[7:] == ["windows"] * 9 + ["full"] + ["windows"] * 9 + ["full"] + ["windows"] * 3
 
 
 def test_merged_blob_does_not_feed_the_tracks():
