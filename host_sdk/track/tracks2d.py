@@ -24,7 +24,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .kalman2d import KalmanModel, TrackError, init_state, innovation_variance, predict, update
+from .kalman2d import KalmanModel, TrackError
+from .kernels import cost_kernel, finish_kernel, gate_kernel, warm_up
 
 __all__ = ["TrackParams", "TrackFrame", "Tracker2D"]
 
@@ -78,76 +79,46 @@ class Tracker2D:
         self.P = np.zeros((0, 3))
         self.missed = np.zeros(0, np.int64)
         self._next_id = 0
+        m = params.model
+        # The kernels' scalar settings, worked out once: a step is ~10 µs, attribute lookups count.
+        self._gate = (m.accel_noise ** 2, m.meas_noise ** 2, params.search_px ** 2, params.gate_sigma ** 2)
+        self._finish = (m.meas_noise ** 2, m.init_speed ** 2, int(params.max_missed), params.merge_px ** 2)
+        warm_up()
 
     def __len__(self) -> int:
         return len(self.ids)
 
     def predicted(self, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(ids (T,), positions (T, 2) px) one frame ahead, without changing the tracks."""
-        X, _ = predict(self.X, self.P, self.params.model, dt)
-        return self.ids.copy(), X[:, :2]
-
-    def _duplicates(self, X: np.ndarray, hit: np.ndarray) -> np.ndarray:
-        """(T,) bool: coasting tracks within merge_px of a track that was observed this frame."""
-        if not hit.any() or hit.all():
-            return np.zeros(len(X), bool)
-        d2 = np.sum((X[~hit, None, :2] - X[None, hit, :2]) ** 2, axis=2)
-        dup = np.zeros(len(X), bool)
-        dup[~hit] = np.any(d2 < self.params.merge_px ** 2, axis=1)
-        return dup
+        X = self.X
+        return self.ids.copy(), X[:, :2] + (self.params.model.dt if dt is None else float(dt)) * X[:, 2:]
 
     def step(self, xy: np.ndarray, dt: float | None = None) -> TrackFrame:
         """One frame's detections (N, 2) px (dt s since the last frame, default the model's) -> TrackFrame."""
-        z = np.asarray(xy, float)
+        z = xy if type(xy) is np.ndarray and xy.dtype == np.float64 else np.asarray(xy, float)
         if z.ndim != 2 or z.shape[1] != 2:
             raise TrackError(f"detections must be (N, 2) px, got shape {z.shape}")
-        if dt is not None and not (np.isfinite(dt) and dt > 0):
+        if dt is None:
+            dt = self.params.model.dt
+        elif not (np.isfinite(dt) and dt > 0):
             raise TrackError(f"dt must be a positive number of seconds, got {dt!r}")
-        p, m = self.params, self.params.model
-        X, P = predict(self.X, self.P, m, dt)
-        T, N = len(X), len(z)
-        det = np.full(T, -1, np.int64)
-        if T and N:
-            nu2 = (z[None, :, 0] - X[:, :1]) ** 2 + (z[None, :, 1] - X[:, 1:2]) ** 2  # (T, N) px²; NaN rows never pass
-            S = innovation_variance(P, m)
-            ok = (nu2 <= p.search_px ** 2) & (nu2 <= (p.gate_sigma ** 2) * S[:, None])
-            per_row = ok.sum(axis=1)
-            if per_row.max(initial=0) <= 1 and ok.sum(axis=0).max(initial=0) <= 1:
-                r, c = np.nonzero(ok)  # no track or detection has a rival: nothing to assign
-                det[r] = c
-            else:
-                rows, cols = np.flatnonzero(per_row), np.flatnonzero(ok.any(axis=0))
-                okr = ok[np.ix_(rows, cols)]
-                sub = np.where(okr, nu2[np.ix_(rows, cols)] / S[rows, None], _FORBIDDEN)
-                r, c = linear_sum_assignment(sub)
-                keep = okr[r, c]
-                det[rows[r[keep]]] = cols[c[keep]]
-        hit = det >= 0
-        if hit.all():
-            X, P = update(X, P, z[det], m)
-        elif hit.any():
-            X[hit], P[hit] = update(X[hit], P[hit], z[det[hit]], m)
-        missed = np.where(hit, 0, self.missed + 1)
-        alive = missed <= p.max_missed
-        if not hit.all():
-            alive &= ~self._duplicates(X, hit)
-        taken = np.zeros(N, bool)
-        taken[det[hit]] = True
-        new = np.flatnonzero(~taken & np.isfinite(z[:, 0]) & np.isfinite(z[:, 1]))
-        born = np.arange(self._next_id, self._next_id + len(new), dtype=np.int64)
-        if alive.all() and not len(new):
-            died = born  # empty
-            self.X, self.P, self.missed = X, P, missed
-            detection = det
-        else:
-            died = self.ids[~alive]
-            Xb, Pb = init_state(z[new], m)
-            self._next_id += len(new)
-            self.ids = np.concatenate([self.ids[alive], born])
-            self.X = np.concatenate([X[alive], Xb])
-            self.P = np.concatenate([P[alive], Pb])
-            self.missed = np.concatenate([missed[alive], np.zeros(len(new), np.int64)])
-            detection = np.concatenate([det[alive], new])
-            log.debug("tracks: %d born, %d died, %d alive", len(born), len(died), len(self.ids))
-        return TrackFrame(self.ids.copy(), self.X[:, :2].copy(), detection >= 0, detection, self.missed.copy(),
-                          born, died)
+        if not z.flags.c_contiguous:
+            z = np.ascontiguousarray(z)
+        accel2, r2, search2, gate2 = self._gate
+        X, P, S, det, n_conflict = gate_kernel(self.X, self.P, z, float(dt), accel2, r2, search2, gate2)
+        if n_conflict:
+            # Tracks that compete for detections (or a detection for tracks): the optimal assignment
+            # over those alone; the uncontested pairs are the same in it as without it.
+            rows = np.flatnonzero(det == -2)
+            cols, cost = cost_kernel(X, S, z, rows, search2, gate2, _FORBIDDEN)
+            r, c = linear_sum_assignment(cost)
+            keep = cost[r, c] < _FORBIDDEN
+            det[rows] = -1
+            det[rows[r[keep]]] = cols[c[keep]]
+        ids, X, P, missed, detection, born, died = finish_kernel(self.ids, X, P, S, self.missed, det, z,
+                                                                 *self._finish, self._next_id)
+        self.ids, self.X, self.P, self.missed = ids, X, P, missed
+        if len(born) or len(died):
+            self._next_id += len(born)
+            log.debug("tracks: %d born, %d died, %d alive", len(born), len(died), len(ids))
+        return TrackFrame(ids.copy(), X[:, :2].copy(), detection >= 0, detection, missed.copy(), born, died)
