@@ -8,7 +8,8 @@ markers may speed up or turn between frames):
 
 x and y share F, G, Q and an isotropic R, so one 2x2 covariance serves both axes of a track:
 it is kept as three numbers (p_pp, p_pv, p_vv) per track and every step is a few array
-operations over all tracks at once (no loop over markers).
+operations over all tracks at once (no loop over markers). Tracker2D runs the same algebra
+per track in compiled code (host_sdk.track.kernels), held to these functions by the tests.
 
 Shapes: X (T, 4) as [x, y, vx, vy]; P (T, 3); Z (T, 2).
 """

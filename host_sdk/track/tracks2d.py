@@ -2,10 +2,12 @@
 
 Each frame (``Tracker2D.step(xy)``):
 
-1. every track is predicted one frame ahead (host_sdk.track.kalman2d, batched);
+1. every track is predicted one frame ahead (kalman2d's model and algebra);
 2. detections are assigned to tracks by ``scipy.optimize.linear_sum_assignment`` on the
    Mahalanobis distances ``|z - ẑ|² / S``; a pair is allowed only inside the seed's search
-   range (``search_px`` around the prediction) and the Mahalanobis gate (``gate_sigma``);
+   range (``search_px`` around the prediction) and the Mahalanobis gate (``gate_sigma``).
+   A track and a detection that are each other's only candidate are paired directly (that
+   pair is in every optimal assignment); the assignment runs on the competing rest alone;
 3. assigned tracks are updated; a track with nothing in its search range keeps its prediction
    as its value (the seed's occlusion rule) and counts a miss; after ``max_missed`` misses in a
    row it dies; detections no track took start new tracks; a coasting track within
@@ -13,6 +15,10 @@ Each frame (``Tracker2D.step(xy)``):
 
 Ids are never reused within a tracker. ``predicted()`` gives the window detector its search
 centres for the next frame.
+
+Cost: the filter, gates and bookkeeping are two compiled passes (host_sdk.track.kernels), ~15 µs
+a frame for 40 tracks (benchmarks/bench_tracking.py); the first Tracker2D of a process loads
+them from numba's cache (or compiles them, a few seconds, once).
 """
 
 from __future__ import annotations

@@ -3,7 +3,10 @@
 import numpy as np
 import pytest
 
-from host_sdk.track import KalmanModel, TrackError, TrackParams, Tracker2D
+from scipy.optimize import linear_sum_assignment
+
+from host_sdk.track import (KalmanModel, TrackError, TrackParams, Tracker2D, innovation_variance, predict,
+                           update)
 
 
 def lissajous(rng, n=40, frames=600, dt=1 / 120):
@@ -109,3 +112,64 @@ def test_bad_input_gets_a_clear_error():
         TrackParams(max_missed=2.5)
     with pytest.raises(TrackError):
         TrackParams(model=KalmanModel(), search_px=0)
+
+
+def reference_step(tr, z, dt):
+    """The tracker's rules written the direct way: kalman2d's batched filter, the full gated
+    cost matrix and one linear_sum_assignment over every track and detection with a candidate.
+    -> (detection (T,) per old track, X, P after the update, gated pairs (T, N)) for comparison with step()."""
+    p, m = tr.params, tr.params.model
+    X, P = predict(tr.X, tr.P, m, dt)
+    nu2 = (z[None, :, 0] - X[:, :1]) ** 2 + (z[None, :, 1] - X[:, 1:2]) ** 2
+    S = innovation_variance(P, m)
+    ok = (nu2 <= p.search_px ** 2) & (nu2 <= p.gate_sigma ** 2 * S[:, None])
+    det = np.full(len(X), -1)
+    rows, cols = np.flatnonzero(ok.any(axis=1)), np.flatnonzero(ok.any(axis=0))
+    if len(rows):
+        sub = np.where(ok[np.ix_(rows, cols)], nu2[np.ix_(rows, cols)] / S[rows, None], 1e9)
+        r, c = linear_sum_assignment(sub)
+        keep = sub[r, c] < 1e9
+        det[rows[r[keep]]] = cols[c[keep]]
+    hit = det >= 0
+    if hit.any():
+        X[hit], P[hit] = update(X[hit], P[hit], z[det[hit]], m)
+    return det, X, P, ok
+
+
+def test_step_equals_the_direct_formulation_on_a_crowded_scene():
+    """Markers 3-6 px apart with a 10 px search range, spurious detections, NaN rows, dropouts and
+    uneven frame times: tracks compete every frame, and step() must give the optimal assignment
+    over the whole gated matrix and kalman2d's filtered state."""
+    rng = np.random.default_rng(4)
+    truth = lissajous(rng, n=30, frames=150, dt=1 / 240)
+    truth[:15] = truth[15:] + rng.uniform(3, 6, (15, 1, 1)) * np.array([0.8, 0.6])  # close pairs
+    tr = Tracker2D(TrackParams(model=KalmanModel(dt=1 / 240), max_missed=3))
+    contested = 0
+    for k in range(truth.shape[1]):
+        keep = rng.random(len(truth)) > 0.1
+        z = truth[keep, k] + rng.normal(0, 0.05, (keep.sum(), 2))
+        z = np.vstack([z, rng.uniform(0, 1280, (2, 2)), [[np.nan, 5.0]], z[:2] + rng.normal(0, 1.5, (2, 2))])
+        z = z[rng.permutation(len(z))]
+        dt = 1 / 240 * (1 + k % 3)
+        old = tr.ids.copy()
+        det, X, P, ok = reference_step(tr, z, dt)
+        contested += bool(ok.size) and max(ok.sum(axis=0).max(), ok.sum(axis=1).max()) > 1
+        fr = tr.step(z, dt)
+        go_on = np.isin(old, fr.ids)
+        np.testing.assert_array_equal(fr.ids[:go_on.sum()], old[go_on])
+        np.testing.assert_array_equal(fr.detection[:go_on.sum()], det[go_on])
+        np.testing.assert_allclose(tr.X[:go_on.sum()], X[go_on], rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(tr.P[:go_on.sum()], P[go_on], rtol=1e-12)
+        # Births: every finite detection no track took, in order, at rest.
+        free = np.setdiff1d(np.flatnonzero(np.isfinite(z[:, 0])), det[det >= 0])
+        np.testing.assert_array_equal(fr.detection[go_on.sum():], free)
+        np.testing.assert_array_equal(tr.X[go_on.sum():, :2], z[free])
+    assert contested > 100
+
+
+def test_step_accepts_lists_float32_and_strided_arrays():
+    z = np.array([[10.0, 20.0], [30.0, 40.0]])
+    for form in (z.tolist(), z.astype(np.float32), np.asfortranarray(z), np.hstack([z, z])[:, :2]):
+        fr = Tracker2D().step(form)
+        np.testing.assert_allclose(fr.xy, z)
+        assert fr.born.tolist() == [0, 1]
