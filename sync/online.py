@@ -7,16 +7,22 @@ the events it decided:
 - ``Assignment(frame_id, camera, strobe_seq, flags, confidence, t_board_us, residual_us)``
   for every frame, once decided (``strobe_seq`` −1 with UNEXPECTED);
 - ``Dropped(camera, strobe_seq)`` when a locked camera's frame for a strobe has not
-  come within ``late_us`` (a LATE frame may still follow: it then arrives as an
-  Assignment for that strobe and the drop is withdrawn from the summary);
+  come within ``late_us`` by its own later frames' arrival stamps (a LATE frame may
+  still follow: it then arrives as an Assignment for that strobe and the drop is
+  withdrawn from the summary);
 - ``CameraEvent(camera, kind, strobe_seq, value)`` for "locked", "lost",
   "free_running", "other_rate" and "slip" (value K).
 
-A strobe is decided for a camera ``late_us + reorder_us`` after its board time
-(as seen through the newest arrival), so decisions lag exposure by about that
-much; numbering decisions wait up to ``slip_confirm`` more frames.  Memory is
-bounded: strobes are kept ``strobe_memory_s``, the clock fit holds
-``fit_window`` pairs, pending frames only span the decision lag.
+A strobe is decided for a camera ``late_us + reorder_us`` after its board time,
+as seen through that camera's own newest arrival (the stamp its frames carry),
+not the rig's: a camera whose frames reach the reader late in wall time (a slow
+transport or simulator) is not found to drop them; a Dropped is a strobe its
+own frame stream has gone past.  Decisions lag exposure by about that much;
+numbering decisions wait up to ``slip_confirm`` more frames.  A camera that
+has a frame on the newest strobe, or sends nothing more (``end_camera``), is
+decided on the rig's time; one that falls silent, once ``strobe_memory_s``
+behind.  Memory is bounded: strobes are kept ``strobe_memory_s``, the clock fit
+holds ``fit_window`` pairs, pending frames only span the decision lag.
 
 Given the same data, in host-arrival order, and the same (frozen) board clock,
 the assignments, flags and per-camera summaries equal the batch ones; confidences
@@ -103,6 +109,7 @@ class OnlineAssociator:
         rec = _Rec(fid, cam.ut(t_device), arr, cam.us(seq))     # x holds the unwrapped stamp until released
         cam.n["frames"] += 1
         self._wm = max(self._wm, arr)
+        cam.wm = max(cam.wm, arr)
         heapq.heappush(self._held, (arr, self._nf, cam.cid, rec))
         self._pump()
         return self._take()
@@ -130,6 +137,13 @@ class OnlineAssociator:
         """Let time pass with no input (decides strobes whose wait is over)."""
         if self.table.ref_us is not None:
             self._wm = max(self._wm, float(self.clock.host_to_board_us(int(now_host_ns))) - self.table.ref_us)
+        self._pump()
+        return self._take()
+
+    def end_camera(self, camera) -> list:
+        """No more frames will come from camera (it went away): decide its strobes on the rig's time."""
+        self._check_open()
+        self._cam(camera).ended = True
         self._pump()
         return self._take()
 
@@ -204,6 +218,14 @@ class OnlineAssociator:
     def _take(self) -> list:
         out, self._out = self._out, []
         return out
+
+    def _horizon(self, cam: _Cam) -> float:
+        """How far (board µs from ref) time has gone for cam: its own newest arrival; the rig's
+        when nothing is outstanding (it has a frame on the newest strobe, or has ended), or once
+        it has fallen strobe_memory_s behind."""
+        if cam.ended or cam.top >= self.table.last_seq:
+            return self._wm
+        return min(self._wm, max(cam.wm, self._wm - self.params.strobe_memory_s * 1e6))
 
     def _tol(self) -> float:
         return self.params.tol_us(self.table.period_us)
@@ -339,6 +361,7 @@ class OnlineAssociator:
         if not retry:
             self._flush_misses(cam)
         rec.seq, rec.res, rec.ts, rec.seg = seq, res, ts, cam.seg
+        cam.top = max(cam.top, seq)
         if abs(res) <= self.params.gate_us(self.table.period_us) and rec.arr - ts <= p.late_us:
             cam.hist.append((rec.x, ts))
             cam.since_fit += 1
@@ -489,7 +512,8 @@ class OnlineAssociator:
         p = self.params
         wait = p.late_us + p.reorder_us
         for cam in self._cams.values():
-            if not cam.locked and cam.block and self._wm > cam.a0 + p.acquire_window_s * 1e6 + p.reorder_us:
+            h = self._horizon(cam)
+            if not cam.locked and cam.block and h > cam.a0 + p.acquire_window_s * 1e6 + p.reorder_us:
                 self._close_block(cam)
             if cam.next_fin is None or cam.free or (not cam.locked and cam.block):
                 continue
@@ -506,7 +530,7 @@ class OnlineAssociator:
                     cam.next_fin += 1
                     continue
                 ts = self.table.time_at(s)
-                if self._wm < ts + wait:
+                if h < ts + wait:
                     break
                 self._finalize(cam, s)
                 cam.next_fin += 1

@@ -79,6 +79,9 @@ class _Cam:
         self.seg = -1                # lock (segment) counter
         self.segs: dict = {}         # segment -> (c, r, anchor margin), the last few
         self.last = None
+        self.wm = -math.inf          # newest arrival of this camera's frames (board µs from ref)
+        self.ended = False           # no more frames will come: decide on the rig's time
+        self.top = -1                # highest strobe a tracked frame of it maps to
         self.pending: dict = {}
         self.late_pending: dict = {}
         self.next_fin = None

@@ -34,7 +34,7 @@ class CameraCounts:
 
     delivered: int = 0          # frames that reached the capture loop
     placed: int = 0             # frames placed in a frameset
-    dropped_device: int = 0     # strobes the associator saw no frame for (device or link loss)
+    dropped_device: int = 0     # strobes the camera's own frame stream skipped (device or link loss)
     dropped_host: int = 0       # frames shed by the host's grab ring (or lost past its limit)
     late: int = 0               # frames decided after their frameset went out
     duplicate: int = 0
@@ -91,6 +91,7 @@ class FrameSetAssembler:
         self._unsynced: set = set()  # cameras the associator found not following the strobes
         self._sent_drops: set = set()  # (camera, seq) that went out as dropped: a LATE frame withdraws it
         self._sent_drops_order: collections.deque = collections.deque()
+        self._last_frame = {c: -1 for c in self.cameras}  # highest strobe a frame was assigned to
         self.extras: list[tuple] = []    # (camera, Frame, strobe_seq, flags, EXTRA_*) since the last take
         self.events: list[dict] = []     # camera events since the last take
 
@@ -116,10 +117,11 @@ class FrameSetAssembler:
             self._handle(self.assoc.add_frame(camera, f.seq, f.t_device_us, f.t_host_ns, frame_id=fid))
 
     def camera_gone(self, camera: str, host_ns: int, why: str) -> None:
-        """The camera's grab thread ended; strobes after host_ns will not wait for it."""
+        """The camera's grab thread ended (its last frames are in); strobes after host_ns will not wait for it."""
         if camera in self.gone:
             return
         self.gone[camera] = host_ns
+        self._handle(self.assoc.end_camera(camera))  # what it sent is final: decide the rest now
         c = self.counts[camera]
         c.status = "disconnected" if why.startswith("disconnected") else why
         ev = {"kind": "disconnected", "camera": camera, "error": why, "host_ns": host_ns,
@@ -157,8 +159,17 @@ class FrameSetAssembler:
         return out
 
     def finish(self) -> list[Emitted]:
-        """End of input: the associator decides what is left; everything goes out."""
-        self._handle(self.assoc.finish())
+        """End of input: the associator decides what is left; everything goes out.
+
+        A strobe past a camera's last frame is no drop: its frame may have been on its way
+        (the frameset goes out missing it by timeout); the associator counts it in its summary.
+        """
+        events = self.assoc.finish()
+        last = dict(self._last_frame)
+        for e in events:
+            if isinstance(e, Assignment) and not e.flags & UNEXPECTED and e.strobe_seq > last[e.camera]:
+                last[e.camera] = e.strobe_seq
+        self._handle([e for e in events if not (isinstance(e, Dropped) and e.strobe_seq > last[e.camera])])
         out = []
         while self._slots:
             self._next = min(self._slots)
@@ -254,6 +265,7 @@ class FrameSetAssembler:
                     slot.reasons.setdefault(e.camera, MISSING_DROPPED)
                 elif slot is None and (e.camera not in self.gone):
                     self.counts[e.camera].dropped_device += 1
+                    self._remember_drop(e.camera, e.strobe_seq)  # its frame may yet come, late
                 elif slot is not None:
                     slot.decided.add(e.camera)
             elif isinstance(e, CameraEvent):
@@ -273,6 +285,7 @@ class FrameSetAssembler:
         if a.flags & UNEXPECTED or a.strobe_seq < 0:
             self._extra(camera, g, -1, a.flags, EXTRA_UNEXPECTED)
             return
+        self._last_frame[camera] = max(self._last_frame[camera], a.strobe_seq)
         if a.flags & DUPLICATE:
             self._extra(camera, g, a.strobe_seq, a.flags, EXTRA_DUPLICATE)
             return

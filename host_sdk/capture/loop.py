@@ -14,6 +14,7 @@ gap, and no exception leaves the loop (``status`` and ``on_event`` say what happ
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
 import threading
 import time
@@ -45,7 +46,8 @@ class Capture:
     take: a TakeWriter that gets strobes, framesets, extra frames, events and the final
         counters (closed by close()). detector: frame -> Detections, run on the grab threads.
     deadline_s: longest a frameset waits for its cameras after its strobe reached the host
-        (None: long enough for the associator to lock at this rate).
+        (None: long enough for the associator to lock at this rate). A frame that comes later
+        is kept as LATE, never counted as the device's drop.
     ring_size: frames per camera between its grab thread and this loop.
     on_event(dict): camera events as they happen (disconnected, lost, slip, ...).
     """
@@ -76,6 +78,10 @@ class Capture:
         if deadline_s is None:
             deadline_s = max(0.5, 1.5 * self.params.acquire_frames / self.rate_hz + lag_s + 0.2)
         self.deadline_s = deadline_s
+        # Strobes stay in the associator's memory well past the deadline, so that a frame later
+        # than its frameset is still recognised (LATE, its strobe's), not unmatched.
+        if self.params.strobe_memory_s < 2 * deadline_s:
+            self.params = dataclasses.replace(self.params, strobe_memory_s=2 * deadline_s)
         self.clock = BoardClock()
         self.assoc = OnlineAssociator(self.clock, self.params, cameras=self.names)
         self.asm = FrameSetAssembler(self.names, self.assoc, deadline_ns=round(deadline_s * 1e9))
@@ -221,6 +227,7 @@ class Capture:
         if strobes and self.take is not None:
             self.take.write_strobes([s for s, _ in strobes])
         batch = [(host_ns, 0, s) for s, host_ns in strobes]
+        ended = [g.gone for g in self.grabbers]  # before draining: then its last frames are in this batch
         for i, g in enumerate(self.grabbers):
             batch.extend((item.frame.t_host_ns, 1, (g.camera_name, item)) for item in g.drain())
         batch.sort(key=lambda b: (b[0], b[1]))
@@ -233,7 +240,7 @@ class Capture:
             if g.lost != self._lost_seen[i]:
                 self.asm.add_lost(g.camera_name, g.lost - self._lost_seen[i])
                 self._lost_seen[i] = g.lost
-            if g.gone and g.camera_name not in self.asm.gone:
+            if ended[i] and g.camera_name not in self.asm.gone:
                 self.asm.camera_gone(g.camera_name, g.ended_ns, g.error)
 
     def _out(self, emitted: list[Emitted]) -> Iterator[FrameSet]:

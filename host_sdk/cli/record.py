@@ -35,6 +35,9 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=None, help="simulated rig: seed")
     p.add_argument("--sync-every", type=int, default=256, help="fsync after this many records (default 256)")
     p.add_argument("--sync-ms", type=float, default=200.0, help="... or this many ms (default 200)")
+    p.add_argument("--deadline", type=float, default=None, metavar="S",
+                   help="longest a frameset waits for a late camera, s (default: from the rate; a simulated rig "
+                        "that films a scene waits for its renderer)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -86,8 +89,14 @@ def run(args) -> int:
 
             bar = tqdm(total=count, unit="frameset", file=sys.stderr, leave=False)
         interrupted = False
+        deadline = args.deadline
+        if deadline is None and getattr(rig.sim, "scene", None) is not None:
+            # Mock cameras that render a scene may fall behind real time on a small machine; their
+            # frames keep their modelled timestamps and arrive late, so wait for them rather than
+            # record them missing (the take then takes longer than --seconds to write).
+            deadline = 10.0 + args.seconds
         cap = Capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, count=count, take=writer, detector=detector,
-                      raw=args.raw, on_event=_log_event)
+                      raw=args.raw, on_event=_log_event, deadline_s=deadline)
         try:
             with cap:
                 for _ in cap.framesets():
