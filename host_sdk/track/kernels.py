@@ -7,7 +7,9 @@ one 2x2 covariance (p_pp, p_pv, p_vv), and the arithmetic follows kalman2d.predi
 by term (the tests hold the two to 1e-12). ``nogil=True``: cameras track in their own threads;
 ``cache=True``: a new process loads the machine code instead of compiling it.
 
-Shapes: X (T, 4) [x, y, vx, vy] px, px/s; P (T, 3); z (N, 2) px, NaN rows never match.
+A tracker's state is packed, one array per kind (each array a kernel returns costs ~0.4 µs to
+hand to Python): F (7, T) rows x, y, vx, vy px and px/s, p_pp, p_pv, p_vv; I rows id, misses
+in a row (and the detection index, on the way out). z (N, 2) px, NaN rows never match.
 """
 
 from __future__ import annotations
@@ -34,32 +36,31 @@ def _gated(x, y, s, zx, zy, search2, gate2):
 
 
 @numba.njit(**JIT)
-def gate_kernel(X, P, z, dt, accel2, r2, search2, gate2):
-    """One frame ahead and the gated candidates -> (Xp (T, 4), Pp (T, 3), S (T,), det (T,), n_conflict).
+def gate_kernel(F, z, dt, accel2, r2, search2, gate2):
+    """One frame ahead and the gated candidates -> (Fp (8, T), det (T,), n_conflict).
 
-    det[i] is the one detection of track i when neither has a rival inside the gates, -1 when the
-    track has no candidate, -2 when it competes (n_conflict such tracks, for the assignment).
+    F (7, T): rows x, y, vx, vy, p_pp, p_pv, p_vv; Fp the same predicted, and row 7 the
+    innovation variance S. det[i] is the one detection of track i when neither has a rival
+    inside the gates, -1 when the track has no candidate, -2 when it competes (n_conflict such
+    tracks, for the assignment).
     """
-    T, N = X.shape[0], z.shape[0]
+    T, N = F.shape[1], z.shape[0]
     g0, g1 = 0.5 * dt * dt, dt
     q0, q1, q2 = accel2 * (g0 * g0), accel2 * (g0 * g1), accel2 * (g1 * g1)
     a10, a20 = 2 * dt, dt * dt
-    Xp = np.empty((T, 4))
-    Pp = np.empty((T, 3))
-    S = np.empty(T)
+    Fp = np.empty((8, T))
     det = np.full(T, -1, np.int64)
     first = np.full(T, -1, np.int64)
     count = np.zeros(T, np.int64)
     users = np.zeros(N, np.int64)
     for i in range(T):
-        x = X[i, 0] + dt * X[i, 2]
-        y = X[i, 1] + dt * X[i, 3]
-        pp, pv, vv = P[i, 0], P[i, 1], P[i, 2]
-        Xp[i, 0], Xp[i, 1], Xp[i, 2], Xp[i, 3] = x, y, X[i, 2], X[i, 3]
+        x = F[0, i] + dt * F[2, i]
+        y = F[1, i] + dt * F[3, i]
+        pp, pv, vv = F[4, i], F[5, i], F[6, i]
         npp = pp + a10 * pv + a20 * vv + q0
-        Pp[i, 0], Pp[i, 1], Pp[i, 2] = npp, pv + dt * vv + q1, vv + q2
         s = npp + r2
-        S[i] = s
+        Fp[0, i], Fp[1, i], Fp[2, i], Fp[3, i] = x, y, F[2, i], F[3, i]
+        Fp[4, i], Fp[5, i], Fp[6, i], Fp[7, i] = npp, pv + dt * vv + q1, vv + q2, s
         for j in range(N):
             if _gated(x, y, s, z[j, 0], z[j, 1], search2, gate2) >= 0:
                 if count[i] == 0:
@@ -73,35 +74,36 @@ def gate_kernel(X, P, z, dt, accel2, r2, search2, gate2):
         elif count[i] > 0:
             det[i] = -2
             n_conflict += 1
-    return Xp, Pp, S, det, n_conflict
+    return Fp, det, n_conflict
 
 
 @numba.njit(**JIT)
-def cost_kernel(Xp, S, z, rows, search2, gate2, forbidden):
-    """Competing tracks rows (R,) -> (cols (C,) their candidate detections, (R, C) costs |z - ẑ|²/S,
-    forbidden outside the gates)."""
+def cost_kernel(Fp, z, rows, search2, gate2, forbidden):
+    """Competing tracks rows (R,) of Fp (8, T) -> (cols (C,) their candidate detections,
+    (R, C) costs |z - ẑ|²/S, forbidden outside the gates)."""
     R, N = rows.shape[0], z.shape[0]
     full = np.full((R, N), forbidden)
     used = np.zeros(N, np.bool_)
     for a in range(R):
         i = rows[a]
         for j in range(N):
-            d = _gated(Xp[i, 0], Xp[i, 1], S[i], z[j, 0], z[j, 1], search2, gate2)
+            d = _gated(Fp[0, i], Fp[1, i], Fp[7, i], z[j, 0], z[j, 1], search2, gate2)
             if d >= 0:
-                full[a, j] = d / S[i]
+                full[a, j] = d / Fp[7, i]
                 used[j] = True
     cols = np.flatnonzero(used)
     return cols, full[:, cols]
 
 
 @numba.njit(**JIT)
-def finish_kernel(ids, Xp, Pp, S, missed, det, z, r2, init_vv, max_missed, merge2, next_id):
+def finish_kernel(Fp, I, det, z, r2, init_vv, max_missed, merge2, next_id):
     """Updates the matched tracks, then occlusion, death, merges and births.
 
-    -> (ids, X, P, missed, detection) of the tracks that go on followed by the newborn, and
-    (born ids, died ids). Xp and Pp are updated in place (they are this frame's own arrays).
+    Fp (8, T) from gate_kernel (updated in place: it is this frame's own array), I (2, T) rows
+    id, misses in a row; det (T,) -> (F (7, M), I (3, M) rows id, misses, detection index or -1,
+    of the tracks that go on followed by the newborn; died (D,) ids).
     """
-    T, N = Xp.shape[0], z.shape[0]
+    T, N = Fp.shape[1], z.shape[0]
     taken = np.zeros(N, np.bool_)
     n_hit = 0
     for i in range(T):
@@ -110,64 +112,60 @@ def finish_kernel(ids, Xp, Pp, S, missed, det, z, r2, init_vv, max_missed, merge
             continue
         n_hit += 1
         taken[j] = True
-        pp, pv, vv, s = Pp[i, 0], Pp[i, 1], Pp[i, 2], S[i]
+        pp, pv, vv, s = Fp[4, i], Fp[5, i], Fp[6, i], Fp[7, i]
         k_p, k_v = pp / s, pv / s
-        nx, ny = z[j, 0] - Xp[i, 0], z[j, 1] - Xp[i, 1]
-        Xp[i, 0] += k_p * nx
-        Xp[i, 1] += k_p * ny
-        Xp[i, 2] += k_v * nx
-        Xp[i, 3] += k_v * ny
-        Pp[i, 0], Pp[i, 1], Pp[i, 2] = pp - k_p * pp, pv - k_p * pv, vv - k_v * pv
+        nx, ny = z[j, 0] - Fp[0, i], z[j, 1] - Fp[1, i]
+        Fp[0, i] += k_p * nx
+        Fp[1, i] += k_p * ny
+        Fp[2, i] += k_v * nx
+        Fp[3, i] += k_v * ny
+        Fp[4, i], Fp[5, i], Fp[6, i] = pp - k_p * pp, pv - k_p * pv, vv - k_v * pv
     alive = np.empty(T, np.bool_)
     n_alive = 0
     for i in range(T):
         if det[i] >= 0:
             alive[i] = True
         else:
-            ok = missed[i] + 1 <= max_missed
+            ok = I[1, i] + 1 <= max_missed
             if ok and n_hit:  # a coasting track on top of an observed one is that marker twice
                 for k in range(T):
                     if det[k] >= 0:
-                        dx, dy = Xp[i, 0] - Xp[k, 0], Xp[i, 1] - Xp[k, 1]
+                        dx, dy = Fp[0, i] - Fp[0, k], Fp[1, i] - Fp[1, k]
                         if dx * dx + dy * dy < merge2:
                             ok = False
                             break
             alive[i] = ok
         n_alive += alive[i]
+    fresh = np.zeros(N, np.bool_)
     n_new = 0
     for j in range(N):
         if not taken[j] and np.isfinite(z[j, 0]) and np.isfinite(z[j, 1]):
+            fresh[j] = True
             n_new += 1
     M = n_alive + n_new
-    ids_n = np.empty(M, np.int64)
-    X_n = np.empty((M, 4))
-    P_n = np.empty((M, 3))
-    missed_n = np.empty(M, np.int64)
-    detection = np.empty(M, np.int64)
+    F_n = np.empty((7, M))
+    I_n = np.empty((3, M), np.int64)
     died = np.empty(T - n_alive, np.int64)
     a, d = 0, 0
     for i in range(T):
         if alive[i]:
-            ids_n[a] = ids[i]
-            X_n[a] = Xp[i]
-            P_n[a] = Pp[i]
-            missed_n[a] = 0 if det[i] >= 0 else missed[i] + 1
-            detection[a] = det[i]
+            for r in range(7):
+                F_n[r, a] = Fp[r, i]
+            I_n[0, a] = I[0, i]
+            I_n[1, a] = 0 if det[i] >= 0 else I[1, i] + 1
+            I_n[2, a] = det[i]
             a += 1
         else:
-            died[d] = ids[i]
+            died[d] = I[0, i]
             d += 1
-    born = np.arange(next_id, next_id + n_new)
     for j in range(N):
-        if not taken[j] and np.isfinite(z[j, 0]) and np.isfinite(z[j, 1]):
-            ids_n[a] = next_id
+        if fresh[j]:
+            F_n[0, a], F_n[1, a], F_n[2, a], F_n[3, a] = z[j, 0], z[j, 1], 0.0, 0.0
+            F_n[4, a], F_n[5, a], F_n[6, a] = r2, 0.0, init_vv
+            I_n[0, a], I_n[1, a], I_n[2, a] = next_id, 0, j
             next_id += 1
-            X_n[a, 0], X_n[a, 1], X_n[a, 2], X_n[a, 3] = z[j, 0], z[j, 1], 0.0, 0.0
-            P_n[a, 0], P_n[a, 1], P_n[a, 2] = r2, 0.0, init_vv
-            missed_n[a] = 0
-            detection[a] = j
             a += 1
-    return ids_n, X_n, P_n, missed_n, detection, born, died
+    return F_n, I_n, died
 
 
 _warm = False
@@ -178,8 +176,8 @@ def warm_up() -> None:
     global _warm
     if _warm:
         return
-    X, P, z = np.zeros((2, 4)), np.ones((2, 3)), np.array([[0.0, 0.0], [0.5, 0.0], [9.0, 9.0]])
-    Xp, Pp, S, det, _ = gate_kernel(X, P, z, 0.01, 1.0, 0.01, 100.0, 36.0)
-    cost_kernel(Xp, S, z, np.flatnonzero(det == -2), 100.0, 36.0, 1e9)
-    finish_kernel(np.arange(2), Xp, Pp, S, np.zeros(2, np.int64), np.array([0, -1]), z, 0.01, 1.0, 8, 1.0, 2)
+    F, z = np.ones((7, 2)), np.array([[0.0, 0.0], [0.5, 0.0], [9.0, 9.0]])
+    Fp, det, _ = gate_kernel(F, z, 0.01, 1.0, 0.01, 100.0, 36.0)
+    cost_kernel(Fp, z, np.flatnonzero(det == -2), 100.0, 36.0, 1e9)
+    finish_kernel(Fp, np.zeros((2, 2), np.int64), np.array([0, -1]), z, 0.01, 1.0, 8, 1.0, 2)
     _warm = True

@@ -16,7 +16,7 @@ Each frame (``Tracker2D.step(xy)``):
 Ids are never reused within a tracker. ``predicted()`` gives the window detector its search
 centres for the next frame.
 
-Cost: the filter, gates and bookkeeping are two compiled passes (host_sdk.track.kernels), ~15 µs
+Cost: the filter, gates and bookkeeping are two compiled passes (host_sdk.track.kernels), ~12 µs
 a frame for 40 tracks (benchmarks/bench_tracking.py); the first Tracker2D of a process loads
 them from numba's cache (or compiles them, a few seconds, once).
 """
@@ -75,15 +75,22 @@ class TrackFrame(NamedTuple):
     died: np.ndarray
 
 
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
 class Tracker2D:
-    """Tracks of one camera's markers. ``step(xy (N, 2)) -> TrackFrame``; NaN rows of xy are ignored."""
+    """Tracks of one camera's markers. ``step(xy (N, 2)) -> TrackFrame``; NaN rows of xy are ignored.
+
+    ``ids`` (T,), ``X`` (T, 4) [x, y, vx, vy] px and px/s, ``P`` (T, 3) per-axis (p_pp, p_pv,
+    p_vv) and ``missed`` (T,) are read-only views of the current tracks.
+    """
 
     def __init__(self, params: TrackParams = TrackParams()):
         self.params = params
-        self.ids = np.zeros(0, np.int64)
-        self.X = np.zeros((0, 4))
-        self.P = np.zeros((0, 3))
-        self.missed = np.zeros(0, np.int64)
+        self._F = np.zeros((7, 0))  # rows x, y, vx, vy, p_pp, p_pv, p_vv (host_sdk.track.kernels)
+        self._I = np.zeros((2, 0), np.int64)  # rows id, misses in a row
         self._next_id = 0
         m = params.model
         # The kernels' scalar settings, worked out once: a step is ~10 µs, attribute lookups count.
@@ -91,13 +98,18 @@ class Tracker2D:
         self._finish = (m.meas_noise ** 2, m.init_speed ** 2, int(params.max_missed), params.merge_px ** 2)
         warm_up()
 
+    ids = property(lambda self: _read_only(self._I[0]), doc="(T,) track ids")
+    missed = property(lambda self: _read_only(self._I[1]), doc="(T,) misses in a row")
+    X = property(lambda self: _read_only(self._F[:4].T), doc="(T, 4) [x, y, vx, vy] px, px/s")
+    P = property(lambda self: _read_only(self._F[4:].T), doc="(T, 3) per-axis covariance (p_pp, p_pv, p_vv)")
+
     def __len__(self) -> int:
-        return len(self.ids)
+        return self._F.shape[1]
 
     def predicted(self, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(ids (T,), positions (T, 2) px) one frame ahead, without changing the tracks."""
-        X = self.X
-        return self.ids.copy(), X[:, :2] + (self.params.model.dt if dt is None else float(dt)) * X[:, 2:]
+        F = self._F
+        return self._I[0].copy(), (F[:2] + (self.params.model.dt if dt is None else float(dt)) * F[2:4]).T
 
     def step(self, xy: np.ndarray, dt: float | None = None) -> TrackFrame:
         """One frame's detections (N, 2) px (dt s since the last frame, default the model's) -> TrackFrame."""
@@ -108,23 +120,26 @@ class Tracker2D:
             dt = self.params.model.dt
         elif not (np.isfinite(dt) and dt > 0):
             raise TrackError(f"dt must be a positive number of seconds, got {dt!r}")
-        if not z.flags.c_contiguous:
-            z = np.ascontiguousarray(z)
+        flags = z.flags
+        if not (flags.c_contiguous and flags.writeable):  # the one array type the kernels are compiled for
+            z = z.copy()
         accel2, r2, search2, gate2 = self._gate
-        X, P, S, det, n_conflict = gate_kernel(self.X, self.P, z, float(dt), accel2, r2, search2, gate2)
+        Fp, det, n_conflict = gate_kernel(self._F, z, float(dt), accel2, r2, search2, gate2)
         if n_conflict:
             # Tracks that compete for detections (or a detection for tracks): the optimal assignment
             # over those alone; the uncontested pairs are the same in it as without it.
             rows = np.flatnonzero(det == -2)
-            cols, cost = cost_kernel(X, S, z, rows, search2, gate2, _FORBIDDEN)
+            cols, cost = cost_kernel(Fp, z, rows, search2, gate2, _FORBIDDEN)
             r, c = linear_sum_assignment(cost)
             keep = cost[r, c] < _FORBIDDEN
             det[rows] = -1
             det[rows[r[keep]]] = cols[c[keep]]
-        ids, X, P, missed, detection, born, died = finish_kernel(self.ids, X, P, S, self.missed, det, z,
-                                                                 *self._finish, self._next_id)
-        self.ids, self.X, self.P, self.missed = ids, X, P, missed
-        if len(born) or len(died):
-            self._next_id += len(born)
-            log.debug("tracks: %d born, %d died, %d alive", len(born), len(died), len(ids))
-        return TrackFrame(ids.copy(), X[:, :2].copy(), detection >= 0, detection, missed.copy(), born, died)
+        F, I, died = finish_kernel(Fp, self._I, det, z, *self._finish, self._next_id)
+        self._F, self._I = F, I[:2]
+        n_born = I.shape[1] - (Fp.shape[1] - len(died))
+        if n_born or len(died):
+            log.debug("tracks: %d born, %d died, %d alive", n_born, len(died), I.shape[1])
+        out = I.copy()  # the frame's arrays are the caller's: none is a view of the tracker's state
+        born = out[0, out.shape[1] - n_born:]
+        self._next_id += n_born
+        return TrackFrame(out[0], F[:2].T.copy(), out[2] >= 0, out[2], out[1], born, died)

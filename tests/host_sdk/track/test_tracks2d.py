@@ -167,9 +167,23 @@ def test_step_equals_the_direct_formulation_on_a_crowded_scene():
     assert contested > 100
 
 
-def test_step_accepts_lists_float32_and_strided_arrays():
+def test_step_accepts_lists_float32_strided_and_read_only_arrays():
     z = np.array([[10.0, 20.0], [30.0, 40.0]])
-    for form in (z.tolist(), z.astype(np.float32), np.asfortranarray(z), np.hstack([z, z])[:, :2]):
+    frozen = z.copy()
+    frozen.flags.writeable = False
+    for form in (z.tolist(), z.astype(np.float32), np.asfortranarray(z), np.hstack([z, z])[:, :2], frozen):
         fr = Tracker2D().step(form)
         np.testing.assert_allclose(fr.xy, z)
         assert fr.born.tolist() == [0, 1]
+
+
+def test_frames_and_state_views_do_not_alias_the_tracker():
+    tr = Tracker2D()
+    fr = tr.step(np.array([[10.0, 20.0], [30.0, 40.0]]))
+    fr.ids[:] = 99
+    fr.xy[:] = 0
+    fr.missed[:] = 5
+    with pytest.raises(ValueError):
+        tr.X[0, 0] = 1.0
+    assert tr.ids.tolist() == [0, 1] and tr.missed.tolist() == [0, 0]
+    np.testing.assert_allclose(tr.step(np.array([[10.0, 20.0]])).xy[0], [10.0, 20.0], atol=1e-6)
