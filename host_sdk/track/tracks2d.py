@@ -107,9 +107,9 @@ class Tracker2D:
         return self._F.shape[1]
 
     def predicted(self, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(ids (T,), positions (T, 2) px) one frame ahead, without changing the tracks."""
+        """(ids (T,), positions (T, 2) px, C-contiguous) one frame ahead, without changing the tracks."""
         F = self._F
-        return self._I[0].copy(), (F[:2] + (self.params.model.dt if dt is None else float(dt)) * F[2:4]).T
+        return self._I[0].copy(), (F[:2] + (self.params.model.dt if dt is None else float(dt)) * F[2:4]).T.copy()
 
     def step(self, xy: np.ndarray, dt: float | None = None) -> TrackFrame:
         """One frame's detections (N, 2) px (dt s since the last frame, default the model's) -> TrackFrame."""

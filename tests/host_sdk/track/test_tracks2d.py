@@ -153,6 +153,10 @@ def test_step_equals_the_direct_formulation_on_a_crowded_scene():
         dt = 1 / 240 * (1 + k % 3)
         old = tr.ids.copy()
         det, X, P, ok = reference_step(tr, z, dt)
+        ids, pred = tr.predicted(dt)  # the window detector's search centres: the filter's prediction
+        np.testing.assert_array_equal(ids, old)
+        np.testing.assert_allclose(pred, predict(tr.X, tr.P, tr.params.model, dt)[0][:, :2], rtol=1e-15)
+        assert pred.flags.c_contiguous
         contested += bool(ok.size) and max(ok.sum(axis=0).max(), ok.sum(axis=1).max()) > 1
         fr = tr.step(z, dt)
         go_on = np.isin(old, fr.ids)
