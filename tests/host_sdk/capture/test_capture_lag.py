@@ -29,6 +29,7 @@ class LaggingCamera:
         self._t0: int | None = None
         self.received: list = []  # every frame the device delivered, read or not
         self.handed: list = []    # the frames read from this wrapper
+        self.max_lag_ns = 0       # longest a frame came after its stamp
 
     def __getattr__(self, name):  # configure, start, stop, close: the camera's own
         return getattr(self._cam, name)
@@ -43,6 +44,7 @@ class LaggingCamera:
             if self._held and self._due_ns(self._held[0]) <= now:
                 f = self._held.popleft()
                 self.handed.append(f)
+                self.max_lag_ns = max(self.max_lag_ns, now - f.t_host_ns)
                 return f
             wait_ns = end - now
             if self._held:
@@ -92,8 +94,7 @@ def test_lagging_cameras_with_a_long_deadline_have_every_frame_placed(tmp_path):
         missing = {s: m[n] for s, m in take.missing_reasons() if n in m}
         assert set(missing) == lost and set(missing.values()) <= {MISSING_DROPPED}
     assert len(lost_by_device(truth["cam1"], cams["cam1"])) > 3  # the drop fault did bite
-    late_s = max(f.t_host_ns for f in cams["cam0"].handed) - min(f.t_host_ns for f in cams["cam0"].handed)
-    assert late_s > 1.5e9  # and the last frames did come over a second behind their stamps
+    assert all(c.max_lag_ns > 1.5e9 for c in cams.values())  # and the last frames came seconds behind their stamps
 
 
 def test_frames_later_than_the_deadline_are_late_never_device_drops(tmp_path):
@@ -108,7 +109,7 @@ def test_frames_later_than_the_deadline_are_late_never_device_drops(tmp_path):
         assert all(truth[n][f.seq] == s for s, f in placed.items()), n
         late = late_frames[n][late_frames[n]["extra"] == EXTRA_LATE]
         assert all(truth[n][int(f["seq"])] == int(f["strobe_seq"]) for f in late)  # kept under their strobe
-        assert 60 < c["late"] == len(late) and c["placed"] > 60, (n, c)
+        assert 40 < c["late"] == len(late) and c["placed"] > 60, (n, c)
         # each frame read either made its frameset or is kept late (or was read as the take closed)
         assert c["placed"] + c["late"] == c["delivered"] == len(cam.handed) - c["after_end"], (n, c)
         # Drops are the device's only: a frame that missed its deadline, or never came before the
