@@ -42,12 +42,14 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def load_detector(spec: str):
+def load_detector(spec: str, rate_hz: float):
     """'tracked' or 'module:function' -> frame -> Detections; a clear error if it is not there."""
     if spec == DEFAULT_DETECTOR:
+        from host_sdk.track import KalmanModel, TrackParams
         from host_sdk.vision import RigDetector
 
-        return RigDetector()
+        # The Kalman model steps one strobe period per frame (a dropped frame counts twice).
+        return RigDetector(track=TrackParams(model=KalmanModel(dt=1.0 / rate_hz)))
     mod, _, fn = spec.partition(":")
     if not mod or not fn:
         raise ValueError(f"--detect {spec!r}: give MODULE:FUNCTION (or no value, for host_sdk.vision's tracked detector)")
@@ -68,15 +70,18 @@ def run(args) -> int:
         raise ValueError(f"--seconds must be positive, got {args.seconds}")
     if os.path.exists(args.out):
         raise ValueError(f"--out {args.out} already exists; a take is never overwritten: choose another path")
-    detector = load_detector(args.detect) if args.detect else None
+    if args.detect and args.detect != DEFAULT_DETECTOR:
+        load_detector(args.detect, 1.0)  # a bad MODULE:FUNCTION fails before the rig starts
     render = None
-    if is_sim_spec(args.rig) and (args.raw or detector is not None):
+    if is_sim_spec(args.rig) and (args.raw or args.detect):
         from hw_mocks.leds import PanelRenderer  # the simulated cameras then have images to store
 
         render = PanelRenderer()
     rig = open_rig(args.rig, rate_hz=args.rate, cameras=args.cameras, faults=args.fault, seed=args.seed,
                    render=render)
     with rig:
+        detector = load_detector(args.detect, rig.rate_hz) if args.detect else None
+
         def synced(state) -> None:
             log.info("take %s: %d records synced (%d bytes)", args.out, state.records, state.bytes)
 
