@@ -41,6 +41,7 @@ from host_sdk.geometry.calibration import (CALIBRATION_VERSION, Calibration, Cam
                                            WandStats)
 from host_sdk.geometry.camera import CameraModel
 from host_sdk.geometry.errors import CalibrationError
+from host_sdk.io.atomic import atomic_write_text
 
 __all__ = ["CalibrationFileError", "KIND", "calibration_to_dict", "calibration_from_dict", "dumps_calibration", "save_calibration",
            "load_calibration"]
@@ -255,10 +256,18 @@ def dumps_calibration(cal: Calibration) -> str:
 
 
 def save_calibration(cal: Calibration, path: str | Path) -> Path:
-    """Write cal to path as TOML (parent folders must exist). Returns the path."""
+    """Write cal to path as TOML (parent folders must exist). Returns the path.
+
+    The write is atomic (host_sdk.io.atomic): a crash or a full disk leaves the old file whole,
+    so `calibrate ground` may write over its own input. Cannot write: CalibrationFileError.
+    """
     path = Path(path)
     text = dumps_calibration(cal)
-    path.write_text(text, encoding="utf-8")
+    try:
+        atomic_write_text(path, text)
+    except OSError as exc:
+        raise CalibrationFileError(f"{path}: cannot write the calibration file ({exc.strerror or exc}); "
+                                   "check that its folder exists and is writable") from None
     log.info("calibration (%d cameras) saved to %s", len(cal.cameras), path)
     return path
 

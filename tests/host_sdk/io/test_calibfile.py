@@ -123,3 +123,23 @@ def test_unreadable_files(tmp_path):
     (tmp_path / "junk.toml").write_text("version = = 1\n")
     with pytest.raises(CalibrationFileError, match=r"junk\.toml: not valid TOML"):
         load_calibration(tmp_path / "junk.toml")
+
+
+def test_save_over_the_input_is_atomic(tmp_path, monkeypatch):
+    from host_sdk.io import atomic
+
+    path = save_calibration(_cal(), tmp_path / "c.toml")
+    before = path.read_bytes()
+    moved = _cal(np.random.default_rng(8))
+
+    def full_disk(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(atomic.os, "fsync", full_disk)
+    with pytest.raises(CalibrationFileError, match=r"c\.toml: cannot write the calibration file \(No space"):
+        save_calibration(moved, path)
+    assert path.read_bytes() == before  # the input survives a failed write
+    assert [p.name for p in tmp_path.iterdir()] == ["c.toml"]
+    monkeypatch.undo()
+    save_calibration(moved, path)
+    assert load_calibration(path, now=DATE).cameras["cam0"].K.tobytes() == moved.cameras["cam0"].K.tobytes()

@@ -1,0 +1,83 @@
+"""Atomic file replacement for the files a user keeps (calibration, rig).
+
+The new content goes to a temporary file in the target's own directory (so the rename stays on
+one file system), is fsynced, then renamed over the target with os.replace, and the directory is
+fsynced so that the rename itself survives a power loss. A crash at any point leaves either the
+old file or the new one, never a half-written file.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+from pathlib import Path
+
+__all__ = ["atomic_write_bytes", "atomic_write_text", "check_writable"]
+
+log = logging.getLogger(__name__)
+
+
+def check_writable(path: str | Path, what: str = "output file") -> Path:
+    """Check before any long work that path can be written: its folder exists and it is not a folder.
+
+    Raises ValueError with a one-line message saying what to do.
+    """
+    path = Path(path)
+    parent = path.parent
+    if path.is_dir():
+        raise ValueError(f"{what} {path} is a folder; give a file name")
+    if not parent.is_dir():
+        raise ValueError(f"{what} {path}: folder {parent} does not exist; create it first")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{what} {path}: folder {parent} is not writable; choose another place")
+    return path
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:  # e.g. Windows cannot open a folder; the rename is still atomic there
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some file systems refuse fsync on a folder
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Replace path's content with data atomically (see the module docstring). Returns the path.
+
+    An existing file's permission bits are kept. OSError propagates; no temporary file is left.
+    """
+    path = Path(path)
+    folder = path.parent
+    # mode 0o666 through the umask, as open() would give a new file
+    tmp = folder / f".{path.name}.{secrets.token_hex(4)}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        try:
+            os.chmod(tmp, path.stat().st_mode & 0o7777)
+        except FileNotFoundError:
+            pass
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    _fsync_dir(folder)
+    log.debug("wrote %s atomically (%d bytes)", path, len(data))
+    return path
+
+
+def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> Path:
+    """atomic_write_bytes for text."""
+    return atomic_write_bytes(path, text.encode(encoding))
