@@ -35,13 +35,13 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from host_sdk.geometry.camera import CameraModel, distort_normalized
+from host_sdk.geometry.camera import CameraModel, distort_normalized, fold_radius
 from hw_mocks.render import Sensor, SpotRenderer, blur_steps
 from hw_mocks.scene.motion import SceneError
 from hw_mocks.scene.occlusion import occluded
 from hw_mocks.scene.scene import Scene
 
-__all__ = ["Optics", "ViewTruth", "render_view", "view_truth", "render_take", "SceneRenderer", "fold_radius"]
+__all__ = ["Optics", "ViewTruth", "render_view", "view_truth", "render_take", "SceneRenderer"]
 
 
 @dataclass(frozen=True)
@@ -83,20 +83,6 @@ class ViewTruth:
     nearest_px: np.ndarray
 
 
-@functools.lru_cache(maxsize=256)
-def _fold_radius_cached(dist: tuple[float, ...]) -> float:
-    k1, k2, p1, p2, k3 = dist
-    r = np.linspace(0, 4, 4001)[1:]
-    slope = 1 + 3 * k1 * r ** 2 + 5 * k2 * r ** 4 + 7 * k3 * r ** 6
-    bad = np.nonzero(slope <= 0)[0]
-    return float(r[bad[0]]) if len(bad) else np.inf
-
-
-def fold_radius(camera: CameraModel) -> float:
-    """The undistorted normalised radius where the radial polynomial stops growing (inf if never, to r=4)."""
-    return _fold_radius_cached(tuple(float(v) for v in camera.dist))
-
-
 def _project(camera: CameraModel, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(..., 3) -> ((..., 2) px, NaN behind the camera or outside the lens's usable field;
     (..., 3) camera coordinates). The same maths as ``CameraModel.project``, done once."""
@@ -105,7 +91,7 @@ def _project(camera: CameraModel, X: np.ndarray) -> tuple[np.ndarray, np.ndarray
     with np.errstate(invalid="ignore", divide="ignore"):
         xn = xc[..., :2] / z
         r = np.hypot(xn[..., 0], xn[..., 1])
-        usable = (z[..., 0] > 1e-6) & (r < 0.95 * fold_radius(camera))
+        usable = (z[..., 0] > 1e-6) & (r < 0.95 * fold_radius(camera.dist))
     uv = camera.normalized_to_pixels(distort_normalized(xn, camera.dist))
     uv[~usable] = np.nan
     return uv, xc

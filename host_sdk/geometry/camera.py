@@ -8,24 +8,51 @@ top-left pixel, so a spot centred on column 10, row 20 has image coordinates (10
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import GeometryError
 
-__all__ = ["CameraModel", "distort_normalized", "look_at_rotation"]
+__all__ = ["CameraModel", "as_dist5", "distort_normalized", "fold_radius", "look_at_rotation"]
+
+
+def as_dist5(dist) -> np.ndarray:
+    """OpenCV distortion coefficients (0, 4 or 5 of k1 k2 p1 p2 [k3]) -> (5,); others are refused."""
+    d = np.asarray(dist, float).ravel()
+    if d.size not in (0, 4, 5):
+        raise GeometryError(f"distortion needs 4 or 5 coefficients (k1 k2 p1 p2 [k3]), got {d.size}: {d.tolist()}")
+    return np.concatenate([d, np.zeros(5 - d.size)])
 
 
 def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """(N, 2) undistorted normalised coordinates -> (N, 2) distorted ones. dist: (5,) k1 k2 p1 p2 k3."""
-    k1, k2, p1, p2, k3 = np.resize(np.asarray(dist, float), 5) if len(dist) else np.zeros(5)
+    k1, k2, p1, p2, k3 = as_dist5(dist)
     x, y = xy[..., 0], xy[..., 1]
     r2 = x * x + y * y
     radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     return np.stack([xd, yd], axis=-1)
+
+
+@functools.lru_cache(maxsize=256)
+def _fold_radius(k1: float, k2: float, k3: float) -> float:
+    r = np.linspace(0, 4, 4001)[1:]
+    slope = 1 + 3 * k1 * r ** 2 + 5 * k2 * r ** 4 + 7 * k3 * r ** 6  # d(r * radial(r)) / dr
+    bad = np.nonzero(slope <= 0)[0]
+    return float(r[bad[0]]) if len(bad) else np.inf
+
+
+def fold_radius(dist) -> float:
+    """The undistorted normalised radius where the radial polynomial stops growing (inf if not by r = 4).
+
+    Beyond it the model folds back: points far off-axis would land inside the image, on the
+    wrong side, so nothing beyond it is imaged.
+    """
+    k1, k2, _, _, k3 = as_dist5(dist)
+    return _fold_radius(float(k1), float(k2), float(k3))
 
 
 def look_at_rotation(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
@@ -63,7 +90,7 @@ class CameraModel:
 
     def __post_init__(self) -> None:
         self.K = np.asarray(self.K, float).reshape(3, 3)
-        self.dist = np.resize(np.asarray(self.dist, float).ravel(), 5) if np.size(self.dist) else np.zeros(5)
+        self.dist = as_dist5(self.dist)
         self.R = np.asarray(self.R, float).reshape(3, 3)
         self.t = np.asarray(self.t, float).reshape(3)
         self.size = (int(self.size[0]), int(self.size[1]))
@@ -93,13 +120,19 @@ class CameraModel:
         return np.asarray(X, float) @ self.R.T + self.t
 
     def project(self, X: np.ndarray, min_depth: float = 1e-6) -> np.ndarray:
-        """(..., 3) world points -> (..., 2) distorted pixel coordinates; NaN behind the camera."""
+        """(..., 3) world points -> (..., 2) distorted pixel coordinates.
+
+        NaN behind the camera and beyond the distortion model's fold radius (fold_radius).
+        """
         xc = self.to_camera(X)
         z = xc[..., 2:3]
         with np.errstate(divide="ignore", invalid="ignore"):
             xn = xc[..., :2] / z
+            r2 = xn[..., 0] ** 2 + xn[..., 1] ** 2
         uv = self.normalized_to_pixels(distort_normalized(xn, self.dist))
-        uv[(z[..., 0] <= min_depth) | ~np.isfinite(z[..., 0])] = np.nan
+        with np.errstate(invalid="ignore"):
+            out = (z[..., 0] <= min_depth) | ~np.isfinite(z[..., 0]) | (r2 >= fold_radius(self.dist) ** 2)
+        uv[out] = np.nan
         return uv
 
     def normalized_to_pixels(self, xd: np.ndarray) -> np.ndarray:

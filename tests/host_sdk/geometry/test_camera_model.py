@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from host_sdk.geometry.camera import CameraModel, look_at_rotation
+from host_sdk.geometry.camera import CameraModel, fold_radius, look_at_rotation
 from host_sdk.geometry.errors import GeometryError
 
 DIST = [-0.25, 0.08, 0.0015, -0.002, -0.01]
@@ -52,3 +52,27 @@ def test_degenerate_look_at_is_refused():
         look_at_rotation([1, 1, 1], [1, 1, 1])
     with pytest.raises(GeometryError, match="parallel"):
         look_at_rotation([0, 0, 3], [0, 0, 0])
+
+
+def test_four_distortion_terms_mean_k3_zero_and_other_lengths_are_refused():
+    cam4 = CameraModel("c", (1280, 800), np.diag([900.0, 900.0, 1.0]) + [[0, 0, 640], [0, 0, 400], [0, 0, 0]],
+                       dist=[-0.3, 0.1, 0.001, 0.001])
+    np.testing.assert_array_equal(cam4.dist, [-0.3, 0.1, 0.001, 0.001, 0.0])
+    X = np.array([[0.5, 0.3, 1.0]])
+    ref, _ = cv2.projectPoints(X, np.zeros(3), np.zeros(3), cam4.K, np.array([-0.3, 0.1, 0.001, 0.001]))
+    np.testing.assert_allclose(cam4.project(X), ref.reshape(-1, 2), atol=1e-9)
+    with pytest.raises(GeometryError, match="4 or 5 coefficients"):
+        CameraModel("c", (10, 10), np.eye(3), dist=[0.1, 0.2, 0.3])
+
+
+def test_points_beyond_the_distortion_fold_are_not_imaged():
+    # k1 < 0 makes r * (1 + k1 r^2) turn back at r = 1 / sqrt(-3 k1): a point 69 deg off-axis
+    # would otherwise land inside the image, on the wrong side.
+    cam = CameraModel("c", (1280, 800), [[500.0, 0, 640], [0, 500.0, 400], [0, 0, 1]], dist=[-0.3, 0, 0, 0, 0])
+    r_fold = fold_radius(cam.dist)
+    assert r_fold == pytest.approx(1 / np.sqrt(0.9), abs=2e-3)
+    inside, beyond = 0.9 * r_fold, 1.5 * r_fold
+    uv = cam.project(np.array([[inside, 0, 1.0], [beyond, 0, 1.0]]))
+    assert np.isfinite(uv[0]).all() and uv[0, 0] > 640
+    assert np.isnan(uv[1]).all()
+    assert fold_radius(np.zeros(5)) == np.inf
