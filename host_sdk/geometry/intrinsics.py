@@ -224,6 +224,19 @@ class IntrinsicsResult:
                 "coverage": self.coverage}
 
 
+UNREADABLE = "not an image OpenCV can read"
+
+
+def _why_summary(rejected: dict[str, str]) -> str:
+    """view -> reason  ->  'N unreadable, N without the board, N of another size' (the non-zero parts)."""
+    kinds = {"unreadable": 0, "without the board": 0, "of another size": 0}
+    for why in rejected.values():
+        key = ("unreadable" if why == UNREADABLE else "of another size" if why.startswith("image size")
+               else "without the board")
+        kinds[key] += 1
+    return ", ".join(f"{n} {k}" for k, n in kinds.items() if n) or "none rejected"
+
+
 def calibrate_from_corners(corners: Iterable[Corners], pattern: Pattern, camera: str = "cam0", flags: int = 0,
                            rejected: dict[str, str] | None = None) -> IntrinsicsResult:
     """Views' corners -> IntrinsicsResult via cv2.calibrateCameraExtended (flags: cv2.CALIB_*)."""
@@ -233,18 +246,22 @@ def calibrate_from_corners(corners: Iterable[Corners], pattern: Pattern, camera:
     rejected = dict(rejected or {})
     views = [c for c in corners]
     if not views:
-        raise CalibrationError(f"pattern {pattern} was found in none of the {len(rejected)} images; check the "
-                               "pattern's size (inner corners for a chessboard) and that the board is in view")
-    size = views[0].size
+        raise CalibrationError(f"pattern {pattern} was found in none of the {len(rejected)} images "
+                               f"({_why_summary(rejected)}); check the pattern's size (inner corners for a "
+                               "chessboard) and that the board is in view")
+    # the size most views share (the first such on a tie): one odd image does not reject the rest
+    sizes = [c.size for c in views]
+    size = max(dict.fromkeys(sizes), key=sizes.count)
     kept = []
     for c in views:
         if c.size != size:
-            rejected[c.view] = f"image size {c.size[0]}x{c.size[1]} differs from the first's {size[0]}x{size[1]}"
+            rejected[c.view] = f"image size {c.size[0]}x{c.size[1]} differs from the others' {size[0]}x{size[1]}"
         else:
             kept.append(c)
     if len(kept) < MIN_VIEWS:
-        raise CalibrationError(f"pattern {pattern} found in only {len(kept)} usable image(s); calibration needs "
-                               f"at least {MIN_VIEWS} (10 or more, tilted and in the image corners, is better)")
+        raise CalibrationError(f"pattern {pattern} found in only {len(kept)} usable {size[0]}x{size[1]} image(s) "
+                               f"of {len(kept) + len(rejected)} ({_why_summary(rejected)}); calibration needs at "
+                               f"least {MIN_VIEWS} of one size (10 or more, tilted and in the image corners, is better)")
     obj = pattern.object_points()
     obj_pts = [obj[c.ids].astype(np.float32) for c in kept]
     img_pts = [c.uv.astype(np.float32).reshape(-1, 1, 2) for c in kept]
@@ -290,7 +307,7 @@ def calibrate_intrinsics(images: Iterable[Any], pattern: Pattern, camera: str = 
         try:
             img = load_image(im) if isinstance(im, (str, Path)) else im
         except CalibrationError:
-            rejected[label] = "not an image OpenCV can read"
+            rejected[label] = UNREADABLE
             continue
         c = find_corners(img, pattern, label)
         if c is None:

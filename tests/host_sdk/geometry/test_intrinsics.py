@@ -155,6 +155,24 @@ def test_too_few_views(charuco_views):
         calibrate_intrinsics(images[:2], pattern)
 
 
+def test_rejections_say_why(charuco_views, tmp_path):
+    pattern, images = charuco_views
+    big = cv2.resize(images[0], (800, 600))  # the board found, but at another size
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(b"not a png")
+    # the odd-sized view comes first: the size most views share is the one calibrated
+    r = calibrate_intrinsics([big, *images[:4]], pattern)
+    assert r.camera.size == SIZE and len(r.images_used) == 4
+    assert r.rejected == {"frame0": "image size 800x600 differs from the others' 640x480"}
+    views = [big, cv2.resize(images[1], (800, 600)), images[2], str(bad), np.full((480, 640), 90, np.uint8)]
+    with pytest.raises(CalibrationError, match=r"only 2 usable 800x600 image\(s\) of 5 \(1 unreadable, "
+                                               r"1 without the board, 1 of another size\)") as info:
+        calibrate_intrinsics(views, pattern)
+    assert "\n" not in str(info.value)
+    with pytest.raises(CalibrationError, match=r"none of the 2 images \(1 unreadable, 1 without the board\)"):
+        calibrate_intrinsics([str(bad), np.zeros((480, 640), np.uint8)], pattern)
+
+
 @pytest.mark.parametrize("spec, want", [
     ("chessboard:9x6:0.025", ("chessboard", 9, 6, 0.025)),
     ("CHESSBOARD:8X5:1", ("chessboard", 8, 5, 1.0)),
