@@ -137,8 +137,15 @@ class FrameSetAssembler:
         self._handle(self.assoc.advance(now_ns))
 
     # ------------------------------------------------------------------ output
-    def poll(self, now_ns: int) -> list[Emitted]:
-        """The framesets that are complete, or past their deadline, in strobe order."""
+    def poll(self, now_ns: int, *, deadlines: bool = True) -> list[Emitted]:
+        """The framesets that are complete, or past their deadline, in strobe order.
+
+        deadlines False: only complete ones (after the last strobe, while a camera is still
+        acquiring: finish() decides the rest; a deadline would call frames missing that the
+        associator has not locked onto yet).
+        """
+        if not deadlines:
+            now_ns = -1 << 62
         out = []
         while self._next is not None:
             slot = self._slots.get(self._next)
@@ -157,6 +164,11 @@ class FrameSetAssembler:
                 break
             out.append(self._emit(slot))
         return out
+
+    def acquiring(self) -> bool:
+        """A camera has frames waiting but the associator has placed none of its frames yet."""
+        waiting = {camera for camera, _ in self._pending.values()}
+        return any(self._last_frame[c] < 0 and c not in self._unsynced and c not in self.gone for c in waiting)
 
     def finish(self) -> list[Emitted]:
         """End of input: the associator decides what is left; everything goes out.

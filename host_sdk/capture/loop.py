@@ -192,7 +192,8 @@ class Capture:
         """After the board stopped: wait for frames in flight, then decide and emit the rest."""
         until = time.monotonic() + settle_s
         while time.monotonic() < until and self.asm._slots:
-            yield from self._step(ping=False)
+            # No more strobes: a camera not locked yet only locks at finish(), so no deadline then.
+            yield from self._step(ping=False, deadlines=not self.asm.acquiring())
             self._wake.wait(0.005)
             self._wake.clear()
         self._collect()
@@ -200,7 +201,7 @@ class Capture:
         yield from self._out(self.asm.finish())
         self._flush_side()
 
-    def _step(self, ping: bool = True) -> Iterator[FrameSet]:
+    def _step(self, ping: bool = True, deadlines: bool = True) -> Iterator[FrameSet]:
         now = time.monotonic()
         if ping and now >= self._next_ping and not self.board_error:
             try:
@@ -211,7 +212,7 @@ class Capture:
         self._collect()
         now_ns = time.monotonic_ns()
         self.asm.advance(now_ns)
-        yield from self._out(self.asm.poll(now_ns))
+        yield from self._out(self.asm.poll(now_ns, deadlines=deadlines))
         self._flush_side()
 
     def _collect(self) -> None:

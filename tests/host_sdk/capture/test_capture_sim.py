@@ -277,3 +277,21 @@ def test_board_unplugged_mid_take_ends_the_take_cleanly(tmp_path):
     take = Take.open(tmp_path / "b.take")
     assert take.ended_cleanly and take.stats["board_error"] == cap.board_error and len(take) == len(got)
     assert any(e["kind"] == "board_error" for e in take.events)
+
+
+@pytest.mark.parametrize("rate, count", [(240, 40), (30, 20)])
+def test_take_shorter_than_the_associators_lock_places_every_frame(rate, count):
+    # Fewer strobes than SyncParams.acquire_frames (64): the associator locks only at finish(),
+    # so no frameset may go out by deadline before it (they all went out "timeout", frames LATE).
+    with SimRig.from_spec(f"sim:cameras=2,rate={rate}", seed=5) as rig:
+        board, cams = open_rig(rig)
+        with board, Capture(board, cams, rate_hz=rate, count=count) as cap:
+            got = list(cap.framesets())
+        check_against_truth(rig, got, rig.camera_names)
+        stats = cap.stats()
+        exposed = {n: {k for _, k in rig.camera(n).exposures} for n in rig.camera_names}
+    assert [fs.strobe.seq for fs in got] == list(range(count))
+    for n in rig.camera_names:
+        assert exposed[n] == set(range(count))
+        assert stats["cameras"][n]["late"] == 0 and stats["cameras"][n]["placed"] == count
+    assert stats["complete_framesets"] == count
