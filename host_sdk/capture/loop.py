@@ -214,6 +214,8 @@ class Capture:
         self.asm.advance(now_ns)
         yield from self._out(self.asm.poll(now_ns, deadlines=deadlines))
         self._flush_side()
+        if self.take is not None:
+            self.take.tick()  # sync_ms holds while no frameset goes out, too
 
     def _collect(self) -> None:
         """Feed what arrived since the last step to the assembler, in host arrival order.

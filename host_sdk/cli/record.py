@@ -105,6 +105,8 @@ def run(args) -> int:
         try:
             with cap:
                 for _ in cap.framesets():
+                    # in the OS once append() returned: a kill -9 from here on keeps these
+                    log.debug("take %s: %d records appended", args.out, writer.records)
                     if bar is not None:
                         bar.update(1)
         except KeyboardInterrupt:

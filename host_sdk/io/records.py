@@ -6,16 +6,19 @@ File layout::
     record   u32 length | u8 kind | payload (length bytes) | u32 crc32(kind + payload)
     record   ...
 
-Records are only ever appended. The writer calls ``os.fsync`` every ``sync_every`` records
-or ``sync_ms`` milliseconds, whichever comes first, so at most that much is lost on a power
-cut; a killed process loses nothing it had handed to the OS. The reader stops at the first
-record that is incomplete or fails its checksum (a torn tail) and says how many bytes it
-dropped there; it never raises on a damaged tail, only on a file that is not a stream at all.
+Records are only ever appended, each with one unbuffered ``os.write`` as it is appended, so
+a killed process (kill -9, a crash) loses nothing that append() returned for. The writer
+calls ``os.fsync`` every ``sync_every`` records or ``sync_ms`` milliseconds, whichever comes
+first (``tick()`` does it when no record comes), so at most that much is lost on a power cut.
+The reader stops at the first record that is incomplete or fails its checksum (a torn tail)
+and says how many bytes it dropped there; it never raises on a damaged tail, only on a file
+that is not a stream at all.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import os
 import struct
 import time
@@ -44,7 +47,7 @@ class SyncState:
 
 
 class RecordWriter:
-    """Appends records to a new file; fsyncs in chunks.
+    """Appends records to a new file: one os.write per record; fsyncs in chunks.
 
     on_sync(SyncState) is called after every fsync: from then on those records survive a
     power cut. The file must not exist (a take is never overwritten).
@@ -54,25 +57,29 @@ class RecordWriter:
                  sync_ms: float = 200.0, on_sync: Callable[[SyncState], None] | None = None):
         if len(magic) != 8:
             raise RecordError(f"record stream magic must be 8 bytes, got {magic!r}")
+        if not (sync_every >= 1 and int(sync_every) == sync_every):
+            raise RecordError(f"sync_every must be a whole number of records >= 1, got {sync_every!r}")
+        if not (math.isfinite(sync_ms) and sync_ms >= 0):
+            raise RecordError(f"sync_ms must be a finite number of milliseconds >= 0, got {sync_ms!r}")
         self.path = os.fspath(path)
         try:
-            fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         except FileExistsError:
             raise RecordError(f"{self.path} already exists; choose another output path or remove it") from None
-        self._f: BinaryIO = os.fdopen(fd, "wb", buffering=1 << 16)
-        self.sync_every = max(1, int(sync_every))
-        self.sync_s = max(0.0, sync_ms / 1e3)
+        self.sync_every = int(sync_every)
+        self.sync_s = sync_ms / 1e3
         self.on_sync = on_sync
         self.records = 0
         self.bytes = 0
         self._unsynced = 0
         self._last_sync = time.monotonic()
-        self._f.write(_FILE_HEAD.pack(magic, version, 0))
+        self._write(_FILE_HEAD.pack(magic, version, 0))
         self.bytes = _FILE_HEAD.size
         self.sync()
         _fsync_dir(self.path)  # the new directory entry must survive a power cut too
 
     def append(self, kind: int, payload: bytes) -> None:
+        """Hand one record to the OS now (it survives kill -9 once this returns)."""
         if not 0 <= kind <= 255:
             raise RecordError(f"record kind {kind} is outside 0..255")
         if len(payload) > MAX_PAYLOAD:
@@ -80,17 +87,23 @@ class RecordWriter:
         head = _REC_HEAD.pack(len(payload), kind)
         crc = zlib.crc32(payload, zlib.crc32(head[4:]))
         # One write per record: a kill between records leaves only whole ones in the OS.
-        self._f.write(head + payload + _CRC.pack(crc))
+        self._write(head + payload + _CRC.pack(crc))
         self.records += 1
         self.bytes += _REC_HEAD.size + len(payload) + _CRC.size
         self._unsynced += 1
         if self._unsynced >= self.sync_every or time.monotonic() - self._last_sync >= self.sync_s:
             self.sync()
 
+    def tick(self) -> None:
+        """fsync if records are waiting and sync_ms has passed: call it when nothing is appended."""
+        if self._unsynced and time.monotonic() - self._last_sync >= self.sync_s:
+            self.sync()
+
     def sync(self) -> SyncState:
-        """Flush and fsync now; returns what is durable."""
-        self._f.flush()
-        os.fsync(self._f.fileno())
+        """fsync now; returns what is durable."""
+        if self._fd is None:
+            raise RecordError(f"{self.path} is closed")
+        os.fsync(self._fd)
         self._unsynced = 0
         self._last_sync = time.monotonic()
         state = SyncState(self.records, self.bytes)
@@ -99,16 +112,23 @@ class RecordWriter:
         return state
 
     def close(self) -> None:
-        if self._f.closed:
+        if self._fd is None:
             return
         try:
             self.sync()
         finally:
-            self._f.close()
+            os.close(self._fd)
+            self._fd = None
 
     @property
     def closed(self) -> bool:
-        return self._f.closed
+        return self._fd is None
+
+    def _write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            n = os.write(self._fd, view)  # a short write (signal, pipe-like fs) goes on where it stopped
+            view = view[n:]
 
 
 def _fsync_dir(path: str) -> None:

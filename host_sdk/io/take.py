@@ -152,6 +152,10 @@ class TakeWriter:
     def sync(self) -> SyncState:
         return self._w.sync()
 
+    def tick(self) -> None:
+        """The time-based fsync when no record is appended (the capture loop calls it)."""
+        self._w.tick()
+
     def close(self, stats: dict | None = None) -> None:
         """Write the END record (the recording finished) and fsync; idempotent."""
         if self._w.closed:

@@ -6,7 +6,7 @@ import struct
 import numpy as np
 import pytest
 
-from host_sdk.io.records import MAX_PAYLOAD, RecordReader, ScanResult
+from host_sdk.io.records import MAX_PAYLOAD, RecordReader, RecordWriter, ScanResult
 from host_sdk.io.take import (EXTRA_LATE, FRAMESET, MAGIC, VERSION, MISSING_DISCONNECTED, MISSING_DROPPED, Take, TakeError, TakeWriter)
 from sync.types import Detections, Frame, FrameSet, Strobe
 
@@ -189,3 +189,43 @@ def test_missing_reasons_and_disconnect(tmp_path):
     assert info["cameras"]["b"]["missing_by_reason"]["disconnected"] == 3
     assert info["cameras"]["b"]["gap_ranges"] == [[2, 4]] and info["cameras"]["a"]["gaps"] == 0
     assert dict(t.missing_reasons())[4] == {"b": MISSING_DISCONNECTED}
+
+
+def test_every_appended_record_is_in_the_os_before_any_sync(tmp_path):
+    # What kill -9 leaves: the file as the OS has it, never synced nor closed by the writer.
+    w = RecordWriter(tmp_path / "r.bin", b"TESTRECS", 1, sync_every=10**9, sync_ms=1e9)
+    payloads = [bytes([i % 256]) * (i % 97) for i in range(1000)]
+    for p in payloads:
+        w.append(7, p)
+    scan = ScanResult()
+    got = [r.payload for r in RecordReader(tmp_path / "r.bin", b"TESTRECS", 1).scan(scan)]
+    assert got == payloads and not scan.truncated
+    w.close()
+
+
+def test_tick_syncs_when_idle_and_only_then(tmp_path, monkeypatch):
+    from host_sdk.io import records
+
+    now = [100.0]
+    monkeypatch.setattr(records.time, "monotonic", lambda: now[0])
+    synced = []
+    w = records.RecordWriter(tmp_path / "r.bin", b"TESTRECS", 1, sync_every=10**9, sync_ms=200,
+                             on_sync=lambda s: synced.append(s.records))
+    w.append(1, b"x")
+    w.tick()
+    assert synced == [0]  # the header's sync only: 200 ms have not passed
+    now[0] += 0.25
+    w.tick()
+    assert synced == [0, 1]
+    now[0] += 1.0
+    w.tick()
+    assert synced == [0, 1]  # nothing new to sync
+    w.close()
+
+
+@pytest.mark.parametrize("kw", [{"sync_every": 0}, {"sync_every": 1.5}, {"sync_ms": -5.0},
+                                {"sync_ms": float("nan")}, {"sync_ms": float("inf")}])
+def test_bad_sync_options_are_refused(tmp_path, kw):
+    with pytest.raises(TakeError, match="sync_"):
+        TakeWriter(tmp_path / "t.take", rig={}, cameras=["a"], **kw)
+    assert not (tmp_path / "t.take").exists()

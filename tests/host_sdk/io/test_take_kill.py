@@ -1,4 +1,4 @@
-"""kill -9 a real `mocap-rig record` mid-take: everything it had synced reads back intact."""
+"""kill -9 a real `mocap-rig record` mid-take: everything it had appended reads back intact."""
 
 import json
 import os
@@ -13,6 +13,7 @@ from host_sdk.io.take import Take
 
 CLI = [shutil.which("mocap-rig")] if shutil.which("mocap-rig") else [sys.executable, "-m", "host_sdk.cli.main"]
 SYNCED = re.compile(r"(\d+) records synced \((\d+) bytes\)")
+APPENDED = re.compile(r"(\d+) records appended")
 
 
 def synced(log_path):
@@ -21,11 +22,17 @@ def synced(log_path):
     return tuple(map(int, found[-1])) if found else (0, 0)
 
 
-def test_kill_9_mid_take_loses_nothing_synced(tmp_path):
+def appended(log_path):
+    """Records the recorder had appended (handed to the OS) by its last such log line."""
+    found = APPENDED.findall(log_path.read_text())
+    return int(found[-1]) if found else 0
+
+
+def test_kill_9_mid_take_loses_nothing_appended(tmp_path):
     take_path = tmp_path / "k.take"
     log_path = tmp_path / "record.log"
     with open(log_path, "w") as log:
-        proc = subprocess.Popen([*CLI, "-v", "record", "--rig", "sim:cameras=4,rate=240", "--seconds", "60",
+        proc = subprocess.Popen([*CLI, "-vv", "record", "--rig", "sim:cameras=4,rate=240", "--seconds", "60",
                                  "--out", str(take_path), "--sync-every", "32", "--sync-ms", "50", "--raw"],
                                 stdout=subprocess.DEVNULL, stderr=log)
     try:
@@ -42,10 +49,11 @@ def test_kill_9_mid_take_loses_nothing_synced(tmp_path):
             proc.kill()
     assert proc.returncode == -signal.SIGKILL
     n_synced, bytes_synced = synced(log_path)  # written before the kill: the log line follows the fsync
+    n_appended = appended(log_path)  # logged after those records' writes returned
 
     take = Take.open(take_path)  # never raises on what a kill leaves
     assert not take.ended_cleanly  # no END record: the recording was cut off
-    assert take.records >= n_synced and take._scan.good_bytes >= bytes_synced
+    assert take.records >= n_appended and take._scan.good_bytes >= bytes_synced
     assert take.dropped_bytes == os.path.getsize(take_path) - take._scan.good_bytes
     assert take.truncated == (take.dropped_bytes > 0)
     fss = list(take.framesets())  # every record yielded passed its crc32
