@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import glob
 import logging
+import math
 import time
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from host_sdk.geometry.errors import CalibrationError
 from . import calibrate_extrinsics
 from .common import emit
 
-__all__ = ["add_parser", "expand_images", "gates_from_args"]
+__all__ = ["add_parser", "expand_images", "gates_from_args", "check_number", "check_outputs"]
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +42,37 @@ def add_gate_args(p, min_coverage: float | None = None) -> None:
                    help=f"warn below this fraction of the image covered (default {cover:g})")
 
 
+def check_number(option: str, value: float, low: float | None = None, high: float | None = None,
+                 low_open: bool = False) -> float:
+    """value if finite and within [low, high] ((low, high] with low_open); else ValueError naming option."""
+    if value is None:
+        return value
+    ok = math.isfinite(value) and (low is None or (value > low if low_open else value >= low)) and (
+        high is None or value <= high)
+    if not ok:
+        rule = ("above " if low_open else "at least ") + f"{low:g}" if low is not None else ""
+        if high is not None:
+            rule = f"from {low:g} to {high:g}" if low is not None and not low_open else rule + f" and at most {high:g}"
+        raise ValueError(f"{option} must be a finite number{' ' + rule if rule else ''}, got {value:g}")
+    return value
+
+
+def check_outputs(out: str | None = None, report: str | None = None) -> None:
+    """Check --out and --report before any work: their folders exist, and the report is a PNG."""
+    from host_sdk.io.atomic import check_writable
+
+    if out:
+        check_writable(out, "--out")
+    if report:
+        check_writable(report, "--report")
+        if Path(report).suffix.lower() != ".png":
+            raise ValueError(f"--report {report}: the quality report is a PNG image; give a name ending in .png")
+
+
 def gates_from_args(args) -> QualityGates:
+    """--max-rms and --min-coverage, checked -> QualityGates."""
+    check_number("--max-rms", args.max_rms, 0, low_open=True)
+    check_number("--min-coverage", args.min_coverage, 0, 1)
     return QualityGates(max_rms_px=args.max_rms, min_coverage=args.min_coverage)
 
 
@@ -113,16 +144,22 @@ def run_intrinsics(args) -> int:
 
     from host_sdk.geometry.intrinsics import calibrate_intrinsics, parse_pattern
 
+    gates = gates_from_args(args)
+    check_outputs(args.out, args.report)
     pattern = parse_pattern(args.pattern)
     flags = cv2.CALIB_FIX_K3 if args.fix_k3 else 0
     if args.live:
         if args.images:
             raise ValueError("give either IMAGES or --live URL, not both")
+        if args.views < 3:
+            raise ValueError(f"--views must be at least 3 (calibration needs 3 views, 10 or more is better), "
+                             f"got {args.views}")
+        check_number("--seconds", args.seconds, 0, low_open=True)
+        check_number("--min-shift", args.min_shift, 0)
         result = _collect_live(args.live, pattern, args.name, args.views, args.seconds, args.min_shift).calibrate(flags)
     else:
         result = calibrate_intrinsics(expand_images(args.images), pattern, camera=args.name, flags=flags)
     cal = result.to_calibration()
-    gates = gates_from_args(args)
     warnings = cal.quality_warnings(gates)
     if args.out:
         from host_sdk.io.calibfile import save_calibration

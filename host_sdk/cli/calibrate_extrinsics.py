@@ -113,10 +113,12 @@ def run_wand(args) -> int:
     from host_sdk.geometry.wand import Wand, calibrate_wand, label_wand_blobs
     from host_sdk.io.calibfile import load_calibration, save_calibration
 
-    from .calibrate import gates_from_args
+    from .calibrate import check_number, check_outputs, gates_from_args
 
-    if not args.wand_length > 0:
-        raise ValueError(f"--wand-length must be positive (mm), got {args.wand_length}")
+    gates = gates_from_args(args)
+    check_number("--wand-length", args.wand_length, 0, low_open=True)
+    check_number("--wand-middle", args.wand_middle, 0, low_open=True)
+    check_outputs(args.out, args.report)
     if args.markers == 2:
         wand = Wand((0.0, args.wand_length / 1e3))
     else:
@@ -125,6 +127,9 @@ def run_wand(args) -> int:
             raise ValueError(f"--wand-middle {middle} mm must lie between the ends (0 and {args.wand_length} mm)")
         wand = Wand.three_marker(args.wand_length / 1e3, middle / 1e3)
     take = _open_take(args.take)
+    if len(take.cameras) < 2:
+        raise ValueError(f"{args.take}: the take has {len(take.cameras)} camera ({', '.join(take.cameras)}); a wand "
+                         "calibration needs at least 2 cameras that see the wand together")
     cameras = _cameras_for(take, load_calibration(args.intrinsics, max_age_days=None), args.intrinsics)
     labelled = label_wand_blobs(blobs_from_take(take, MAX_WAND_BLOBS), wand, cameras)
     result = calibrate_wand(labelled, cameras, wand, refine_intrinsics=args.refine_intrinsics)
@@ -142,12 +147,15 @@ def run_wand(args) -> int:
     cal = Calibration({c.name: c for c in result.cameras}, residuals,
                       WandStats(st.wand_length_mean_mm / 1e3, st.wand_length_sd_mm / 1e3, st.n_frames, wand.length),
                       method="wand")
-    gates = gates_from_args(args)
     warnings = cal.quality_warnings(gates)
     if args.out:
         save_calibration(cal, args.out)
     if args.report:
-        plot_calibration_report(cal, args.report, gates, wand_lengths_m=st.lengths_mm / 1e3)
+        try:
+            plot_calibration_report(cal, args.report, gates, wand_lengths_m=st.lengths_mm / 1e3)
+        except (OSError, ValueError) as exc:
+            kept = f"; the calibration itself was written to {args.out}" if args.out else ""
+            raise ValueError(f"--report {args.report}: cannot write the report ({exc}){kept}") from None
     names = [c.name for c in result.cameras]
     lines = [f"wand calibration of {len(names)} cameras from {labelled.shape[1]} framesets of {args.take}",
              f"  reprojection RMS {st.rms_px:.4f} px; wand {st.wand_length_mean_mm:.2f} mm mean, "
@@ -179,14 +187,23 @@ def run_ground(args) -> int:
     from host_sdk.geometry.ground import LFrameGeometry, ground_from_blobs
     from host_sdk.io.calibfile import load_calibration, save_calibration
 
+    from .calibrate import check_number, check_outputs
+
+    check_number("--long-arm", args.long_arm, 0, low_open=True)
+    check_number("--short-arm", args.short_arm, 0, low_open=True)
+    check_number("--marker-height", args.marker_height, 0)
     geometry = LFrameGeometry(args.long_arm / 1e3, args.short_arm / 1e3, args.marker_height / 1e3)
+    out = args.out or args.calibration
+    check_outputs(out)
     cal = load_calibration(args.calibration, max_age_days=None)
     take = _open_take(args.take)
     cameras = _cameras_for(take, cal, args.calibration)
+    if all(np.array_equal(c.R, np.eye(3)) and not np.any(c.t) for c in cameras):
+        raise ValueError(f"{args.calibration} holds no camera poses (every camera at the origin: intrinsics only, "
+                         f"method {cal.method!r}); run `calibrate wand` first and give its output as --calibration")
     world, S, markers = ground_from_blobs(blobs_from_take(take, MAX_WAND_BLOBS), cameras, geometry)
     moved = dict(cal.cameras)
     moved.update({c.name: c for c in world})
-    out = args.out or args.calibration
     save_calibration(replace(cal, cameras=moved), out)
     angle = float(np.degrees(np.arccos(np.clip((np.trace(S.R) - 1) / 2, -1, 1))))
     lines = [f"ground plane from {args.take}: world origin at the L-frame corner, +X along the long arm, Z up",

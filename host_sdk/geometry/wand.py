@@ -127,6 +127,26 @@ def static_blobs(blobs: np.ndarray, min_fraction: float = 0.5, cell_px: float = 
     return out
 
 
+MIN_WAND_FRAMES = 20  # calibrate_wand's default min_samples
+
+
+def _check_marker_count(counts: np.ndarray, n_markers: int, cameras: Sequence[CameraModel] | None) -> None:
+    """(C, F) blobs per camera-frame (static ones set aside): CalibrationError when a camera would keep too
+    few frames because its frames mostly show another number of blobs than the wand has markers."""
+    for c, row in enumerate(counts):
+        row = row[row > 0]
+        right = int(np.sum(row == 2 if n_markers == 2 else row >= n_markers))
+        if len(row) < MIN_WAND_FRAMES or right >= min(MIN_WAND_FRAMES, 0.1 * len(row)):
+            continue
+        values, n = np.unique(row, return_counts=True)
+        mode = int(values[np.argmax(n)])
+        if mode != n_markers:
+            name = cameras[c].name if cameras is not None else f"#{c}"
+            raise CalibrationError(f"wand: camera {name} shows {mode} blobs in most of its {len(row)} frames with "
+                                   f"blobs and {n_markers} in only {right}, but the wand has {n_markers} markers; "
+                                   "check --markers (2 or 3)")
+
+
 def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraModel] | None = None,
                      line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 1.5) -> np.ndarray:
     """(C, F, K, 2) unlabelled blob centroids (NaN-padded, K >= M) -> (C, F, M, 2) labelled, NaN if dropped.
@@ -143,6 +163,9 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
     blobs = np.asarray(blobs, float)
     if blobs.ndim != 4 or blobs.shape[3] != 2:
         raise CalibrationError(f"label_wand_blobs: blobs must be (C, F, K, 2) NaN-padded, got shape {blobs.shape}")
+    if blobs.shape[0] < 2:
+        raise CalibrationError(f"wand: {blobs.shape[0]} camera given; a wand calibration needs at least 2 cameras "
+                               "that see the wand together")
     M = wand.n_markers
     if M == 2:
         if cameras is None:
@@ -162,6 +185,7 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
     for c in range(C):
         blobs[c][static_blobs(blobs[c])] = np.nan
     count = np.all(np.isfinite(blobs), axis=3).sum(axis=2)
+    _check_marker_count(count, M, cameras)
     chunk = max(1, 400_000 // len(T))    # frames per pass: the (frames, triples, 3, 2) array stays small
     for c in range(C):
         for sel in np.array_split(np.flatnonzero(count[c] >= M), max(1, int(np.ceil((count[c] >= M).sum() / chunk)))):
@@ -208,6 +232,7 @@ def label_two_marker_wand(blobs: np.ndarray, cameras: Sequence[CameraModel], thr
     for c in range(C):
         blobs[c][static_blobs(blobs[c])] = np.nan
     fin = np.all(np.isfinite(blobs), axis=3)
+    _check_marker_count(fin.sum(axis=2), 2, cameras)
     two = np.full((C, F, 2, 2), np.nan)
     for c in range(C):
         sel = np.flatnonzero(fin[c].sum(axis=1) == 2)
@@ -512,6 +537,9 @@ def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: W
     """
     labelled = np.asarray(labelled, float)
     C = len(cameras)
+    if C < 2:
+        raise CalibrationError(f"calibrate_wand: {C} camera given; a wand calibration needs at least 2 cameras "
+                               "that see the wand together")
     if labelled.ndim != 4 or labelled.shape[0] != C or labelled.shape[2] != wand.n_markers or labelled.shape[3] != 2:
         raise CalibrationError(f"calibrate_wand: labelled observations must be (C={C}, F, M={wand.n_markers}, 2), "
                                f"got {labelled.shape}")

@@ -102,3 +102,16 @@ def test_ground_cli_says_what_is_wrong(tmp_path, capsys):
     take = write_take(tmp_path / "lframe.take", cams, [d for d, s in zip(dets, still) if s], times[still])
     with pytest.raises(CalibrationError, match="expected 500.0 and 300.0 mm"):
         cli(capsys, "ground", "--take", take, "--calibration", str(tmp_path / "calibration.toml"), "--long-arm", "500")
+
+
+def test_ground_on_an_intrinsics_file_says_so(tmp_path, capsys):
+    from test_wand import write_intrinsics
+
+    cams, scene, times, dets = rendered()
+    still = times > scene.part("wand").present[1]
+    take = write_take(tmp_path / "lframe.take", cams, [d for d, s in zip(dets, still) if s], times[still])
+    intrinsics = write_intrinsics(tmp_path / "intrinsics.toml", cams)
+    before = (tmp_path / "intrinsics.toml").read_bytes()
+    with pytest.raises(ValueError, match=r"intrinsics\.toml holds no camera poses .* run `calibrate wand` first"):
+        cli(capsys, "ground", "--take", take, "--calibration", intrinsics)
+    assert (tmp_path / "intrinsics.toml").read_bytes() == before

@@ -280,3 +280,24 @@ def test_live_sim_recording_calibrates_to_truth(tmp_path, capsys):
     world = load_calibration(tmp_path / "w.toml", max_age_days=None)
     d_mm, d_deg = pose_errors([world.cameras[c.name] for c in truth], truth)
     assert d_mm.max() < 1.0 and d_deg.max() < 0.05, (d_mm, d_deg)
+
+
+def test_wand_cli_names_the_real_cause(tmp_path, capsys):
+    """A one-camera take, and --markers 2 on a 3-marker take, each get the error that says what is wrong."""
+    cams, scene, times, dets = rendered()
+    n = int(np.sum(times < scene.part("wand").present[1]))
+    intrinsics = write_intrinsics(tmp_path / "intrinsics.toml", cams)
+    one = write_take(tmp_path / "one.take", cams[:1], [{cams[0].name: d[cams[0].name]} for d in dets[:n]], times[:n])
+    with pytest.raises(ValueError, match=r"has 1 camera \(cam0\); a wand calibration needs at least 2 cameras"):
+        cli(capsys, "wand", "--take", one, "--intrinsics", intrinsics, "--wand-length", "500")
+    with pytest.raises(CalibrationError, match="at least 2 cameras"):
+        label_wand_blobs(np.full((1, 5, 3, 2), np.nan), WAND)
+    take = write_take(tmp_path / "wand.take", cams, dets[:n], times[:n])
+    with pytest.raises(CalibrationError,
+                       match=r"shows [34] blobs in most of its \d+ frames .* and 2 in only 0, .* check --markers"):
+        cli(capsys, "wand", "--take", take, "--intrinsics", intrinsics, "--wand-length", "500", "--markers", "2")
+    out = tmp_path / "c.toml"
+    with pytest.raises(ValueError, match=r"^--report .*q\.txt: the quality report is a PNG"):
+        cli(capsys, "wand", "--take", take, "--intrinsics", intrinsics, "--wand-length", "500", "--out", str(out),
+            "--report", str(tmp_path / "q.txt"))
+    assert not out.exists()  # checked before the work, so nothing was written
