@@ -128,9 +128,15 @@ def read_bvh(path: str | Path) -> Bvh:
     """Reads a .bvh file; raises BvhError naming the line when the file is malformed."""
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as e:
         raise BvhError(f"cannot read BVH file {path}: {e.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise BvhError(f"{path} line {line}: byte {e.start} (0x{raw[e.start]:02x}) is not UTF-8 text; "
+                       "is this a BVH file? BVH is plain text") from None
     bvh = parse_bvh(text, str(path))
     log.debug("read %s: %d joints, %d frames at %.6f s", path, len(bvh.joints), bvh.n_frames, bvh.frame_time)
     return bvh

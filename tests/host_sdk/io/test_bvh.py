@@ -108,3 +108,13 @@ def test_truncated_file_is_a_clear_error():
         parse_bvh(text.replace("Zposition", "Wposition"))
     ok = parse_bvh(text + "4 5 6\n")
     np.testing.assert_allclose(ok.forward_kinematics()[0][1, 0], [4, 5, 6])
+
+
+def test_binary_or_missing_file_names_the_file(tmp_path):
+    bad = tmp_path / "walk.bvh"
+    bad.write_bytes(b"HIERARCHY\nROOT A\n\xff\xfe{\n")
+    with pytest.raises(BvhError, match=r"walk\.bvh line 3: byte 17 \(0xff\) is not UTF-8 text") as info:
+        read_bvh(bad)
+    assert "\n" not in str(info.value)
+    with pytest.raises(BvhError, match=r"cannot read BVH file .*absent\.bvh"):
+        read_bvh(tmp_path / "absent.bvh")
