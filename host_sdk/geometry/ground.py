@@ -19,7 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from .camera import CameraModel
-from .errors import CalibrationError
+from .errors import CalibrationError, GeometryError
 from .triangulate import triangulate
 
 __all__ = ["LFrameGeometry", "Similarity", "fit_similarity", "order_lframe", "marker_points", "find_lframe",
@@ -66,6 +66,10 @@ def fit_similarity(src: np.ndarray, dst: np.ndarray, with_scale: bool = False) -
     src, dst = np.asarray(src, float), np.asarray(dst, float)
     if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or len(src) < 3:
         raise CalibrationError(f"fit_similarity: need two (N >= 3, 3) arrays of the same shape, got {src.shape}, {dst.shape}")
+    bad = ~(np.isfinite(src).all(axis=1) & np.isfinite(dst).all(axis=1))
+    if bad.any():
+        raise GeometryError(f"fit_similarity: point(s) {np.flatnonzero(bad).tolist()} are not finite (NaN: not "
+                            "observed); drop them before fitting")
     ms, md = src.mean(axis=0), dst.mean(axis=0)
     a, b = src - ms, dst - md
     U, S, Vt = np.linalg.svd(b.T @ a / len(src))

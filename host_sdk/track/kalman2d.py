@@ -45,14 +45,17 @@ class KalmanModel:
                 raise TrackError(f"KalmanModel.{name} must be a positive number, got {v!r}")
 
     def F(self, dt: float | None = None) -> np.ndarray:
+        """dt s (default self.dt) -> (2, 2) state transition [[1, dt], [0, 1]] of (position, velocity)."""
         d = self.dt if dt is None else dt
         return np.array([[1.0, d], [0.0, 1.0]])
 
     def G(self, dt: float | None = None) -> np.ndarray:
+        """dt s (default self.dt) -> (2,) acceleration input [dt²/2, dt]: px and px/s per px/s²."""
         d = self.dt if dt is None else dt
         return np.array([0.5 * d * d, d])
 
     def Q(self, dt: float | None = None) -> np.ndarray:
+        """dt s (default self.dt) -> (2, 2) process noise accel_noise² G Gᵀ (px², px²/s, px²/s²)."""
         g = self.G(dt)
         return self.accel_noise ** 2 * np.outer(g, g)
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from host_sdk.geometry.errors import CalibrationError
+from host_sdk.geometry.errors import CalibrationError, GeometryError
 from host_sdk.geometry.ground import (LFrameGeometry, Similarity, apply_similarity, fit_similarity,
                                       ground_from_blobs, order_lframe)
 from hw_mocks.scene.wand import LFRAME_ARMS_M, LFrame
@@ -27,6 +27,9 @@ def test_fit_similarity_recovers_a_known_transform():
     assert fit_similarity(src, dst).scale == 1.0
     with pytest.raises(CalibrationError, match="collinear"):
         fit_similarity(np.outer(np.arange(3.0), [1, 2, 3]), np.outer(np.arange(3.0), [1, 0, 0]))
+    src[2, 1] = np.nan  # a marker not observed
+    with pytest.raises(GeometryError, match=r"point\(s\) \[2\] are not finite"):
+        fit_similarity(src, dst)
 
 
 def test_order_lframe_any_order_and_wrong_geometry():
