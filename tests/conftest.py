@@ -19,7 +19,7 @@ def pytest_collection_modifyitems(config, items):
         return
     skip = pytest.mark.skip(reason="long run: opt in with --run-long or MOCAP_RIG_LONG=1")
     for item in items:
-        if "long" in item.keywords:
+        if item.get_closest_marker("long") is not None:  # not item.keywords: a parametrize id "long" is one too
             item.add_marker(skip)
 
 

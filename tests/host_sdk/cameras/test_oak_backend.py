@@ -10,10 +10,9 @@ import threading
 import time
 
 import cv2
+import depthai as dai  # a [test] dependency: a broken install must fail here, not skip the file
 import numpy as np
 import pytest
-
-dai = pytest.importorskip("depthai", reason="the OAK backend's tests need depthai (pip install 'mocap-rig[test]')")
 
 from host_sdk.cameras import CameraDisconnected, CameraError, open_camera  # noqa: E402
 from host_sdk.cameras.oak import find_oak_devices, parse_oak_url  # noqa: E402

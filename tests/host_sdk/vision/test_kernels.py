@@ -191,5 +191,17 @@ def test_selection_drops_rejected_and_second_windows():
     assert list(src) == [0, 1, 2, 3]
 
 
-def test_warm_up_runs():
-    warm_up()  # compiles or loads every kernel: the detectors call it before their first frame
+def test_warm_up_compiles_what_detection_uses():
+    """After warm_up (the detectors call it before their first frame) every kernel holds a compiled
+    signature, and detecting on a frame, full or windowed, compiles nothing more."""
+    from host_sdk.vision import detect_blobs
+
+    kernels = (background_kernel, scan_kernel, measure_kernel)
+    warm_up()
+    before = [list(k.signatures) for k in kernels]
+    assert all(before), before
+    img = SpotRenderer().render(np.array([[300.0, 200.0], [600.0, 400.0]]), np.array([2500.0, 2500.0]), 1.5,
+                                np.random.default_rng(5))
+    assert len(detect_blobs(img).xy) == 2
+    run_kernel(img, np.array([[300.4, 199.6], [600.0, 400.0]]), 15, 9.0, 21, BlobParams(), False, True, False)
+    assert [list(k.signatures) for k in kernels] == before
