@@ -26,6 +26,10 @@ def run_info(args) -> int:
 def _lines(d: dict) -> list[str]:
     end = "ended cleanly" if d["ended_cleanly"] else "no end record (the recording was cut off)"
     tail = f"; torn tail: {d['tail']}, {d['dropped_bytes']} bytes dropped" if d["truncated"] else ""
+    if d["corrupt"]:
+        spans = ", ".join(f"{c['start']}..{c['end']}" for c in d["corrupt"][:5]) + (" ..." if len(d["corrupt"]) > 5 else "")
+        tail += (f"; corrupt: {d['corrupt_bytes']} damaged bytes skipped in {len(d['corrupt'])} range(s) "
+                 f"(bytes {spans}), the records after them kept")
     rate = f" at {d['rate_hz']:.1f} Hz" if d["rate_hz"] else ""
     out = [f"{d['path']}: take format {d['version']}, {d['records']} records, {end}{tail}",
            f"{d['strobes']} strobes{rate} over {d['duration_s']:.3f} s; {d['framesets']} framesets, "

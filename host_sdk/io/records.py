@@ -23,8 +23,10 @@ import os
 import struct
 import time
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import BinaryIO, Callable, Iterator
+
+import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -153,31 +155,45 @@ class Record:
 
 @dataclass
 class ScanResult:
-    """Filled in by RecordReader.scan as it goes: where the good records end."""
+    """Filled in by RecordReader.scan as it goes: where the good records are, what was skipped."""
 
     version: int = 0
     records: int = 0
-    good_bytes: int = 0  # header + every whole record with a valid checksum
+    good_bytes: int = 0  # where the last good record ends (the header's end if there is none)
     file_bytes: int = 0
-    truncated: bool = False  # something followed the last good record
-    reason: str = ""
+    truncated: bool = False  # a torn tail: something after the last good record that is none
+    reason: str = ""         # why the tail is torn
+    corrupt: list = field(default_factory=list)  # [(start, end, why)]: damaged bytes skipped between good records
 
     @property
     def dropped_bytes(self) -> int:
+        """Bytes of the torn tail (after the last good record)."""
         return self.file_bytes - self.good_bytes
+
+    @property
+    def corrupt_bytes(self) -> int:
+        return sum(b - a for a, b, _ in self.corrupt)
 
 
 class RecordReader:
-    """Reads a record stream written by RecordWriter, tolerating a torn or corrupt tail."""
+    """Reads a record stream written by RecordWriter, tolerating damage.
 
-    def __init__(self, path: str | os.PathLike, magic: bytes, max_version: int):
+    A record that is incomplete or fails its checksum is skipped: the reader resynchronises on
+    the next offset that holds a whole record with a valid checksum (the skipped bytes are a
+    ``corrupt`` range); if none follows, the damage is a torn tail. kinds: the record kinds a
+    resync may land on (None: any), which keeps a scan through damage cheap.
+    """
+
+    def __init__(self, path: str | os.PathLike, magic: bytes, max_version: int, kinds: set[int] | None = None):
         self.path = os.fspath(path)
         self.magic = magic
         self.max_version = max_version
+        self._kind_ok = np.zeros(256, bool)
+        self._kind_ok[list(kinds) if kinds is not None else slice(None)] = True
 
     def scan(self, result: ScanResult, *, keep_payload: Callable[[int], bool] = lambda kind: True,
              chunk: int = 1 << 20) -> Iterator[Record]:
-        """Every good record in order; result says where and why the stream ended.
+        """Every good record in order; result says where the stream ended and what was skipped.
 
         keep_payload(kind) False skips reading that record's payload into the Record (its
         checksum is still verified), so big image records cost no memory on a scan.
@@ -186,8 +202,14 @@ class RecordReader:
             f = open(self.path, "rb")
         except FileNotFoundError:
             raise RecordError(f"{self.path}: no such file; give the path of a recorded take") from None
+        except IsADirectoryError:
+            raise RecordError(f"{self.path} is a directory; give the path of a take file") from None
+        except OSError as exc:
+            raise RecordError(f"cannot read {self.path}: {exc.strerror}; check the path and its permissions") from None
         with f:
-            result.file_bytes = os.fstat(f.fileno()).st_size
+            size = result.file_bytes = os.fstat(f.fileno()).st_size
+            if size == 0:
+                raise RecordError(f"{self.path} is an empty file: nothing was recorded in it")
             head = f.read(_FILE_HEAD.size)
             if len(head) < _FILE_HEAD.size:
                 if not self.magic.startswith(head[:8]):
@@ -203,41 +225,91 @@ class RecordReader:
                                   f"{self.max_version}: install a newer mocap-rig")
             result.version = version
             pos = result.good_bytes = _FILE_HEAD.size
-            while True:
-                rh = f.read(_REC_HEAD.size)
-                if not rh:
-                    return
-                if len(rh) < _REC_HEAD.size:
-                    result.truncated, result.reason = True, "file ends inside a record header"
-                    return
-                length, kind = _REC_HEAD.unpack(rh)
-                if length > MAX_PAYLOAD or pos + _REC_HEAD.size + length + _CRC.size > result.file_bytes:
-                    result.truncated = True
-                    result.reason = "file ends inside a record" if length <= MAX_PAYLOAD else "corrupt record length"
-                    return
-                crc = zlib.crc32(rh[4:])
-                keep = keep_payload(kind)
-                parts = []
-                left = length
-                while left:
-                    b = f.read(min(chunk, left))
-                    if not b:
-                        break
-                    crc = zlib.crc32(b, crc)
-                    if keep:
-                        parts.append(b)
-                    left -= len(b)
-                tail = f.read(_CRC.size)
-                if left or len(tail) < _CRC.size:
-                    result.truncated, result.reason = True, "file ends inside a record"
-                    return
-                if _CRC.unpack(tail)[0] != crc:
-                    result.truncated, result.reason = True, f"checksum mismatch in the record at byte {pos}"
-                    return
-                yield Record(kind, pos, b"".join(parts) if keep else b"")
-                pos += _REC_HEAD.size + length + _CRC.size
+            while pos < size:
+                rec, end, why = self._record_at(f, pos, size, keep_payload, chunk)
+                if rec is None:
+                    nxt = self._resync(f, pos + 1, size, chunk)
+                    if nxt is None:
+                        result.truncated, result.reason = True, why
+                        return
+                    log.warning("%s: bytes %d..%d are damaged (%s); skipped to the next good record",
+                                self.path, pos, nxt, why)
+                    result.corrupt.append((pos, nxt, why))
+                    pos = nxt
+                    continue
+                yield rec
+                pos = end
                 result.records += 1
                 result.good_bytes = pos
+
+    def _record_at(self, f: BinaryIO, pos: int, size: int, keep_payload: Callable[[int], bool],
+                   chunk: int) -> tuple[Record | None, int, str]:
+        """(the whole record at pos with a valid checksum, its end, "") or (None, 0, why not)."""
+        f.seek(pos)
+        rh = f.read(_REC_HEAD.size)
+        if len(rh) < _REC_HEAD.size:
+            return None, 0, "file ends inside a record header"
+        length, kind = _REC_HEAD.unpack(rh)
+        if length > MAX_PAYLOAD:
+            return None, 0, "corrupt record length"
+        end = pos + _REC_HEAD.size + length + _CRC.size
+        if end > size:
+            return None, 0, "file ends inside a record"
+        crc = zlib.crc32(rh[4:])
+        keep = keep_payload(kind)
+        parts = []
+        left = length
+        while left:
+            b = f.read(min(chunk, left))
+            if not b:
+                return None, 0, "file ends inside a record"  # shrank while reading
+            crc = zlib.crc32(b, crc)
+            if keep:
+                parts.append(b)
+            left -= len(b)
+        tail = f.read(_CRC.size)
+        if len(tail) < _CRC.size:
+            return None, 0, "file ends inside a record"
+        if _CRC.unpack(tail)[0] != crc:
+            return None, 0, f"checksum mismatch in the record at byte {pos}"
+        return Record(kind, pos, b"".join(parts) if keep else b""), end, ""
+
+    def _resync(self, f: BinaryIO, start: int, size: int, chunk: int) -> int | None:
+        """The first offset >= start holding a whole, checksum-valid record (None: there is none).
+
+        Byte by byte, with a vectorised first cut: a known kind, a length that fits in the file,
+        and for a long record a plausible header (or the end of the file) right after it, so that
+        random bytes rarely cost a checksum over megabytes.
+        """
+        pos = start
+        hs = _REC_HEAD.size
+        while pos + hs + _CRC.size <= size:
+            f.seek(pos)
+            buf = np.frombuffer(f.read(chunk + hs), np.uint8)
+            n = len(buf) - hs + 1
+            if n <= 0:
+                break
+            length = (buf[0:n].astype(np.int64) | buf[1:n + 1].astype(np.int64) << 8
+                      | buf[2:n + 2].astype(np.int64) << 16 | buf[3:n + 3].astype(np.int64) << 24)
+            offs = pos + np.arange(n)
+            end = offs + hs + length + _CRC.size
+            cand = np.flatnonzero(self._kind_ok[buf[4:n + 4]] & (length <= MAX_PAYLOAD) & (end <= size))
+            for i in cand.tolist():
+                p, e = int(offs[i]), int(end[i])
+                if length[i] > 1 << 16 and e != size and not self._plausible_head(f, e, size):
+                    continue
+                if self._record_at(f, p, size, lambda kind: False, chunk)[0] is not None:
+                    return p
+            pos += n
+        return None
+
+    def _plausible_head(self, f: BinaryIO, pos: int, size: int) -> bool:
+        f.seek(pos)
+        rh = f.read(_REC_HEAD.size)
+        if len(rh) < _REC_HEAD.size:
+            return True  # a torn header at the end of the file
+        length, kind = _REC_HEAD.unpack(rh)
+        return bool(self._kind_ok[kind]) and length <= MAX_PAYLOAD
 
     def read_at(self, offset: int, f: BinaryIO | None = None) -> Record:
         """The record at offset (from a scan), checksum verified; f: this file, already open."""
@@ -246,9 +318,12 @@ class RecordReader:
                 return self.read_at(offset, f)
         f.seek(offset)
         rh = f.read(_REC_HEAD.size)
-        length, kind = _REC_HEAD.unpack(rh)
-        payload = f.read(length)
-        (crc,) = _CRC.unpack(f.read(_CRC.size))
-        if zlib.crc32(payload, zlib.crc32(rh[4:])) != crc:
-            raise RecordError(f"{self.path}: record at byte {offset} changed since it was scanned")
-        return Record(kind, offset, payload)
+        if len(rh) == _REC_HEAD.size:
+            length, kind = _REC_HEAD.unpack(rh)
+            payload = f.read(length)
+            tail = f.read(_CRC.size)
+            if len(payload) == length and len(tail) == _CRC.size and \
+                    zlib.crc32(payload, zlib.crc32(rh[4:])) == _CRC.unpack(tail)[0]:
+                return Record(kind, offset, payload)
+        raise RecordError(f"{self.path}: the record at byte {offset} changed since it was scanned "
+                          "(is something writing the file?); open the take again")

@@ -213,7 +213,8 @@ class Take:
 
     rig: the rig description dict; cameras: names in index order; strobes: (S, 2) int64;
     events: list of dicts; stats: the END record's dict, or None when the take did not end
-    cleanly; truncated / dropped_bytes / tail_reason: what the reader cut off a torn tail.
+    cleanly; truncated / dropped_bytes / tail_reason: what the reader cut off a torn tail;
+    corrupt: [(start, end, why)] damaged byte ranges skipped between good records.
     """
 
     def __init__(self, reader: RecordReader, scan: ScanResult, rig: dict, cameras: list[str], strobes: np.ndarray,
@@ -241,6 +242,10 @@ class Take:
         return self._scan.dropped_bytes
 
     @property
+    def corrupt(self) -> list[tuple[int, int, str]]:
+        return list(self._scan.corrupt)
+
+    @property
     def tail_reason(self) -> str:
         return self._scan.reason
 
@@ -256,7 +261,7 @@ class Take:
     def open(cls, path: str | os.PathLike) -> "Take":
         """Scan the take once: metadata in memory, images and detections read on demand."""
         path = os.fspath(path)
-        reader = RecordReader(path, MAGIC, VERSION)
+        reader = RecordReader(path, MAGIC, VERSION, kinds=set(range(RIG, END + 1)))
         scan = ScanResult()
         rig, cameras, stats = None, None, None
         strobes, events, index, pending = [], [], [], []
@@ -402,6 +407,8 @@ class Take:
             "truncated": self.truncated,
             "dropped_bytes": self.dropped_bytes,
             "tail": self.tail_reason,
+            "corrupt": [{"start": a, "end": b, "bytes": b - a, "why": why} for a, b, why in self._scan.corrupt],
+            "corrupt_bytes": self._scan.corrupt_bytes,
             "ended_cleanly": self.ended_cleanly,
             "records": self.records,
             "rig": self.rig,

@@ -124,22 +124,41 @@ def test_every_torn_tail_reads_back_the_whole_records_before_it(tmp_path):
         assert len(got) == sum(1 for fs_end in frameset_ends(path) if fs_end <= n)
 
 
-def test_corrupt_byte_stops_there_and_keeps_the_records_before(tmp_path):
+@pytest.mark.parametrize("where", [0.1, 0.4, 2 / 3, 0.9])
+@pytest.mark.parametrize("field", ["length", "kind", "payload"])
+def test_corrupt_byte_mid_take_skips_that_record_only(tmp_path, where, field):
     fss = make_framesets(30, np.random.default_rng(3))
     path = tmp_path / "t.take"
     write_take(path, fss)
-    data = bytearray(path.read_bytes())
-    pos = len(data) * 2 // 3
-    data[pos] ^= 0x40
-    path.write_bytes(bytes(data))
+    data = path.read_bytes()
+    recs = list(RecordReader(path, MAGIC, VERSION).scan(ScanResult()))
+    starts = [r.offset for r in recs] + [len(data)]
+    i = next(j for j in range(len(recs)) if starts[j] >= len(data) * where)  # the record hit
+    # Truth: the same take with that record cut out whole.
+    (tmp_path / "cut.take").write_bytes(data[:starts[i]] + data[starts[i + 1]:])
+    want = list(Take.open(tmp_path / "cut.take").framesets())
+    bad = bytearray(data)
+    bad[starts[i] + {"length": 1, "kind": 4, "payload": 7}[field]] ^= 0x40
+    path.write_bytes(bytes(bad))
+
     t = Take.open(path)
-    assert t.truncated and ("checksum" in t.tail_reason or "length" in t.tail_reason)
-    assert 0 < t.dropped_bytes <= len(data) - t._scan.good_bytes
-    assert t._scan.good_bytes <= pos
+    assert not t.truncated and t.dropped_bytes == 0 and t.ended_cleanly  # it reads on to the END record
+    assert [c[:2] for c in t._scan.corrupt] == [(starts[i], starts[i + 1])]
+    assert t.records == len(recs) - 1
     got = list(t.framesets())
-    assert 0 < len(got) < 30
-    for a, b in zip(got, fss):
+    assert len(got) == 30 - (recs[i].kind == FRAMESET)
+    for a, b in zip(got, want):
         assert_same(a, b)
+    # The framesets the damaged record did not belong to are as written.
+    owner = next(r.offset for r in recs[i:] if r.kind == FRAMESET)
+    by_seq = {fs.strobe.seq: fs for fs in fss}
+    intact = [g for g, r in zip(got, [r for r in recs if r.kind == FRAMESET and r.offset != starts[i]]) if r.offset != owner]
+    assert len(intact) >= 28
+    for g in intact:
+        assert_same(g, by_seq[g.strobe.seq])
+    info = t.info()
+    assert info["corrupt_bytes"] == starts[i + 1] - starts[i]
+    assert [(c["start"], c["end"]) for c in info["corrupt"]] == [(starts[i], starts[i + 1])]
 
 
 def test_huge_length_field_is_a_torn_tail_not_an_allocation(tmp_path):
