@@ -25,13 +25,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "host_sdk" / "vision"))
-from marker_frames import spread_points  # noqa: E402
-
-from host_sdk.vision import BlobParams, CameraDetector, detect_blobs, detect_in_windows, estimate_background  # noqa: E402
-from host_sdk.vision.detector import windows_and_band  # noqa: E402
-from host_sdk.vision.kernels import warm_up  # noqa: E402
-from hw_mocks.render import Sensor, SpotRenderer  # noqa: E402
+from host_sdk.vision import BlobParams, CameraDetector, detect_blobs, detect_in_windows, estimate_background
+from host_sdk.vision.detector import windows_and_band
+from host_sdk.vision.kernels import warm_up
+from hw_mocks.render import Sensor, SpotRenderer
+from hw_mocks.spots import spread_points
 
 ROOT = Path(__file__).resolve().parent.parent
 _FIRST_CALL = """

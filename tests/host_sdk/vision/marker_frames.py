@@ -1,13 +1,5 @@
-"""Helpers shared by the vision tests (imported by name: pytest puts this folder on sys.path)."""
+"""Kept for benchmarks/bench_tracking.py, which still imports it by path: the helper lives in hw_mocks.spots."""
 
-import numpy as np
+from hw_mocks.spots import spread_points
 
-
-def spread_points(rng, n, margin=12, gap=20.0, size=(1280, 800)):
-    """n points inside the frame, at least gap px apart (separate blobs)."""
-    pts = np.zeros((0, 2))
-    while len(pts) < n:
-        p = rng.uniform(margin, (size[0] - margin, size[1] - margin))
-        if not len(pts) or np.min(np.hypot(*(pts - p).T)) > gap:
-            pts = np.vstack([pts, p])
-    return pts
+__all__ = ["spread_points"]

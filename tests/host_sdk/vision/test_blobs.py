@@ -10,7 +10,7 @@ import pytest
 from host_sdk.vision import (EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL, BlobParams,
                              VisionError, detect_blobs, estimate_background)
 from hw_mocks.render import Sensor, SpotRenderer, blur_steps
-from marker_frames import spread_points
+from hw_mocks.spots import spread_points
 
 R = SpotRenderer()
 

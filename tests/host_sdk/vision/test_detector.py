@@ -10,7 +10,7 @@ from hw_mocks.render import SpotRenderer
 from hw_mocks.scene import Scene, ring_layout
 from hw_mocks.scene_render import render_take
 
-from marker_frames import spread_points
+from hw_mocks.spots import spread_points
 from test_windows import walk  # markers on smooth curves at 120 Hz
 
 R = SpotRenderer()

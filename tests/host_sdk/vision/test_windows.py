@@ -10,7 +10,7 @@ from host_sdk.vision import (MERGED, CameraDetector, RigDetector, VisionError, d
 from hw_mocks.render import SpotRenderer
 from sync.types import Frame
 
-from marker_frames import spread_points
+from hw_mocks.spots import spread_points
 
 R = SpotRenderer()
 
