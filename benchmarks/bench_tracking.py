@@ -16,20 +16,16 @@ Beside it, in the same process:
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "host_sdk" / "vision"))
-from marker_frames import spread_points  # noqa: E402
-
-from host_sdk.track import KalmanModel, TrackParams, Tracker2D  # noqa: E402
-from host_sdk.vision import detect_blobs  # noqa: E402
-from host_sdk.vision.kernels import warm_up  # noqa: E402
-from hw_mocks.render import Sensor, SpotRenderer  # noqa: E402
+from host_sdk.track import KalmanModel, TrackParams, Tracker2D
+from host_sdk.vision import detect_blobs
+from hw_mocks.spots import spread_points
+from host_sdk.vision.kernels import warm_up
+from hw_mocks.render import Sensor, SpotRenderer
 
 RATE = 240.0
 
