@@ -19,6 +19,8 @@ import threading
 import time
 from typing import Callable, NamedTuple
 
+import numpy as np
+
 from host_sdk.cameras.base import Camera, CameraDisconnected, CameraError
 from sync.types import Detections, Frame
 
@@ -58,6 +60,7 @@ class Grabber(threading.Thread):
         self.shed = 0          # payload dropped, metadata kept (ring full)
         self.lost = 0          # nothing kept (metadata limit reached)
         self.detect_errors = 0
+        self.detect_error: str | None = None  # the first failure
         self.error: str | None = None  # why the thread ended early (camera gone)
         self.ended_ns: int | None = None  # host time the camera went away
 
@@ -129,10 +132,25 @@ class Grabber(threading.Thread):
         if self.detector is None:
             return None
         try:
-            return self.detector(frame)
+            return check_detections(self.detector(frame))
         except Exception as exc:  # one bad frame must not end the camera's capture
             self.detect_errors += 1
             if self.detect_errors == 1:
+                self.detect_error = f"{type(exc).__name__}: {exc}"
                 log.error("detector failed on %s frame %d: %s (further failures counted only)",
                           self.camera_name, frame.seq, exc)
             return None
+
+
+def check_detections(d) -> Detections:
+    """d if it is a well-formed Detections (xy (N, 2) finite-or-NaN floats, N of every column), else ValueError."""
+    if not isinstance(d, Detections):
+        raise ValueError(f"the detector returned {type(d).__name__}, not Detections")
+    xy = np.asarray(d.xy, dtype=float)
+    if xy.ndim != 2 or xy.shape[1] != 2:
+        raise ValueError(f"Detections.xy must be (N, 2), got shape {xy.shape}")
+    for name in ("size", "peak", "roundness", "flags"):
+        c = np.asarray(getattr(d, name))
+        if c.shape != (len(xy),):
+            raise ValueError(f"Detections.{name} must be ({len(xy)},) like xy, got shape {c.shape}")
+    return d

@@ -109,7 +109,8 @@ class Capture:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is KeyboardInterrupt:
             self.interrupted = True
-        self.close()
+        self.close(error=None if exc_type in (None, KeyboardInterrupt, GeneratorExit)
+                   else f"{exc_type.__name__}: {exc}")
 
     def start(self) -> None:
         """Arm the cameras and start the board."""
@@ -129,7 +130,7 @@ class Capture:
             self.board.configure(rate_hz=self.rate_hz, count=self.count)
             self.board.start()
         except (BoardError, CameraError) as exc:
-            self.close()
+            self.close(error=f"cannot start: {exc}")
             raise CaptureError(f"cannot start the capture: {exc}") from exc
         self._next_ping = time.monotonic() + self.ping_interval_s
 
@@ -143,21 +144,32 @@ class Capture:
         except BoardError as exc:
             self._board_failed(exc)
 
-    def close(self) -> None:
-        """Stop everything, flush every frameset still pending into the take, close it. Idempotent."""
+    def close(self, error: str | None = None) -> None:
+        """Stop everything, flush every frameset still pending into the take, close it. Idempotent.
+
+        error: why the capture failed; the take then gets a capture_error event and no END
+        record (it did not end cleanly), after everything that was captured.
+        """
         if self._closed:
             return
         self._closed = True
         try:
             if self._started and not self._drained:
                 self.stop()
-                for _ in self._drain(settle_s=0.3):
-                    pass
+                try:
+                    for _ in self._drain(settle_s=0.3):
+                        pass
+                except Exception as exc:
+                    if error is None:
+                        error = f"{type(exc).__name__}: {exc}"  # then the take must not read as ended cleanly
+                        raise
+                    log.error("flushing the take after the failure: %s", exc)  # the first error is the one to tell
         finally:
             for g in self.grabbers:
                 g.stop()
             for g in self.grabbers:
-                g.join(timeout=2.0)
+                if g.ident is not None:  # a failed start may not have started them all
+                    g.join(timeout=2.0)
             self.board.on_strobe(None)
             for c in self.cameras:
                 try:
@@ -165,7 +177,14 @@ class Capture:
                 except CameraError as exc:
                     log.warning("stopping %s: %s", c.info.name, exc)
             if self.take is not None:
-                self.take.close(self.stats())
+                if error is None:
+                    self.take.close(self.stats())
+                else:
+                    log.error("capture failed: %s; the take ends without an END record", error)
+                    try:
+                        self.take.write_event({"kind": "capture_error", "error": error})
+                    finally:
+                        self.take.abort()
 
     # ------------------------------------------------------------------ the loop
     def framesets(self, seconds: float | None = None) -> Iterator[FrameSet]:
@@ -299,7 +318,7 @@ class Capture:
                 "late": c.late, "duplicate": c.duplicate, "unexpected": c.unexpected, "missing": c.missing,
                 "missing_disconnected": c.missing_disconnected, "missing_timeout": c.missing_timeout,
                 "missing_unsynced": c.missing_unsynced,
-                "detect_errors": g.detect_errors,
+                "detect_errors": g.detect_errors, "detect_error": g.detect_error,
             }
         summary = self.assoc.summary()
         for name, s in summary.items():

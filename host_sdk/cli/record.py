@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import math
 import os
 import sys
 
@@ -65,11 +66,29 @@ def load_detector(spec: str, rate_hz: float):
     return f
 
 
-def run(args) -> int:
-    if not args.seconds > 0:
-        raise ValueError(f"--seconds must be positive, got {args.seconds}")
-    if os.path.exists(args.out):
+def check_options(args) -> None:
+    """Every option in range, before the rig opens; a one-line error says which and what to give."""
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise ValueError(f"--seconds must be a positive, finite number of seconds, got {args.seconds}")
+    if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
+        raise ValueError(f"--rate must be a positive, finite rate in Hz, got {args.rate}")
+    if args.deadline is not None and not (math.isfinite(args.deadline) and args.deadline > 0):
+        raise ValueError(f"--deadline must be a positive, finite number of seconds, got {args.deadline}")
+    if args.sync_every < 1:
+        raise ValueError(f"--sync-every must be at least 1 record, got {args.sync_every}")
+    if not (math.isfinite(args.sync_ms) and args.sync_ms >= 0):
+        raise ValueError(f"--sync-ms must be a finite number of milliseconds >= 0, got {args.sync_ms}")
+    if os.path.lexists(args.out):
         raise ValueError(f"--out {args.out} already exists; a take is never overwritten: choose another path")
+    folder = os.path.dirname(os.path.abspath(args.out))
+    if not os.path.isdir(folder):
+        raise ValueError(f"--out {args.out}: folder {folder} does not exist; create it or choose another path")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {args.out}: cannot write in folder {folder}; choose a folder you can write to")
+
+
+def run(args) -> int:
+    check_options(args)
     if args.detect and args.detect != DEFAULT_DETECTOR:
         load_detector(args.detect, 1.0)  # a bad MODULE:FUNCTION fails before the rig starts
     render = None
@@ -85,9 +104,9 @@ def run(args) -> int:
         def synced(state) -> None:
             log.info("take %s: %d records synced (%d bytes)", args.out, state.records, state.bytes)
 
+        count = max(1, round(rig.rate_hz * args.seconds))  # before the take exists: nothing to leave behind
         writer = TakeWriter(args.out, rig=rig.description, cameras=rig.camera_names, sync_every=args.sync_every,
                             sync_ms=args.sync_ms, on_sync=synced)
-        count = max(1, round(rig.rate_hz * args.seconds))
         bar = None
         if sys.stderr.isatty() and not args.json:
             from tqdm import tqdm
@@ -121,7 +140,11 @@ def run(args) -> int:
     stats = cap.stats()
     stats["take"] = args.out
     emit(stats, args.json, _lines(stats, interrupted))
-    return 130 if interrupted else (1 if stats["board_error"] else 0)
+    failed = [(n, c) for n, c in stats["cameras"].items() if c["detect_errors"] and c["detect_errors"] >= c["delivered"]]
+    for n, c in failed:
+        print(f"mocap-rig: error: --detect failed on every frame of {n} ({c['detect_error']}); "
+              "the take has no detections for it: fix the detector", file=sys.stderr)
+    return 130 if interrupted else (1 if stats["board_error"] or failed else 0)
 
 
 def _log_event(ev: dict) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 
 from host_sdk.capture.rig import is_sim_spec, open_rig
@@ -42,8 +43,8 @@ def _open_rig(args):
 
 
 def run(args) -> int:
-    if not args.seconds > 0:
-        raise ValueError(f"--seconds must be positive, got {args.seconds}")
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise ValueError(f"--seconds must be a positive, finite number of seconds, got {args.seconds}")
     with _open_rig(args) as rig:
         bar = None
         if sys.stderr.isatty() and not args.json:

@@ -24,7 +24,9 @@ def run_info(args) -> int:
 
 
 def _lines(d: dict) -> list[str]:
-    end = "ended cleanly" if d["ended_cleanly"] else "no end record (the recording was cut off)"
+    end = "ended cleanly" if d["ended_cleanly"] else \
+        f"no end record: the capture failed ({d['capture_error']})" if d.get("capture_error") else \
+        "no end record (the recording was cut off)"
     tail = f"; torn tail: {d['tail']}, {d['dropped_bytes']} bytes dropped" if d["truncated"] else ""
     if d["corrupt"]:
         spans = ", ".join(f"{c['start']}..{c['end']}" for c in d["corrupt"][:5]) + (" ..." if len(d["corrupt"]) > 5 else "")

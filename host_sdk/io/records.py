@@ -68,6 +68,9 @@ class RecordWriter:
             self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         except FileExistsError:
             raise RecordError(f"{self.path} already exists; choose another output path or remove it") from None
+        except OSError as exc:
+            raise RecordError(f"cannot create {self.path}: {exc.strerror}; give a path in an existing folder "
+                              "you can write to") from None
         self.sync_every = int(sync_every)
         self.sync_s = sync_ms / 1e3
         self.on_sync = on_sync

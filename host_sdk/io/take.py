@@ -410,6 +410,7 @@ class Take:
             "corrupt": [{"start": a, "end": b, "bytes": b - a, "why": why} for a, b, why in self._scan.corrupt],
             "corrupt_bytes": self._scan.corrupt_bytes,
             "ended_cleanly": self.ended_cleanly,
+            "capture_error": next((e.get("error") for e in self.events if e.get("kind") == "capture_error"), None),
             "records": self.records,
             "rig": self.rig,
             "stats": self.stats,

@@ -62,7 +62,19 @@ def test_record_from_a_rig_file_names_cameras_as_the_file_does(tmp_path, capsys)
     (["record", "--rig", "{d}/bad.toml", "--seconds", "1", "--out", "{d}/x.take"], "bad.toml: version: is 7"),
     (["record", "--rig", "{d}/bad.toml", "--seconds", "1", "--out", "{d}/x.take", "--cameras", "3"],
      "--cameras apply to the simulated rig"),
-    (["record", "--rig", "sim", "--seconds", "0", "--out", "{d}/x.take"], "--seconds must be positive"),
+    (["record", "--rig", "sim", "--seconds", "0", "--out", "{d}/x.take"], "--seconds must be a positive"),
+    (["record", "--rig", "sim", "--seconds", "inf", "--out", "{d}/x.take"], "--seconds must be a positive, finite"),
+    (["record", "--rig", "sim", "--seconds", "nan", "--out", "{d}/x.take"], "--seconds must be a positive, finite"),
+    (["record", "--rig", "sim", "--seconds", "1", "--rate", "0", "--out", "{d}/x.take"], "--rate must be a positive"),
+    (["record", "--rig", "sim", "--seconds", "1", "--deadline", "-1", "--out", "{d}/x.take"], "--deadline must be"),
+    (["record", "--rig", "sim", "--seconds", "1", "--deadline", "0", "--out", "{d}/x.take"], "--deadline must be"),
+    (["record", "--rig", "sim", "--seconds", "1", "--sync-every", "0", "--out", "{d}/x.take"],
+     "--sync-every must be at least 1"),
+    (["record", "--rig", "sim", "--seconds", "1", "--sync-ms", "-5", "--out", "{d}/x.take"], "--sync-ms must be"),
+    (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/missing/x.take"], "missing does not exist; create it"),
+    (["take", "info", "{d}"], "is a directory; give the path of a take file"),
+    (["take", "info", "{d}/exists.take"], "is an empty file: nothing was recorded"),
+    (["sync-test", "--rig", "sim", "--seconds", "inf"], "--seconds must be a positive, finite"),
     (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/x.take", "--detect", "no_such_mod:f"],
      "--detect: cannot import no_such_mod"),
     (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/exists.take"], "already exists"),
@@ -75,6 +87,36 @@ def test_bad_input_is_one_line(tmp_path, capsys, argv, message):
     assert main([a.format(d=tmp_path) for a in argv]) == 1
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x.take").exists()  # nothing left behind
+
+
+@pytest.mark.parametrize("detect", ["os:getcwd", "record_bad_detector:unequal"])
+def test_a_detector_that_fails_on_every_frame_fails_the_record(tmp_path, capsys, monkeypatch, detect):
+    (tmp_path / "record_bad_detector.py").write_text(
+        "import numpy as np\nfrom sync.types import Detections\n\n\n"
+        "def unequal(frame):\n"
+        "    return Detections(frame.camera, frame.seq, np.zeros((1, 2)), np.ones(2), np.ones(1), np.ones(1),"
+        " np.zeros(1, np.uint8))\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    out = tmp_path / "e.take"
+    code = main(["record", "--rig", "sim:cameras=2,rate=240", "--seconds", "0.5", "--out", str(out),
+                 "--detect", detect, "--json"])
+    captured = capsys.readouterr()
+    stats = json.loads(captured.out)
+    assert code == 1 and "--detect failed on every frame of cam0" in captured.err and "Traceback" not in captured.err
+    assert all(c["detect_errors"] == c["delivered"] > 0 for c in stats["cameras"].values())
+    info = info_json(capsys, out)  # no crash: the take has every frameset, and ended cleanly
+    assert info["ended_cleanly"] and info["framesets"] == 120
+
+
+def test_record_shorter_than_the_associators_lock_places_every_frame(tmp_path, capsys):
+    out = tmp_path / "s.take"
+    code = main(["record", "--rig", "sim:cameras=3,rate=30", "--seconds", "1", "--out", str(out), "--json"])
+    stats = json.loads(capsys.readouterr().out)
+    assert code == 0 and stats["framesets"] == stats["complete_framesets"] == 30
+    assert all(c["placed"] == 30 and c["late"] == 0 for c in stats["cameras"].values())
+    info = info_json(capsys, out)
+    assert info["complete_framesets"] == 30 and all(c["frames"] == 30 for c in info["cameras"].values())
 
 
 def test_record_with_detection_and_raw_frames(tmp_path, capsys):
