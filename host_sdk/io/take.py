@@ -21,6 +21,7 @@ Records, in the order the capture loop writes them::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -272,29 +273,37 @@ class Take:
             for rec in reader.scan(scan, keep_payload=lambda k: k != IMAGE):
                 k, p = rec.kind, rec.payload
                 if k == RIG:
-                    d = json.loads(p)
-                    rig, cameras = d["rig"], d["cameras"]
-                elif cameras is None:
+                    with _malformed(path, rec):
+                        d = _json_dict(p)
+                        rig, cameras = d["rig"], [str(c) for c in d["cameras"]]
+                        if not isinstance(rig, dict):
+                            raise ValueError("its rig is not a table")
+                    continue
+                if cameras is None:
                     raise TakeError(f"{path}: record kind {k} before the rig record; the file is not a take")
-                elif k == STROBES:
-                    strobes.append(np.frombuffer(p, "<i8").reshape(-1, 2))
-                elif k in (DETECTIONS, IMAGE):
-                    pending.append((rec.offset, k))
-                elif k == FRAMESET:
-                    index.append((rec.offset, pending))
-                    pending = []
-                    rows, seq, miss = _parse_frameset(p, len(cameras))
-                    frame_rows.append(rows)
-                    fs_seq.append(seq)
-                    fs_miss.append(miss)
-                elif k == FRAMES:
-                    frame_rows.append(np.frombuffer(p, FRAME_DTYPE))
-                elif k == EVENT:
-                    events.append(json.loads(p))
-                elif k == END:
-                    stats = json.loads(p)
-                else:
-                    log.debug("%s: skipping record kind %d (newer writer)", path, k)
+                with _malformed(path, rec):
+                    if k == STROBES:
+                        strobes.append(np.frombuffer(p, "<i8").reshape(-1, 2))
+                    elif k in (DETECTIONS, IMAGE):
+                        pending.append((rec.offset, k))
+                    elif k == FRAMESET:
+                        rows, seq, miss = _parse_frameset(p, len(cameras))
+                        index.append((rec.offset, pending))
+                        pending = []
+                        frame_rows.append(rows)
+                        fs_seq.append(seq)
+                        fs_miss.append(miss)
+                    elif k == FRAMES:
+                        rows = np.frombuffer(p, FRAME_DTYPE)
+                        if len(rows) and rows["camera"].max() >= len(cameras):
+                            raise ValueError(f"camera index {rows['camera'].max()} of {len(cameras)} cameras")
+                        frame_rows.append(rows)
+                    elif k == EVENT:
+                        events.append(_json_dict(p))
+                    elif k == END:
+                        stats = _json_dict(p)
+                    else:
+                        log.debug("%s: skipping record kind %d (newer writer)", path, k)
         except RecordError as exc:
             raise TakeError(str(exc)) from None
         if cameras is None:
@@ -322,9 +331,20 @@ class Take:
 
     def framesets(self, *, images: bool = True) -> Iterator[FrameSet]:
         """FrameSets in strobe order, with detections and (when recorded and images) raw frames."""
-        with open(self.path, "rb") as f:
+        try:
+            f = open(self.path, "rb")
+        except OSError as exc:
+            raise TakeError(f"cannot read {self.path} again: {exc.strerror}; was it moved?") from None
+        with f:
             for offset, attach in self._fs_index:
-                yield self._frameset_at(f, offset, attach, images)
+                try:
+                    fs = self._frameset_at(f, offset, attach, images)
+                except RecordError as exc:
+                    raise TakeError(str(exc)) from None
+                except (ValueError, IndexError, KeyError, struct.error) as exc:
+                    raise TakeError(f"{self.path}: the frameset at byte {offset} (or a record it owns) is malformed "
+                                    f"({exc}); the file is damaged or not a take this mocap-rig wrote") from None
+                yield fs
 
     def missing_reasons(self) -> Iterator[tuple[int, dict]]:
         """(strobe seq, {camera: MISSING_*}) for every frameset."""
@@ -417,6 +437,30 @@ class Take:
         }
 
 
+_KIND_NAMES = {RIG: "rig", STROBES: "strobes", FRAMESET: "frameset", DETECTIONS: "detections", IMAGE: "image",
+               FRAMES: "frames", EVENT: "event", END: "end"}
+
+
+@contextlib.contextmanager
+def _malformed(path: str, rec):
+    """A checksum-valid record whose contents do not parse: a TakeError naming it and its byte offset."""
+    try:
+        yield
+    except TakeError:
+        raise
+    except (ValueError, KeyError, IndexError, TypeError, struct.error) as exc:
+        what = _KIND_NAMES.get(rec.kind, f"kind {rec.kind}")
+        raise TakeError(f"{path}: the {what} record at byte {rec.offset} is malformed ({type(exc).__name__}: {exc}); "
+                        "the file is damaged or not a take this mocap-rig wrote") from None
+
+
+def _json_dict(p: bytes) -> dict:
+    d = json.loads(p)
+    if not isinstance(d, dict):
+        raise ValueError(f"expected a JSON object, got {type(d).__name__}")
+    return d
+
+
 def _parse_frameset(p: bytes, n_cam: int) -> tuple[np.ndarray, int, np.ndarray]:
     """FRAMESET payload -> (its frames as FRAME_DTYPE rows, strobe seq, (n_cam,) MISSING_* or 0)."""
     seq, _, n_f, n_m = _FS_HEAD.unpack_from(p)
@@ -426,6 +470,8 @@ def _parse_frameset(p: bytes, n_cam: int) -> tuple[np.ndarray, int, np.ndarray]:
         cam, fseq, t_dev, t_host, fl = _FS_FRAME.unpack_from(p, o)
         o += _FS_FRAME.size
         a[i] = (cam, fseq, t_dev, t_host, seq, fl, 0)
+    if n_f and a["camera"].max() >= n_cam:
+        raise ValueError(f"camera index {a['camera'].max()} of {n_cam} cameras")
     miss = np.zeros(n_cam, np.uint8)
     for _ in range(n_m):
         cam, why = _FS_MISS.unpack_from(p, o)

@@ -248,3 +248,44 @@ def test_bad_sync_options_are_refused(tmp_path, kw):
     with pytest.raises(TakeError, match="sync_"):
         TakeWriter(tmp_path / "t.take", rig={}, cameras=["a"], **kw)
     assert not (tmp_path / "t.take").exists()
+
+
+def raw_take(path, records):
+    """A take of hand-made, checksum-valid records [(kind, payload)]."""
+    w = RecordWriter(path, MAGIC, VERSION)
+    offsets = []
+    for kind, payload in records:
+        offsets.append(w.bytes)
+        w.append(kind, payload)
+    w.close()
+    return offsets
+
+
+RIG_OK = (1, b'{"rig":{},"cameras":["a","b"]}')
+
+
+@pytest.mark.parametrize("records, bad, what", [
+    ([(1, b'{"rig":{}}')], 0, "rig record"),                          # no cameras
+    ([(1, b'[1, 2]')], 0, "rig record"),                              # not an object
+    ([RIG_OK, (3, b"\x00" * 7)], 1, "frameset record"),               # shorter than its header
+    ([RIG_OK, (3, struct.pack("<qqHH", 0, 0, 1, 0) + struct.pack("<Hqqqi", 9, 0, 0, 0, 0))], 1,
+     "frameset record"),                                              # camera 9 of 2
+    ([RIG_OK, (3, struct.pack("<qqHH", 0, 0, 0, 1) + struct.pack("<HB", 5, 1))], 1, "frameset record"),
+    ([RIG_OK, (2, b"\x00" * 12)], 1, "strobes record"),               # no whole strobe
+    ([RIG_OK, (7, b"not json")], 1, "event record"),
+])
+def test_malformed_records_are_take_errors_naming_their_offset(tmp_path, records, bad, what):
+    path = tmp_path / "m.take"
+    offsets = raw_take(path, records)
+    with pytest.raises(TakeError, match=f"the {what} at byte {offsets[bad]} is malformed"):
+        Take.open(path)
+
+
+def test_take_cut_short_after_it_was_opened_is_a_take_error(tmp_path):
+    path = tmp_path / "t.take"
+    write_take(path, make_framesets(6, np.random.default_rng(6)))
+    take = Take.open(path)
+    with open(path, "r+b") as f:
+        f.truncate(os.path.getsize(path) // 2)
+    with pytest.raises(TakeError, match="changed since it was scanned"):
+        list(take.framesets())
