@@ -17,5 +17,6 @@ def open_sim(url: str, rig=None, **kw) -> Camera:
     rigs = importlib.import_module("hw_mocks.rig")
     rig = rig or rigs.current_rig()
     if rig is None:
-        raise CameraError(f"{url}: no simulated rig is running; start one with --rig sim")
+        raise CameraError(f"{url}: no simulated rig is running in this process, and a rig file cannot start one; "
+                          "for the simulated rig give --rig sim (or sim:cameras=N,rate=HZ) instead of a rig file")
     return rig.camera(name)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import logging
+import math
 import os
 from typing import Any
 
@@ -89,9 +90,13 @@ def open_rig(spec: str | os.PathLike, *, rate_hz: float | None = None, cameras: 
              faults: list[str] = (), seed: int | None = None, render=None) -> OpenRig:
     """`--rig` -> an open rig. cameras, faults, seed and render apply to the simulated rig only."""
     spec_s = os.fspath(spec)
+    if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"--rate must be a positive, finite rate in Hz, got {rate_hz}")
+    if cameras is not None and cameras < 1:
+        raise ValueError(f"--cameras must be at least 1, got {cameras}")
     if is_sim_spec(spec_s):
         return _open_sim(spec_s, rate_hz=rate_hz, cameras=cameras, faults=list(faults), seed=seed, render=render)
-    extra = [n for n, v in (("--cameras", cameras), ("--fault", list(faults) or None), ("--seed", seed)) if v]
+    extra = [n for n, v in (("--cameras", cameras), ("--fault", list(faults) or None), ("--seed", seed)) if v is not None]
     if extra:
         raise ValueError(f"{' and '.join(extra)} apply to the simulated rig (--rig sim) only; the rig file "
                          f"{spec_s} names its own cameras")
@@ -119,7 +124,7 @@ def open_rig_file(rf: RigFile, *, rate_hz: float | None = None) -> OpenRig:
     desc = rf.to_dict()
     if rf.path is not None:
         desc["path"] = str(rf.path)
-    return OpenRig(board, cams, rate_hz or rf.rate_hz, desc)
+    return OpenRig(board, cams, rf.rate_hz if rate_hz is None else rate_hz, desc)
 
 
 def _open_sim(spec: str, *, rate_hz, cameras, faults, seed, render) -> OpenRig:

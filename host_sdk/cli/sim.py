@@ -52,7 +52,9 @@ def run_intrinsics(args) -> int:
     from hw_mocks.scene import ring_layout
 
     opts = parse_rig_spec(args.rig)
-    n = args.cameras or opts.get("cameras", 4)
+    n = opts.get("cameras", 4) if args.cameras is None else args.cameras
+    if n < 1:
+        raise ValueError(f"--cameras must be at least 1, got {n}")
     # The same layout a SimRig with this spec films its scene through (hw_mocks.rig).
     cams = ring_layout(n, seed=opts.get("seed", 0))
     cal = Calibration({c.name: CameraModel(c.name, c.size, c.K, c.dist) for c in cams}, method="factory")

@@ -75,6 +75,15 @@ def test_record_from_a_rig_file_names_cameras_as_the_file_does(tmp_path, capsys)
     (["take", "info", "{d}"], "is a directory; give the path of a take file"),
     (["take", "info", "{d}/exists.take"], "is an empty file: nothing was recorded"),
     (["sync-test", "--rig", "sim", "--seconds", "inf"], "--seconds must be a positive, finite"),
+    (["sync-test", "--rig", "sim", "--rate", "0"], "--rate must be a positive"),
+    (["record", "--rig", "{d}/bad.toml", "--seconds", "1", "--out", "{d}/x.take", "--seed", "0"],
+     "--seed apply to the simulated rig"),
+    (["record", "--rig", "sim", "--cameras", "0", "--seconds", "1", "--out", "{d}/x.take"],
+     "--cameras must be at least 1"),
+    (["sim", "intrinsics", "--cameras", "0", "--out", "{d}/x.take"], "--cameras must be at least 1"),
+    (["record", "--rig", "{d}/simcams.toml", "--seconds", "1", "--out", "{d}/x.take"],
+     "sim://cam0: no simulated rig is running in this process, and a rig file cannot start one; for the "
+     "simulated rig give --rig sim"),
     (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/x.take", "--detect", "no_such_mod:f"],
      "--detect: cannot import no_such_mod"),
     (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/exists.take"], "already exists"),
@@ -84,6 +93,7 @@ def test_record_from_a_rig_file_names_cameras_as_the_file_does(tmp_path, capsys)
 def test_bad_input_is_one_line(tmp_path, capsys, argv, message):
     (tmp_path / "bad.toml").write_text('version = 7\n[board]\nurl = "sim://"\n')
     (tmp_path / "exists.take").write_bytes(b"")
+    RigFile("sim://", [CameraEntry("left", "sim://cam0")], rate_hz=240.0).save(tmp_path / "simcams.toml")
     assert main([a.format(d=tmp_path) for a in argv]) == 1
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
