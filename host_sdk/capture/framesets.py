@@ -92,6 +92,7 @@ class FrameSetAssembler:
         self._sent_drops: set = set()  # (camera, seq) that went out as dropped: a LATE frame withdraws it
         self._sent_drops_order: collections.deque = collections.deque()
         self._last_frame = {c: -1 for c in self.cameras}  # highest strobe a frame was assigned to
+        self._unproven: dict[str, set] = {c: set() for c in self.cameras}  # drops no later frame has shown yet
         self.extras: list[tuple] = []    # (camera, Frame, strobe_seq, flags, EXTRA_*) since the last take
         self.events: list[dict] = []     # camera events since the last take
 
@@ -122,6 +123,13 @@ class FrameSetAssembler:
             return
         self.gone[camera] = host_ns
         self._handle(self.assoc.end_camera(camera))  # what it sent is final: decide the rest now
+        # Past its last frame nothing was skipped: those frames were lost with the camera.
+        for seq in sorted(self._unproven[camera]):
+            slot = self._slots.get(seq) if self._next is not None and seq >= self._next else None
+            if slot is not None:
+                slot.decided.add(camera)
+                slot.reasons.setdefault(camera, MISSING_DISCONNECTED)
+        self._unproven[camera].clear()
         c = self.counts[camera]
         c.status = "disconnected" if why.startswith("disconnected") else why
         ev = {"kind": "disconnected", "camera": camera, "error": why, "host_ns": host_ns,
@@ -269,17 +277,13 @@ class FrameSetAssembler:
             if isinstance(e, Assignment):
                 self._assigned(e)
             elif isinstance(e, Dropped):
-                slot = self._slots.get(e.strobe_seq) if self._next is not None and e.strobe_seq >= self._next \
-                    else None
-                if slot is not None and self._waits_for(slot, e.camera):
-                    self.counts[e.camera].dropped_device += 1
-                    slot.decided.add(e.camera)
-                    slot.reasons.setdefault(e.camera, MISSING_DROPPED)
-                elif slot is None and (e.camera not in self.gone):
-                    self.counts[e.camera].dropped_device += 1
-                    self._remember_drop(e.camera, e.strobe_seq)  # its frame may yet come, late
-                elif slot is not None:
-                    slot.decided.add(e.camera)
+                if self._last_frame[e.camera] > e.strobe_seq:
+                    self._dropped(e.camera, e.strobe_seq)
+                else:
+                    # No later frame of this camera yet: the verdict rests on the wall clock, and a
+                    # camera running late in wall time would be called dropping. Only its next frame
+                    # proves the skip; until then the frameset waits (deadline: timeout).
+                    self._unproven[e.camera].add(e.strobe_seq)
             elif isinstance(e, CameraEvent):
                 ev = {"kind": e.kind, "camera": e.camera, "strobe_seq": int(e.strobe_seq),
                       "value": e.value if isinstance(e.value, (int, float, str)) or e.value is None else str(e.value)}
@@ -292,12 +296,31 @@ class FrameSetAssembler:
                 if e.kind in ("free_running", "other_rate", "lost"):
                     log.warning("camera %s: %s at strobe %d", e.camera, e.kind, e.strobe_seq)
 
+    def _dropped(self, camera: str, seq: int) -> None:
+        """Strobe seq's frame was skipped by the camera's stream (proven by a later frame of it)."""
+        slot = self._slots.get(seq) if self._next is not None and seq >= self._next else None
+        if slot is not None and self._waits_for(slot, camera):
+            self.counts[camera].dropped_device += 1
+            slot.decided.add(camera)
+            slot.reasons.setdefault(camera, MISSING_DROPPED)
+        elif slot is None and (camera not in self.gone):
+            self.counts[camera].dropped_device += 1
+            self._remember_drop(camera, seq)  # its frame may yet come, late
+        elif slot is not None:
+            slot.decided.add(camera)
+
     def _assigned(self, a: Assignment) -> None:
         camera, g = self._pending.pop(a.frame_id)
         if a.flags & UNEXPECTED or a.strobe_seq < 0:
             self._extra(camera, g, -1, a.flags, EXTRA_UNEXPECTED)
             return
         self._last_frame[camera] = max(self._last_frame[camera], a.strobe_seq)
+        unproven = self._unproven[camera]
+        if unproven:
+            unproven.discard(a.strobe_seq)  # its frame came after all
+            for seq in sorted(x for x in unproven if x < a.strobe_seq):
+                unproven.discard(seq)
+                self._dropped(camera, seq)
         if a.flags & DUPLICATE:
             self._extra(camera, g, a.strobe_seq, a.flags, EXTRA_DUPLICATE)
             return

@@ -229,7 +229,7 @@ class Take:
         self.strobes = strobes
         self._fs_index = framesets_index  # (frameset offset, [(attachment offset, kind)])
         self._fs_seq = fs_seq             # (F,) strobe seq of each frameset
-        self._fs_miss = fs_miss           # (F, C) uint8: MISSING_* of each camera, 0 if present
+        self._fs_miss = _withdraw_late_drops(fs_seq, fs_miss, frames)  # (F, C) uint8: MISSING_*, 0 if present
         self._frames = frames
         self.events = events
         self.stats = stats
@@ -347,7 +347,7 @@ class Take:
                 yield fs
 
     def missing_reasons(self) -> Iterator[tuple[int, dict]]:
-        """(strobe seq, {camera: MISSING_*}) for every frameset."""
+        """(strobe seq, {camera: MISSING_*}) for every frameset (a withdrawn drop: MISSING_TIMEOUT)."""
         for seq, row in zip(self._fs_seq.tolist(), self._fs_miss):
             yield seq, {self.cameras[i]: int(row[i]) for i in np.flatnonzero(row)}
 
@@ -380,8 +380,9 @@ class Take:
     def info(self) -> dict:
         """Summary for `mocap-rig take info`: counts, duration, per-camera frames/missing/gaps.
 
-        missing_by_reason: the reason each missing frame was given when its frameset went out,
-        and "late": how many of those frames did come, after it (they are in frames(), extra LATE).
+        missing_by_reason: the reason each missing frame was given when its frameset went out (a
+        "dropped" one that came after all counts as "timeout"), and "late": how many of those
+        frames did come, after it (they are in frames(), extra LATE).
         """
         n_cam = len(self.cameras)
         fsr = self._frames[self._frames["extra"] == 0]
@@ -459,6 +460,20 @@ def _json_dict(p: bytes) -> dict:
     if not isinstance(d, dict):
         raise ValueError(f"expected a JSON object, got {type(d).__name__}")
     return d
+
+
+def _withdraw_late_drops(fs_seq: np.ndarray, fs_miss: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """A frame that went out "dropped" but came after its frameset (a LATE extra frame) was no
+    drop: the capture withdrew it from its counters, so it reads back as a timeout here too.
+
+    fs_seq (F,), fs_miss (F, C) -> (F, C)."""
+    miss = fs_miss.copy()
+    late = frames[frames["extra"] == EXTRA_LATE]
+    for i in np.unique(late["camera"]).tolist():
+        if i < miss.shape[1]:
+            came = np.isin(fs_seq, late["strobe_seq"][late["camera"] == i]) & (miss[:, i] == MISSING_DROPPED)
+            miss[came, i] = MISSING_TIMEOUT
+    return miss
 
 
 def _parse_frameset(p: bytes, n_cam: int) -> tuple[np.ndarray, int, np.ndarray]:

@@ -110,8 +110,10 @@ def test_unplugged_camera_mid_take_leaves_a_gap_and_the_others_go_on(tmp_path):
     take = Take.open(tmp_path / "u.take")
     reasons = dict(take.missing_reasons())
     after = [s for s in range(have[-1] + 1, 600)]
-    # Frames in flight when it went may count as dropped; from its disconnect on, all are "disconnected".
-    assert all(reasons[s]["cam1"] in (MISSING_DISCONNECTED, MISSING_DROPPED) for s in after)
+    # Frames in flight when it went never came: not the device's drops (it did not skip them) but
+    # timeouts; from its disconnect on, all are "disconnected".
+    assert all(reasons[s]["cam1"] in (MISSING_DISCONNECTED, MISSING_TIMEOUT) for s in after)
+    assert cap.stats()["cameras"]["cam1"]["dropped_device"] == 0
     assert all(reasons[s]["cam1"] == MISSING_DISCONNECTED for s in after if s >= gone[0]["strobe_seq"])
     info = take.info()
     assert info["cameras"]["cam1"]["gap_ranges"] == [[have[-1] + 1, 599]]
@@ -242,9 +244,9 @@ def test_frames_later_than_the_deadline_are_kept_as_late_never_placed_wrong(tmp_
         assert len(late) == c["late"]
         # Kept with the strobe the associator gave it: the one that exposed it.
         assert all(truth[n][int(f["seq"])] == int(f["strobe_seq"]) for f in late)
-    # Gone out as dropped (the associator's verdict 0.1 s on) or at the deadline, never anything else.
+    # Every frame came, late: each went out missing at its deadline, never as a device drop.
     reasons = {r for _, m in take.missing_reasons() for r in m.values()}
-    assert reasons and reasons <= {MISSING_TIMEOUT, MISSING_DROPPED}
+    assert reasons == {MISSING_TIMEOUT}
 
 
 def test_free_running_camera_is_never_waited_for_nor_placed():

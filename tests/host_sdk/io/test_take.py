@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from host_sdk.io.records import MAX_PAYLOAD, RecordReader, RecordWriter, ScanResult
-from host_sdk.io.take import (EXTRA_LATE, FRAMESET, MAGIC, VERSION, MISSING_DISCONNECTED, MISSING_DROPPED, Take, TakeError, TakeWriter)
+from host_sdk.io.take import (EXTRA_LATE, FRAMESET, MAGIC, MISSING_DISCONNECTED, MISSING_DROPPED, MISSING_TIMEOUT,
+                              VERSION, Take, TakeError, TakeWriter)
 from sync.types import Detections, Frame, FrameSet, Strobe
 
 CAMS = ["cam0", "cam1", "cam2"]
@@ -289,3 +290,17 @@ def test_take_cut_short_after_it_was_opened_is_a_take_error(tmp_path):
         f.truncate(os.path.getsize(path) // 2)
     with pytest.raises(TakeError, match="changed since it was scanned"):
         list(take.framesets())
+
+
+def test_a_drop_whose_frame_came_late_reads_back_as_a_timeout(tmp_path):
+    path = tmp_path / "l.take"
+    w = TakeWriter(path, rig={}, cameras=["a", "b"])
+    for k in range(3):
+        fa = Frame("a", k, k, k)
+        w.write_frameset(FrameSet(Strobe(k, k), {"a": fa}, {}, ("b",)), reasons={"b": MISSING_DROPPED})
+    w.write_extra_frames([("b", Frame("b", 1, 1, 1), 1, 0, EXTRA_LATE)])  # strobe 1's frame came after all
+    w.close({})
+    t = Take.open(path)
+    assert dict(t.missing_reasons()) == {0: {"b": MISSING_DROPPED}, 1: {"b": MISSING_TIMEOUT}, 2: {"b": MISSING_DROPPED}}
+    m = t.info()["cameras"]["b"]["missing_by_reason"]
+    assert m["dropped"] == 2 and m["timeout"] == 1 and m["late"] == 1
