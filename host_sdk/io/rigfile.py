@@ -34,6 +34,8 @@ else:  # pragma: no cover - Python 3.10
 
 import tomli_w
 
+from .atomic import atomic_write_text
+
 VERSION = 1
 BOARD_SCHEMES = ("serial", "usb", "sim")
 CAMERA_SCHEMES = ("oak", "uvc", "sim")
@@ -87,8 +89,8 @@ class RigFile:
         return d
 
     def save(self, path: str | os.PathLike) -> None:
-        text = tomli_w.dumps(self.to_dict())
-        Path(path).write_text(text)
+        """Written atomically: a crash mid-save leaves the old file or the new one, never half of one."""
+        atomic_write_text(path, tomli_w.dumps(self.to_dict()))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "RigFile":
