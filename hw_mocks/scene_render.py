@@ -35,7 +35,7 @@ from typing import Iterator, Sequence
 
 import numpy as np
 
-from host_sdk.geometry.camera import CameraModel, distort_normalized, fold_radius
+from host_sdk.geometry.camera import CameraModel
 from hw_mocks.render import Sensor, SpotRenderer, blur_steps
 from hw_mocks.scene.motion import SceneError
 from hw_mocks.scene.occlusion import occluded
@@ -83,18 +83,8 @@ class ViewTruth:
     nearest_px: np.ndarray
 
 
-def _project(camera: CameraModel, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(..., 3) -> ((..., 2) px, NaN behind the camera or outside the lens's usable field;
-    (..., 3) camera coordinates). The same maths as ``CameraModel.project``, done once."""
-    xc = camera.to_camera(X)
-    z = xc[..., 2:3]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        xn = xc[..., :2] / z
-        r = np.hypot(xn[..., 0], xn[..., 1])
-        usable = (z[..., 0] > 1e-6) & (r < 0.95 * fold_radius(camera.dist))
-    uv = camera.normalized_to_pixels(distort_normalized(xn, camera.dist))
-    uv[~usable] = np.nan
-    return uv, xc
+# The lens's usable field: a margin inside the distortion's fold radius.
+_FIELD = 0.95
 
 
 class _Strays:
@@ -138,18 +128,18 @@ def view_truth(camera: CameraModel, scene: Scene, t0: float, t1: float, *, blur:
         steps = 2
         times = _sample_times(t0, t1, steps)
         X = scene.markers_at(times)
-        uv, xc = _project(camera, X)
+        uv, xc = camera.project_with_camera(X, field=_FIELD)
         travel = 2 * np.nanmax(np.linalg.norm(uv[1] - uv[0], axis=-1), initial=0.0)
         need = int(min(max(blur_steps(travel, optics.lens_sigma_px), 2), optics.max_steps))
         if need > steps:
             steps = need
             times = _sample_times(t0, t1, steps)
             X = scene.markers_at(times)
-            uv, xc = _project(camera, X)
+            uv, xc = camera.project_with_camera(X, field=_FIELD)
     else:
         steps = 1
         X = scene.markers_at(np.array([tm]))  # (1, M, 3)
-        uv, xc = _project(camera, X)
+        uv, xc = camera.project_with_camera(X, field=_FIELD)
     paths = np.swapaxes(uv, 0, 1).copy()  # (M, S, 2)
     drawn = np.all(np.isfinite(paths), axis=(1, 2))
     Xm = X.mean(axis=0)

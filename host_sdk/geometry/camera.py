@@ -124,6 +124,15 @@ class CameraModel:
 
         NaN behind the camera and beyond the distortion model's fold radius (fold_radius).
         """
+        return self.project_with_camera(X, min_depth)[0]
+
+    def project_with_camera(self, X: np.ndarray, min_depth: float = 1e-6,
+                            field: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """(..., 3) world points -> ((..., 2) distorted pixels, (..., 3) camera coordinates).
+
+        Pixels are NaN behind the camera and at or beyond field x the fold radius (fold_radius);
+        field < 1 keeps a margin off the region where the model bends over.
+        """
         xc = self.to_camera(X)
         z = xc[..., 2:3]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -131,9 +140,9 @@ class CameraModel:
             r2 = xn[..., 0] ** 2 + xn[..., 1] ** 2
         uv = self.normalized_to_pixels(distort_normalized(xn, self.dist))
         with np.errstate(invalid="ignore"):
-            out = (z[..., 0] <= min_depth) | ~np.isfinite(z[..., 0]) | (r2 >= fold_radius(self.dist) ** 2)
+            out = (z[..., 0] <= min_depth) | ~np.isfinite(z[..., 0]) | (r2 >= (field * fold_radius(self.dist)) ** 2)
         uv[out] = np.nan
-        return uv
+        return uv, xc
 
     def normalized_to_pixels(self, xd: np.ndarray) -> np.ndarray:
         """(..., 2) distorted normalised -> (..., 2) pixels."""
