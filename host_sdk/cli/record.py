@@ -10,6 +10,7 @@ import sys
 
 from host_sdk.capture import Capture, CaptureError
 from host_sdk.capture.rig import is_sim_spec, open_rig
+from host_sdk.io.atomic import check_writable
 from host_sdk.io.take import TakeWriter
 
 from .common import emit
@@ -80,11 +81,7 @@ def check_options(args) -> None:
         raise ValueError(f"--sync-ms must be a finite number of milliseconds >= 0, got {args.sync_ms}")
     if os.path.lexists(args.out):
         raise ValueError(f"--out {args.out} already exists; a take is never overwritten: choose another path")
-    folder = os.path.dirname(os.path.abspath(args.out))
-    if not os.path.isdir(folder):
-        raise ValueError(f"--out {args.out}: folder {folder} does not exist; create it or choose another path")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise ValueError(f"--out {args.out}: cannot write in folder {folder}; choose a folder you can write to")
+    check_writable(args.out, "--out")
 
 
 def run(args) -> int:
