@@ -99,7 +99,6 @@ class Capture:
         self._drained = False
         self._closed = False
         self._next_ping = 0.0
-        self._t_end: float | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> "Capture":
