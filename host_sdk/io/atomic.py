@@ -13,7 +13,7 @@ import os
 import secrets
 from pathlib import Path
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "check_writable"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "check_writable", "fsync_dir"]
 
 log = logging.getLogger(__name__)
 
@@ -34,7 +34,8 @@ def check_writable(path: str | Path, what: str = "output file") -> Path:
     return path
 
 
-def _fsync_dir(folder: Path) -> None:
+def fsync_dir(folder: str | Path) -> None:
+    """fsync a folder, so a file just created or renamed in it survives a power cut (best effort)."""
     try:
         fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
     except OSError:  # e.g. Windows cannot open a folder; the rename is still atomic there
@@ -73,7 +74,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
         except FileNotFoundError:
             pass
         raise
-    _fsync_dir(folder)
+    fsync_dir(folder)
     log.debug("wrote %s atomically (%d bytes)", path, len(data))
     return path
 

@@ -28,6 +28,8 @@ from typing import BinaryIO, Callable, Iterator
 
 import numpy as np
 
+from .atomic import fsync_dir
+
 log = logging.getLogger(__name__)
 
 _FILE_HEAD = struct.Struct("<8sHH")
@@ -81,7 +83,7 @@ class RecordWriter:
         self._write(_FILE_HEAD.pack(magic, version, 0))
         self.bytes = _FILE_HEAD.size
         self.sync()
-        _fsync_dir(self.path)  # the new directory entry must survive a power cut too
+        fsync_dir(os.path.dirname(os.path.abspath(self.path)))  # the new directory entry must survive a power cut too
 
     def append(self, kind: int, payload: bytes) -> None:
         """Hand one record to the OS now (it survives kill -9 once this returns)."""
@@ -134,19 +136,6 @@ class RecordWriter:
         while view:
             n = os.write(self._fd, view)  # a short write (signal, pipe-like fs) goes on where it stopped
             view = view[n:]
-
-
-def _fsync_dir(path: str) -> None:
-    try:
-        fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
-    except OSError:
-        return  # not every platform opens directories; the file's own fsync still holds
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 @dataclass
