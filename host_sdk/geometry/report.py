@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .calibration import Calibration, QualityGates
-from .camera import distort_normalized
 
 if TYPE_CHECKING:
     from .intrinsics import IntrinsicsResult
@@ -45,7 +44,7 @@ def _distortion_shift(camera, step: int = 20) -> tuple[np.ndarray, np.ndarray, n
     u, v = np.meshgrid(np.arange(0, w, step, dtype=float), np.arange(0, h, step, dtype=float))
     uv = np.stack([u.ravel(), v.ravel()], 1)
     xn = camera.undistort_points(uv)
-    pinhole = camera.normalized_to_pixels(distort_normalized(xn, np.zeros(5)))
+    pinhole = camera.normalized_to_pixels(xn)  # the same point with no distortion
     return u, v, np.hypot(*(pinhole - uv).T).reshape(u.shape)
 
 
