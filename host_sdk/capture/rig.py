@@ -129,15 +129,8 @@ def open_rig_file(rf: RigFile, *, rate_hz: float | None = None) -> OpenRig:
 
 def _open_sim(spec: str, *, rate_hz, cameras, faults, seed, render) -> OpenRig:
     rigs = importlib.import_module("hw_mocks.rig")
-    kw: dict = {}
-    if cameras is not None:
-        kw["cameras"] = cameras
-    if rate_hz is not None:
-        kw["rate"] = rate_hz
-    if seed is not None:
-        kw["seed"] = seed
-    if render is not None:
-        kw["render"] = render
+    kw = {k: v for k, v in (("cameras", cameras), ("rate", rate_hz), ("seed", seed), ("render", render))
+          if v is not None}  # the spec's own values stand unless an option overrides them
     sim = rigs.SimRig.from_spec(spec, faults=faults, **kw)
     try:
         board = TriggerBoard.open(sim.board_url)
