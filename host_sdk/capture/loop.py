@@ -249,7 +249,7 @@ class Capture:
             self.take.write_strobes([s for s, _ in strobes])
         batch = [(host_ns, 0, s) for s, host_ns in strobes]
         ended = [g.gone for g in self.grabbers]  # before draining: then its last frames are in this batch
-        for i, g in enumerate(self.grabbers):
+        for g in self.grabbers:
             batch.extend((item.frame.t_host_ns, 1, (g.camera_name, item)) for item in g.drain())
         batch.sort(key=lambda b: (b[0], b[1]))
         for host_ns, kind, what in batch:
