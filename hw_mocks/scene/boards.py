@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from host_sdk.geometry.camera import CameraModel, distort_normalized, look_at_rotation
+from host_sdk.geometry.camera import CameraModel, distort_normalized, fold_radius, look_at_rotation
 from hw_mocks.render import Sensor
 
 from .motion import SceneError
@@ -172,7 +172,8 @@ def render_board_view(camera: CameraModel, board: Board, R: np.ndarray, t: np.nd
     cu, cv = np.meshgrid(np.linspace(-m, w + m, 25), np.linspace(-m, h + m, 25))
     puv = project(cu, cv)
     if not np.isfinite(puv).any():
-        raise SceneError("the board is behind the camera; put it in front (board_pose_in_view helps)")
+        raise SceneError("the board is behind the camera or outside its lens's field; put it in view "
+                         "(board_pose_in_view helps)")
     du = np.linalg.norm(np.diff(puv, axis=1), axis=-1) / ((w + 2 * m) / 24)
     dv = np.linalg.norm(np.diff(puv, axis=0), axis=-1) / ((h + 2 * m) / 24)
     px_per_m = np.nanmax([np.nanmax(du), np.nanmax(dv)])
@@ -188,13 +189,16 @@ def render_board_view(camera: CameraModel, board: Board, R: np.ndarray, t: np.nd
     tc = camera.R @ t + camera.t
     us = -m + (np.arange(n_u) + 0.5) * step
     rows_per_chunk = max(1, int(1e6 // n_u))
+    fold_r2 = fold_radius(camera.dist) ** 2
     for v0 in range(0, n_v, rows_per_chunk):  # chunks keep memory flat for big boards
         vs = -m + (np.arange(v0, min(n_v, v0 + rows_per_chunk)) + 0.5) * step
         xc = Rc[:, 0, None, None] * us[None, None, :] + (Rc[:, 1, None] * vs[None, :] + tc[:, None])[:, :, None]
         with np.errstate(divide="ignore", invalid="ignore"):
             xn = np.stack([xc[0] / xc[2], xc[1] / xc[2]], axis=-1).reshape(-1, 2)
         uv = camera.normalized_to_pixels(distort_normalized(xn, camera.dist))
-        uv[xc[2].ravel() <= 1e-6] = np.nan
+        with np.errstate(invalid="ignore"):
+            # Behind the camera, or past the radius where the distortion folds back (not imaged).
+            uv[(xc[2].ravel() <= 1e-6) | (np.einsum("ij,ij->i", xn, xn) >= fold_r2)] = np.nan
         col, row = np.rint(uv[:, 0]), np.rint(uv[:, 1])
         U = np.broadcast_to(us[None, :], (len(vs), n_u)).ravel()
         V = np.broadcast_to(vs[:, None], (len(vs), n_u)).ravel()

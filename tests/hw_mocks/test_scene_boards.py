@@ -61,3 +61,17 @@ def test_board_behind_the_camera_is_a_clear_error():
     behind = 2 * cam.center - (R @ np.array([0.15, 0.1, 0]) + t)  # mirrored through the camera centre
     with pytest.raises(SceneError, match="behind the camera"):
         render_board_view(cam, board, R, behind - R @ np.array([0.15, 0.1, 0]))
+
+
+def test_board_past_the_distortion_fold_is_not_drawn():
+    # k1 = -0.3 folds back at 46 deg off-axis: a board 70 deg off-axis is outside the lens's field
+    # (it would otherwise land inside the image, folded), so it is refused, never drawn.
+    lens = (-0.3, 0.0, 0.0, 0.0, 0.0)
+    cam = CameraModel.look_at("a", (640, 480), 500.0, (0.0, 0.0, 1.0), (0.0, 1.0, 1.0), dist=lens)
+    aside = np.radians(70)
+    other = CameraModel.look_at("b", (640, 480), 500.0, (0.0, 0.0, 1.0),
+                                (np.sin(aside), np.cos(aside), 1.0), dist=lens)
+    board = Chessboard(9, 6, 0.03)
+    R, t = board_pose_in_view(other, board, 0.5)
+    with pytest.raises(SceneError, match="outside its lens's field"):
+        render_board_view(cam, board, R, t, rng=np.random.default_rng(3))
