@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from typing import Any
@@ -25,3 +26,9 @@ def emit(obj: Any, as_json: bool, lines: list[str]) -> None:
         for line in lines:
             print(line)
     sys.stdout.flush()
+
+
+def check_positive(option: str, value: float | None, what: str) -> None:
+    """A positive, finite option value (None: not given); else a one-line ValueError naming the option."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{option} must be a positive, finite {what}, got {value}")

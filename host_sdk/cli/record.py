@@ -13,7 +13,7 @@ from host_sdk.capture.rig import is_sim_spec, open_rig
 from host_sdk.io.atomic import check_writable
 from host_sdk.io.take import TakeWriter
 
-from .common import emit
+from .common import check_positive, emit
 
 log = logging.getLogger(__name__)
 
@@ -69,12 +69,8 @@ def load_detector(spec: str, rate_hz: float):
 
 def check_options(args) -> None:
     """Every option in range, before the rig opens; a one-line error says which and what to give."""
-    if not (math.isfinite(args.seconds) and args.seconds > 0):
-        raise ValueError(f"--seconds must be a positive, finite number of seconds, got {args.seconds}")
-    if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0):
-        raise ValueError(f"--rate must be a positive, finite rate in Hz, got {args.rate}")
-    if args.deadline is not None and not (math.isfinite(args.deadline) and args.deadline > 0):
-        raise ValueError(f"--deadline must be a positive, finite number of seconds, got {args.deadline}")
+    check_positive("--seconds", args.seconds, "number of seconds")
+    check_positive("--deadline", args.deadline, "number of seconds")
     if args.sync_every < 1:
         raise ValueError(f"--sync-every must be at least 1 record, got {args.sync_every}")
     if not (math.isfinite(args.sync_ms) and args.sync_ms >= 0):

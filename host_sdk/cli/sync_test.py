@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import sys
 
 from host_sdk.capture.rig import is_sim_spec, open_rig
@@ -10,7 +9,7 @@ from host_sdk.sync_capture import capture
 from sync.report import Thresholds, analyze
 from sync.timecode import TimecodeDecoder
 
-from .common import emit
+from .common import check_positive, emit
 
 
 def add_parser(sub) -> None:
@@ -43,8 +42,7 @@ def _open_rig(args):
 
 
 def run(args) -> int:
-    if not (math.isfinite(args.seconds) and args.seconds > 0):
-        raise ValueError(f"--seconds must be a positive, finite number of seconds, got {args.seconds}")
+    check_positive("--seconds", args.seconds, "number of seconds")
     with _open_rig(args) as rig:
         bar = None
         if sys.stderr.isatty() and not args.json:
