@@ -16,6 +16,8 @@ joins mid-stream or meets garbage resynchronises at the next 0x00.
 
 import struct
 
+from firmware_proto.errors import MocapRigError
+
 PROTOCOL_MAJOR = 1
 PROTOCOL_MINOR = 0
 
@@ -111,7 +113,7 @@ ERROR_NAMES = {
 }
 
 
-class ProtocolError(Exception):
+class ProtocolError(MocapRigError):
     """A frame or message that does not follow PROTOCOL.md.
 
     ``opcode`` and ``req`` are set when the frame itself was sound (its CRC

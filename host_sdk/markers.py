@@ -13,10 +13,12 @@ from typing import Sequence
 
 import numpy as np
 
+from firmware_proto.errors import MocapRigError
+
 __all__ = ["Markers3D", "MarkersError"]
 
 
-class MarkersError(ValueError):
+class MarkersError(MocapRigError, ValueError):
     """A Markers3D whose arrays do not agree; the message names the array and the shapes."""
 
 

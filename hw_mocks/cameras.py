@@ -21,7 +21,7 @@ from typing import Callable
 
 import numpy as np
 
-from host_sdk.cameras.base import CameraDisconnected, CameraInfo  # the interface this mock stands behind
+from host_sdk.cameras.base import CameraDisconnected, CameraError, CameraInfo  # the interface this mock stands behind
 from sync.types import Frame
 
 log = logging.getLogger(__name__)
@@ -110,7 +110,7 @@ class MockCamera:
                                # that sync-test must find, not a declared mode.
                                hardware_sync=True, model="mocap-rig mock camera")
         self._period_ns = period_ns
-        self._render = render
+        self.render = render  # what draws its images (the rig reads a scene renderer's truth through it)
         self._epoch = epoch_host_ns if epoch_host_ns is not None else time.monotonic_ns()
         self._rng = random.Random(f"camera-{sim.name}-{sim.seed}")
         # crc32, not hash(): str hashes differ between processes, seeded noise must not
@@ -137,7 +137,7 @@ class MockCamera:
                   external_trigger: bool = True) -> None:
         if exposure_us is not None:
             if not 1 <= exposure_us <= 1e6:
-                raise ValueError(f"exposure {exposure_us} µs is outside 1..1e6 µs")
+                raise CameraError(f"{self.info.url}: exposure {exposure_us} µs is outside 1..1e6 µs; give an exposure in that range")
             self.sim.exposure_us = exposure_us
 
     def start(self) -> None:
@@ -230,8 +230,8 @@ class MockCamera:
             return
         seq, t_dev, code_k, delay_ns = exposure
         image = None
-        if self._render is not None:
-            image = self._render(code_k, delay_ns, delay_ns + round(self.sim.exposure_us * 1000),
+        if self.render is not None:
+            image = self.render(code_k, delay_ns, delay_ns + round(self.sim.exposure_us * 1000),
                                  self._period_ns(), self._np_rng)
         frame = Frame(self.sim.name, seq, t_dev, arrival_ns, image)
         with self._lock:

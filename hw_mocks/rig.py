@@ -32,6 +32,7 @@ import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from firmware_proto.errors import MocapRigError
 from host_sdk.cameras.base import CameraError
 from hw_mocks.board import MockTriggerBoard
 from hw_mocks.cameras import CameraSim, FrameScheduler, MockCamera, Renderer
@@ -45,7 +46,7 @@ _current: "SimRig | None" = None
 _current_lock = threading.Lock()
 
 
-class RigSpecError(ValueError):
+class RigSpecError(MocapRigError, ValueError):
     """A sim rig or fault spec that cannot be parsed."""
 
 
@@ -118,14 +119,36 @@ def scene_from_name(name: str, seed: int = 0):
     raise RigSpecError(f"sim rig scene={name!r}: use walk, wand or the path of a .bvh file")
 
 
+DEFAULT_CAMERAS = 4
+DEFAULT_SEED = 0
+
+
+def _check_cameras(cameras: int) -> None:
+    if not 1 <= cameras <= 64:
+        raise RigSpecError(f"a sim rig has 1..64 cameras, not {cameras}")
+
+
+def camera_layout(spec: str = "sim", cameras: int | None = None) -> list:
+    """The CameraModels a SimRig of this spec films its scene through, with SimRig's defaults.
+
+    cameras, when given, overrides the spec's count (as --cameras does).
+    """
+    from hw_mocks.scene import ring_layout
+
+    opts = parse_rig_spec(spec)
+    n = opts.get("cameras", DEFAULT_CAMERAS) if cameras is None else cameras
+    _check_cameras(n)
+    return ring_layout(n, seed=opts.get("seed", DEFAULT_SEED))
+
+
 class SimRig:
     """A running simulated rig. Closing it stops the board and every camera."""
 
-    def __init__(self, cameras: int = 4, rate: float = 240.0, seed: int = 0, exposure_us: float = 500.0,
+    def __init__(self, cameras: int = DEFAULT_CAMERAS, rate: float = 240.0, seed: int = DEFAULT_SEED,
+                 exposure_us: float = 500.0,
                  faults: list[Fault] | None = None, render: Renderer | None = None, board_jitter_us: float = 5.0,
                  scene=None, camera_models: list | None = None, sensor: Sensor | None = None, blur: bool = True):
-        if not 1 <= cameras <= 64:
-            raise RigSpecError(f"a sim rig has 1..64 cameras, not {cameras}")
+        _check_cameras(cameras)
         if not 0 < rate <= 2000:
             raise RigSpecError(f"sim rig rate {rate} Hz is outside 0..2000 Hz")
         self.rate = rate
@@ -186,10 +209,10 @@ class SimRig:
 
         cam = self.camera(name)
         delay_ns = round(cam.sim.trigger_delay_us * 1000)
-        t0, t1 = cam._render.exposure_times(k, delay_ns, delay_ns + round(cam.sim.exposure_us * 1000),
+        t0, t1 = cam.render.exposure_times(k, delay_ns, delay_ns + round(cam.sim.exposure_us * 1000),
                                             self.period_ns())
-        return view_truth(cam._render.camera, self.scene, t0, t1, blur=cam._render.blur,
-                          optics=cam._render.optics, seed=self.seed)[0]
+        return view_truth(cam.render.camera, self.scene, t0, t1, blur=cam.render.blur,
+                          optics=cam.render.optics, seed=self.seed)[0]
 
     @classmethod
     def from_spec(cls, spec: str, faults: list[str] = (), **kw) -> "SimRig":

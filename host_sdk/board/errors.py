@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from firmware_proto.errors import MocapRigError
 
-class BoardError(Exception):
+
+class BoardError(MocapRigError):
     """Anything that went wrong talking to a trigger board."""
 
 
@@ -46,5 +48,9 @@ class StrobeOverflow(BoardError):
         self.capacity = capacity
 
 
-class BadURL(BoardError):
+class BadURL(BoardError, ValueError):
     """A board URL this SDK cannot open."""
+
+
+class BoardConfigError(BoardError, ValueError):
+    """A strobe configuration the board cannot run (rate, count, channels)."""

@@ -2,7 +2,9 @@
 
     serial:///dev/ttyACM0   or a bare device path    USB CDC (or any serial port)
     usb://1209:4d52[/SERIAL]                         USB vendor interface through pyusb
-    sim://[?ppm=P&jitter_us=J&seed=S&link=pty|usb]   a mock board (hw_mocks) behind a real pty or pyusb backend
+    sim://[?ppm=P&...]                               a mock board, from the hw_mocks plugin
+
+Schemes are plugins (host_sdk.plugins, entry point group ``mocap_rig.boards``); these two are built in.
 
 A transport moves bytes only; framing and meaning live in firmware_proto.protocol.
 """
@@ -10,13 +12,13 @@ A transport moves bytes only; framing and meaning live in firmware_proto.protoco
 from __future__ import annotations
 
 import errno
-import importlib
 import logging
 import os
 from typing import Callable, Protocol
-from urllib.parse import parse_qs, urlsplit
+from urllib.parse import urlsplit
 
 from firmware_proto import protocol as P
+from host_sdk.plugins import BOARDS
 
 from .discovery import serial_of
 from .errors import BadURL, BoardDisconnected, BoardError
@@ -137,47 +139,6 @@ class USBTransport:
             log.debug("closing %s", self.description, exc_info=True)
 
 
-class SimTransport:
-    """A mock board started for this link; closing the link stops the board."""
-
-    def __init__(self, query: str = ""):
-        opts = {k: v[-1] for k, v in parse_qs(query, strict_parsing=False).items()}
-        link = opts.pop("link", "pty")
-        kwargs = {}
-        for key, cast in (("ppm", float), ("jitter_us", float), ("seed", int), ("board_id", str), ("channels", int)):
-            if key in opts:
-                try:
-                    kwargs[key] = cast(opts.pop(key))
-                except ValueError as exc:
-                    raise BadURL(f"sim:// option {key}: {exc}") from exc
-        if opts:
-            raise BadURL(f"unknown sim:// options {sorted(opts)}; known: ppm, jitter_us, seed, board_id, channels, link")
-        # The SDK reaches hw_mocks only through this URL (DESIGN.md).
-        board_mod = importlib.import_module("hw_mocks.board")
-        self.board = board_mod.MockTriggerBoard(**kwargs)
-        try:
-            if link == "pty":
-                self._inner: Transport = SerialTransport(self.board.open_pty())
-            elif link == "usb":
-                self._inner = USBTransport(P.USB_VID, P.USB_PID, backend=self.board.usb_backend())
-            else:
-                raise BadURL(f"sim:// link must be pty or usb, not {link!r}")
-        except BaseException:
-            self.board.close()
-            raise
-        self.description = f"sim://?link={link} ({self._inner.description})"
-
-    def read(self, timeout: float) -> bytes:
-        return self._inner.read(timeout)
-
-    def write(self, data: bytes) -> None:
-        self._inner.write(data)
-
-    def close(self) -> None:
-        self._inner.close()
-        self.board.close()
-
-
 def _parse_vid_pid(text: str) -> tuple[int, int, str | None]:
     head, _, serial_number = text.partition("/")
     try:
@@ -187,43 +148,37 @@ def _parse_vid_pid(text: str) -> tuple[int, int, str | None]:
         raise BadURL(f"usb:// needs VID:PID in hex, e.g. usb://{P.USB_VID:04x}:{P.USB_PID:04x}, not {text!r}") from exc
 
 
-def _open_serial(rest: str, **kw) -> Transport:
+def open_serial(rest: str, **kw) -> Transport:
+    """serial://PATH -> the port at PATH (the ``mocap_rig.boards`` entry point ``serial``)."""
     return SerialTransport(rest, **kw)
 
 
-def _open_usb(rest: str, **kw) -> Transport:
+def open_usb(rest: str, **kw) -> Transport:
+    """usb://VID:PID[/SERIAL] -> that device's vendor interface (entry point ``usb``)."""
     vid, pid, serial_number = _parse_vid_pid(rest)
     return USBTransport(vid, pid, serial_number, **kw)
 
 
-def _open_sim(rest: str, **kw) -> Transport:
-    return SimTransport(rest.lstrip("?"))
-
-
-SCHEMES: dict[str, Callable[..., Transport]] = {
-    "serial": _open_serial,
-    "usb": _open_usb,
-    "sim": _open_sim,
-}
-
-
 def register_scheme(scheme: str, factory: Callable[..., Transport]) -> None:
-    """Let an integrator add a link kind (factory(rest_of_url, **kw) -> Transport)."""
-    SCHEMES[scheme] = factory
+    """Add a link kind for this process: factory(rest_of_url, **kw) -> Transport.
+
+    A package adds one for good through the ``mocap_rig.boards`` entry point group (host_sdk.plugins).
+    """
+    BOARDS.register(scheme, factory)
 
 
 def open_transport(url: str, **kw) -> Transport:
-    """URL -> an open Transport; raises BadURL or BoardDisconnected with what to do."""
+    """URL -> an open Transport; raises BadURL or BoardDisconnected with what to do.
+
+    The scheme's factory (an entry point of group ``mocap_rig.boards``) gets the URL after
+    ``scheme://`` and kw.
+    """
     if url.startswith("/") or url.startswith("COM") or os.path.exists(url):
         return SerialTransport(url, **kw)
-    parts = urlsplit(url)
-    factory = SCHEMES.get(parts.scheme)
+    scheme = urlsplit(url).scheme
+    factory = BOARDS.get(scheme) if scheme and url.startswith(scheme + "://") else None
     if factory is None:
-        raise BadURL(f"unknown board URL {url!r}; use serial:///dev/ttyACM0, usb://VID:PID[/SERIAL] or sim://")
-    if parts.scheme == "serial":
-        rest = url[len("serial://"):]
-    elif parts.scheme == "sim":
-        rest = parts.query
-    else:
-        rest = url[len(parts.scheme) + 3:]
-    return factory(rest, **kw)
+        installed = ", ".join(f"{s}://" for s in BOARDS.names()) or "none"
+        raise BadURL(f"unknown board URL {url!r}; installed board schemes: {installed} "
+                     "(e.g. serial:///dev/ttyACM0, or a bare device path)")
+    return factory(url[len(scheme) + 3:], **kw)

@@ -1,4 +1,4 @@
-"""Camera backends chosen by URL: sim://, uvc://, oak://. Each backend's library loads on first open."""
+"""Camera backends chosen by URL (uvc://, oak://, and any plugin's: sim://, ...). Each loads on first open."""
 
 from .base import Camera, CameraDisconnected, CameraError, CameraInfo, CameraTimeout, open_camera, register_scheme
 from .discovery import FoundCamera, find_cameras

@@ -1,21 +1,24 @@
 """The one small camera interface, and opening cameras by URL.
 
-    sim://NAME      a mock camera on the simulated rig (hw_mocks)
     uvc://INDEX     a UVC camera through OpenCV: free-running, host timestamps only
     oak://MXID      a Luxonis OAK camera through depthai, externally triggered (FSIN)
+    sim://NAME      a mock camera on the simulated rig (the hw_mocks plugin)
+
+Schemes are plugins (host_sdk.plugins, entry point group ``mocap_rig.cameras``), built in or not.
 """
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 from typing import Callable, Protocol
 from urllib.parse import urlsplit
 
+from firmware_proto.errors import MocapRigError
+from host_sdk.plugins import CAMERAS
 from sync.types import Frame
 
 
-class CameraError(Exception):
+class CameraError(MocapRigError):
     """Anything that went wrong with a camera."""
 
 
@@ -63,26 +66,21 @@ class Camera(Protocol):
         """Release the device; idempotent."""
 
 
-SCHEMES: dict[str, str | Callable[..., Camera]] = {
-    # Lazy, so that opening one kind never imports another kind's heavy library.
-    "sim": "host_sdk.cameras.sim:open_sim",
-    "uvc": "host_sdk.cameras.uvc:open_uvc",
-    "oak": "host_sdk.cameras.oak:open_oak",
-}
+def register_scheme(scheme: str, factory: Callable[..., Camera]) -> None:
+    """Add a camera kind for this process: factory(url, **kw) -> Camera.
 
-
-def register_scheme(scheme: str, factory: Callable[..., Camera] | str) -> None:
-    """Add a camera kind: factory(url, **kw) -> Camera, or "module:function"."""
-    SCHEMES[scheme] = factory
+    A package adds one for good through the ``mocap_rig.cameras`` entry point group
+    (host_sdk.plugins); its module loads only when a URL of its scheme is opened, so that
+    opening one kind never imports another kind's heavy library.
+    """
+    CAMERAS.register(scheme, factory)
 
 
 def open_camera(url: str, **kw) -> Camera:
-    """URL -> an open Camera."""
+    """URL -> an open Camera, by the factory its scheme names (CameraError listing the installed schemes)."""
     scheme = urlsplit(url).scheme
-    factory = SCHEMES.get(scheme)
+    factory = CAMERAS.get(scheme) if scheme and url.startswith(scheme + "://") else None
     if factory is None:
-        raise CameraError(f"unknown camera URL {url!r}; use sim://NAME, uvc://INDEX or oak://MXID")
-    if isinstance(factory, str):
-        mod, _, fn = factory.partition(":")
-        factory = getattr(importlib.import_module(mod), fn)
+        installed = ", ".join(f"{s}://" for s in CAMERAS.names()) or "none"
+        raise CameraError(f"unknown camera URL {url!r}; installed camera schemes: {installed}")
     return factory(url, **kw)

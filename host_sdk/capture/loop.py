@@ -20,6 +20,7 @@ import threading
 import time
 from typing import Callable, Iterator
 
+from firmware_proto.errors import MocapRigError
 from host_sdk.board import TriggerBoard
 from host_sdk.board.errors import BoardError
 from host_sdk.cameras.base import Camera, CameraError
@@ -35,7 +36,7 @@ from .grabber import Detector, Grabber
 log = logging.getLogger(__name__)
 
 
-class CaptureError(RuntimeError):
+class CaptureError(MocapRigError, RuntimeError):
     """The capture loop cannot start or go on (the board failed); the message says what to do."""
 
 

@@ -1,18 +1,17 @@
-"""Open a whole rig from `--rig`: a rig file (real hardware), or the built-in simulated rig.
+"""Open a whole rig from `--rig`: a rig file (real hardware), or a rig spec a plugin opens.
 
     with open_rig("studio.toml") as rig:          # or "sim", "sim:cameras=8,rate=240"
         cap = Capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, ...)
 
 A rig file's board is opened with TriggerBoard.open(url) and its cameras with
-open_camera(url), named as the file names them. ``sim[:...]`` starts hw_mocks' SimRig,
-reached lazily by name as the sim:// camera URL does, so the SDK does not import hw_mocks
-otherwise.
+open_camera(url), named as the file names them. A spec ``NAME[:options]`` whose NAME is a
+``mocap_rig.rigs`` entry point (host_sdk.plugins) goes to that plugin: ``sim`` is the
+simulated rig of hw_mocks, found the way a third-party rig would be.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import logging
 import math
 import os
@@ -20,13 +19,19 @@ from typing import Any
 
 from host_sdk.board import TriggerBoard
 from host_sdk.cameras.base import Camera, CameraError, open_camera
+from host_sdk.errors import UsageError
 from host_sdk.io.rigfile import RigFile
+from host_sdk.plugins import RIGS
 
 log = logging.getLogger(__name__)
 
 
-def is_sim_spec(spec: str) -> bool:
-    return spec == "sim" or spec.startswith("sim:")
+def rig_plugin(spec: str):
+    """The opener of the rig plugin a spec names (``NAME`` or ``NAME:options``); None for a rig file."""
+    head = spec.partition(":")[0]
+    if not head or any(c in head for c in "/\\."):
+        return None  # a path (a rig file that is not there says so when loaded)
+    return RIGS.get(head)
 
 
 class _Renamed:
@@ -54,16 +59,23 @@ class _Renamed:
 
 
 class OpenRig:
-    """An open rig: board, cameras, strobe rate and the description a take stores."""
+    """An open rig: board, cameras, strobe rate and the description a take stores.
 
-    def __init__(self, board: TriggerBoard, cameras: list, rate_hz: float, description: dict, sim: Any = None,
-                 exposure_us: float | None = None):
+    backend: what a rig plugin started to run the rig (the simulated rig, say), closed after
+    the devices; None for a rig file. lags_real_time: the cameras may deliver frames later
+    than real hardware would (a simulated scene rendered on a small machine), so a capture
+    should wait for them rather than call them missing.
+    """
+
+    def __init__(self, board: TriggerBoard, cameras: list, rate_hz: float, description: dict, backend: Any = None,
+                 exposure_us: float | None = None, lags_real_time: bool = False):
         self.board = board
         self.cameras = cameras
         self.rate_hz = rate_hz
         self.description = description
-        self.sim = sim
+        self.backend = backend
         self.exposure_us = exposure_us
+        self.lags_real_time = lags_real_time
 
     @property
     def camera_names(self) -> list[str]:
@@ -76,8 +88,8 @@ class OpenRig:
             except CameraError as exc:
                 log.warning("closing %s: %s", c.info.name, exc)
         self.board.close()
-        if self.sim is not None:
-            self.sim.close()
+        if self.backend is not None:
+            self.backend.close()
 
     def __enter__(self) -> "OpenRig":
         return self
@@ -87,18 +99,24 @@ class OpenRig:
 
 
 def open_rig(spec: str | os.PathLike, *, rate_hz: float | None = None, cameras: int | None = None,
-             faults: list[str] = (), seed: int | None = None, render=None) -> OpenRig:
-    """`--rig` -> an open rig. cameras, faults, seed and render apply to the simulated rig only."""
+             faults: list[str] = (), seed: int | None = None, panel: bool = False) -> OpenRig:
+    """`--rig` -> an open rig.
+
+    cameras, faults and seed are for a rig plugin (the simulated rig); a rig file names its
+    own cameras. panel: the cameras must see the LED timecode panel (sync-test), which a
+    simulated rig then renders and a real rig has on its wall.
+    """
     spec_s = os.fspath(spec)
     if rate_hz is not None and not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError(f"--rate must be a positive, finite rate in Hz, got {rate_hz}")
+        raise UsageError(f"--rate must be a positive, finite rate in Hz, got {rate_hz}")
     if cameras is not None and cameras < 1:
-        raise ValueError(f"--cameras must be at least 1, got {cameras}")
-    if is_sim_spec(spec_s):
-        return _open_sim(spec_s, rate_hz=rate_hz, cameras=cameras, faults=list(faults), seed=seed, render=render)
+        raise UsageError(f"--cameras must be at least 1, got {cameras}")
+    opener = rig_plugin(spec_s)
+    if opener is not None:
+        return opener(spec_s, rate_hz=rate_hz, cameras=cameras, faults=list(faults), seed=seed, panel=panel)
     extra = [n for n, v in (("--cameras", cameras), ("--fault", list(faults) or None), ("--seed", seed)) if v is not None]
     if extra:
-        raise ValueError(f"{' and '.join(extra)} apply to the simulated rig (--rig sim) only; the rig file "
+        raise UsageError(f"{' and '.join(extra)} apply to the simulated rig (--rig sim) and other rig plugins only; the rig file "
                          f"{spec_s} names its own cameras")
     rf = RigFile.load(spec_s)
     return open_rig_file(rf, rate_hz=rate_hz)
@@ -125,23 +143,3 @@ def open_rig_file(rf: RigFile, *, rate_hz: float | None = None) -> OpenRig:
     if rf.path is not None:
         desc["path"] = str(rf.path)
     return OpenRig(board, cams, rf.rate_hz if rate_hz is None else rate_hz, desc)
-
-
-def _open_sim(spec: str, *, rate_hz, cameras, faults, seed, render) -> OpenRig:
-    rigs = importlib.import_module("hw_mocks.rig")
-    kw = {k: v for k, v in (("cameras", cameras), ("rate", rate_hz), ("seed", seed), ("render", render))
-          if v is not None}  # the spec's own values stand unless an option overrides them
-    sim = rigs.SimRig.from_spec(spec, faults=faults, **kw)
-    try:
-        board = TriggerBoard.open(sim.board_url)
-        cams = [open_camera(f"sim://{n}", rig=sim) for n in sim.camera_names]
-    except BaseException:
-        sim.close()
-        raise
-    desc = {
-        "version": 1, "name": "sim", "sim": spec, "faults": faults, "seed": sim.seed,
-        "board": {"url": sim.board_url, "rate_hz": sim.rate},
-        "cameras": [{"name": c.info.name, "url": c.info.url, "resolution": [c.info.width, c.info.height],
-                     "exposure_us": s.exposure_us} for c, s in zip(cams, sim.sims)],
-    }
-    return OpenRig(board, cams, sim.rate, desc, sim=sim)

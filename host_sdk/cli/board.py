@@ -8,6 +8,7 @@ from dataclasses import asdict
 
 from host_sdk.board import TriggerBoard
 from host_sdk.board.errors import BoardDisconnected, BoardTimeout
+from host_sdk.errors import UsageError
 
 from .common import add_board_arg, emit
 
@@ -56,7 +57,7 @@ def run_status(args) -> int:
 
 def run_ping(args) -> int:
     if args.count < 1:
-        raise ValueError(f"--count must be at least 1, got {args.count}")
+        raise UsageError(f"--count must be at least 1, got {args.count}")
     with TriggerBoard.open(args.board) as board:
         pongs = [board.ping() for _ in range(args.count)]
     rtts = [p.rtt_us for p in pongs]
@@ -78,9 +79,9 @@ def _progress(total: int, enabled: bool):
 
 def run_strobe(args) -> int:
     if args.count < 1:
-        raise ValueError(f"--count must be at least 1, got {args.count}")
+        raise UsageError(f"--count must be at least 1, got {args.count}")
     if not args.rate > 0:
-        raise ValueError(f"--rate must be positive, got {args.rate}")
+        raise UsageError(f"--rate must be positive, got {args.rate}")
     received = []
     error = None
     timeout = max(1.0, 5.0 / args.rate)

@@ -10,11 +10,12 @@ import math
 import time
 from pathlib import Path
 
+from host_sdk.errors import UsageError
 from host_sdk.geometry.calibration import QualityGates
 from host_sdk.geometry.errors import CalibrationError
 
 from . import calibrate_extrinsics
-from .common import emit
+from .common import add_subcommands, emit
 
 __all__ = ["add_parser", "expand_images", "gates_from_args", "check_number", "check_outputs"]
 
@@ -30,6 +31,7 @@ def add_parser(sub) -> None:
     csub.required = True
     _add_intrinsics(csub)
     calibrate_extrinsics.add_commands(csub)
+    add_subcommands(csub, "calibrate")  # e.g. a package's `calibrate dlt`
 
 
 def add_gate_args(p, min_coverage: float | None = None) -> None:
@@ -44,7 +46,7 @@ def add_gate_args(p, min_coverage: float | None = None) -> None:
 
 def check_number(option: str, value: float, low: float | None = None, high: float | None = None,
                  low_open: bool = False) -> float:
-    """value if finite and within [low, high] ((low, high] with low_open); else ValueError naming option."""
+    """value if finite and within [low, high] ((low, high] with low_open); else UsageError naming option."""
     if value is None:
         return value
     ok = math.isfinite(value) and (low is None or (value > low if low_open else value >= low)) and (
@@ -53,7 +55,7 @@ def check_number(option: str, value: float, low: float | None = None, high: floa
         rule = ("above " if low_open else "at least ") + f"{low:g}" if low is not None else ""
         if high is not None:
             rule = f"from {low:g} to {high:g}" if low is not None and not low_open else rule + f" and at most {high:g}"
-        raise ValueError(f"{option} must be a finite number{' ' + rule if rule else ''}, got {value:g}")
+        raise UsageError(f"{option} must be a finite number{' ' + rule if rule else ''}, got {value:g}")
     return value
 
 
@@ -66,7 +68,7 @@ def check_outputs(out: str | None = None, report: str | None = None) -> None:
     if report:
         check_writable(report, "--report")
         if Path(report).suffix.lower() != ".png":
-            raise ValueError(f"--report {report}: the quality report is a PNG image; give a name ending in .png")
+            raise UsageError(f"--report {report}: the quality report is a PNG image; give a name ending in .png")
 
 
 def gates_from_args(args) -> QualityGates:
@@ -100,7 +102,7 @@ def _add_intrinsics(csub) -> None:
 
 
 def expand_images(items: list[str]) -> list[Path]:
-    """Files, folders and glob patterns -> image paths (sorted within each item). None found: ValueError."""
+    """Files, folders and glob patterns -> image paths (sorted within each item). None found: UsageError."""
     out: list[Path] = []
     for item in items:
         if any(ch in item for ch in "*?["):
@@ -110,9 +112,9 @@ def expand_images(items: list[str]) -> list[Path]:
         elif Path(item).is_file():
             out.append(Path(item))
         else:
-            raise ValueError(f"image {item!r} does not exist; give image files, folders or glob patterns")
+            raise UsageError(f"image {item!r} does not exist; give image files, folders or glob patterns")
     if not out:
-        raise ValueError(f"no images found in {' '.join(items) or '(nothing given)'}; give image files "
+        raise UsageError(f"no images found in {' '.join(items) or '(nothing given)'}; give image files "
                          f"({', '.join(IMAGE_SUFFIXES)}), folders or glob patterns, or --live URL")
     return out
 
@@ -150,9 +152,9 @@ def run_intrinsics(args) -> int:
     flags = cv2.CALIB_FIX_K3 if args.fix_k3 else 0
     if args.live:
         if args.images:
-            raise ValueError("give either IMAGES or --live URL, not both")
+            raise UsageError("give either IMAGES or --live URL, not both")
         if args.views < 3:
-            raise ValueError(f"--views must be at least 3 (calibration needs 3 views, 10 or more is better), "
+            raise UsageError(f"--views must be at least 3 (calibration needs 3 views, 10 or more is better), "
                              f"got {args.views}")
         check_number("--seconds", args.seconds, 0, low_open=True)
         check_number("--min-shift", args.min_shift, 0)

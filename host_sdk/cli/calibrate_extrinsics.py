@@ -18,6 +18,8 @@ import math
 
 import numpy as np
 
+from host_sdk.errors import UsageError
+
 from .common import emit
 
 __all__ = ["add_commands", "blobs_from_take", "run_wand", "run_ground"]
@@ -86,7 +88,7 @@ def blobs_from_take(take, max_blobs: int) -> np.ndarray:
                 row[cams.index(name), :len(xy)] = xy
         rows.append(row)
     if not rows:
-        raise ValueError(f"{take.path}: the take has no framesets; record the wand or L-frame first")
+        raise UsageError(f"{take.path}: the take has no framesets; record the wand or L-frame first")
     return np.stack(rows, axis=1)
 
 
@@ -95,14 +97,14 @@ def _open_take(path: str):
 
     take = Take.open(path)
     if not take.cameras:
-        raise ValueError(f"{path}: no rig record; is this a take file?")
+        raise UsageError(f"{path}: no rig record; is this a take file?")
     return take
 
 
 def _cameras_for(take, cal, what: str) -> list:
     missing = [n for n in take.cameras if n not in cal.cameras]
     if missing:
-        raise ValueError(f"{what} has no camera(s) {', '.join(missing)} of the take (it has "
+        raise UsageError(f"{what} has no camera(s) {', '.join(missing)} of the take (it has "
                          f"{', '.join(cal.cameras)}); calibrate their intrinsics first")
     return [cal.cameras[n] for n in take.cameras]
 
@@ -124,11 +126,11 @@ def run_wand(args) -> int:
     else:
         middle = args.wand_middle if args.wand_middle is not None else 0.4 * args.wand_length
         if not 0 < middle < args.wand_length:
-            raise ValueError(f"--wand-middle {middle} mm must lie between the ends (0 and {args.wand_length} mm)")
+            raise UsageError(f"--wand-middle {middle} mm must lie between the ends (0 and {args.wand_length} mm)")
         wand = Wand.three_marker(args.wand_length / 1e3, middle / 1e3)
     take = _open_take(args.take)
     if len(take.cameras) < 2:
-        raise ValueError(f"{args.take}: the take has {len(take.cameras)} camera ({', '.join(take.cameras)}); a wand "
+        raise UsageError(f"{args.take}: the take has {len(take.cameras)} camera ({', '.join(take.cameras)}); a wand "
                          "calibration needs at least 2 cameras that see the wand together")
     cameras = _cameras_for(take, load_calibration(args.intrinsics, max_age_days=None), args.intrinsics)
     labelled = label_wand_blobs(blobs_from_take(take, MAX_WAND_BLOBS), wand, cameras)
@@ -155,7 +157,7 @@ def run_wand(args) -> int:
             plot_calibration_report(cal, args.report, gates, wand_lengths_m=st.lengths_mm / 1e3)
         except (OSError, ValueError) as exc:
             kept = f"; the calibration itself was written to {args.out}" if args.out else ""
-            raise ValueError(f"--report {args.report}: cannot write the report ({exc}){kept}") from None
+            raise UsageError(f"--report {args.report}: cannot write the report ({exc}){kept}") from None
     names = [c.name for c in result.cameras]
     lines = [f"wand calibration of {len(names)} cameras from {labelled.shape[1]} framesets of {args.take}",
              f"  reprojection RMS {st.rms_px:.4f} px; wand {st.wand_length_mean_mm:.2f} mm mean, "
@@ -199,7 +201,7 @@ def run_ground(args) -> int:
     take = _open_take(args.take)
     cameras = _cameras_for(take, cal, args.calibration)
     if all(np.array_equal(c.R, np.eye(3)) and not np.any(c.t) for c in cameras):
-        raise ValueError(f"{args.calibration} holds no camera poses (every camera at the origin: intrinsics only, "
+        raise UsageError(f"{args.calibration} holds no camera poses (every camera at the origin: intrinsics only, "
                          f"method {cal.method!r}); run `calibrate wand` first and give its output as --calibration")
     world, S, markers = ground_from_blobs(blobs_from_take(take, MAX_WAND_BLOBS), cameras, geometry)
     moved = dict(cal.cameras)

@@ -8,6 +8,9 @@ import os
 import sys
 from typing import Any
 
+from host_sdk.errors import UsageError
+from host_sdk.plugins import COMMANDS, Registry
+
 DEFAULT_BOARD = "sim://"
 
 
@@ -29,6 +32,14 @@ def emit(obj: Any, as_json: bool, lines: list[str]) -> None:
 
 
 def check_positive(option: str, value: float | None, what: str) -> None:
-    """A positive, finite option value (None: not given); else a one-line ValueError naming the option."""
+    """A positive, finite option value (None: not given); else a one-line UsageError naming the option."""
     if value is not None and not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{option} must be a positive, finite {what}, got {value}")
+        raise UsageError(f"{option} must be a positive, finite {what}, got {value}")
+
+
+def add_subcommands(subparsers, command: str) -> None:
+    """Let plugins add subcommands to `mocap-rig COMMAND`: entry points of group ``mocap_rig.commands.COMMAND``,
+    each a function add_parser(subparsers) as for a top-level command."""
+    group = Registry(f"{COMMANDS.group}.{command}", f"{command} subcommand")
+    for name in group.names():
+        group.load(name)(subparsers)

@@ -1,29 +1,38 @@
-"""`mocap-rig`: the command line. Each command group lives in its own module."""
+"""`mocap-rig`: the command line. Each command group lives in its own module.
+
+Command groups are plugins: each is an entry point of group ``mocap_rig.commands`` (this
+distribution's own ones in pyproject.toml, ``sim`` from hw_mocks, any other package's
+alike) naming a function ``add_parser(subparsers)`` that adds its command with
+``set_defaults(func=run)``; ``run(args)`` returns the exit code. A group with subcommands
+takes more from group ``mocap_rig.commands.<command>`` (``common.add_subcommands``), as
+``calibrate`` does.
+
+A ``MocapRigError`` (bad input, a device that went away) and the OS errors a user causes
+(a missing file, no permission) end the command with one line on stderr and exit code 1.
+Anything else is a bug: its traceback is shown, with a line saying so, and exit code 70.
+"""
 
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import os
 import sys
+import traceback
 
-from host_sdk.board.errors import BoardError
-from host_sdk.cameras.base import CameraError
-from sync.errors import SyncError
-
-from . import board as board_cmds
-from . import calibrate as calibrate_cmds
-from . import devices as devices_cmds
-from . import record as record_cmds
-from . import sim as sim_cmds
-from . import sync_test as sync_test_cmds
-from . import take as take_cmds
+from host_sdk.errors import MocapRigError
+from host_sdk.plugins import COMMANDS, PluginError
 
 log = logging.getLogger("mocap_rig")
 
+EXIT_USER_ERROR = 1
+EXIT_BUG = 70  # sysexits' EX_SOFTWARE: an internal error
+EXIT_INTERRUPTED = 130
 
-class UserError(Exception):
-    """Bad input on the command line: shown as one line, no traceback."""
+# The OS errors a user causes and can fix: a path that is not there, not theirs, of the wrong kind, or a full disk.
+USER_OS_ERRORS = (FileNotFoundError, FileExistsError, PermissionError, IsADirectoryError, NotADirectoryError)
+_USER_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.ENAMETOOLONG}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,13 +40,27 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for module in (sim_cmds, devices_cmds, board_cmds, sync_test_cmds, calibrate_cmds, record_cmds, take_cmds):
-        module.add_parser(sub)
+    names = COMMANDS.names()
+    if not names:
+        raise PluginError("no mocap-rig commands are installed; reinstall mocap-rig (pip install -e .)")
+    for name in names:
+        COMMANDS.load(name)(sub)
     return parser
 
 
+def is_user_error(exc: BaseException) -> bool:
+    """An error the user caused and can fix (one line), as opposed to a bug (a traceback)."""
+    if isinstance(exc, (MocapRigError, *USER_OS_ERRORS)):
+        return True
+    return isinstance(exc, OSError) and exc.errno in _USER_ERRNOS
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    try:
+        parser = build_parser()
+    except MocapRigError as exc:
+        print(f"mocap-rig: error: {exc}", file=sys.stderr)
+        return EXIT_USER_ERROR
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * args.verbose
     logging.basicConfig(level=max(level, logging.DEBUG), format="%(levelname)s %(name)s: %(message)s")
@@ -47,12 +70,17 @@ def main(argv: list[str] | None = None) -> int:
         # The reader went away (`| head`): not an error of ours; keep Python from complaining at exit.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (BoardError, CameraError, SyncError, ValueError, OSError) as exc:
-        print(f"mocap-rig: error: {exc}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         print("mocap-rig: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except Exception as exc:
+        if is_user_error(exc):
+            print(f"mocap-rig: error: {exc}", file=sys.stderr)
+            return EXIT_USER_ERROR
+        traceback.print_exc()
+        print(f"mocap-rig: internal error ({type(exc).__name__}): this is a bug in mocap-rig, not in your input; "
+              "please report it with the traceback above", file=sys.stderr)
+        return EXIT_BUG
 
 
 if __name__ == "__main__":  # python -m host_sdk.cli.main

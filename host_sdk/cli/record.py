@@ -9,7 +9,8 @@ import os
 import sys
 
 from host_sdk.capture import Capture, CaptureError
-from host_sdk.capture.rig import is_sim_spec, open_rig
+from host_sdk.capture.rig import open_rig
+from host_sdk.errors import UsageError
 from host_sdk.io.atomic import check_writable
 from host_sdk.io.take import TakeWriter
 
@@ -54,16 +55,16 @@ def load_detector(spec: str, rate_hz: float):
         return RigDetector(track=TrackParams(model=KalmanModel(dt=1.0 / rate_hz)))
     mod, _, fn = spec.partition(":")
     if not mod or not fn:
-        raise ValueError(f"--detect {spec!r}: give MODULE:FUNCTION (or no value, for host_sdk.vision's tracked detector)")
+        raise UsageError(f"--detect {spec!r}: give MODULE:FUNCTION (or no value, for host_sdk.vision's tracked detector)")
     try:
         f = getattr(importlib.import_module(mod), fn)
     except ImportError as exc:
-        raise ValueError(f"--detect: cannot import {mod} ({exc}); give --detect MODULE:FUNCTION, "
+        raise UsageError(f"--detect: cannot import {mod} ({exc}); give --detect MODULE:FUNCTION, "
                          "a function frame -> Detections") from None
     except AttributeError:
-        raise ValueError(f"--detect: {mod} has no {fn}; give --detect MODULE:FUNCTION") from None
+        raise UsageError(f"--detect: {mod} has no {fn}; give --detect MODULE:FUNCTION") from None
     if not callable(f):
-        raise ValueError(f"--detect: {spec} is not callable")
+        raise UsageError(f"--detect: {spec} is not callable")
     return f
 
 
@@ -72,11 +73,11 @@ def check_options(args) -> None:
     check_positive("--seconds", args.seconds, "number of seconds")
     check_positive("--deadline", args.deadline, "number of seconds")
     if args.sync_every < 1:
-        raise ValueError(f"--sync-every must be at least 1 record, got {args.sync_every}")
+        raise UsageError(f"--sync-every must be at least 1 record, got {args.sync_every}")
     if not (math.isfinite(args.sync_ms) and args.sync_ms >= 0):
-        raise ValueError(f"--sync-ms must be a finite number of milliseconds >= 0, got {args.sync_ms}")
+        raise UsageError(f"--sync-ms must be a finite number of milliseconds >= 0, got {args.sync_ms}")
     if os.path.lexists(args.out):
-        raise ValueError(f"--out {args.out} already exists; a take is never overwritten: choose another path")
+        raise UsageError(f"--out {args.out} already exists; a take is never overwritten: choose another path")
     check_writable(args.out, "--out")
 
 
@@ -84,13 +85,9 @@ def run(args) -> int:
     check_options(args)
     if args.detect and args.detect != DEFAULT_DETECTOR:
         load_detector(args.detect, 1.0)  # a bad MODULE:FUNCTION fails before the rig starts
-    render = None
-    if is_sim_spec(args.rig) and (args.raw or args.detect):
-        from hw_mocks.leds import PanelRenderer  # the simulated cameras then have images to store
-
-        render = PanelRenderer()
+    # With images to store or detect in, a simulated rig's cameras film the LED panel.
     rig = open_rig(args.rig, rate_hz=args.rate, cameras=args.cameras, faults=args.fault, seed=args.seed,
-                   render=render)
+                   panel=bool(args.raw or args.detect))
     with rig:
         detector = load_detector(args.detect, rig.rate_hz) if args.detect else None
 
@@ -107,7 +104,7 @@ def run(args) -> int:
             bar = tqdm(total=count, unit="frameset", file=sys.stderr, leave=False)
         interrupted = False
         deadline = args.deadline
-        if deadline is None and getattr(rig.sim, "scene", None) is not None:
+        if deadline is None and rig.lags_real_time:
             # Mock cameras that render a scene may fall behind real time on a small machine; their
             # frames keep their modelled timestamps and arrive late, so wait for them rather than
             # record them missing (the take then takes longer than --seconds to write).

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from host_sdk.capture.rig import is_sim_spec, open_rig
+from host_sdk.capture.rig import open_rig
 from host_sdk.sync_capture import capture
 from sync.report import Thresholds, analyze
 from sync.timecode import TimecodeDecoder
@@ -20,7 +20,7 @@ def add_parser(sub) -> None:
     p.add_argument("--seconds", type=float, default=5.0, help="length of the test run, s (default 5)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault into the simulated rig, e.g. drop:cam=2,rate=0.05 (repeatable)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulated rig")
+    p.add_argument("--seed", type=int, default=None, help="seed of the simulated rig (default 0)")
     p.add_argument("--max-skew-us", type=float, default=Thresholds.max_skew_us, help="skew limit, µs")
     p.add_argument("--max-drift-ppm", type=float, default=Thresholds.max_board_drift_ppm,
                    help="board clock drift limit against the host, ppm")
@@ -32,13 +32,8 @@ def add_parser(sub) -> None:
 
 
 def _open_rig(args):
-    render = None
-    if is_sim_spec(args.rig):
-        from hw_mocks.leds import PanelRenderer  # the simulated rig's cameras see the LED panel
-
-        render = PanelRenderer()
-    return open_rig(args.rig, rate_hz=args.rate, cameras=args.cameras, faults=args.fault,
-                    seed=args.seed if is_sim_spec(args.rig) else None, render=render)
+    # panel: the cameras see the LED timecode panel (a simulated rig renders it)
+    return open_rig(args.rig, rate_hz=args.rate, cameras=args.cameras, faults=args.fault, seed=args.seed, panel=True)
 
 
 def run(args) -> int:

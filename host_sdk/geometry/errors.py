@@ -1,7 +1,9 @@
 """The geometry layer's exceptions."""
 
+from firmware_proto.errors import MocapRigError
 
-class GeometryError(ValueError):
+
+class GeometryError(MocapRigError, ValueError):
     """Input a geometry function cannot work with (shape, units, degenerate configuration)."""
 
 

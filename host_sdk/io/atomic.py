@@ -13,6 +13,8 @@ import os
 import secrets
 from pathlib import Path
 
+from host_sdk.errors import UsageError
+
 __all__ = ["atomic_write_bytes", "atomic_write_text", "check_writable", "fsync_dir"]
 
 log = logging.getLogger(__name__)
@@ -26,11 +28,11 @@ def check_writable(path: str | Path, what: str = "output file") -> Path:
     path = Path(path)
     parent = path.parent
     if path.is_dir():
-        raise ValueError(f"{what} {path} is a folder; give a file name")
+        raise UsageError(f"{what} {path} is a folder; give a file name")
     if not parent.is_dir():
-        raise ValueError(f"{what} {path}: folder {parent} does not exist; create it first")
+        raise UsageError(f"{what} {path}: folder {parent} does not exist; create it first")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"{what} {path}: folder {parent} is not writable; choose another place")
+        raise UsageError(f"{what} {path}: folder {parent} is not writable; choose another place")
     return path
 
 

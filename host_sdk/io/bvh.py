@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from firmware_proto.errors import MocapRigError
+
 __all__ = ["Bvh", "BvhError", "BvhJoint", "read_bvh", "parse_bvh"]
 
 log = logging.getLogger(__name__)
@@ -31,7 +33,7 @@ _ROT = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
 
 
-class BvhError(ValueError):
+class BvhError(MocapRigError, ValueError):
     """A BVH file this reader cannot use; the message says where and what."""
 
 

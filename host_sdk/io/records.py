@@ -28,6 +28,8 @@ from typing import BinaryIO, Callable, Iterator
 
 import numpy as np
 
+from firmware_proto.errors import MocapRigError
+
 from .atomic import fsync_dir
 
 log = logging.getLogger(__name__)
@@ -38,7 +40,7 @@ _CRC = struct.Struct("<I")
 MAX_PAYLOAD = 256 << 20  # a bigger length is a torn or foreign length field, not a record
 
 
-class RecordError(ValueError):
+class RecordError(MocapRigError, ValueError):
     """A file that is not a record stream of the expected kind and version."""
 
 

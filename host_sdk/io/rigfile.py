@@ -34,14 +34,15 @@ else:  # pragma: no cover - Python 3.10
 
 import tomli_w
 
+from firmware_proto.errors import MocapRigError
+from host_sdk.plugins import BOARDS, CAMERAS, Registry
+
 from .atomic import atomic_write_text
 
 VERSION = 1
-BOARD_SCHEMES = ("serial", "usb", "sim")
-CAMERA_SCHEMES = ("oak", "uvc", "sim")
 
 
-class RigFileError(ValueError):
+class RigFileError(MocapRigError, ValueError):
     """A rig file that cannot be read or used; the message names the file and key."""
 
 
@@ -123,7 +124,7 @@ class RigFile:
         if not isinstance(board, dict):
             raise fail("board", "missing; add a [board] table with url = \"serial:///dev/ttyACM0\"")
         url = _need(board, "url", str, "board.url", fail, 'e.g. url = "serial:///dev/ttyACM0"')
-        _check_url(url, BOARD_SCHEMES, "board.url", fail, allow_path=True)
+        _check_url(url, BOARDS, "board.url", fail, allow_path=True)
         rate = board.get("rate_hz", 240.0)
         if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (math.isfinite(rate) and rate > 0):
             raise fail("board.rate_hz", f"must be a positive number of Hz, got {rate!r}")
@@ -139,7 +140,7 @@ class RigFile:
             if not name:
                 raise fail(f"{key}.name", "is empty; give every camera a name")
             curl = _need(c, "url", str, f"{key}.url", fail, 'e.g. url = "oak://MXID"')
-            _check_url(curl, CAMERA_SCHEMES, f"{key}.url", fail)
+            _check_url(curl, CAMERAS, f"{key}.url", fail)
             res = c.get("resolution")
             if res is not None:
                 if not (isinstance(res, list) and len(res) == 2 and all(isinstance(v, int) and v > 0 for v in res)):
@@ -171,15 +172,18 @@ def _need(table: dict, key: str, typ: type, full_key: str, fail, hint: str):
     return v
 
 
-def _check_url(url: str, schemes: tuple, key: str, fail, allow_path: bool = False) -> None:
-    """allow_path: a board, which takes a bare device path and an empty sim:// too."""
+def _check_url(url: str, schemes: Registry, key: str, fail, allow_path: bool = False) -> None:
+    """Any installed scheme (host_sdk.plugins) is accepted; allow_path: a board, which takes a bare device path too."""
     if allow_path and url.startswith("/"):
         return  # a bare device path, as the board client takes it
     parts = urlsplit(url)
-    if parts.scheme not in schemes or "://" not in url:
-        raise fail(key, f"{url!r} is not a URL this rig understands; use " + ", ".join(f"{s}://..." for s in schemes))
-    if not (parts.netloc or parts.path.strip("/")) and not (allow_path and parts.scheme == "sim"):
-        raise fail(key, f"{url!r} names no device; e.g. {parts.scheme}://{_EXAMPLES[parts.scheme]}")
+    if not parts.scheme or not url.startswith(parts.scheme + "://") or parts.scheme not in schemes:
+        raise fail(key, f"{url!r} is not a URL of an installed {schemes.what}; use "
+                        + ", ".join(f"{s}://..." for s in schemes.names()))
+    example = _EXAMPLES.get(parts.scheme)
+    if example is not None and not (parts.netloc or parts.path.strip("/")):
+        raise fail(key, f"{url!r} names no device; e.g. {parts.scheme}://{example}")
 
 
-_EXAMPLES = {"serial": "/dev/ttyACM0", "usb": "1209:4d52", "oak": "18443010A1B2C3D400", "uvc": "0", "sim": "cam0"}
+# Schemes whose URL must name a device (a plugin's own factory checks its URLs itself).
+_EXAMPLES = {"serial": "/dev/ttyACM0", "usb": "1209:4d52", "oak": "18443010A1B2C3D400", "uvc": "0"}

@@ -30,6 +30,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from firmware_proto.errors import MocapRigError
 from sync.types import Detections, Frame, FrameSet, Strobe
 
 from .records import RecordError, RecordReader, RecordWriter, ScanResult, SyncState
@@ -65,7 +66,7 @@ FRAME_DTYPE = np.dtype([("camera", "<u2"), ("seq", "<i8"), ("t_device_us", "<i8"
                         ("strobe_seq", "<i8"), ("flags", "<i4"), ("extra", "u1")])
 
 
-class TakeError(ValueError):
+class TakeError(MocapRigError, ValueError):
     """A take that cannot be written or read; the message says what to do."""
 
 

@@ -21,10 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_proto.errors import MocapRigError
+
 __all__ = ["KalmanModel", "TrackError", "init_state", "predict", "update", "innovation_variance"]
 
 
-class TrackError(ValueError):
+class TrackError(MocapRigError, ValueError):
     """Tracking input or settings that cannot work; the message says what to change."""
 
 

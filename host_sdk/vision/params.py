@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_proto.errors import MocapRigError
+
 __all__ = ["VisionError", "BlobParams", "MERGED", "SATURATED", "EDGE", "CUT", "TOO_SMALL",
            "TOO_LARGE", "NOT_ROUND", "SMEAR", "REJECTED", "flag_names"]
 
@@ -34,7 +36,7 @@ def flag_names(flags: int) -> list[str]:
     return [n for b, n in _NAMES.items() if int(flags) & b]
 
 
-class VisionError(ValueError):
+class VisionError(MocapRigError, ValueError):
     """An image or setting the detectors cannot work with; the message says what to change."""
 
 

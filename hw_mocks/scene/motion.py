@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from firmware_proto.errors import MocapRigError
 from host_sdk.io.bvh import Bvh, BvhJoint, read_bvh
 
 __all__ = ["CMU_UNIT_M", "BVH_TO_WORLD", "SkeletonMotion", "SceneError", "procedural_walk_bvh"]
@@ -33,7 +34,7 @@ CMU_UNIT_M = 0.0254 / 0.45
 BVH_TO_WORLD = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # Y up -> Z up
 
 
-class SceneError(ValueError):
+class SceneError(MocapRigError, ValueError):
     """A synthetic scene that cannot be built or sampled; the message says what to change."""
 
 

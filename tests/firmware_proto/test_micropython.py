@@ -23,7 +23,7 @@ from firmware_proto import pio_timing as T
 from firmware_proto import protocol as P
 
 PKG = Path(P.__file__).resolve().parent
-PORTABLE = ("__init__.py", "protocol.py", "core.py", "pio_timing.py")
+PORTABLE = ("__init__.py", "errors.py", "protocol.py", "core.py", "pio_timing.py")
 FIRMWARE = sorted((PKG / "firmware").glob("*.py"))
 FUEL = 2_000_000_000
 

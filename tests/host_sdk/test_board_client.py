@@ -13,7 +13,7 @@ from firmware_proto import protocol as P
 from host_sdk.board import (BadURL, BoardDisconnected, BoardNack, BoardTimeout, BoardVersionError,
                             StrobeOverflow, TriggerBoard, find_boards)
 from host_sdk.board.discovery import find_usb_boards
-from host_sdk.board.transports import SimTransport
+from hw_mocks.plugin import SimTransport
 
 REAL_BOARD = os.environ.get("MOCAP_RIG_BOARD")
 SIM_JITTER_US = 20
@@ -192,7 +192,8 @@ def test_other_major_version_is_refused_naming_both():
 
 
 def test_bad_urls_say_what_to_use():
-    with pytest.raises(BadURL, match="serial:///dev/ttyACM0"):
+    # an unknown scheme's error lists the installed ones, the simulated board's plugin among them
+    with pytest.raises(BadURL, match="installed board schemes: serial://, sim://, usb:// .*serial:///dev/ttyACM0"):
         TriggerBoard.open("bogus://x")
     with pytest.raises(BadURL, match="VID:PID"):
         TriggerBoard.open("usb://zz")

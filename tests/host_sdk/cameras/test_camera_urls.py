@@ -12,11 +12,12 @@ from host_sdk.cameras.discovery import find_uvc_cameras, uvc_candidates
 
 
 @pytest.mark.parametrize("url", ["gige://10.0.0.5", "cam0", "/dev/video0"])
-def test_unknown_scheme_names_the_known_ones(url):
+def test_unknown_scheme_names_the_installed_ones(url):
     with pytest.raises(CameraError) as exc:
         open_camera(url)
     msg = str(exc.value)
-    assert msg.startswith(f"unknown camera URL {url!r}") and "uvc://INDEX" in msg and "oak://MXID" in msg
+    # the built-in backends and the simulated rig's plugin, each found through its entry point
+    assert msg == f"unknown camera URL {url!r}; installed camera schemes: oak://, sim://, uvc://"
 
 
 def test_importing_the_sdk_loads_no_camera_library():

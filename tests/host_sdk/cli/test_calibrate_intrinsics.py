@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 import pytest
 
-from host_sdk.cameras.base import SCHEMES, CameraInfo
+from host_sdk.cameras.base import CameraInfo
+from host_sdk.plugins import CAMERAS
 from host_sdk.cli.main import build_parser, main
 from host_sdk.io.calibfile import load_calibration
 from sync.types import Frame
@@ -79,7 +80,7 @@ class PhotoCamera:
 def test_live_frames_match_the_files(shared_data, capsys, monkeypatch):
     photos = sorted((shared_data / "chessboard").glob("left*.jpg"))
     cams = []
-    monkeypatch.setitem(SCHEMES, "photos", lambda url, **kw: cams.append(PhotoCamera(url, photos)) or cams[-1])
+    monkeypatch.setitem(CAMERAS.registered, "photos", lambda url, **kw: cams.append(PhotoCamera(url, photos)) or cams[-1])
     # left11 and left14 differ by 15 px on average: under the default 20 px, left14 would not be kept
     assert main(["calibrate", "intrinsics", "--live", "photos://x", "--views", "13", "--seconds", "30",
                  "--min-shift", "10", "--pattern", "chessboard:9x6:1", "--json"]) == 0

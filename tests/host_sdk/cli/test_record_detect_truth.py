@@ -38,7 +38,7 @@ def recorded(tmp_path_factory):
         truth = {}
         for fs in take.framesets(images=False):
             for name in fs.detections:
-                truth[name, fs.strobe.seq] = rig.sim.view_truth(name, fs.strobe.seq)
+                truth[name, fs.strobe.seq] = rig.backend.view_truth(name, fs.strobe.seq)
     return take, truth, count
 
 

@@ -1,10 +1,12 @@
-"""`mocap-rig sim ...`: simulated hardware as its own process."""
+"""`mocap-rig sim ...`: simulated hardware as its own process (the ``mocap_rig.commands`` entry point ``sim``)."""
 
 from __future__ import annotations
 
 import signal
 import sys
 import threading
+
+from host_sdk.errors import UsageError
 
 
 def add_parser(sub) -> None:
@@ -27,7 +29,7 @@ def add_parser(sub) -> None:
 
 
 def run_board(args) -> int:
-    from hw_mocks.board import MockTriggerBoard
+    from .board import MockTriggerBoard
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -48,16 +50,13 @@ def run_intrinsics(args) -> int:
     from host_sdk.geometry.calibration import Calibration
     from host_sdk.geometry.camera import CameraModel
     from host_sdk.io.calibfile import save_calibration
-    from hw_mocks.rig import parse_rig_spec
-    from hw_mocks.scene import ring_layout
 
-    opts = parse_rig_spec(args.rig)
-    n = opts.get("cameras", 4) if args.cameras is None else args.cameras
-    if n < 1:
-        raise ValueError(f"--cameras must be at least 1, got {n}")
-    # The same layout a SimRig with this spec films its scene through (hw_mocks.rig).
-    cams = ring_layout(n, seed=opts.get("seed", 0))
+    from .rig import camera_layout
+
+    if args.cameras is not None and args.cameras < 1:
+        raise UsageError(f"--cameras must be at least 1, got {args.cameras}")
+    cams = camera_layout(args.rig, cameras=args.cameras)
     cal = Calibration({c.name: CameraModel(c.name, c.size, c.K, c.dist) for c in cams}, method="factory")
     save_calibration(cal, args.out)
-    print(f"wrote the factory intrinsics of {n} simulated cameras to {args.out}", file=sys.stderr)
+    print(f"wrote the factory intrinsics of {len(cams)} simulated cameras to {args.out}", file=sys.stderr)
     return 0

@@ -1,0 +1,113 @@
+"""The simulated hardware as mocap-rig plugins, registered through entry points (pyproject.toml):
+
+    mocap_rig.boards    sim  -> open_board("?ppm=20&seed=1&link=pty|usb")   a mock board started for the link
+    mocap_rig.cameras   sim  -> open_camera("sim://cam0")                   a camera of the running SimRig
+    mocap_rig.rigs      sim  -> open_rig("sim:cameras=8,rate=240", ...)     a whole simulated rig
+    mocap_rig.commands  sim  -> hw_mocks.cli.add_parser                     `mocap-rig sim board|intrinsics`
+
+The SDK finds these exactly as it finds a third-party backend's, and never imports hw_mocks.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+from firmware_proto import protocol as P
+from host_sdk.board import TriggerBoard
+from host_sdk.board.errors import BadURL
+from host_sdk.board.transports import SerialTransport, Transport, USBTransport
+from host_sdk.cameras.base import Camera, CameraError, open_camera
+from host_sdk.capture.rig import OpenRig
+
+from .board import MockTriggerBoard
+from .rig import SimRig, current_rig
+
+_BOARD_OPTIONS = (("ppm", float), ("jitter_us", float), ("seed", int), ("board_id", str), ("channels", int))
+
+
+class SimTransport:
+    """A mock board started for this link; closing the link stops the board."""
+
+    def __init__(self, query: str = ""):
+        opts = {k: v[-1] for k, v in parse_qs(query, strict_parsing=False).items()}
+        link = opts.pop("link", "pty")
+        kwargs: dict[str, Any] = {}
+        for key, cast in _BOARD_OPTIONS:
+            if key in opts:
+                try:
+                    kwargs[key] = cast(opts.pop(key))
+                except ValueError as exc:
+                    raise BadURL(f"sim:// option {key}: {exc}") from exc
+        if opts:
+            raise BadURL(f"unknown sim:// options {sorted(opts)}; known: {', '.join(k for k, _ in _BOARD_OPTIONS)}, link")
+        if link not in ("pty", "usb"):
+            raise BadURL(f"sim:// link must be pty or usb, not {link!r}")
+        try:
+            self.board = MockTriggerBoard(**kwargs)
+        except ValueError as exc:  # an option out of range
+            raise BadURL(f"sim://?{query}: {exc}") from exc
+        try:
+            if link == "pty":
+                self._inner: Transport = SerialTransport(self.board.open_pty())
+            else:
+                self._inner = USBTransport(P.USB_VID, P.USB_PID, backend=self.board.usb_backend())
+        except BaseException:
+            self.board.close()
+            raise
+        self.description = f"sim://?link={link} ({self._inner.description})"
+
+    def read(self, timeout: float) -> bytes:
+        return self._inner.read(timeout)
+
+    def write(self, data: bytes) -> None:
+        self._inner.write(data)
+
+    def close(self) -> None:
+        self._inner.close()
+        self.board.close()
+
+
+def open_board(rest: str, **kw) -> Transport:
+    """sim://[?options] -> a link to a mock board started for it (rest: the URL after sim://)."""
+    return SimTransport(rest.lstrip("?"))
+
+
+def open_sim_camera(url: str, rig: SimRig | None = None, **kw) -> Camera:
+    """sim://NAME -> the mock camera NAME of rig (default: the simulated rig running in this process)."""
+    parts = urlsplit(url)
+    name = parts.netloc or parts.path.lstrip("/")
+    if not name:
+        raise CameraError(f"{url!r} names no camera; use sim://NAME, e.g. sim://cam0")
+    rig = rig or current_rig()
+    if rig is None:
+        raise CameraError(f"{url}: no simulated rig is running in this process, and a rig file cannot start one; "
+                          "for the simulated rig give --rig sim (or sim:cameras=N,rate=HZ) instead of a rig file")
+    return rig.camera(name)
+
+
+def open_rig(spec: str, *, rate_hz: float | None = None, cameras: int | None = None, faults: list[str] = (),
+             seed: int | None = None, panel: bool = False) -> OpenRig:
+    """``sim[:cameras=N,rate=HZ,seed=S,scene=...]`` -> a running simulated rig, opened as an OpenRig.
+
+    Options given override the spec's own values. panel: the cameras film the LED timecode
+    panel (sync-test; record with images), as a real rig's cameras see it on the wall.
+    """
+    from .leds import PanelRenderer
+
+    kw = {k: v for k, v in (("cameras", cameras), ("rate", rate_hz), ("seed", seed)) if v is not None}
+    sim = SimRig.from_spec(spec, faults=list(faults), render=PanelRenderer() if panel else None, **kw)
+    try:
+        board = TriggerBoard.open(sim.board_url)
+        cams = [open_camera(f"sim://{n}", rig=sim) for n in sim.camera_names]
+    except BaseException:
+        sim.close()
+        raise
+    desc = {
+        "version": 1, "name": "sim", "sim": spec, "faults": list(faults), "seed": sim.seed,
+        "board": {"url": sim.board_url, "rate_hz": sim.rate},
+        "cameras": [{"name": c.info.name, "url": c.info.url, "resolution": [c.info.width, c.info.height],
+                     "exposure_us": s.exposure_us} for c, s in zip(cams, sim.sims)],
+    }
+    # A scene's renderer may fall behind real time on a small machine (hw_mocks.scene_render).
+    return OpenRig(board, cams, sim.rate, desc, backend=sim, lags_real_time=sim.scene is not None)
