@@ -265,13 +265,18 @@ class Capture:
             if ended[i] and g.camera_name not in self.asm.gone:
                 self.asm.camera_gone(g.camera_name, g.ended_ns, g.error)
 
-    def _out(self, emitted: list[Emitted]) -> Iterator[FrameSet]:
+    def _out(self, emitted: list[Emitted]) -> list[FrameSet]:
+        """Write a step's framesets to the take, all of them, before the caller gets the first.
+
+        The assembler has let go of them: one the caller never takes (Ctrl-C or a break
+        while the generator sits at an earlier one of the batch) would otherwise be lost.
+        """
         for e in emitted:
             self.framesets_out += 1
             self.complete_out += not e.frameset.missing
             if self.take is not None:
                 self.take.write_frameset(e.frameset, reasons=e.reasons, flags=e.flags, raw=self.raw)
-            yield e.frameset
+        return [e.frameset for e in emitted]
 
     def _flush_side(self) -> None:
         extras = self.asm.take_extras()

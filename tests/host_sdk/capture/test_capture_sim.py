@@ -222,6 +222,26 @@ def test_ctrl_c_in_the_callers_loop_stops_threads_and_flushes_the_take(tmp_path)
     assert len(seqs) == len(take.strobes)  # every strobe the board sent has its frameset
 
 
+def test_framesets_decided_together_all_reach_the_take_when_the_caller_stops_midway(tmp_path):
+    # The caller stalls, so that the next step decides many framesets at once, and is interrupted
+    # after taking the first of them: the rest of that batch must reach the take all the same.
+    with SimRig.from_spec("sim:cameras=2,rate=240", seed=4) as rig:
+        board, cams = open_rig(rig)
+        writer = TakeWriter(tmp_path / "s.take", rig={"version": 1}, cameras=rig.camera_names)
+        got = []
+        with board:
+            with pytest.raises(KeyboardInterrupt):
+                with Capture(board, cams, rate_hz=240, take=writer) as cap:
+                    for fs in cap.framesets():
+                        got.append(fs)
+                        if len(got) == 100:
+                            threading.Event().wait(0.3)  # ~70 strobes' framesets become due meanwhile
+                        if len(got) == 101:
+                            raise KeyboardInterrupt
+    seqs = [fs.strobe.seq for fs in Take.open(tmp_path / "s.take").framesets()]
+    assert seqs == list(range(len(seqs))) and len(seqs) > 150
+
+
 def test_frames_later_than_the_deadline_are_kept_as_late_never_placed_wrong(tmp_path):
     # For 0.5 s, 1.5 s into the run, every frame reaches the host 0.9 s late: past the 0.7 s deadline.
     with SimRig.from_spec("sim:cameras=2,rate=240", faults=["host-latency:ms=900"], seed=11) as rig:
