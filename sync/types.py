@@ -51,12 +51,29 @@ class Detections(NamedTuple):
     flags: Any
 
 
+# Why a camera has no frame in a frameset (FrameSet.missing; a take stores the code beside it).
+MISSING_DROPPED = 1      # the device (or the link) lost it: the associator saw no frame
+MISSING_HOST_BUFFER = 2  # it reached the host, but the grab ring was full and it was shed
+MISSING_DISCONNECTED = 3  # the camera had gone away
+MISSING_TIMEOUT = 4      # nothing decided by the frameset's deadline (may arrive later: late)
+MISSING_UNSYNCED = 5     # the camera does not follow the strobes (free-running, other rate)
+MISSING_NAMES = {MISSING_DROPPED: "dropped", MISSING_HOST_BUFFER: "host_buffer",
+                 MISSING_DISCONNECTED: "disconnected", MISSING_TIMEOUT: "timeout", MISSING_UNSYNCED: "unsynced"}
+
+# Why a frame is in no frameset (an extra frame).
+EXTRA_LATE = 1        # decided after its frameset had gone out
+EXTRA_DUPLICATE = 2   # a second frame for a strobe that already has one
+EXTRA_UNEXPECTED = 3  # matches no strobe
+EXTRA_NAMES = {EXTRA_LATE: "late", EXTRA_DUPLICATE: "duplicate", EXTRA_UNEXPECTED: "unexpected"}
+
+
 class FrameSet(NamedTuple):
     """Everything the rig saw at one strobe: what the capture loop hands on.
 
     frames: camera name -> Frame (image or not) for the cameras that delivered this strobe.
     detections: camera name -> Detections, where detection ran.
-    missing: names of the rig's cameras with no frame for this strobe (dropped, unplugged, late).
+    missing: names of the rig's cameras with no frame for this strobe (dropped, unplugged, late);
+        why each one is missing is a MISSING_* code, which the capture hands on beside it.
     """
 
     strobe: Strobe

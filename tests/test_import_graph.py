@@ -131,3 +131,30 @@ def test_the_check_sees_a_relative_import_closing_a_cycle(tmp_path):
     assert len(problems) == 1 and "import cycle between packages" in problems[0]
     assert imports_of(root / "sync/a.py", "sync.a") == [(1, "sync.b")]
     assert imports_of(root / "firmware_proto/p.py", "firmware_proto.p") == [(1, "sync")]
+
+
+def private_imports(root: Path) -> list[str]:
+    """"module imports other._name" for every underscore name imported from another module."""
+    out = []
+    for pkg in PACKAGES:
+        for path in sorted((root / pkg).rglob("*.py")):
+            mod = module_name(root, path)
+            package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ImportFrom) and node.module != "__future__":
+                    base = package.split(".")[: len(package.split(".")) - node.level + 1] if node.level else []
+                    src = ".".join(base + ([node.module] if node.module else []))
+                    out += [f"{mod} imports {src}.{a.name}" for a in node.names
+                            if a.name.startswith("_") and not a.name.startswith("__")]
+    return out
+
+
+# Crossings inside sync/ that issue 18 (the drift work) takes apart; no other may appear.
+KNOWN_IN_SYNC = ["sync.online imports sync.associate._as_clock", "sync.online imports sync.camclock._ls",
+                 "sync.online imports sync.online_state._Cam", "sync.online imports sync.online_state._confidence1",
+                 "sync.online imports sync.online_state._Rec"]
+
+
+def test_no_module_imports_another_modules_private_names():
+    found = private_imports(ROOT)
+    assert [f for f in found if f not in KNOWN_IN_SYNC] == []

@@ -7,7 +7,7 @@ strobe the associator assigned it; DUPLICATE and UNEXPECTED frames go under none
 
 A frameset goes out when every camera has been decided for its strobe (a frame, or the
 associator's Dropped) or when its deadline passes; its missing cameras carry a reason
-(take.MISSING_*). Framesets go out in strobe order, one per strobe. A frame decided after
+(sync.types.MISSING_*). Framesets go out in strobe order, one per strobe. A frame decided after
 its frameset went out is LATE: it is kept as an extra frame, not placed.
 """
 
@@ -17,11 +17,10 @@ import collections
 import logging
 from dataclasses import dataclass, field
 
-from host_sdk.io.take import (EXTRA_DUPLICATE, EXTRA_LATE, EXTRA_UNEXPECTED, MISSING_DISCONNECTED,
-                              MISSING_DROPPED, MISSING_HOST_BUFFER, MISSING_TIMEOUT, MISSING_UNSYNCED)
 from sync.associate import DUPLICATE, UNEXPECTED
 from sync.online import Assignment, CameraEvent, Dropped, OnlineAssociator
-from sync.types import FrameSet, Strobe
+from sync.types import (EXTRA_DUPLICATE, EXTRA_LATE, EXTRA_UNEXPECTED, MISSING_DISCONNECTED, MISSING_DROPPED,
+                        MISSING_HOST_BUFFER, MISSING_TIMEOUT, MISSING_UNSYNCED, FrameSet, Strobe)
 
 from .grabber import Grabbed
 
@@ -172,6 +171,11 @@ class FrameSetAssembler:
                 break
             out.append(self._emit(slot))
         return out
+
+    @property
+    def waiting(self) -> int:
+        """Framesets begun (a strobe or a frame came for them) and not out yet."""
+        return len(self._slots)
 
     def acquiring(self) -> bool:
         """A camera has frames waiting but the associator has placed none of its frames yet."""

@@ -210,7 +210,7 @@ class Capture:
     def _drain(self, settle_s: float) -> Iterator[FrameSet]:
         """After the board stopped: wait for frames in flight, then decide and emit the rest."""
         until = time.monotonic() + settle_s
-        while time.monotonic() < until and self.asm._slots:
+        while time.monotonic() < until and self.asm.waiting:
             # No more strobes: a camera not locked yet only locks at finish(), so no deadline then.
             yield from self._step(ping=False, deadlines=not self.asm.acquiring())
             self._wake.wait(0.005)

@@ -31,7 +31,10 @@ from typing import Callable, Iterator
 import numpy as np
 
 from firmware_proto.errors import MocapRigError
-from sync.types import Detections, Frame, FrameSet, Strobe
+# The reason codes are the capture's vocabulary (sync.types); a take stores them as they are.
+from sync.types import (EXTRA_DUPLICATE, EXTRA_LATE, EXTRA_NAMES, EXTRA_UNEXPECTED, MISSING_DISCONNECTED,  # noqa: F401
+                        MISSING_DROPPED, MISSING_HOST_BUFFER, MISSING_NAMES, MISSING_TIMEOUT, MISSING_UNSYNCED,
+                        Detections, Frame, FrameSet, Strobe)
 
 from .records import RecordError, RecordReader, RecordWriter, ScanResult, SyncState
 
@@ -41,21 +44,6 @@ MAGIC = b"MOCAPTAK"
 VERSION = 1
 
 RIG, STROBES, FRAMESET, DETECTIONS, IMAGE, FRAMES, EVENT, END = range(1, 9)
-
-# Why a camera has no frame in a frameset.
-MISSING_DROPPED = 1      # the device (or the link) lost it: the associator saw no frame
-MISSING_HOST_BUFFER = 2  # it reached the host, but the grab ring was full and it was shed
-MISSING_DISCONNECTED = 3  # the camera had gone away
-MISSING_TIMEOUT = 4      # nothing decided by the frameset's deadline (may arrive later: late)
-MISSING_UNSYNCED = 5     # the camera does not follow the strobes (free-running, other rate)
-MISSING_NAMES = {MISSING_DROPPED: "dropped", MISSING_HOST_BUFFER: "host_buffer",
-                 MISSING_DISCONNECTED: "disconnected", MISSING_TIMEOUT: "timeout", MISSING_UNSYNCED: "unsynced"}
-
-# Why a frame is in no frameset (FRAMES records).
-EXTRA_LATE = 1        # decided after its frameset had gone out
-EXTRA_DUPLICATE = 2   # a second frame for a strobe that already has one
-EXTRA_UNEXPECTED = 3  # matches no strobe
-EXTRA_NAMES = {EXTRA_LATE: "late", EXTRA_DUPLICATE: "duplicate", EXTRA_UNEXPECTED: "unexpected"}
 
 _FS_HEAD = struct.Struct("<qqHH")
 _FS_FRAME = struct.Struct("<Hqqqi")   # camera, frame seq, t_device_us, t_host_ns, flags
