@@ -168,9 +168,12 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
 
     def numbers(n: int) -> np.ndarray:
         try:
-            return np.array([float(take()) for _ in range(n)])
+            values = np.array([float(take()) for _ in range(n)])
         except ValueError:
             raise fail(f"expected {n} numbers") from None
+        if not np.isfinite(values).all():
+            raise fail(f"an OFFSET holds {values}; offsets must be finite numbers")
+        return values
 
     joints: list[BvhJoint] = []
 
@@ -216,8 +219,10 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
         frame_time = float(take())
     except ValueError:
         raise fail("the MOTION header needs 'Frames: N' and 'Frame Time: seconds'") from None
-    if not frame_time > 0:
-        raise fail(f"frame time {frame_time} s must be positive")
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise fail(f"frame time {frame_time} s must be positive and finite")
+    if n_frames < 0:
+        raise fail(f"'Frames: {n_frames}' must not be negative")
     n_ch = sum(len(j.channels) for j in joints)
     body = tokens[pos:]
     if len(body) < n_frames * n_ch:
@@ -227,4 +232,7 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
         frames = np.array([float(t) for _, t in body[:n_frames * n_ch]]).reshape(n_frames, n_ch)
     except ValueError:
         raise BvhError(f"{source}: a frame value is not a number") from None
+    if not np.isfinite(frames).all():
+        f, c = np.argwhere(~np.isfinite(frames))[0]
+        raise BvhError(f"{source}: frame {f} channel {c} is {frames[f, c]}; channel values must be finite numbers")
     return Bvh(joints, frames, frame_time)

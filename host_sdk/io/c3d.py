@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..markers import Markers3D
+from .atomic import atomic_write_bytes
 from .units import UnitsError, parse_units
 
 __all__ = ["AnalogChannels", "C3dError", "read_c3d", "write_c3d"]
@@ -224,29 +225,20 @@ def write_c3d(path: str | Path, markers: Markers3D, analog: AnalogChannels | Non
                 _add_parameter(c, group, name, value)
 
     words = _encode_fourth_words(markers, finite, res_mm, scale, path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".c3d", dir=path.parent)
-    os.close(fd)
-    try:
-        c.write(tmp)
-        with open(tmp, "r+b") as f:
-            raw = f.read()
-            data_start = int.from_bytes(raw[16:18], "little")
-            offsets = _fourth_word_offsets(data_start, F, M, per_frame, 4)
-            buf = bytearray(raw)
-            # ezc3d leaves the header's copy of POINT:SCALE (words 7-8) at -1; readers check both agree.
-            buf[12:16] = np.float32(-scale).astype("<f4").tobytes()
-            packed = words.astype("<f4").tobytes()
-            for k, off in enumerate(offsets.ravel()):
-                buf[off:off + 4] = packed[4 * k:4 * k + 4]
-            f.seek(0)
-            f.write(buf)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    # ezc3d writes to a path; the patched bytes then replace the target atomically.
+    with tempfile.TemporaryDirectory(prefix="mocap-rig-c3d-") as tmp:
+        scratch = os.path.join(tmp, "out.c3d")
+        c.write(scratch)
+        buf = bytearray(Path(scratch).read_bytes())
+    # ezc3d leaves the header's copy of POINT:SCALE (words 7-8) at -1; readers check both agree.
+    buf[12:16] = np.float32(-scale).astype("<f4").tobytes()
+    data_start = int.from_bytes(buf[16:18], "little")
+    offsets = _fourth_word_offsets(data_start, F, M, per_frame, 4).ravel()
+    view = np.frombuffer(buf, dtype=np.uint8)  # writable: it shares buf's memory
+    if offsets.size and offsets[-1] + 4 > view.size:
+        raise C3dError(f"{path}: ezc3d wrote a data section shorter than {F} frames of {M} points")
+    view[(offsets[:, None] + np.arange(4)).ravel()] = np.frombuffer(words.astype("<f4").tobytes(), np.uint8)
+    atomic_write_bytes(path, bytes(buf))
     log.debug("wrote %s: %d markers, %d frames", path, M, F)
 
 

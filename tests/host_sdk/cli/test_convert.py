@@ -1,0 +1,161 @@
+"""`mocap-rig convert` as a user runs it: formats by extension, BVH joints as markers, no
+overwriting, one-line errors for damaged files."""
+
+import hashlib
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from host_sdk.cli.main import main
+from host_sdk.io.bvh import read_bvh
+from host_sdk.io.c3d import read_c3d
+from host_sdk.io.markerfile import bvh_markers, convert, read_markers
+from host_sdk.io.trc import read_trc
+
+CLI = [shutil.which("mocap-rig") or sys.executable, *([] if shutil.which("mocap-rig") else ["-m", "host_sdk.cli.main"])]
+CMU_M = 0.0254 / 0.45
+
+
+@pytest.fixture
+def walk(shared_data):
+    return shared_data / "bvh" / "cmu_131_01_walk.bvh"
+
+
+@pytest.fixture
+def qualisys(shared_data):
+    return shared_data / "c3d" / "ezc3d_Qualisys.c3d"
+
+
+def _digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_qualisys_through_trc_and_csv_back_to_c3d(qualisys, tmp_path):
+    before = _digest(qualisys)
+    for src, dst in ((qualisys, "q.trc"), ("q.trc", "q.csv"), ("q.csv", "q.c3d")):
+        src = src if src == qualisys else tmp_path / src
+        r = subprocess.run([*CLI, "convert", str(src), str(tmp_path / dst)], capture_output=True, text=True,
+                           timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert "55 markers, 340 frames at 200 Hz from frame 704" in r.stdout
+    assert _digest(qualisys) == before
+    a, b = read_c3d(qualisys), read_c3d(tmp_path / "q.c3d")
+    assert a.labels == b.labels and a.first_frame == b.first_frame == 704 and b.rate_hz == 200
+    np.testing.assert_allclose(b.xyz, a.xyz, atol=1e-6)               # 1e-3 mm through two text formats
+
+
+def test_bvh_in_gives_its_joints_paths_in_metres_z_up(walk, tmp_path):
+    assert main(["convert", str(walk), str(tmp_path / "walk.trc")]) == 0
+    m = read_trc(tmp_path / "walk.trc")
+    bvh = read_bvh(walk)
+    assert m.n_frames == 994 and m.rate_hz == pytest.approx(120.0, rel=1e-4)
+    ends = [j.name + "_end" for j in bvh.joints if j.end_site is not None]
+    assert m.labels == bvh.names + ends and len(m.labels) == 31 + 7
+    # The root's path is its position channels: (x, y, z)_bvh -> (x, -z, y) m.
+    x, y, z = bvh.frames[:, 0], bvh.frames[:, 1], bvh.frames[:, 2]
+    np.testing.assert_allclose(m.xyz[:, m.index("Hips")], np.stack([x, -z, y], 1) * CMU_M, atol=1e-8)
+    assert m.xyz[0, m.index("Hips"), 2] == pytest.approx(0.954, abs=0.001)    # the hips 0.95 m up
+    # Bone lengths survive (a rigid skeleton): the left shin from the file's OFFSET.
+    shin = np.linalg.norm(m.xyz[:, m.index("LeftAnkle")] - m.xyz[:, m.index("LeftKnee")], axis=1)
+    np.testing.assert_allclose(shin, np.linalg.norm(bvh.joints[bvh.index("LeftAnkle")].offset) * CMU_M, rtol=1e-6)
+
+
+def test_bvh_units_inferred_said_and_overridden(walk, tmp_path, capsys):
+    assert main(["convert", str(walk), str(tmp_path / "a.csv")]) == 0
+    err = capsys.readouterr().err
+    assert "inferred as cmu" in err and "--units" in err and err.count("\n") == 1
+    assert main(["convert", str(walk), str(tmp_path / "b.csv"), "--units", "cm"]) == 0
+    assert "inferred" not in capsys.readouterr().err
+    a, _ = read_markers(tmp_path / "a.csv")
+    b, _ = read_markers(tmp_path / "b.csv")
+    np.testing.assert_allclose(b.xyz, a.xyz * 0.01 / CMU_M, rtol=1e-12, atol=1e-15)
+
+
+def test_bvh_markers_matches_forward_kinematics(walk):
+    bvh = read_bvh(walk)
+    m = bvh_markers(bvh, 1.0)
+    pos, _ = bvh.forward_kinematics()
+    np.testing.assert_allclose(m.xyz[:, :31, 0], pos[..., 0])
+    np.testing.assert_allclose(m.xyz[:, :31, 1], -pos[..., 2])
+    np.testing.assert_allclose(m.xyz[:, :31, 2], pos[..., 1])
+
+
+def _cli(args):
+    return subprocess.run([*CLI, "convert", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_never_overwrites_the_input_nor_an_output_without_force(qualisys, tmp_path, capsys):
+    src = tmp_path / "in.trc"
+    assert main(["convert", str(qualisys), str(src)]) == 0
+    before = _digest(src)
+    r = _cli([str(src), str(src), "--force"])           # as a user sees it: one line, no traceback
+    assert r.returncode == 1 and "is the input file" in r.stderr and "Traceback" not in r.stderr
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "link.trc").hardlink_to(src)
+    for same in (tmp_path / "sub" / ".." / "in.trc", tmp_path / "link.trc"):
+        assert main(["convert", str(src), str(same), "--force"]) == 1
+        assert "is the input file" in capsys.readouterr().err
+    assert _digest(src) == before
+    out = tmp_path / "out.csv"
+    out.write_text("mine")
+    assert main(["convert", str(src), str(out)]) == 1
+    assert "exists; pass --force" in capsys.readouterr().err and out.read_text() == "mine"
+    assert main(["convert", str(src), str(out), "--force"]) == 0
+    assert read_markers(out)[0].n_frames == 340
+
+
+@pytest.mark.parametrize("args, message", [
+    (["{q}", "{t}/x.bvh"], "writing BVH needs a skeleton solve"),
+    (["{q}", "{t}/x.fbx"], "unknown marker file type '.fbx'"),
+    (["{t}/x.fbx", "{t}/x.c3d"], "unknown marker file type '.fbx'"),
+    (["{t}/absent.c3d", "{t}/x.trc"], "no such file"),
+    (["{q}", "{t}/nofolder/x.trc"], "does not exist"),
+    (["{w}", "{t}/x.trc", "--units", "furlong"], "unknown unit 'furlong'"),
+])
+def test_user_errors_are_one_line(qualisys, walk, tmp_path, args, message, capsys):
+    # In process: an exception main() does not turn into a line would fail the test here.
+    assert main(["convert", *[a.format(q=qualisys, w=walk, t=tmp_path) for a in args]]) == 1
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+    assert not (tmp_path / "x.trc").exists()
+
+
+@pytest.mark.parametrize("kind", ["c3d", "trc", "csv", "bvh"])
+def test_truncated_inputs_are_one_line_naming_the_file(kind, qualisys, walk, tmp_path, capsys):
+    src = tmp_path / f"full.{kind}"
+    if kind == "bvh":
+        shutil.copy(walk, src)
+    elif kind == "c3d":
+        shutil.copy(qualisys, src)
+    else:
+        convert(qualisys, src)
+    cut = tmp_path / f"cut.{kind}"
+    cut.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
+    out = tmp_path / "out.c3d"
+    assert main(["convert", str(cut), str(out)]) == 1
+    err = capsys.readouterr().err
+    assert str(cut) in err and "truncated" in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_bvh_byte_flips_are_bvh_errors_or_reads(walk, tmp_path):
+    from host_sdk.io.bvh import BvhError
+    from host_sdk.io.units import UnitsError
+
+    raw = walk.read_bytes()
+    hierarchy = raw.index(b"MOTION") + 40
+    rng = np.random.default_rng(9)
+    for _ in range(60):
+        b = bytearray(raw)
+        b[int(rng.integers(0, hierarchy))] ^= int(rng.integers(1, 256))
+        bad = tmp_path / "f.bvh"
+        bad.write_bytes(bytes(b))
+        try:
+            m, _ = read_markers(bad)
+        except (BvhError, UnitsError) as e:
+            assert "\n" not in str(e)
+        else:
+            assert np.isfinite(m.xyz).all()
