@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import MocapRigError
 from ..markers import Markers3D
 from .atomic import atomic_write_bytes
 from .units import UnitsError, parse_units
@@ -43,7 +44,7 @@ _CAMERA_BITS = 7
 _PASSED_GROUPS = ("FORCE_PLATFORM", "EVENT")  # kept with the analogs they describe
 
 
-class C3dError(ValueError):
+class C3dError(MocapRigError, ValueError):
     """A C3D file that cannot be read or written; the message names the file and the problem."""
 
 

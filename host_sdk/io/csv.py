@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import MocapRigError
 from ..markers import Markers3D
 from .atomic import atomic_write_text
 from .textfile import read_text
@@ -43,7 +44,7 @@ _MAGIC = "# mocap-rig markers v1"
 _FIELDS = ("x", "y", "z", "residual", "cameras", "filled")
 
 
-class CsvError(ValueError):
+class CsvError(MocapRigError, ValueError):
     """A marker CSV that cannot be read or written; the message names the file, the line and the problem."""
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import MocapRigError
 from ..markers import Markers3D
 from .bvh import Bvh, read_bvh
 from .c3d import read_c3d, write_c3d
@@ -35,7 +36,7 @@ WRITE_EXTENSIONS = (".c3d", ".trc", ".csv")
 BVH_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
-class MarkerFileError(ValueError):
+class MarkerFileError(MocapRigError, ValueError):
     """A marker file request that cannot be met (extension, overwriting); the message says what to do."""
 
 

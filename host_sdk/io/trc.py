@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import MocapRigError
 from ..markers import Markers3D
 from .atomic import atomic_write_text
 from .textfile import read_text
@@ -42,7 +43,7 @@ _KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigData
          "OrigDataStartFrame", "OrigNumFrames")
 
 
-class TrcError(ValueError):
+class TrcError(MocapRigError, ValueError):
     """A TRC file that cannot be read or written; the message names the file, the line and the problem."""
 
 

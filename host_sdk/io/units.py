@@ -19,6 +19,7 @@ import math
 
 import numpy as np
 
+from ..errors import MocapRigError
 from .bvh import Bvh
 
 __all__ = ["UNITS", "UnitsError", "parse_units", "rest_span", "infer_bvh_units"]
@@ -39,7 +40,7 @@ UNITS: dict[str, float] = {
 ADULT_SPAN_M = (1.2, 2.0)
 
 
-class UnitsError(ValueError):
+class UnitsError(MocapRigError, ValueError):
     """A unit that cannot be used; the message says what was given and what is accepted."""
 
 
