@@ -22,42 +22,34 @@ def _markers(F=40):
     return Markers3D(labels, xyz, 120.0, 1000, residual, cameras, filled)
 
 
-def _opensim_check(text):
-    """The checks OpenSim's TRCFileAdapter::extendRead makes, written from its source:
-    8 header keys in order, Frame#/Time/labels, X1 Y1 Z1 labels, rows of 2 + 3M cells where
-    a delimiter-terminated line yields no final empty cell."""
-    lines = text.split("\n")
-    assert lines[0].split()[0] == "PathFileType"
-    keys = [k for k in lines[1].split("\t") if k]
-    assert keys == ["DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigDataRate",
-                    "OrigDataStartFrame", "OrigNumFrames"]
-    values = dict(zip(keys, [v for v in lines[2].split("\t") if v]))
-    M = int(values["NumMarkers"])
-    labels = [c for c in lines[3].split("\t") if c]
-    assert labels[:2] == ["Frame#", "Time"] and len(labels) == M + 2
-    xyz = [c for c in lines[4].split("\t") if c]
-    assert xyz == [f"{a}{i}" for i in range(1, M + 1) for a in "XYZ"]
-    rows = [r for r in lines[5:] if r]
-    assert lines[5] == ""  # the blank line before the data
-    assert len(rows) == int(values["NumFrames"])
-    for r in rows:
-        cells = r.split("\t")
-        if cells[-1] == "":
-            cells.pop()  # OpenSim's tokenizer emits nothing after a final delimiter
-        assert len(cells) == 2 + 3 * M
-    return values, rows
+def test_trc_round_trip_and_opensim_reads_it(tmp_path):
+    import opensim
 
-
-def test_trc_round_trip_and_opensim_layout(tmp_path):
     m = _markers()
     write_trc(tmp_path / "a.trc", m)
-    values, rows = _opensim_check((tmp_path / "a.trc").read_text())
-    assert values["Units"] == "mm" and float(values["DataRate"]) == 120.0
-    assert rows[0].split("\t")[:2] == ["1001", f"{1000 / 120:.10g}"]    # 1-based frame, time from frame 0
+    lines = (tmp_path / "a.trc").read_text().split("\n")
+    assert lines[2].split("\t")[4] == "mm" and lines[5] == ""
+    assert lines[6].split("\t")[:2] == ["1001", f"{1000 / 120:.10g}"]    # 1-based frame, time from frame 0
     back = read_trc(tmp_path / "a.trc")
     assert back.labels == m.labels and back.rate_hz == 120.0 and back.first_frame == 1000
     np.testing.assert_array_equal(back.visible(), m.visible())
     np.testing.assert_allclose(back.xyz[m.visible()], m.xyz[m.visible()], atol=1e-9)
+    # OpenSim's TRCFileAdapter: its header checks, the labels (a dot, a space), times, gaps as NaN,
+    # a marker missing at the end of a row.
+    table = opensim.TimeSeriesTableVec3(str(tmp_path / "a.trc"))
+    assert (table.getNumRows(), table.getNumColumns()) == (40, 4)
+    assert list(table.getColumnLabels()) == m.labels
+    assert table.getTableMetaDataAsString("Units") == "mm"
+    np.testing.assert_allclose(np.array(table.getIndependentColumn()), (1000 + np.arange(40)) / 120, rtol=1e-9)
+    got = np.array([[[table.getRowAtIndex(i)[j][k] for k in range(3)] for j in range(4)] for i in range(40)])
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(m.xyz))
+    np.testing.assert_allclose(got[m.visible()], m.xyz[m.visible()] * 1000, atol=1e-6)
+    # And the other way: a TRC written by OpenSim (missing markers as "nan", frames from 1) reads here.
+    opensim.TRCFileAdapter().write(table, str(tmp_path / "opensim.trc"))
+    theirs = read_trc(tmp_path / "opensim.trc")
+    assert theirs.labels == m.labels and theirs.rate_hz == 120.0
+    np.testing.assert_array_equal(theirs.visible(), m.visible())
+    np.testing.assert_allclose(theirs.xyz[m.visible()], m.xyz[m.visible()], atol=1e-9)
 
 
 @pytest.mark.parametrize("units, scale", [("m", 1.0), ("cm", 100.0), ("in", 1 / 0.0254)])
