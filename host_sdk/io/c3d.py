@@ -91,6 +91,7 @@ def read_c3d(path: str | Path) -> Markers3D:
                        "the file is damaged, or a big-endian (MIPS) C3D, which ezc3d cannot read")
     # ezc3d trusts the parameter records' sizes; a damaged one can crash it outright.
     declared = _check_parameter_section(raw, param_at, path)
+    _check_analog_parameters(declared, path)
     try:
         c = ezc3d.c3d(str(path))
     except Exception as e:  # ezc3d raises RuntimeError / OSError with its own words
@@ -124,6 +125,9 @@ def read_c3d(path: str | Path) -> Markers3D:
             raise C3dError(f"{path}: {n_frames} frames declared, analog data for {analog.values.shape[0]} "
                            f"of {n_frames * round(ratio)} samples; the file is truncated")
     data_start = int(_param(point, "DATA_START", [int.from_bytes(raw[16:18], "little")])[0])
+    if not (raw[0] < data_start and (data_start - 1) * 512 <= len(raw)):
+        raise C3dError(f"{path}: POINT:DATA_START is block {data_start}, outside the file "
+                       f"({len(raw) // 512 + 1} blocks after the parameters at block {raw[0]}); the file is damaged")
     word = 4 if scale < 0 else 2
     need = (data_start - 1) * 512 + n_frames * word * (4 * M + per_frame)
     if xyz_file.shape[0] != n_frames or len(raw) < need:
@@ -287,8 +291,9 @@ def _fourth_words(raw: bytes, data_start: int, F: int, M: int, analog_per_frame:
     buf = np.frombuffer(raw, dtype=np.uint8)
     chunks = buf[offsets.ravel()[:, None] + np.arange(word)]
     if word == 4:
-        values = chunks.copy().view("<f4").reshape(F, M)
-        values = np.where(np.isfinite(values), values, -1.0)
+        values = chunks.copy().view("<f4").reshape(F, M).astype(np.float64)
+        # Out of a signed 16-bit word's range (a damaged file): call the sample invalid.
+        values = np.where(np.isfinite(values) & (np.abs(values) < 32768), values, -1.0)
         return np.rint(values).astype(np.int64)
     return chunks.copy().view("<i2").reshape(F, M).astype(np.int64)
 
@@ -344,6 +349,18 @@ def _check_parameter_section(raw: bytes, start: int, path: Path) -> dict[tuple[s
         raise C3dError(f"{path}: damaged parameter section: parameters of group {orphans[0]}, "
                        "which is not defined; the file is corrupt")
     return {(groups[g], n): v for (g, n), v in params.items()}
+
+
+def _check_analog_parameters(declared: dict, path: Path) -> None:
+    """ezc3d indexes ANALOG:SCALE and ANALOG:OFFSET by channel without looking: both must cover ANALOG:USED."""
+    kind, data = declared.get(("ANALOG", "USED"), (0, b""))
+    used = int.from_bytes(data[:2], "little", signed=True) if kind == 2 and len(data) >= 2 else 0
+    for name in ("SCALE", "OFFSET"):
+        kind, data = declared.get(("ANALOG", name), (0, b""))
+        have = len(data) // abs(kind) if kind else 0
+        if used > 0 and have < used:
+            raise C3dError(f"{path}: damaged parameter section: ANALOG:{name} has {have} values for "
+                           f"{used} analog channels; the file is corrupt")
 
 
 def _read_analog(path: Path, c) -> AnalogChannels | None:

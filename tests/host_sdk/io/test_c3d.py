@@ -253,3 +253,40 @@ def test_byte_flips_give_c3d_errors_or_a_valid_read(written, tmp_path):
             assert m.xyz.shape[2] == 3 and not np.isinf(m.xyz).any()
             outcomes["read"] += 1
     assert sum(outcomes.values()) == 40
+
+
+_FUZZ_CHILD = """
+import sys, numpy as np
+from host_sdk.io.c3d import read_c3d, C3dError
+src, out, seed, n, lo, hi = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6])
+raw = open(src, 'rb').read()
+for k in range(n):
+    rng = np.random.default_rng([seed, k])
+    b = bytearray(raw)
+    for _ in range(int(rng.integers(1, 4))):
+        b[int(rng.integers(lo, min(hi, len(b))))] ^= int(rng.integers(1, 256))
+    open(out, 'wb').write(b)
+    print(k, flush=True)
+    try:
+        read_c3d(out)
+    except C3dError:
+        pass
+"""
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("which, lo, hi", [("ours", 0, 1536), ("ours", 1536, 10**9), ("qualisys", 512, 14848)])
+def test_c3d_byte_flip_soak_never_crashes_the_reader(which, lo, hi, qualisys, tmp_path):
+    # In a child process: a flip that crashed ezc3d (it trusts the parameter records' sizes)
+    # would kill it, and the last case it printed names the flip.
+    import subprocess
+    import sys
+
+    src = qualisys
+    if which == "ours":
+        src = tmp_path / "ours.c3d"
+        write_c3d(src, _markers())
+    r = subprocess.run([sys.executable, "-c", _FUZZ_CHILD, str(src), str(tmp_path / "f.c3d"), "11", "400",
+                        str(lo), str(hi)], capture_output=True, text=True, timeout=1800)
+    last = r.stdout.split()[-1] if r.stdout.split() else "none"
+    assert r.returncode == 0, f"case {last} ended the reader with {r.returncode}: {r.stderr[-500:]}"
