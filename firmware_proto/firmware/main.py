@@ -6,17 +6,49 @@ core's commands go to the PIO (strobe lines, and the LED timecode panel when a
 CONFIGURE asks for it), edge timestamps go back to the core, the core's output
 goes to the host. Nothing here prints: stdout carries the protocol.
 
-Leaving the firmware: Ctrl-C works during the first BOOT_GRACE_MS after reset
-(so mpremote can break in); later, press BOOTSEL while no run is active. An
-unexpected exception is written to /crash.txt and the board drops to the REPL.
+Boot order matters. USB is up before main.py runs, and a host that finds the
+port sends HELLO at once; every HELLO frame starts with the COBS code 0x03,
+which MicroPython's CDC receive path turns into KeyboardInterrupt while the
+interrupt character is set (it is, from the first line of main.py on). So the
+first statement disables it, and the strobe lines are driven low before the
+slow part (importing and compiling the modules) rather than left to the pads'
+pull-downs.
+
+Leaving the firmware: hold GP28 (REPL_PIN) to GND while the board resets and
+main.py returns at once to the REPL, Ctrl-C enabled; or press BOOTSEL while no
+run is active. An unexpected exception is written to /crash.txt and the board
+drops to the REPL.
 """
+
+import micropython
+
+try:
+    micropython.kbd_intr(-1)
+except KeyboardInterrupt:
+    # A 0x03 that came in before the call above: the CDC driver dropped what it had
+    # received (the host sends HELLO again) and raised this after the call returned.
+    micropython.kbd_intr(-1)
+
+import machine
+
+STROBE_BASE_PIN = 2  # CH0 = GP2 ... CH7 = GP9
+N_STATE_MACHINES = 8  # two PIO blocks of four; pio.py gives strobe channel c state machine c
+SYNC_PIN = 10  # start line, driven by the CPU and read by the state machines; leave unconnected
+REPL_PIN = 28  # held low at reset: the firmware does not start
+
+
+def lines_low():
+    """Drive every strobe line and SYNC low: a floating input would trigger cameras."""
+    return ([machine.Pin(STROBE_BASE_PIN + c, machine.Pin.OUT, value=0) for c in range(N_STATE_MACHINES)],
+            machine.Pin(SYNC_PIN, machine.Pin.OUT, value=0))
+
+
+LINES = lines_low()
 
 import binascii
 import sys
 import time
 
-import machine
-import micropython
 import rp2
 
 from firmware_proto import core as C
@@ -28,11 +60,9 @@ import leds
 import pio
 import transport
 
-BOOT_GRACE_MS = 1000
 SPIN_US = 2000  # busy-wait this close to a scheduled start, for a start within a few µs
 OUT_BACKLOG = 1024  # take the core's output only while less than this waits for USB
 IDLE_POLL_MS = 250  # BOOTSEL poll interval while idle (reading it stalls flash briefly)
-N_STATE_MACHINES = 8  # two PIO blocks of four; pio.py gives strobe channel c state machine c
 
 
 class Run:
@@ -201,10 +231,22 @@ def serve(link, strober, panel):
                 return
 
 
+def repl_requested():
+    """True while REPL_PIN is held low (a jumper to GND): stay out of the firmware."""
+    pin = machine.Pin(REPL_PIN, machine.Pin.IN, machine.Pin.PULL_UP)
+    time.sleep_us(50)  # the pull-up charges the pin's capacitance
+    held = pin.value() == 0
+    machine.Pin(REPL_PIN, machine.Pin.IN)  # pull-up off again
+    return held
+
+
 def main():
+    if repl_requested():
+        micropython.kbd_intr(3)
+        return
     micropython.alloc_emergency_exception_buf(128)
-    time.sleep_ms(BOOT_GRACE_MS)
-    strober = pio.Strober()
+    pins, sync = LINES
+    strober = pio.Strober(STROBE_BASE_PIN, pins, sync)
     # GP11 .. GP22 (TIMECODE.md); leds.TimecodePanel(11, oe_pin=26) if the 595s' /OE is wired
     # to GP26, which keeps the code LEDs dark until the 595s are cleared.
     panel = leds.TimecodePanel(11)

@@ -3,8 +3,8 @@
 The program and its cycle budget are documented in firmware_proto/pio_timing.py,
 which turns a CONFIGURE into the four words each state machine pulls.
 
-Line c is GPIO STROBE_BASE_PIN + c and runs on state machine c (PIO0 for lines
-0-3, PIO1 for 4-7). Each line gets its own state machine so that its delay is
+Line c is the c-th pin main.py hands over (GP2 + c; main.py drives them low
+first thing at boot) and runs on state machine c (PIO0 for lines 0-3, PIO1 for 4-7). Each line gets its own state machine so that its delay is
 its own and no state machine ever writes another line's pin; lines with equal
 delays are simply phase-locked copies. Every state machine of a run waits on
 the SYNC pin, so all leave on the same system clock cycle when the CPU raises
@@ -26,8 +26,6 @@ import rp2
 from firmware_proto import pio_timing
 from firmware_proto import protocol as P
 
-STROBE_BASE_PIN = 2  # CH0 = GP2 ... CH7 = GP9
-SYNC_PIN = 10  # start line, driven by the CPU and read by the state machines; leave unconnected
 RING = 64  # edge timestamps held for the main loop (power of two not required)
 
 
@@ -67,12 +65,13 @@ def strobe():
 class Strober:
     """The strobe lines: prepare() a run, fire() it, pop() edge times, stop()."""
 
-    def __init__(self, channels=P.MAX_CHANNELS, base_pin=STROBE_BASE_PIN, sync_pin=SYNC_PIN):
-        self.channels = channels
+    def __init__(self, base_pin, pins, sync):
+        """base_pin: GPIO number of line 0; pins: the lines' machine.Pin outputs (GPIO
+        base_pin + c), already driven low; sync: the SYNC pin, an output driven low."""
+        self.channels = min(len(pins), P.MAX_CHANNELS)
         self.base_pin = base_pin
-        self.sync = machine.Pin(sync_pin, machine.Pin.OUT, value=0)
-        # Drive every line low from boot: a floating input would trigger cameras.
-        self.pins = [machine.Pin(base_pin + c, machine.Pin.OUT, value=0) for c in range(channels)]
+        self.pins = pins[:self.channels]
+        self.sync = sync
         self._ring = array.array("i", [0] * RING)
         self._head = 0
         self._tail = 0

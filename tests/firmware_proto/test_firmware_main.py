@@ -17,7 +17,7 @@ from firmware_proto import timecode as TC
 
 MAIN_SOURCE = Path(T.__file__).resolve().parent / "firmware" / "main.py"
 F125 = 125_000_000  # RP2040 default: 8 ns per cycle
-BASE_PIN = 2  # pio.STROBE_BASE_PIN
+BASE_PIN = 2  # main.STROBE_BASE_PIN
 
 
 class FakeTime:
@@ -120,7 +120,7 @@ class FakeMachine:
 def lifted_main(clock, machine=FakeMachine, rp2=None):
     """main.py without its imports, main() and the call to it."""
     tree = ast.parse(MAIN_SOURCE.read_text())
-    keep = [n for n in tree.body if isinstance(n, ast.Assign)
+    keep = [n for n in tree.body if isinstance(n, ast.Assign) and isinstance(n.value, ast.Constant)
             or isinstance(n, (ast.FunctionDef, ast.ClassDef)) and n.name != "main"]
     ns = {"P": P, "C": C, "pio_timing": T, "TC": TC, "time": clock, "machine": machine,
           "rp2": rp2, "binascii": __import__("binascii")}
