@@ -31,6 +31,10 @@ import uctypes
 
 from firmware_proto import timecode as TC
 
+TYPE_CHECKING = False  # MicroPython has no typing module; mypy-rp2.ini makes this true
+if TYPE_CHECKING:
+    from rp2.asm_pio import *  # noqa: F403  the PIO assembler's names, for the checker
+
 _PIO_BASE = (0x50200000, 0x50300000)
 _TXF0 = 0x010
 _RING_BYTES = TC.PHASE_STEPS * 4  # 256 words; the code ring also has 256 (CODE_MOD) words
@@ -40,7 +44,7 @@ _LOW = rp2.PIO.OUT_LOW
 _N_PINS = TC.PHASE_BITS + 4
 
 
-@rp2.asm_pio(out_init=(_LOW,) * (TC.PHASE_BITS + 1), out_shiftdir=rp2.PIO.SHIFT_RIGHT,
+@rp2.asm_pio(out_init=[_LOW] * (TC.PHASE_BITS + 1), out_shiftdir=rp2.PIO.SHIFT_RIGHT,
              autopull=True, pull_thresh=TC.PHASE_BITS + 1, fifo_join=rp2.PIO.JOIN_TX)
 def _phase_program():
     # in_base = reference strobe line, jmp_pin = the flag pin; ISR = D, loaded by start().
@@ -56,7 +60,7 @@ def _phase_program():
     wrap()
 
 
-@rp2.asm_pio(out_init=_LOW, sideset_init=(_LOW, _LOW), out_shiftdir=rp2.PIO.SHIFT_LEFT,
+@rp2.asm_pio(out_init=_LOW, sideset_init=[_LOW, _LOW], out_shiftdir=rp2.PIO.SHIFT_LEFT,
              pull_thresh=TC.SHIFT_BITS, fifo_join=rp2.PIO.JOIN_TX)
 def _code_program():
     # out pin = SER; side-set bit 0 = SRCLK, bit 1 = RCLK; in_base = reference strobe line.
@@ -69,6 +73,13 @@ def _code_program():
     wait(1, pin, 0).side(0)  # the edge of this word's strobe
     nop().side(2)[7]  # RCLK rises: the code LEDs change
     wrap()
+
+
+# Instructions the CPU runs on the phase state machine (no side-set), assembled once here:
+# StateMachine.exec(str) would run the assembler, an exec() of the text, at every call.
+_MOV_OSR_NULL = rp2.asm_pio_encode("mov(osr, null)", 0)
+_OUT_NULL_32 = rp2.asm_pio_encode("out(null, 32)", 0)
+_OUT_ISR_32 = rp2.asm_pio_encode("out(isr, 32)", 0)
 
 
 def _aligned_ring(words):
@@ -88,10 +99,9 @@ class TimecodePanel:
         self.first_pin = first_pin
         self._pins = [machine.Pin(first_pin + i, machine.Pin.OUT, value=0) for i in range(_N_PINS)]
         self._oe = None if oe_pin is None else machine.Pin(oe_pin, machine.Pin.OUT, value=1)
-        self._sms = []
-        self._dma = []
-        self._phase_ring = None
-        self._code_ring = None
+        self._sms = []  # type: list[rp2.StateMachine]
+        self._dma = []  # type: list[rp2.DMA]
+        self._rings = None  # (phase, code): each (keep-alive, address), made at the first start
         self._stop_at = None
         self.period_ns = 0
         self.faults = 0  # on_strobe found the panel behind the strobes
@@ -129,16 +139,17 @@ class TimecodePanel:
         self._sms = [ph, co]
         # ISR = D. Empty the OSR first (mov sets its count to full, out empties it) so that
         # the word autopull takes is D whether or not it pre-fills; the ring follows.
-        ph.exec(rp2.asm_pio_encode("mov(osr, null)", 0))
-        ph.exec(rp2.asm_pio_encode("out(null, 32)", 0))
+        ph.exec(_MOV_OSR_NULL)
+        ph.exec(_OUT_NULL_32)
         ph.put(delay)
-        ph.exec(rp2.asm_pio_encode("out(isr, 32)", 0))
-        if self._code_ring is None:  # the same 256 patterns every run (the code ring is made last)
-            self._phase_ring = _aligned_ring([TC.phase_word(i) for i in range(TC.PHASE_STEPS)])
-            self._code_ring = _aligned_ring([TC.code_word(k) << 16 for k in range(TC.CODE_MOD)])
+        ph.exec(_OUT_ISR_32)
+        rings = self._rings
+        if rings is None:  # the same 256 patterns every run
+            rings = self._rings = (_aligned_ring([TC.phase_word(i) for i in range(TC.PHASE_STEPS)]),
+                                   _aligned_ring([TC.code_word(k) << 16 for k in range(TC.CODE_MOD)]))
         # One at a time: if the second DMA channel cannot be had, stop() still closes the first.
-        self._dma = [self._feed(phase_id, self._phase_ring[1])]
-        self._dma.append(self._feed(code_id, self._code_ring[1]))
+        self._dma = [self._feed(phase_id, rings[0][1])]
+        self._dma.append(self._feed(code_id, rings[1][1]))
         co.active(1)
         ph.active(1)
         time.sleep_us(20)  # word 0 is in the 595s before the first edge
@@ -149,7 +160,8 @@ class TimecodePanel:
         """Strobe seq fired (optional, cheap): False if the panel has fallen behind it."""
         if not self.running:
             return True
-        if _COUNT - self._dma[1].count < (seq % (1 << 32)) + 1:  # words taken < edges seen
+        taken = _COUNT - self._dma[1].count  # type: ignore[attr-defined]  # rp2_dma.c has it; the stubs not
+        if taken < (seq % (1 << 32)) + 1:  # words taken < edges seen
             self.faults += 1
             return False
         return True

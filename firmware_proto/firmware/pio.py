@@ -26,6 +26,10 @@ import rp2
 from firmware_proto import pio_timing
 from firmware_proto import protocol as P
 
+TYPE_CHECKING = False  # MicroPython has no typing module; mypy-rp2.ini makes this true
+if TYPE_CHECKING:
+    from rp2.asm_pio import *  # noqa: F403  the PIO assembler's names, for the checker
+
 RING = 64  # edge timestamps held for the main loop (power of two not required)
 
 
@@ -62,6 +66,12 @@ def strobe():
     wrap()
 
 
+# Instructions the CPU runs on the strobe state machines (no side-set), assembled once here:
+# StateMachine.exec(str) would run the assembler, an exec() of the text, at every call.
+_IRQ_CLEAR = rp2.asm_pio_encode("irq(clear, rel(0))", 0)
+_SET_PINS_LOW = rp2.asm_pio_encode("set(pins, 0)", 0)
+
+
 class Strober:
     """The strobe lines: prepare() a run, fire() it, pop() edge times, stop()."""
 
@@ -75,8 +85,8 @@ class Strober:
         self._ring = array.array("i", [0] * RING)
         self._head = 0
         self._tail = 0
-        self._sms = []
-        self._ref = None
+        self._sms = []  # type: list[rp2.StateMachine]
+        self._ref = None  # type: rp2.StateMachine | None
         self.timing = None
         self.ref_delay_us = 0
 
@@ -99,7 +109,7 @@ class Strober:
                 pin = self.pins[c]
                 sm = rp2.StateMachine(c)
                 sm.init(strobe, set_base=pin, in_base=self.sync, jmp_pin=pin if count else self.sync)
-                sm.exec("irq(clear, rel(0))")  # a flag left from an earlier run would fire at once
+                sm.exec(_IRQ_CLEAR)  # a flag left from an earlier run would fire at once
                 self._sms.append(sm)
                 for word in timing.fifo_words(c, count):
                     sm.put(word)
@@ -139,7 +149,7 @@ class Strober:
             self._ref.irq(None)
         for sm in self._sms:
             sm.active(0)
-            sm.exec("set(pins, 0)")  # a line stopped mid-pulse would stay high
+            sm.exec(_SET_PINS_LOW)  # a line stopped mid-pulse would stay high
         self._sms = []
         self._ref = None
         self.timing = None
@@ -151,5 +161,5 @@ class Strober:
         h = self._head
         n = (h + 1) % RING
         if n != self._tail:
-            self._ring[h] = t
+            self._ring[h] = t  # type: ignore[call-overload]  # ticks_us() is a small int; the stubs type it apart
             self._head = n
