@@ -9,6 +9,7 @@ Commands are tuples:
 
     ("start", config, at_us)   start strobing with config (dict) at board time at_us (0 = now)
     ("stop",)                  stop strobing now
+    ("stop", "count")          a count run made its last edge: stop once that pulse has ended
     ("reset",)                 the host asked for a reset; stop, clear outputs
 
 Runs unchanged on CPython and MicroPython: no dataclasses, typing or numpy.
@@ -127,7 +128,7 @@ class BoardCore:
         self.seq = (self.seq + 1) & 0xFFFFFFFF
         cfg = self.config
         if cfg["mode"] == P.MODE_COUNT and self.seq >= cfg["count"]:
-            self._commands.append(("stop",))
+            self._commands.append(("stop", "count"))
             self.state = P.STATE_IDLE
             self._flush_events()
 

@@ -60,6 +60,11 @@ import leds
 import pio
 import transport
 
+# MicroPython releases: strobes need 1.20 (rp2.bootsel_button, the way out of serve()); the
+# timecode panel needs rp2.DMA, which came with 1.22.0 (ports/rp2/rp2_dma.c). Older boards
+# strobe, and a CONFIGURE asking for timecode is NACKed with both versions named.
+TIMECODE_MIN_VERSION = (1, 22, 0)
+
 SPIN_US = 2000  # busy-wait this close to a scheduled start, for a start within a few µs
 OUT_BACKLOG = 1024  # take the core's output only while less than this waits for USB
 IDLE_POLL_MS = 250  # BOOTSEL poll interval while idle (reading it stalls flash briefly)
@@ -74,6 +79,7 @@ class Run:
         self.count = count  # 0 = continuous
         self.fired = False
         self.last_us = 0  # board time of the last edge accounted for
+        self.finish_by = None  # a count run that made its count: stop the lines by this board µs
 
     def period_us(self):
         return (self.timing.period_ps + 500000) // 1000000
@@ -100,6 +106,10 @@ def check(cfg, channels):
         return "timecode %d is neither off (0) nor on (1)" % cfg["timecode"]
     if not cfg["timecode"]:
         return None
+    if not hasattr(rp2, "DMA"):
+        return ("timecode needs MicroPython %d.%d.%d or later (rp2.DMA); this board runs %s: "
+                "flash a newer MicroPython, or configure timecode 0"
+                % (TIMECODE_MIN_VERSION + (".".join(str(v) for v in sys.implementation.version[:3]),)))
     if panel_state_machines(cfg["channel_mask"]) is None:
         return ("timecode needs the state machines of two disabled channels: enable at most %d "
                 "channels, not %d" % (N_STATE_MACHINES - 2, bin(cfg["channel_mask"]).count("1")))
@@ -127,13 +137,22 @@ def start_panel(panel, cfg, timing, strober):
         panel.stop()
 
 
-def execute(cmd, core, strober, panel):
-    """One core command on the hardware; returns the new Run or None."""
+def stop_run(strober, panel):
+    strober.stop()
+    # The last strobe's exposure may still be open: keep the panel lit a period more
+    # (panel.poll() blanks it).
+    panel.stop(defer_us=panel.period_ns // 1000 + 100)
+
+
+def execute(cmd, core, strober, panel, run=None, now_us=0):
+    """One core command on the hardware; returns the new Run or None (or run, still ending)."""
     if cmd[0] == "stop":
-        strober.stop()
-        # The last strobe's exposure may still be open: keep the panel lit a period more
-        # (panel.poll() blanks it).
-        panel.stop(defer_us=panel.period_ns // 1000 + 100)
+        if len(cmd) > 1 and cmd[1] == "count" and run is not None:
+            # The last edge is stamped but its pulse is still high: the state machines end
+            # it and report done (strober.done()); finish() stops them then.
+            run.finish_by = now_us + 2 * run.period_us() + 1000
+            return run
+        stop_run(strober, panel)
         return None
     if cmd[0] != "start":  # "reset"
         strober.stop()
@@ -169,6 +188,14 @@ def fire(run, strober, ext):
     strober.fire()
     run.fired = True
     run.last_us = t - run.period_us()  # a virtual edge one period before the first
+
+
+def finish(run, strober, panel, now_us):
+    """A count run whose count is made: None once its lines are stopped, else run."""
+    if not strober.done() and now_us < run.finish_by:
+        return run
+    stop_run(strober, panel)
+    return None
 
 
 def collect_edges(run, core, strober, ext, panel):
@@ -207,6 +234,7 @@ def serve(link, strober, panel):
         led = None
     bootsel = getattr(rp2, "bootsel_button", None)  # absent from older MicroPython
     run = None
+    lit = False
     next_poll = time.ticks_ms()
     while True:
         if run is not None and run.fired:
@@ -216,15 +244,19 @@ def serve(link, strober, panel):
             core.receive(data, now())
         core.tick(now())
         for cmd in core.take_commands():
-            run = execute(cmd, core, strober, panel)
+            run = execute(cmd, core, strober, panel, run, now())
+        if run is not None and run.finish_by is not None:
+            run = finish(run, strober, panel, now())
         panel.poll()  # a deferred panel stop, when it is due
         if run is not None and not run.fired and now() >= run.at_us - SPIN_US:
             fire(run, strober, ext)
         if link.backlog() < OUT_BACKLOG:
             link.write(core.take_output())
         link.flush()
-        if led is not None:
-            led.value(run is not None)
+        if led is not None and lit != (run is not None):
+            # Only on a change: the Pico W's LED is behind the radio chip's SPI bus.
+            lit = run is not None
+            led.value(lit)
         if run is None and time.ticks_diff(time.ticks_ms(), next_poll) >= 0:
             next_poll = time.ticks_add(time.ticks_ms(), IDLE_POLL_MS)
             if bootsel is not None and bootsel():

@@ -130,8 +130,14 @@ class Strober:
         self.sync.value(1)
 
     def done(self):
-        """True once a count run's reference line has made its last edge."""
-        return self._ref is not None and self._ref.rx_fifo() > 0
+        """True once every line of a count run has made its last pulse, low phase included
+        (each state machine pushes a word then, see strobe())."""
+        if not self._sms:
+            return False
+        for sm in self._sms:
+            if not sm.rx_fifo():
+                return False
+        return True
 
     def pop(self):
         """The oldest unread edge timestamp (raw ticks_us), or -1."""

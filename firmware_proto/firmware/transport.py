@@ -20,7 +20,6 @@ import sys
 
 import micropython
 
-CHUNK = 64  # one full-speed CDC packet per write call, so a call never waits long
 READ_MAX = 512  # bytes taken from the host per read() call
 
 
@@ -36,6 +35,7 @@ class CdcTransport:
         self._tx = select.poll()
         self._tx.register(sys.stdout, select.POLLOUT)
         self._pending = b""
+        self._one = bytearray(1)
 
     def read(self):
         """What the host has sent so far, without waiting (b"" if nothing)."""
@@ -56,15 +56,23 @@ class CdcTransport:
         """Bytes queued but not yet taken by USB."""
         return len(self._pending)
 
-    def flush(self, budget=1024):
-        """Send up to budget queued bytes while the USB buffer has room."""
+    def flush(self, budget=256):
+        """Send up to budget queued bytes, never waiting for the host.
+
+        POLLOUT says only that one byte is free in the CDC transmit FIFO, and a longer write
+        waits for the rest, up to MICROPY_HW_USB_CDC_TX_TIMEOUT (500 ms) without progress,
+        when the host holds the port open but does not read (shared/tinyusb/mp_usbd_cdc.c).
+        So one byte per POLLOUT: the loop never stalls and the edge ring never overflows."""
+        pending = self._pending
+        one = self._one
         sent = 0
-        while self._pending and sent < budget and self._tx.poll(0):
-            n = self._out.write(self._pending[:CHUNK])
-            if not n:
+        while sent < len(pending) and sent < budget and self._tx.poll(0):
+            one[0] = pending[sent]
+            if not self._out.write(one):
                 break
-            self._pending = self._pending[n:]
-            sent += n
+            sent += 1
+        if sent:
+            self._pending = pending[sent:]
         return sent
 
     def close(self):

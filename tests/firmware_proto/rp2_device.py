@@ -33,11 +33,12 @@ from pathlib import Path
 import firmware_proto
 
 FIRMWARE = Path(firmware_proto.__file__).resolve().parent / "firmware"
-CALL_US = 3  # one call into the runtime
+CALL_US = 5  # one call into the runtime
 COMPILE_US = 150_000  # importing (compiling) one firmware module on the board
 TX_FIFO = 256  # CFG_TUD_CDC_TX_BUFSIZE (shared/tinyusb/tusb_config.h, full speed)
 RX_RING = 512
 TX_TIMEOUT_MS = 500  # MICROPY_HW_USB_CDC_TX_TIMEOUT (ports/rp2/mphalport.h)
+SYNC_GPIO = 10  # main.SYNC_PIN: the state machines leave their wait when the CPU raises it
 USB_BYTES_PER_MS = 1000  # what a reading host takes per USB frame (far above our rates)
 
 
@@ -48,7 +49,8 @@ class Halt(BaseException):
 class Rp2Device:
     """One board: clock, USB CDC link to a scripted host, pins, state machines, DMA."""
 
-    def __init__(self, *, limit_us=20_000_000, has_dma=True, repl_jumper=False, pico_w=False):
+    def __init__(self, *, limit_us=5_000_000, has_dma=True, repl_jumper=False, pico_w=False,
+                 version=(1, 29, 0)):
         self.us = 0
         self.limit_us = limit_us
         self.int_char = -1  # pyexec sets 3 once main.py is compiled, just before running it
@@ -65,6 +67,7 @@ class Rp2Device:
         self.led_writes = 0
         self.encodes = 0
         self.has_dma = has_dma
+        self.version = version
         self.repl_jumper = repl_jumper
         self.pico_w = pico_w
         self.sms = {}
@@ -346,6 +349,8 @@ def fake_modules(dev):
                 if dev.pico_w:
                     dev.step(20)  # through the radio chip's SPI
             dev.set_level(self.id, 1 if v else 0)
+            if self.id == SYNC_GPIO:
+                dev.sync(v)
 
         def value(self, v=None):
             dev.step()
@@ -373,6 +378,7 @@ def fake_modules(dev):
 
     def asm_pio_encode(instr, sideset_count, sideset_opt=False):
         dev.encodes += 1
+        dev.log.append((dev.us, "encode", instr))
         dev.step(500)  # exec() of the text
         return hash(instr) & 0xFFFF
 
@@ -473,7 +479,7 @@ def fake_modules(dev):
 
     sy = M("sys")
     sy.stdin, sy.stdout = _Stdio("stdin"), _Stdio("stdout")
-    sy.implementation = type("impl", (), {"name": "micropython", "version": (1, 29, 0, "")})()
+    sy.implementation = type("impl", (), {"name": "micropython", "version": dev.version + ("",)})()
     sy.print_exception = lambda exc, f=None: (f.write("".join(traceback.format_exception(exc)))
                                               if f is not None else None)
 

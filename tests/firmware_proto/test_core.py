@@ -406,7 +406,7 @@ def test_count_mode_stops_exactly_after_n(count):
         if k < count:
             times.append(t)
         cmds = s.core.take_commands()
-        assert cmds == ([("stop",)] if k == count - 1 else [])
+        assert cmds == ([("stop", "count")] if k == count - 1 else [])
         assert s.core.state == (P.STATE_IDLE if k >= count - 1 else P.STATE_RUNNING)
     # the events were flushed when the run ended, with no tick
     assert strobe_events(s.read()) == list(enumerate(times))

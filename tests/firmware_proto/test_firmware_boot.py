@@ -76,3 +76,98 @@ def test_repl_pin_held_at_reset_leaves_ctrl_c_working_and_the_lines_low():
     assert dev.int_char == 3 and answered(dev) == []
     assert all(dev.level(g) == 0 for g in STROBE_GPIOS + [SYNC_GPIO])
     assert "transport" not in dev.modules or not dev.events("serve")
+
+
+# ---------------------------------------------------------------- runs on the simulated board
+
+
+def configure(req, mode=P.MODE_CONTINUOUS, count=0, mask=1, period_ns=1_000_000, pulse_ns=500_000,
+              timecode=0):
+    return P.make("CONFIGURE", req, period_ns=period_ns, pulse_ns=pulse_ns, channel_mask=mask, mode=mode,
+                  count=count, timecode=timecode, delays_ns=[])
+
+
+def session(dev, t0, *frames, gap_us=5_000):
+    """The host sends HELLO, then each frame gap_us after the last; returns when it sends the last."""
+    dev.host_send(t0, hello(1))
+    t = t0 + 50_000
+    for f in frames:
+        dev.host_send(t, f)
+        t += gap_us
+    return t - gap_us
+
+
+def rises(dev, gpio):
+    levels = dev.levels.get(gpio, [])
+    return [t for (t, v), (_, prev) in zip(levels[1:], levels) if v == 1 and prev == 0]
+
+
+T0 = 2_000_000  # the board is serving by then
+
+
+def test_a_count_run_s_last_pulse_is_as_long_as_the_others():
+    dev = Rp2Device()
+    dev.edge_period_us, dev.pulse_us = 1000, 500
+    t_start = session(dev, T0, configure(2, P.MODE_COUNT, count=5, mask=0x03), P.make("START", 3, at_us=0))
+    dev.bootsel = lambda d: d.us > t_start + 300_000
+    dev.boot()
+    assert [m.name for m in replies(dev) if m.req in (2, 3)] == ["ACK", "ACK"]
+    for gpio in (2, 3):
+        levels = dev.levels[gpio]
+        highs = [(t1 - t0) for (t0, v), (t1, _) in zip(levels, levels[1:]) if v == 1]
+        assert highs == [500] * 5, (gpio, highs)  # the fifth was cut to a few µs before
+    assert dev.events("forced low") == []
+    strobes = [s for m in replies(dev) if m.name == "STROBES" for s in P.strobe_list(m)]
+    assert [seq for seq, _ in strobes] == [0, 1, 2, 3, 4]
+
+
+def test_timecode_on_a_micropython_without_rp2_dma_is_refused_not_a_crash():
+    dev = Rp2Device(has_dma=False, version=(1, 21, 0))
+    t_end = session(dev, T0, configure(2, timecode=1), P.make("START", 3, at_us=0),
+                    configure(4, timecode=0), P.make("START", 5, at_us=0), P.make("STOP", 6))
+    dev.bootsel = lambda d: d.us > t_end + 300_000
+    dev.boot()
+    assert dev.files == {}  # no /crash.txt
+    by_req = {m.req: m for m in replies(dev) if m.req}
+    assert by_req[2].name == "NACK" and by_req[2].code == P.ERR_BAD_VALUE
+    assert b"MicroPython 1.22.0 or later" in by_req[2].reason and b"runs 1.21.0" in by_req[2].reason
+    assert by_req[3].name == "NACK" and by_req[3].code == P.ERR_NOT_CONFIGURED
+    assert [by_req[r].name for r in (4, 5, 6)] == ["ACK", "ACK", "ACK"]  # strobes still run
+    assert rises(dev, 2)
+
+
+def test_a_host_that_stops_reading_does_not_stall_the_loop_or_lose_edges():
+    # The host keeps the port open (DTR) but reads nothing for 300 ms: the CDC FIFO fills.
+    dev = Rp2Device()
+    dev.edge_period_us, dev.pulse_us = 1000, 200
+    t_start = session(dev, T0, configure(2, pulse_ns=200_000), P.make("START", 3, at_us=0))
+    dev.host_send(t_start + 100_000, b"")
+    stall = (t_start + 100_000, t_start + 400_000)
+    t_stop = t_start + 600_000
+    dev.host_send(t_stop, P.make("STOP", 4) + P.make("GET_STATUS", 5))
+    original = dev.advance
+
+    def advance(us):
+        dev.host_reading = not stall[0] <= dev.us < stall[1]
+        original(us)
+
+    dev.advance = advance
+    dev.bootsel = lambda d: d.us > t_stop + 300_000
+    dev.boot()
+    assert dev.events("tx timeout") == []
+    (status,) = [m for m in replies(dev) if m.name == "STATUS"]
+    assert status.overruns == 0 and status.events_lost == 0
+    strobes = [s for m in replies(dev) if m.name == "STROBES" for s in P.strobe_list(m)]
+    assert len(strobes) == status.strobes == len(rises(dev, 2)) > 550
+    assert [seq for seq, _ in strobes] == list(range(len(strobes)))
+
+
+def test_the_led_is_written_on_a_change_only_and_no_pio_text_is_assembled_in_a_run():
+    dev = Rp2Device(pico_w=True)
+    t_end = session(dev, T0, configure(2, mask=0x0F), P.make("START", 3, at_us=0), P.make("STOP", 4),
+                    configure(5, mask=0x03, timecode=1), P.make("START", 6, at_us=0), P.make("STOP", 7))
+    dev.bootsel = lambda d: d.us > t_end + 300_000
+    dev.boot()
+    assert [m.name for m in replies(dev) if m.req in (3, 4, 6, 7)] == ["ACK"] * 4
+    assert dev.led_writes == 4  # on, off, on, off
+    assert dev.encodes and all(t < T0 for t, *_ in dev.events("encode"))  # at import only

@@ -117,13 +117,18 @@ class FakeMachine:
             raise ValueError("no LED pin on this fake")
 
 
-def lifted_main(clock, machine=FakeMachine, rp2=None):
+class FakeRp2:
+    DMA = object  # MicroPython >= 1.22
+
+
+def lifted_main(clock, machine=FakeMachine, rp2=FakeRp2):
     """main.py without its imports, main() and the call to it."""
     tree = ast.parse(MAIN_SOURCE.read_text())
     keep = [n for n in tree.body if isinstance(n, ast.Assign) and isinstance(n.value, ast.Constant)
             or isinstance(n, (ast.FunctionDef, ast.ClassDef)) and n.name != "main"]
     ns = {"P": P, "C": C, "pio_timing": T, "TC": TC, "time": clock, "machine": machine,
-          "rp2": rp2, "binascii": __import__("binascii")}
+          "rp2": rp2, "binascii": __import__("binascii"),
+          "sys": __import__("sys")}
     exec(compile(ast.Module(body=keep, type_ignores=[]), str(MAIN_SOURCE), "exec"), ns)
     return ns
 
@@ -192,7 +197,7 @@ def test_count_run_whose_last_edges_lost_their_interrupts_still_ends():
     strober.hw_done = True  # the state machine pushed: its 5 edges are made
     fw["collect_edges"](run, core, strober, ext, panel)
     assert core.overruns == 2 and core.state == P.STATE_IDLE
-    assert core.take_commands() == [("stop",)]
+    assert core.take_commands() == [("stop", "count")]
     assert [s for s, _ in strobes_sent(core)] == [0, 1, 2]
 
 
@@ -362,9 +367,31 @@ def test_count_run_end_defers_the_panel_stop():
     strober.ring = [1000 + 3, 1000 + 4167 + 3]
     fw["collect_edges"](run, core, strober, ext, panel)
     (cmd,) = core.take_commands()
-    assert cmd == ("stop",) and core.overruns == 0 and panel.seqs == [0, 1]
-    fw["execute"](cmd, core, strober, panel)
-    assert strober.log[-1] == ("panel.stop", 4_166_667 // 1000 + 100)
+    assert cmd == ("stop", "count") and core.overruns == 0 and panel.seqs == [0, 1]
+    assert fw["execute"](cmd, core, strober, panel, run, 5200) is run  # the last pulse is high
+    assert fw["finish"](run, strober, panel, 5300) is run and strober.stopped is None
+    strober.hw_done = True  # every state machine pushed: its last pulse and low phase are over
+    assert fw["finish"](run, strober, panel, 9300) is None
+    assert strober.log[-2:] == ["strober.stop", ("panel.stop", 4_166_667 // 1000 + 100)]
+
+
+def test_a_count_run_that_never_reports_done_is_stopped_two_periods_on():
+    fw, clock, core, strober, ext, run, panel = started(mode=P.MODE_COUNT, count=1, pulse_ns=500_000)
+    strober.ring = [1003]
+    fw["collect_edges"](run, core, strober, ext, panel)
+    (cmd,) = core.take_commands()
+    assert fw["execute"](cmd, core, strober, panel, run, 1010) is run
+    assert fw["finish"](run, strober, panel, 1010 + 2999) is run
+    assert fw["finish"](run, strober, panel, 1010 + 3000) is None and strober.stopped is not None
+
+
+def test_a_host_stop_or_reset_stops_the_lines_at_once():
+    for msg in (P.make("STOP", 3), P.make("RESET", 3)):
+        fw, clock, core, strober, ext, run, panel = started(mode=P.MODE_COUNT, count=5)
+        core.receive(msg, 1500)
+        (cmd,) = core.take_commands()
+        assert fw["execute"](cmd, core, strober, panel, run, 1500) is None
+        assert "strober.stop" in strober.log
 
 
 # ---------------------------------------------------------------- serve(): the loop itself
@@ -415,7 +442,7 @@ def test_serve_runs_a_timecode_run_and_polls_the_panel_every_iteration():
                             at(t0 + 1000, edges=[t0 + 3]), at(t0 + 1500, edges=[t0 + 1004]),
                             at(t0 + 2000, P.make("STOP", 3)), at(t0 + 2500)])
     # BOOTSEL (polled while idle) ends serve() once the script is done.
-    rp2 = type("rp2", (), {"bootsel_button": staticmethod(lambda: not link.steps)})
+    rp2 = type("rp2", (FakeRp2,), {"bootsel_button": staticmethod(lambda: not link.steps)})
     fw = lifted_main(clock, rp2=rp2)
     fw["serve"](link, strober, panel)
     start = ("panel.start", 1_000_000, BASE_PIN + 1, (6, 7), 100_000)

@@ -583,7 +583,7 @@ def test_board_core_session_identical_under_micropython(micropython_lines, input
     # The script did reach the interesting states (so equality is not vacuous).
     (cmd,) = by_label["start"][3]
     assert cmd[0] == "start" and cmd[2] == 6000 and cmd[1]["delays_ns"] == [0, 1000, 2000] + [0] * 5
-    assert by_label["count-strobe-4"][3] == [["stop"]]
+    assert by_label["count-strobe-4"][3] == [["stop", "count"]]  # a count run that made its count
     assert by_label["lost-tick-1"][4]["events_lost"] == 50
     assert by_label["reset"][3] == [["reset"]]
     assert by_label["wrap"][1][2] == (1 << 30) + 5  # the wrap was seen
