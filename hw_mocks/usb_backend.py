@@ -6,6 +6,24 @@ as the CDC port. Errors are ``usb.core.USBError`` with the errno and libusb code
 backend would give: ETIMEDOUT (``USBTimeoutError``) for a read with nothing to read, ENODEV
 once the board is unplugged. As in libusb, descriptors stay readable after an unplug (they
 are cached at enumeration) and closing a handle never fails.
+
+Where libusb and the USB bus refuse or surprise, so does this backend (libusb/core.c,
+libusb/io.c, libusb/sync.c; pyusb's usb/backend/libusb1.py):
+
+- The OS configured the device when it enumerated, and on the composite board (the CDC
+  port beside the vendor interface) cdc_acm holds the CDC interfaces, so set_configuration
+  fails with EBUSY (``libusb_set_configuration``: "BUSY if interfaces are currently
+  claimed", also by our own handle); on a device left unconfigured it configures it.
+- Bulk transfers move 64-byte packets. An IN transfer ends on a short packet or when its
+  buffer is full; data that ends on a packet boundary leaves the transfer waiting for more
+  until its timeout. A transfer that times out after moving data returns its count without
+  raising, as pyusb does ("do not assume LIBUSB_ERROR_TIMEOUT means no I/O"): a bulk write
+  the board does not take in time is partial.
+- ``halt(ep)`` stalls an endpoint: every transfer on it fails with EPIPE until clear_halt;
+  ``interrupt(ep)`` fails the next transfer with EINTR.
+- Closing the handle or releasing the interface while a transfer is in flight is recorded in
+  ``misuse`` (libusb logs "Device handle closed while transfer was still being processed")
+  and that transfer ends with ENODEV.
 """
 
 from __future__ import annotations
@@ -34,6 +52,7 @@ _ERRORS = {
     errno.ETIMEDOUT: (-7, "Operation timed out"),
     errno.EPIPE: (-9, "Pipe error"),
     errno.EINVAL: (-2, "Invalid parameter"),
+    errno.EINTR: (-10, "System call interrupted (perhaps due to signal)"),
 }
 
 MANUFACTURER = "mocap-rig"
@@ -95,8 +114,11 @@ class UsbLink:
         self.tx_limit = tx_limit
         self.cond = threading.Condition()
         self.alive = True
+        self.hold_out = False  # the board reads nothing: OUT packets are NAKed once the queue is full
         self._out = bytearray()  # host -> board
         self._tx = bytearray()  # board -> host
+        self._ends = []  # offsets into _tx where one of the board's writes ended
+        self.in_transfers = []  # how each IN transfer ended: "short", "full" or "timeout"
 
     # ------------------------------------------------------------ board side
 
@@ -108,6 +130,8 @@ class UsbLink:
 
     def read_host(self) -> bytes:
         with self.cond:
+            if self.hold_out:
+                return b""
             data, self._out = bytes(self._out), bytearray()
             if data:
                 self.cond.notify_all()  # room for a waiting bulk_write
@@ -121,6 +145,7 @@ class UsbLink:
             with self.cond:
                 if self.alive:
                     self._tx.extend(data)
+                    self._ends.append(len(self._tx))
                     self.cond.notify_all()
 
     def flush(self) -> None:
@@ -131,6 +156,7 @@ class UsbLink:
             self.alive = False
             self._out.clear()
             self._tx.clear()
+            self._ends.clear()
             self.cond.notify_all()
 
     close = disconnect
@@ -149,34 +175,67 @@ class UsbLink:
             raise usb_error(errno.ENODEV)
 
     def host_write(self, data: bytes, timeout_ms: int) -> int:
+        """Packets go as the board takes them; a timeout returns what went (ETIMEDOUT if none)."""
         deadline = self._deadline(timeout_ms)
+        sent = 0
         with self.cond:
             if not self.alive:
                 raise usb_error(errno.ENODEV)
-            while len(self._out) + len(data) > OUT_LIMIT and self._out:
-                self._wait(deadline)
-            self._out.extend(data)
+            while sent < len(data):
+                room = OUT_LIMIT - len(self._out)
+                n = min(len(data) - sent, room)
+                if n > 0:
+                    self._out.extend(data[sent:sent + n])
+                    sent += n
+                    continue
+                try:
+                    self._wait(deadline)
+                except usb.core.USBTimeoutError:
+                    if sent:
+                        break
+                    raise
         self._wake()
-        return len(data)
+        return sent
 
     def host_read(self, size: int, timeout_ms: int) -> bytes:
+        """One IN transfer of up to size bytes: it ends on a short packet, when full, or at
+        the timeout (with what it has, or ETIMEDOUT if nothing)."""
         deadline = self._deadline(timeout_ms)
+        got = bytearray()
         with self.cond:
             if not self.alive:
                 raise usb_error(errno.ENODEV)
-            while not self._tx:
-                self._wait(deadline)
-            data = bytes(self._tx[:size])
-            del self._tx[:size]
-            was_full = len(self._tx) + len(data) >= self.tx_limit
+            how = None
+            while how is None:
+                while self._tx and len(got) < size:
+                    end = self._ends[0] if self._ends else len(self._tx)
+                    n = min(P.USB_MAX_PACKET, end, size - len(got))
+                    got += self._tx[:n]
+                    del self._tx[:n]
+                    self._ends = [e - n for e in self._ends if e - n > 0]
+                    if n < P.USB_MAX_PACKET:
+                        how = "short"  # a short packet ends the transfer
+                        break
+                if how is None and len(got) >= size:
+                    how = "full"
+                if how is None:
+                    try:
+                        self._wait(deadline)
+                    except usb.core.USBTimeoutError:
+                        if not got:
+                            raise
+                        how = "timeout"
+            self.in_transfers.append(how)
+            was_full = len(self._tx) + len(got) >= self.tx_limit
         if was_full:
             self._wake()  # the board holds output back until there is room
-        return data
+        return bytes(got)
 
     def flush_queues(self) -> None:
         with self.cond:
             self._out.clear()
             self._tx.clear()
+            self._ends.clear()
 
 
 class _Handle:
@@ -187,14 +246,20 @@ class _Handle:
 class MockUsbBackend(usb.backend.IBackend):
     """usb.backend.IBackend with one device: the mock board's vendor interface."""
 
-    def __init__(self, link: UsbLink, serial: str) -> None:
+    def __init__(self, link: UsbLink, serial: str, *, configured: bool = True, composite: bool = True) -> None:
         self.link = link
         self.serial = serial
         self._dev_token = object()
         self._dev, self._cfg, self._intf, self._eps, self._strings = _descriptors(serial)
-        self._configuration = 1  # the OS configures a device when it enumerates
+        self._configuration = 1 if configured else 0  # the OS configures a device when it enumerates
+        self.kernel_driver_bound = composite  # cdc_acm on the CDC interfaces beside ours
+        self.lightweight_resets = 0  # SET_CONFIGURATION to the current configuration
         self._claimed_by: _Handle | None = None
         self._lock = threading.Lock()
+        self._halted: set[int] = set()
+        self._interrupt: set[int] = set()
+        self._in_flight: dict[int, int] = {}  # id(handle) -> transfers under way
+        self.misuse: list[str] = []
 
     def __repr__(self) -> str:
         return f"<MockUsbBackend {P.USB_VID:04x}:{P.USB_PID:04x} serial={self.serial!r} alive={self.link.alive}>"
@@ -238,7 +303,15 @@ class MockUsbBackend(usb.backend.IBackend):
         self._check()
         return _Handle()
 
+    def _misuse(self, dev_handle: _Handle, what: str) -> None:
+        if self._in_flight.get(id(dev_handle)):
+            self.misuse.append(f"{what} while a transfer was in flight")
+            with self.link.cond:
+                dev_handle.closed = True  # the transfer ends with NO_DEVICE
+                self.link.cond.notify_all()
+
     def close_device(self, dev_handle: _Handle) -> None:
+        self._misuse(dev_handle, "handle closed")
         with self._lock:
             if self._claimed_by is dev_handle:
                 self._claimed_by = None
@@ -248,6 +321,11 @@ class MockUsbBackend(usb.backend.IBackend):
         self._check(dev_handle)
         if config_value not in (0, self._cfg.bConfigurationValue):
             raise usb_error(errno.ENOENT)
+        if self._claimed_by is not None or (self.kernel_driver_bound and self._configuration):
+            raise usb_error(errno.EBUSY)  # interfaces are claimed (by us, or by cdc_acm)
+        if config_value == self._configuration:
+            self.lightweight_resets += 1  # halts cleared, toggles reset: queued bytes lost
+            self.link.flush_queues()
         self._configuration = config_value
 
     def get_configuration(self, dev_handle: _Handle) -> int:
@@ -269,6 +347,7 @@ class MockUsbBackend(usb.backend.IBackend):
             self._claimed_by = dev_handle
 
     def release_interface(self, dev_handle: _Handle, intf: int) -> None:
+        self._misuse(dev_handle, "interface released")
         self._check(dev_handle)
         with self._lock:
             if intf != 0 or self._claimed_by is not dev_handle:
@@ -291,6 +370,32 @@ class MockUsbBackend(usb.backend.IBackend):
         self._check(dev_handle)
         if ep not in (P.USB_EP_OUT, P.USB_EP_IN):
             raise usb_error(errno.ENOENT)
+        self._halted.discard(ep)
+
+    def halt(self, ep: int) -> None:
+        """The board stalls ep: transfers on it fail with EPIPE until the host clears the halt."""
+        self._halted.add(ep)
+
+    def interrupt(self, ep: int) -> None:
+        """The next transfer on ep fails with EINTR (a signal during the wait)."""
+        self._interrupt.add(ep)
+
+    def _transfer(self, dev_handle: _Handle, ep: int, run: Callable[[], int]) -> int:
+        self._check(dev_handle)
+        if ep in self._halted:
+            raise usb_error(errno.EPIPE)
+        if ep in self._interrupt:
+            self._interrupt.discard(ep)
+            raise usb_error(errno.EINTR)
+        key = id(dev_handle)
+        self._in_flight[key] = self._in_flight.get(key, 0) + 1
+        try:
+            n = run()
+        finally:
+            self._in_flight[key] -= 1
+        if dev_handle.closed:
+            raise usb_error(errno.ENODEV)
+        return n
 
     def reset_device(self, dev_handle: _Handle) -> None:
         """A bus reset: queued bytes in both directions are lost; the board keeps running."""
@@ -301,19 +406,22 @@ class MockUsbBackend(usb.backend.IBackend):
     # ------------------------------------------------------------ transfers
 
     def bulk_write(self, dev_handle: _Handle, ep: int, intf: int, data, timeout: int) -> int:
-        self._check(dev_handle)
         if ep != P.USB_EP_OUT:
             raise usb_error(errno.EPIPE)
-        return self.link.host_write(data.tobytes() if hasattr(data, "tobytes") else bytes(data), timeout)
+        raw = data.tobytes() if hasattr(data, "tobytes") else bytes(data)
+        return self._transfer(dev_handle, ep, lambda: self.link.host_write(raw, timeout))
 
     def bulk_read(self, dev_handle: _Handle, ep: int, intf: int, buff, timeout: int) -> int:
-        self._check(dev_handle)
         if ep != P.USB_EP_IN:
             raise usb_error(errno.EPIPE)
         view = memoryview(buff).cast("B")
-        data = self.link.host_read(len(view), timeout)
-        view[:len(data)] = data
-        return len(data)
+
+        def run() -> int:
+            data = self.link.host_read(len(view), timeout)
+            view[:len(data)] = data
+            return len(data)
+
+        return self._transfer(dev_handle, ep, run)
 
     def ctrl_transfer(self, dev_handle: _Handle, bmRequestType: int, bRequest: int, wValue: int,
                       wIndex: int, data, timeout: int) -> int:

@@ -14,7 +14,9 @@ from __future__ import annotations
 import errno
 import logging
 import os
-from typing import Callable, Protocol
+import threading
+import time
+from typing import Any, Callable, Protocol
 from urllib.parse import urlsplit
 
 from firmware_proto import protocol as P
@@ -78,11 +80,29 @@ class SerialTransport:
             log.debug("closing %s", self.description, exc_info=True)
 
 
-_GONE_ERRNOS = {errno.ENODEV, errno.EIO, errno.EPIPE, errno.ENOENT, errno.ESHUTDOWN}
-
-
 class USBTransport:
-    """The board's vendor bulk interface through pyusb (libusb by default, or any backend)."""
+    """The board's vendor bulk interface through pyusb (libusb by default, or any backend).
+
+    What libusb does that this code is shaped by (libusb/core.c, libusb/sync.c, libusb/io.c,
+    pyusb's usb/backend/libusb1.py):
+
+    - set_configuration on a configured device is a lightweight reset, and fails with BUSY
+      while any interface is claimed, as cdc_acm claims the CDC port of a composite board:
+      the configuration is set only on a device that has none.
+    - a bulk transfer that times out after moving data returns its count without raising,
+      so a write loops until every byte went.
+    - an IN transfer ends on a short packet or a full buffer: a read of one packet
+      (wMaxPacketSize) returns as soon as a packet arrives, where a larger buffer would
+      wait out the timeout whenever the board's data ends on a packet boundary.
+    - only NO_DEVICE means unplugged; a halted endpoint (PIPE) is cleared and the transfer
+      tried again, as is one interrupted by a signal (INTERRUPTED).
+    - closing the handle while another thread's transfer is in flight is undefined: close()
+      waits for the read under way (reads are short) before releasing the interface.
+    """
+
+    TRANSFER_TIMEOUT_MS = 500  # one bulk OUT transfer; a partial one is carried on by the next
+    WRITE_STALL_S = 5.0  # the board took nothing for this long: it is stuck or gone
+    RETRIES = 3  # stalls or interruptions in a row before giving up on a transfer
 
     def __init__(self, vid: int, pid: int, serial_number: str | None = None, backend=None):
         import usb.core
@@ -98,8 +118,14 @@ class USBTransport:
         if dev is None:
             raise BoardDisconnected(f"no USB device {self.description}; is the board plugged in? `mocap-rig devices` lists what is there")
         try:
-            dev.set_configuration()
-            cfg = dev.get_active_configuration()
+            try:
+                cfg = dev.get_active_configuration()
+            except usb.core.USBError as exc:
+                if getattr(exc, "errno", None) == errno.ENODEV:
+                    raise
+                # "Configuration not set": a device no driver has configured yet.
+                dev.set_configuration()
+                cfg = dev.get_active_configuration()
             intf = usb.util.find_descriptor(cfg, bInterfaceClass=P.USB_INTERFACE_CLASS, bInterfaceSubClass=P.USB_INTERFACE_SUBCLASS)
             if intf is None:
                 raise BoardError(f"{self.description} has no mocap-rig vendor interface; is it running mocap-rig firmware?")
@@ -108,35 +134,72 @@ class USBTransport:
             raise BoardDisconnected(f"cannot claim {self.description}: {exc}; another program may hold it, or a udev rule is missing") from exc
         self._dev = dev
         self._intf = intf
+        ep_in = usb.util.find_descriptor(intf, bEndpointAddress=P.USB_EP_IN)
+        self._packet = ep_in.wMaxPacketSize if ep_in is not None else P.USB_MAX_PACKET
         self._closed = False
+        self._reading = threading.Lock()  # held by the read under way; close() waits for it
 
-    def _gone(self, exc) -> bool:
-        return getattr(exc, "errno", None) in _GONE_ERRNOS or getattr(exc, "backend_error_code", None) == -4
+    def _transfer(self, what: str, ep: int, call: Callable[[], Any]) -> Any:
+        """call() with stalls cleared and interruptions retried; raises USBTimeoutError,
+        BoardDisconnected (unplugged) or BoardError."""
+        for attempt in range(self.RETRIES + 1):
+            try:
+                return call()
+            except self._usb.core.USBTimeoutError:
+                raise
+            except self._usb.core.USBError as exc:
+                code = getattr(exc, "errno", None)
+                if code == errno.ENODEV:
+                    raise BoardDisconnected(f"{self.description}: {what} failed ({exc}); the board was unplugged or reset") from exc
+                if attempt < self.RETRIES and code == errno.EPIPE:
+                    log.warning("%s: endpoint 0x%02x stalled; clearing the halt", self.description, ep)
+                    self._dev.clear_halt(ep)
+                    continue
+                if attempt < self.RETRIES and code == errno.EINTR:
+                    continue
+                raise BoardError(f"{self.description}: {what} failed ({exc}); unplug and replug the board, "
+                                 f"and report it if it happens again") from exc
+        raise AssertionError("unreachable")
 
     def read(self, timeout: float) -> bytes:
-        try:
-            data = self._dev.read(P.USB_EP_IN, 512, timeout=max(1, int(timeout * 1000)))
-        except self._usb.core.USBTimeoutError:
-            return b""
-        except self._usb.core.USBError as exc:
-            raise BoardDisconnected(f"{self.description}: read failed ({exc}); the board was unplugged or reset") from exc
-        return bytes(data)
+        with self._reading:
+            if self._closed:
+                raise BoardDisconnected(f"{self.description} was closed")
+            try:
+                data = self._transfer("read", P.USB_EP_IN, lambda: self._dev.read(
+                    P.USB_EP_IN, self._packet, timeout=max(1, int(timeout * 1000))))
+            except self._usb.core.USBTimeoutError:
+                return b""
+            return bytes(data)
 
     def write(self, data: bytes) -> None:
-        try:
-            self._dev.write(P.USB_EP_OUT, data, timeout=2000)
-        except self._usb.core.USBError as exc:
-            raise BoardDisconnected(f"{self.description}: write failed ({exc}); the board was unplugged or reset") from exc
+        if self._closed:
+            raise BoardDisconnected(f"{self.description} was closed")
+        view = memoryview(data)
+        progress = time.monotonic()
+        while view:
+            try:
+                n = self._transfer("write", P.USB_EP_OUT, lambda: self._dev.write(
+                    P.USB_EP_OUT, view, timeout=self.TRANSFER_TIMEOUT_MS))
+            except self._usb.core.USBTimeoutError:
+                n = 0
+            if n:
+                view = view[n:]
+                progress = time.monotonic()
+            elif time.monotonic() - progress >= self.WRITE_STALL_S:
+                raise BoardDisconnected(f"{self.description}: the board took no data for {self.WRITE_STALL_S:.3g} s "
+                                        f"({len(view)} of {len(data)} bytes unsent); power-cycle it")
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        try:
-            self._usb.util.release_interface(self._dev, self._intf)
-            self._usb.util.dispose_resources(self._dev)
-        except Exception:  # the device may be gone already; nothing left to release
-            log.debug("closing %s", self.description, exc_info=True)
+        with self._reading:  # the read under way ends within its timeout
+            try:
+                self._usb.util.release_interface(self._dev, self._intf)
+                self._usb.util.dispose_resources(self._dev)
+            except Exception:  # the device may be gone already; nothing left to release
+                log.debug("closing %s", self.description, exc_info=True)
 
 
 def _parse_vid_pid(text: str) -> tuple[int, int, str | None]:

@@ -87,7 +87,8 @@ def usb_host(backend):
 
     def read(timeout):
         try:
-            return bytes(dev.read(P.USB_EP_IN, 4096, timeout=max(1, int(timeout * 1000))))
+            # One packet a transfer: a larger buffer waits out the timeout on a packet boundary.
+            return bytes(dev.read(P.USB_EP_IN, P.USB_MAX_PACKET, timeout=max(1, int(timeout * 1000))))
         except usb.core.USBTimeoutError:
             return b""
 

@@ -57,7 +57,6 @@ def test_strings_and_raw_descriptors():
 
 def test_read_with_nothing_to_read_times_out_like_libusb(board):
     host = usb_host(board.usb_backend())
-    host.dev.set_configuration()
     with pytest.raises(usb.core.USBTimeoutError) as err:
         host.dev.read(P.USB_EP_IN, 64, timeout=50)
     assert err.value.errno == errno.ETIMEDOUT and err.value.backend_error_code == -7
@@ -129,3 +128,67 @@ def test_usb_calls_fail_after_close():
         dev.write(P.USB_EP_OUT, b"\x00")
     assert err.value.errno == errno.ENODEV
     assert _find(backend) is None
+
+
+def test_set_configuration_on_the_configured_composite_board_is_busy(board):
+    # libusb_set_configuration: BUSY while interfaces are claimed (cdc_acm holds the CDC port).
+    backend = board.usb_backend()
+    dev = _find(backend)
+    assert dev.get_active_configuration().bConfigurationValue == 1
+    with pytest.raises(usb.core.USBError) as err:
+        dev.set_configuration()
+    assert err.value.errno == errno.EBUSY
+    usb.util.dispose_resources(dev)
+    # Without a kernel driver it is a lightweight reset: what was queued is lost.
+    backend.kernel_driver_bound = False
+    host = usb_host(backend)
+    host.send("PING", host_time=1)  # pyusb claimed the interface for the write: BUSY again
+    with pytest.raises(usb.core.USBError) as err:
+        host.dev.set_configuration()
+    assert err.value.errno == errno.EBUSY
+    usb.util.release_interface(host.dev, 0)
+    host.dev.set_configuration()
+    assert backend.lightweight_resets == 1
+    usb.util.dispose_resources(host.dev)
+
+
+def test_an_in_transfer_ends_on_a_short_packet_or_waits_out_its_timeout(board):
+    backend = board.usb_backend()
+    dev = _find(backend)
+    link = backend.link
+    link.send(bytes(100))  # a full packet and a short one: the transfer ends at once
+    assert len(dev.read(P.USB_EP_IN, 512, timeout=2000)) == 100 and link.in_transfers[-1] == "short"
+    link.send(bytes(64))  # ends on a packet boundary: nothing tells the host it is over
+    assert len(dev.read(P.USB_EP_IN, 512, timeout=50)) == 64 and link.in_transfers[-1] == "timeout"
+    link.send(bytes(64))
+    assert len(dev.read(P.USB_EP_IN, 64, timeout=2000)) == 64 and link.in_transfers[-1] == "full"
+    usb.util.dispose_resources(dev)
+
+
+def test_a_write_the_board_does_not_take_in_time_is_partial_without_an_error(board):
+    backend = board.usb_backend()
+    dev = _find(backend)
+    backend.link.hold_out = True  # the board stops reading
+    n = dev.write(P.USB_EP_OUT, bytes(70_000), timeout=20)  # its 64 KiB queue fills, then nothing
+    assert n == 64 * 1024
+    with pytest.raises(usb.core.USBTimeoutError):
+        dev.write(P.USB_EP_OUT, b"\x00" * 10, timeout=20)  # nothing went: pyusb raises
+    backend.link.hold_out = False
+    usb.util.dispose_resources(dev)
+
+
+def test_a_halted_endpoint_fails_until_cleared_and_an_interrupt_once(board):
+    backend = board.usb_backend()
+    dev = _find(backend)
+    backend.halt(P.USB_EP_IN)
+    for _ in range(2):
+        with pytest.raises(usb.core.USBError) as err:
+            dev.read(P.USB_EP_IN, 64, timeout=10)
+        assert err.value.errno == errno.EPIPE and err.value.backend_error_code == -9
+    dev.clear_halt(P.USB_EP_IN)
+    backend.interrupt(P.USB_EP_OUT)
+    with pytest.raises(usb.core.USBError) as err:
+        dev.write(P.USB_EP_OUT, b"\x00", timeout=100)
+    assert err.value.errno == errno.EINTR
+    assert dev.write(P.USB_EP_OUT, b"\x00", timeout=100) == 1
+    usb.util.dispose_resources(dev)
