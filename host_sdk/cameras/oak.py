@@ -21,8 +21,6 @@ from .base import CameraError
 log = logging.getLogger(__name__)
 
 TRIGGERS = ("snapshot", "fsync", "off")
-# A machine with no OAK answers a device search after this long (ms), not depthai's default seconds.
-SEARCH_TIMEOUT_MS = "200"
 
 
 @dataclass
@@ -73,8 +71,13 @@ def parse_oak_url(url: str) -> tuple[str, OakSettings]:
 
 
 def require_depthai():
-    """The depthai module, or a one-line CameraError saying how to install it."""
-    os.environ.setdefault("DEPTHAI_SEARCH_TIMEOUT", SEARCH_TIMEOUT_MS)
+    """The depthai module, or a one-line CameraError saying how to install it.
+
+    No DEPTHAI_SEARCH_TIMEOUT here: depthai reads it only for a blocking search
+    (getAnyAvailableDevice, or a Device built from a DeviceInfo with no state or protocol);
+    getAllAvailableDevices, which we call, scans once, and the DeviceInfo it returns opens
+    without a search (depthai-core src/device/DeviceBase.cpp).
+    """
     # depthai logs to stdout, where it would corrupt --json output; DEPTHAI_LEVEL=warn shows more.
     os.environ.setdefault("DEPTHAI_LEVEL", "error")
     try:
@@ -86,15 +89,16 @@ def require_depthai():
 def open_oak(url: str, *, name: str | None = None, connect=None):
     """oak://MXID -> an open OakCamera (the device booted, the pipeline built on start()).
 
-    connect(settings, on_arrival) -> OakStream replaces the device (tests drive the backend through real
-    depthai queues with it).
+    Cameras on several sockets of one device share it (oak_device.OakDevice). connect(settings)
+    -> OakStream replaces the device (tests drive the backend through real depthai queues with it).
     """
     device_id, settings = parse_oak_url(url)
     require_depthai()
-    from .oak_camera import OakCamera, DeviceLink
+    from .oak_camera import OakCamera
+    from .oak_device import OakDevice, OakSocket
 
     if connect is None:
-        connect = DeviceLink.open(url, device_id)
+        connect = OakSocket(OakDevice.acquire(url, device_id))
     return OakCamera(url, name or f"oak-{device_id}", settings, connect)
 
 

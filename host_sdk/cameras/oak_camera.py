@@ -1,9 +1,8 @@
-"""The OAK camera behind the Camera interface, and the thin device-only part that feeds it.
+"""The OAK camera behind the Camera interface.
 
 OakCamera reads a depthai MessageQueue of GRAY8 ImgFrames; where that queue comes from is a
-`connect(settings, on_arrival) -> OakStream` callable, which registers on_arrival as the
-queue's callback before the first frame can land. DeviceLink is the real one (boot the device, build
-Camera node -> GRAY8 output on the board socket, start); everything else runs without a device.
+`connect(settings) -> OakStream` callable: oak_device.OakSocket on a real device (one shared
+device and pipeline per MXID), or anything that hands over real depthai queues (the tests).
 """
 
 from __future__ import annotations
@@ -13,7 +12,6 @@ import dataclasses
 import logging
 import threading
 import time
-from dataclasses import dataclass
 from typing import Callable
 
 import depthai as dai
@@ -22,55 +20,10 @@ from sync.types import Frame
 
 from .base import CameraDisconnected, CameraError, CameraInfo
 from .oak import OakSettings
-from .oak_convert import ArrivalStamps, apply_controls, iso_of, read_frame, to_frame
+from .oak_convert import iso_of, read_frame, to_frame
+from .oak_device import OakStream
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class OakStream:
-    queue: dai.MessageQueue  # ImgFrames out of the camera
-    control: dai.MessageQueue | None  # CameraControl into the running camera
-    stop: Callable[[], None]
-    callback: int | None = None  # id of the arrival-stamping callback on queue
-
-
-class DeviceLink:
-    """One booted OAK device: builds and starts the camera pipeline on it. Device-only, kept thin."""
-
-    def __init__(self, url: str, device: dai.Device):
-        self.url = url
-        self.device = device
-
-    @classmethod
-    def open(cls, url: str, device_id: str) -> "DeviceLink":
-        found = dai.Device.getAllAvailableDevices()
-        match = [d for d in found if d.getDeviceId() == device_id]
-        if not match:
-            ids = ", ".join(d.getDeviceId() for d in found) or "none"
-            raise CameraError(f"{url}: no OAK device {device_id} on this host (found: {ids}); see 'mocap-rig devices'")
-        try:
-            return cls(url, dai.Device(match[0]))
-        except RuntimeError as exc:
-            raise CameraError(f"{url}: cannot open the device ({str(exc).splitlines()[0]}); "
-                              f"is another program using it?") from None
-
-    def __call__(self, s: OakSettings, on_arrival: Callable) -> OakStream:
-        socket = getattr(dai.CameraBoardSocket, s.socket, None)
-        if socket is None:
-            raise CameraError(f"{self.url}: socket={s.socket!r} is not a board socket; use CAM_A, CAM_B, ...")
-        pipeline = dai.Pipeline(self.device)
-        cam = pipeline.create(dai.node.Camera).build(socket, sensorFps=s.fps)
-        apply_controls(cam.initialControl, exposure_us=s.exposure_us, iso=iso_of(s.gain), trigger=s.trigger)
-        out = cam.requestOutput(s.size, dai.ImgFrame.Type.GRAY8, fps=s.fps)
-        queue = out.createOutputQueue(maxSize=s.queue_size, blocking=False)  # full: the oldest goes
-        callback = queue.addCallback(on_arrival)
-        control = cam.inputControl.createInputQueue()
-        pipeline.start()
-        return OakStream(queue, control, pipeline.stop, callback)
-
-    def close(self) -> None:
-        self.device.close()
 
 
 class OakCamera:
@@ -84,7 +37,6 @@ class OakCamera:
         self._trigger_mode = settings.trigger if settings.trigger != "off" else "snapshot"
         self.info = CameraInfo(name, url, settings.size[0], settings.size[1], hardware_sync=settings.trigger != "off",
                                model=f"Luxonis OAK {settings.socket} (depthai {dai.__version__})")
-        self._arrivals = ArrivalStamps()
         self._lock = threading.Lock()
         self._stream: OakStream | None = None
         self._pending: collections.deque[Frame] = collections.deque()  # drained at stop()
@@ -120,7 +72,7 @@ class OakCamera:
                 raise CameraDisconnected(f"{self._url} is closed")
             if self._stream is not None:
                 return
-            self._stream = self._connect(self._settings, self._arrivals)
+            self._stream = self._connect(self._settings)
         log.info("%s streaming %dx%d GRAY8, trigger %s", self._url, *self._settings.size, self._settings.trigger)
 
     def stop(self) -> None:
@@ -131,9 +83,7 @@ class OakCamera:
         try:
             for msg in stream.queue.tryGetAll():  # delivered before stop: still readable
                 if isinstance(msg, dai.ImgFrame):
-                    self._pending.append(to_frame(msg, self.info.name, self._arrivals.pop(msg.getSequenceNum())))
-            if stream.callback is not None:
-                stream.queue.removeCallback(stream.callback)
+                    self._pending.append(to_frame(msg, self.info.name))
         except (dai.MessageQueue.QueueException, RuntimeError):
             pass  # already closed: nothing left to keep
         stream.stop()
@@ -147,12 +97,14 @@ class OakCamera:
                 raise CameraDisconnected(f"{self._url} is closed")
             time.sleep(max(timeout, 0.0))  # stopped: nothing will come
             return None
+        queue = stream.queue
         try:
-            return read_frame(stream.queue, timeout, self.info.name, self._url, self._arrivals)
+            return read_frame(queue, timeout, self.info.name, self._url)
         except CameraDisconnected:
-            if self._stream is stream or self._closed:
+            if (self._stream is stream and stream.queue is queue) or self._closed:
                 raise
-            # stop() on another thread closed the queue under us: a stop, not a disconnect.
+            # stop() on another thread closed the queue under us (a stop, not a disconnect),
+            # or another socket of the device restarted the pipeline and replaced the queue.
             return self._pending.popleft() if self._pending else None
 
     def close(self) -> None:

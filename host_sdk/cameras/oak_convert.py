@@ -6,10 +6,7 @@ backend's data path is tested with the real types on a host without a camera.
 
 from __future__ import annotations
 
-import collections
 import datetime
-import threading
-import time
 
 import depthai as dai
 import numpy as np
@@ -50,40 +47,25 @@ def device_us(msg: dai.ImgFrame) -> int:
     return msg.getTimestampDevice(dai.CameraExposureOffset.START) // _US
 
 
-def to_frame(msg: dai.ImgFrame, camera: str, t_host_ns: int, keep_image: bool = True) -> Frame:
-    """ImgFrame -> sync.types.Frame (seq = the device's own frame counter)."""
-    return Frame(camera, int(msg.getSequenceNum()), device_us(msg), int(t_host_ns),
+def host_ns(msg: dai.ImgFrame) -> int:
+    """Exposure start on the host's monotonic clock (time.monotonic_ns), integer ns.
+
+    depthai maps the device clock to the host's steady clock by its own time sync with the
+    device (ImgFrame::getTimestamp), and std::chrono::steady_clock is the clock
+    time.monotonic_ns reads. A stamp taken on the host when the frame is handed to Python
+    would add the wait for the GIL on depthai's reader thread to every frame.
+    """
+    return msg.getTimestamp(dai.CameraExposureOffset.START) // _US * 1000
+
+
+def to_frame(msg: dai.ImgFrame, camera: str, keep_image: bool = True) -> Frame:
+    """ImgFrame -> sync.types.Frame (seq = the device's own frame counter; t_host_ns = the exposure
+    start on the host clock, by depthai's time sync)."""
+    return Frame(camera, int(msg.getSequenceNum()), device_us(msg), host_ns(msg),
                  image_of(msg) if keep_image else None)
 
 
-class ArrivalStamps:
-    """Host arrival times of messages, stamped by a MessageQueue callback as they land.
-
-    read() may run later than arrival (the host is busy); Frame.t_host_ns must be when the
-    frame reached the host, so the queue's own on-message callback stamps it. Bounded:
-    stamps of messages the queue dropped age out.
-    """
-
-    def __init__(self, keep: int = 256):
-        self._stamps: collections.OrderedDict[int, int] = collections.OrderedDict()
-        self._keep = keep
-        self._lock = threading.Lock()
-
-    def __call__(self, msg) -> None:
-        now = time.monotonic_ns()
-        with self._lock:
-            self._stamps[msg.getSequenceNum()] = now
-            while len(self._stamps) > self._keep:
-                self._stamps.popitem(last=False)
-
-    def pop(self, seq: int) -> int:
-        with self._lock:
-            t = self._stamps.pop(seq, None)
-        return time.monotonic_ns() if t is None else t
-
-
-def read_frame(queue: dai.MessageQueue, timeout: float, camera: str, url: str,
-               arrivals: ArrivalStamps | None = None) -> Frame | None:
+def read_frame(queue: dai.MessageQueue, timeout: float, camera: str, url: str) -> Frame | None:
     """The next frame from a depthai queue, None after timeout s; CameraDisconnected once closed."""
     try:
         msg = queue.tryGet() if timeout <= 0 else queue.get(datetime.timedelta(seconds=timeout))
@@ -95,8 +77,7 @@ def read_frame(queue: dai.MessageQueue, timeout: float, camera: str, url: str,
         return None
     if not isinstance(msg, dai.ImgFrame):
         raise CameraError(f"{url}: expected ImgFrame from the camera queue, got {type(msg).__name__}")
-    seq = msg.getSequenceNum()
-    return to_frame(msg, camera, arrivals.pop(seq) if arrivals is not None else time.monotonic_ns())
+    return to_frame(msg, camera)
 
 
 def iso_of(gain: float) -> int:

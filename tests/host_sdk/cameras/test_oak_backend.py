@@ -22,7 +22,7 @@ from host_sdk.cameras.oak_convert import apply_controls, device_us, image_of, is
 T = dai.ImgFrame.Type
 
 
-def img_frame(kind, w, h, data, *, seq=0, ts=datetime.timedelta(0), exposure_us=0, stride=None):
+def img_frame(kind, w, h, data, *, seq=0, ts=datetime.timedelta(0), exposure_us=0, stride=None, host_ts=None):
     f = dai.ImgFrame()
     f.setType(kind)
     f.setWidth(w)
@@ -32,6 +32,8 @@ def img_frame(kind, w, h, data, *, seq=0, ts=datetime.timedelta(0), exposure_us=
     f.setData(np.ascontiguousarray(data, dtype=np.uint8).ravel())
     f.setSequenceNum(seq)
     f.setTimestampDevice(ts)
+    if host_ts is not None:
+        f.setTimestamp(host_ts)
     cam = f.cam
     cam.exposureTimeUs = exposure_us
     f.cam = cam
@@ -108,22 +110,22 @@ def test_queue_empty_timeout_and_closed():
 
 
 class Feeder:
-    """connect(settings, on_arrival) -> OakStream over real depthai queues, sending ImgFrames like a device."""
+    """connect(settings) -> OakStream over real depthai queues, sending ImgFrames like a device: each
+    stamped on the device clock and, by depthai's time sync, on the host's (exposure end)."""
 
     def __init__(self, n=None, vanish_after=None):
         self.n, self.vanish_after = n, vanish_after
         self.settings = None
-        self.sent_ns = {}
+        self.host_end_ns = {}
         self.stopped = threading.Event()
 
-    def __call__(self, settings, on_arrival):
+    def __call__(self, settings):
         self.settings = settings
         self.queue = dai.MessageQueue("frames", settings.queue_size, False)
-        callback = self.queue.addCallback(on_arrival)
         self.control = dai.MessageQueue("control", 8, False)
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
-        return OakStream(self.queue, self.control, self.stop, callback)
+        return OakStream(self.queue, self.control, self.stop)
 
     def stop(self):  # as pipeline.stop() does: the output queues close
         self.stopped.set()
@@ -137,8 +139,10 @@ class Feeder:
                 self.queue.close()
                 return
             ts = datetime.timedelta(seconds=100) + k * datetime.timedelta(microseconds=5000)
-            self.queue.send(img_frame(T.GRAY8, w, h, np.full(w * h, k % 256), seq=k, ts=ts, exposure_us=500))
-            self.sent_ns[k] = time.monotonic_ns()
+            host = datetime.timedelta(microseconds=time.monotonic_ns() // 1000 - 3000)  # exposed 3 ms ago
+            self.host_end_ns[k] = host // datetime.timedelta(microseconds=1) * 1000
+            self.queue.send(img_frame(T.GRAY8, w, h, np.full(w * h, k % 256), seq=k, ts=ts, exposure_us=500,
+                                      host_ts=host))
             k += 1
             time.sleep(0.002)
 
@@ -160,8 +164,9 @@ def test_oak_camera_end_to_end_through_real_queues():
     assert [f.seq for f in frames] == list(range(30))
     assert [f.t_device_us for f in frames] == [100_000_000 + 5000 * k - 500 for k in range(30)]
     assert all(f.image.shape == (24, 32) and int(f.image[3, 5]) == f.seq for f in frames)
-    # Host time is the arrival, stamped by the queue as the frame landed, not when we read it.
-    assert all(t0 <= f.t_host_ns <= feeder.sent_ns[f.seq] < t_read for f in frames)
+    # Host time is depthai's host-clock stamp of the exposure start, not when Python got the frame.
+    assert [f.t_host_ns for f in frames] == [feeder.host_end_ns[k] - 500_000 for k in range(30)]
+    assert all(t0 - 4_000_000 <= f.t_host_ns < t_read for f in frames)
     cam.configure(exposure_us=700, gain=3.0)  # while running: sent as a CameraControl
     ctrl = feeder.control.get(datetime.timedelta(seconds=1))
     assert ctrl.getExposureTime() == datetime.timedelta(microseconds=700) and ctrl.getSensitivity() == 300
