@@ -75,6 +75,16 @@ def camera_api() -> int:
     return cv2.CAP_V4L2 if sys.platform.startswith("linux") else cv2.CAP_ANY
 
 
+def manual_exposure_values(backend: str) -> tuple[float, ...]:
+    """CAP_PROP_AUTO_EXPOSURE values that mean "manual" on a backend, in the order to try.
+
+    V4L2 hands the value to V4L2_CID_EXPOSURE_AUTO rounded to an integer (cap_v4l.cpp,
+    setProperty: cvRound), where 1 is V4L2_EXPOSURE_MANUAL and 0 V4L2_EXPOSURE_AUTO: 0.25 would
+    turn auto exposure on. Elsewhere 0.25 is OpenCV's "manual" convention, tried after 1.
+    """
+    return (1.0,) if backend == "V4L2" else (1.0, 0.25)
+
+
 def exposure_value(backend: str, exposure_us: float) -> float:
     """Exposure in µs -> the CAP_PROP_EXPOSURE value of a backend.
 
@@ -150,8 +160,7 @@ class UvcCamera:
         if exposure_us is not None:
             if not 1 <= exposure_us <= 1e6:
                 raise CameraError(f"exposure {exposure_us} µs is outside 1..1e6 µs")
-            # 1 = V4L2_EXPOSURE_MANUAL; 0.25 is "manual" where OpenCV normalises the control's range.
-            manual = self._cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 1) or self._cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, 0.25)
+            manual = any(self._cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, v) for v in manual_exposure_values(self._backend))
             value = exposure_value(self._backend, exposure_us)
             if not (manual and self._cap.set(cv2.CAP_PROP_EXPOSURE, value)):
                 log.warning("%s did not take manual exposure %.0f µs; it keeps its own", self._url, exposure_us)

@@ -163,3 +163,45 @@ def test_exposure_units_per_backend():
     assert exposure_value("MSMF", 1e6 / 128) == -7.0  # log2 seconds: 1/128 s
     assert exposure_value("DSHOW", 1e6 / 128) == -7.0
     assert exposure_value("FFMPEG", 500) == 500.0
+
+
+class V4l2Capture:
+    """cv2.VideoCapture as OpenCV's V4L2 backend sets a control (cap_v4l.cpp, setProperty):
+    the value rounded to an integer (cvRound), then the driver takes it or refuses it. This
+    camera's V4L2_CID_EXPOSURE_AUTO menu has auto (0) and aperture priority (3) only, as many
+    UVC webcams' do, so manual (1) is refused."""
+
+    def __init__(self, backend="V4L2", auto_menu=(0, 3)):
+        self.backend, self.auto_menu = backend, auto_menu
+        self.controls = {cv2.CAP_PROP_AUTO_EXPOSURE: 3, cv2.CAP_PROP_EXPOSURE: 156}
+
+    def getBackendName(self):
+        return self.backend
+
+    def get(self, prop):
+        return {cv2.CAP_PROP_FRAME_WIDTH: 640, cv2.CAP_PROP_FRAME_HEIGHT: 480}.get(prop, self.controls.get(prop, -1))
+
+    def set(self, prop, value):
+        value = round(value)  # cvRound
+        if prop == cv2.CAP_PROP_AUTO_EXPOSURE and value not in self.auto_menu:
+            return False
+        self.controls[prop] = value
+        return True
+
+    def release(self):
+        pass
+
+
+def test_manual_exposure_never_turns_v4l2_auto_exposure_on(caplog):
+    from host_sdk.cameras.uvc import UvcCamera, manual_exposure_values
+
+    cap = V4l2Capture()
+    cam = UvcCamera("uvc://0", cap, "webcam", clock="buffer")
+    with caplog.at_level(logging.WARNING, logger="host_sdk.cameras.uvc"):
+        cam.configure(exposure_us=500)
+    assert cap.controls[cv2.CAP_PROP_AUTO_EXPOSURE] != 0  # 0 = V4L2_EXPOSURE_AUTO, the opposite of the intent
+    assert any("did not take manual exposure 500" in r.getMessage() for r in caplog.records)
+    cap = V4l2Capture(auto_menu=(1, 3))  # a camera that has manual exposure takes it
+    UvcCamera("uvc://0", cap, "webcam", clock="buffer").configure(exposure_us=500)
+    assert cap.controls == {cv2.CAP_PROP_AUTO_EXPOSURE: 1, cv2.CAP_PROP_EXPOSURE: 5}
+    assert manual_exposure_values("DSHOW") == (1.0, 0.25)  # where 0.25 means manual, it stays
