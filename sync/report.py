@@ -85,6 +85,7 @@ class SyncReport:
     host_latency_ms_p99: float | None
     host_latency_ms_max: float | None
     cameras: list
+    board_clock: dict = field(default_factory=dict)  # clock_figure(): the offset figure and its meaning
     # name -> (t_s, residual_us, exposure_offset_us), (F,) each, for plots; not in as_dict
     series: dict = field(default_factory=dict, repr=False)
 
@@ -105,6 +106,26 @@ def _clean(x):
     if isinstance(x, np.integer):
         return int(x)
     return x
+
+
+BOARD_CLOCK_MEANING = (
+    "board - host clock offset from two-way pings. Two-way stamps cannot tell a clock offset from a "
+    "difference between the request and reply delays (NTP and PTP assume them equal): where the link is "
+    "symmetric the offset's error is offset_uncertainty_us (1 sigma); on a real link it is also off by half "
+    "the asymmetry, at most offset_asymmetry_bound_us. Camera-to-camera skew comes from the LED timecode and "
+    "does not depend on this offset.")
+
+
+def clock_figure(fit) -> dict:
+    """A sync.clock.ClockFit -> the board clock figure as reported, each number with its meaning.
+
+    offset_us: board - host at the fit's centre; offset_uncertainty_us: its statistical error
+    (1 sigma) assuming symmetric paths; offset_asymmetry_bound_us: the most an asymmetry between
+    the paths can bias it (half the gap between the two delay envelopes); drift_ppm.
+    """
+    return _clean({"offset_us": fit.offset_us, "offset_uncertainty_us": fit.uncertainty_us(),
+                   "offset_asymmetry_bound_us": fit.asymmetry_bound_us, "drift_ppm": fit.drift_ppm,
+                   "pings": fit.n_used, "meaning": BOARD_CLOCK_MEANING})
 
 
 def _pct(x: np.ndarray, q: float) -> float | None:
@@ -175,7 +196,7 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
         if v.verdict != "PASS":
             reasons.append(f"{v.name}: {'; '.join(v.reasons)}")
     return SyncReport("FAIL" if reasons else "PASS", reasons, rate_hz, expected, len(strobes), drift,
-                      clock.uncertainty_us(), _pct(lat, 50), lat_p99, lat_max, verdicts, series)
+                      clock.uncertainty_us(), _pct(lat, 50), lat_p99, lat_max, verdicts, clock_figure(clock), series)
 
 
 def _code_matches(c: CameraRecord, seqs: np.ndarray) -> np.ndarray:

@@ -9,6 +9,8 @@ from dataclasses import asdict
 from host_sdk.board import TriggerBoard
 from host_sdk.board.errors import BoardDisconnected, BoardTimeout
 from host_sdk.errors import UsageError
+from sync.clock import fit_board_clock
+from sync.report import clock_figure
 
 from .common import add_board_arg, emit
 
@@ -62,11 +64,20 @@ def run_ping(args) -> int:
         pongs = [board.ping() for _ in range(args.count)]
     rtts = [p.rtt_us for p in pongs]
     best = min(pongs, key=lambda p: p.rtt_us)
+    clock = clock_figure(fit_board_clock(pongs))
     d = {"count": len(pongs), "rtt_us": {"min": min(rtts), "median": statistics.median(rtts), "max": max(rtts)},
-         "offset_us": best.offset_us}
+         "offset_us": best.offset_us, "clock": clock}
+    bound = clock["offset_asymmetry_bound_us"]
     emit(d, args.json, [f"{len(pongs)} pings: rtt min {min(rtts):.0f} µs, median {statistics.median(rtts):.0f} µs, "
-                        f"max {max(rtts):.0f} µs; board − host offset {best.offset_us:.0f} µs (min-rtt ping)"])
+                        f"max {max(rtts):.0f} µs; board − host offset {best.offset_us:.0f} µs (min-rtt ping)",
+                        "offset error: ±%s µs (1σ) on a symmetric link, and up to %s µs more from a difference "
+                        "between the request and reply delays, which pings cannot see"
+                        % (_num(clock["offset_uncertainty_us"]), _num(bound))])
     return 0
+
+
+def _num(x) -> str:
+    return "-" if x is None else f"{x:.1f}"
 
 
 def _progress(total: int, enabled: bool):

@@ -40,6 +40,9 @@ def test_info_status_ping_json():
     assert status["state"] == "IDLE" and status["configured"] is False
     ping = json.loads(run("board", "ping", "--board", "sim://", "--count", "5", "--json").stdout)
     assert ping["count"] == 5 and 0 < ping["rtt_us"]["min"] <= ping["rtt_us"]["max"]
+    clock = ping["clock"]  # the offset figure says what it is good for
+    assert clock["pings"] == 5 and clock["offset_asymmetry_bound_us"] <= ping["rtt_us"]["min"] / 2 + 1
+    assert "asymmetry" in clock["meaning"] and "LED timecode" in clock["meaning"]
 
 
 def test_devices_json():

@@ -48,6 +48,8 @@ def test_headline_run_passes_in_sync(tmp_path):
         assert abs(c["skew_us"]) <= 10
         assert c["timecode_mismatches"] == 0 and c["timecode_read"] > 2000
     assert plot.stat().st_size > 10_000
+    clock = out["board_clock"]  # the offset figure with its meaning: symmetric error and asymmetry bound
+    assert 0 < clock["offset_uncertainty_us"] <= clock["offset_asymmetry_bound_us"] and "asymmetry" in clock["meaning"]
     print(f"sync-test 8 cameras x 240 Hz x 10 s took {elapsed:.1f} s")
 
 

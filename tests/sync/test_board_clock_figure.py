@@ -1,0 +1,51 @@
+"""The board clock figure as sync-test and `board ping --json` report it (sync.report.clock_figure):
+on synthetic pings with known one-way delays, the offset error is within the stated uncertainty
+where the paths are symmetric, and is half the asymmetry, within the stated bound, where not."""
+
+import numpy as np
+import pytest
+
+from synth import ping_stamps
+from sync.clock import fit_board_clock
+from sync.report import BOARD_CLOCK_MEANING, clock_figure
+
+BOFF, HOFF, DRIFT = 5e9, 10**13, 20e-6
+
+
+def pings(rng, reply_slower_us=0.0):
+    tau = np.sort(rng.uniform(0, 60e6, 600))
+    p = ping_stamps(rng, tau, BOFF, DRIFT, HOFF, spike_prob=0.2)
+    p[:, 1] += int(round(reply_slower_us * 1000))  # every reply takes this much longer
+    return p
+
+
+def error_us(fit):
+    h = HOFF + 30_000_000_000  # the window's middle
+    truth = BOFF + DRIFT * 30e6 - HOFF / 1e3
+    return float(fit.offset_at_us(h) - truth)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_symmetric_paths_error_within_the_stated_uncertainty(seed):
+    fit = fit_board_clock(pings(np.random.default_rng(seed)))
+    fig = clock_figure(fit)
+    assert abs(error_us(fit)) <= 3 * fig["offset_uncertainty_us"]
+    assert abs(error_us(fit)) <= 10.0  # the symmetric-link target: 10 µs
+
+
+@pytest.mark.parametrize("asym", [20.0, 60.0])
+def test_an_asymmetric_link_biases_the_offset_by_half_the_asymmetry_within_the_bound(asym):
+    fit = fit_board_clock(pings(np.random.default_rng(11), reply_slower_us=asym))
+    fig = clock_figure(fit)
+    e = error_us(fit)
+    assert abs(abs(e) - asym / 2) <= 5.0  # what no two-way method can remove
+    assert abs(e) <= fig["offset_asymmetry_bound_us"]
+    assert fig["offset_uncertainty_us"] < asym / 2  # the statistical figure alone would hide it
+
+
+def test_the_figure_says_what_it_means():
+    fig = clock_figure(fit_board_clock(pings(np.random.default_rng(2))))
+    assert set(fig) == {"offset_us", "offset_uncertainty_us", "offset_asymmetry_bound_us", "drift_ppm", "pings",
+                        "meaning"}
+    assert fig["meaning"] == BOARD_CLOCK_MEANING
+    assert "asymmetry" in fig["meaning"] and "LED timecode" in fig["meaning"]
