@@ -6,17 +6,49 @@ core's commands go to the PIO (strobe lines, and the LED timecode panel when a
 CONFIGURE asks for it), edge timestamps go back to the core, the core's output
 goes to the host. Nothing here prints: stdout carries the protocol.
 
-Leaving the firmware: Ctrl-C works during the first BOOT_GRACE_MS after reset
-(so mpremote can break in); later, press BOOTSEL while no run is active. An
-unexpected exception is written to /crash.txt and the board drops to the REPL.
+Boot order matters. USB is up before main.py runs, and a host that finds the
+port sends HELLO at once; every HELLO frame starts with the COBS code 0x03,
+which MicroPython's CDC receive path turns into KeyboardInterrupt while the
+interrupt character is set (it is, from the first line of main.py on). So the
+first statement disables it, and the strobe lines are driven low before the
+slow part (importing and compiling the modules) rather than left to the pads'
+pull-downs.
+
+Leaving the firmware: hold GP28 (REPL_PIN) to GND while the board resets and
+main.py returns at once to the REPL, Ctrl-C enabled; or press BOOTSEL while no
+run is active. An unexpected exception is written to /crash.txt and the board
+drops to the REPL.
 """
+
+import micropython
+
+try:
+    micropython.kbd_intr(-1)
+except KeyboardInterrupt:
+    # A 0x03 that came in before the call above: the CDC driver dropped what it had
+    # received (the host sends HELLO again) and raised this after the call returned.
+    micropython.kbd_intr(-1)
+
+import machine
+
+STROBE_BASE_PIN = 2  # CH0 = GP2 ... CH7 = GP9
+N_STATE_MACHINES = 8  # two PIO blocks of four; pio.py gives strobe channel c state machine c
+SYNC_PIN = 10  # start line, driven by the CPU and read by the state machines; leave unconnected
+REPL_PIN = 28  # held low at reset: the firmware does not start
+
+
+def lines_low():
+    """Drive every strobe line and SYNC low: a floating input would trigger cameras."""
+    return ([machine.Pin(STROBE_BASE_PIN + c, machine.Pin.OUT, value=0) for c in range(N_STATE_MACHINES)],
+            machine.Pin(SYNC_PIN, machine.Pin.OUT, value=0))
+
+
+LINES = lines_low()
 
 import binascii
 import sys
 import time
 
-import machine
-import micropython
 import rp2
 
 from firmware_proto import core as C
@@ -28,11 +60,14 @@ import leds
 import pio
 import transport
 
-BOOT_GRACE_MS = 1000
+# MicroPython releases: strobes need 1.20 (rp2.bootsel_button, the way out of serve()); the
+# timecode panel needs rp2.DMA, which came with 1.22.0 (ports/rp2/rp2_dma.c). Older boards
+# strobe, and a CONFIGURE asking for timecode is NACKed with both versions named.
+TIMECODE_MIN_VERSION = (1, 22, 0)
+
 SPIN_US = 2000  # busy-wait this close to a scheduled start, for a start within a few µs
 OUT_BACKLOG = 1024  # take the core's output only while less than this waits for USB
 IDLE_POLL_MS = 250  # BOOTSEL poll interval while idle (reading it stalls flash briefly)
-N_STATE_MACHINES = 8  # two PIO blocks of four; pio.py gives strobe channel c state machine c
 
 
 class Run:
@@ -44,6 +79,7 @@ class Run:
         self.count = count  # 0 = continuous
         self.fired = False
         self.last_us = 0  # board time of the last edge accounted for
+        self.finish_by = None  # a count run that made its count: stop the lines by this board µs
 
     def period_us(self):
         return (self.timing.period_ps + 500000) // 1000000
@@ -70,6 +106,10 @@ def check(cfg, channels):
         return "timecode %d is neither off (0) nor on (1)" % cfg["timecode"]
     if not cfg["timecode"]:
         return None
+    if not hasattr(rp2, "DMA"):
+        return ("timecode needs MicroPython %d.%d.%d or later (rp2.DMA); this board runs %s: "
+                "flash a newer MicroPython, or configure timecode 0"
+                % (TIMECODE_MIN_VERSION + (".".join(str(v) for v in sys.implementation.version[:3]),)))
     if panel_state_machines(cfg["channel_mask"]) is None:
         return ("timecode needs the state machines of two disabled channels: enable at most %d "
                 "channels, not %d" % (N_STATE_MACHINES - 2, bin(cfg["channel_mask"]).count("1")))
@@ -97,13 +137,22 @@ def start_panel(panel, cfg, timing, strober):
         panel.stop()
 
 
-def execute(cmd, core, strober, panel):
-    """One core command on the hardware; returns the new Run or None."""
+def stop_run(strober, panel):
+    strober.stop()
+    # The last strobe's exposure may still be open: keep the panel lit a period more
+    # (panel.poll() blanks it).
+    panel.stop(defer_us=panel.period_ns // 1000 + 100)
+
+
+def execute(cmd, core, strober, panel, run=None, now_us=0):
+    """One core command on the hardware; returns the new Run or None (or run, still ending)."""
     if cmd[0] == "stop":
-        strober.stop()
-        # The last strobe's exposure may still be open: keep the panel lit a period more
-        # (panel.poll() blanks it).
-        panel.stop(defer_us=panel.period_ns // 1000 + 100)
+        if len(cmd) > 1 and cmd[1] == "count" and run is not None:
+            # The last edge is stamped but its pulse is still high: the state machines end
+            # it and report done (strober.done()); finish() stops them then.
+            run.finish_by = now_us + 2 * run.period_us() + 1000
+            return run
+        stop_run(strober, panel)
         return None
     if cmd[0] != "start":  # "reset"
         strober.stop()
@@ -139,6 +188,14 @@ def fire(run, strober, ext):
     strober.fire()
     run.fired = True
     run.last_us = t - run.period_us()  # a virtual edge one period before the first
+
+
+def finish(run, strober, panel, now_us):
+    """A count run whose count is made: None once its lines are stopped, else run."""
+    if not strober.done() and now_us < run.finish_by:
+        return run
+    stop_run(strober, panel)
+    return None
 
 
 def collect_edges(run, core, strober, ext, panel):
@@ -177,6 +234,7 @@ def serve(link, strober, panel):
         led = None
     bootsel = getattr(rp2, "bootsel_button", None)  # absent from older MicroPython
     run = None
+    lit = False
     next_poll = time.ticks_ms()
     while True:
         if run is not None and run.fired:
@@ -186,25 +244,41 @@ def serve(link, strober, panel):
             core.receive(data, now())
         core.tick(now())
         for cmd in core.take_commands():
-            run = execute(cmd, core, strober, panel)
+            run = execute(cmd, core, strober, panel, run, now())
+        if run is not None and run.finish_by is not None:
+            run = finish(run, strober, panel, now())
         panel.poll()  # a deferred panel stop, when it is due
         if run is not None and not run.fired and now() >= run.at_us - SPIN_US:
             fire(run, strober, ext)
         if link.backlog() < OUT_BACKLOG:
             link.write(core.take_output())
         link.flush()
-        if led is not None:
-            led.value(run is not None)
+        if led is not None and lit != (run is not None):
+            # Only on a change: the Pico W's LED is behind the radio chip's SPI bus.
+            lit = run is not None
+            led.value(lit)
         if run is None and time.ticks_diff(time.ticks_ms(), next_poll) >= 0:
             next_poll = time.ticks_add(time.ticks_ms(), IDLE_POLL_MS)
             if bootsel is not None and bootsel():
                 return
 
 
+def repl_requested():
+    """True while REPL_PIN is held low (a jumper to GND): stay out of the firmware."""
+    pin = machine.Pin(REPL_PIN, machine.Pin.IN, machine.Pin.PULL_UP)
+    time.sleep_us(50)  # the pull-up charges the pin's capacitance
+    held = pin.value() == 0
+    machine.Pin(REPL_PIN, machine.Pin.IN)  # pull-up off again
+    return held
+
+
 def main():
+    if repl_requested():
+        micropython.kbd_intr(3)
+        return
     micropython.alloc_emergency_exception_buf(128)
-    time.sleep_ms(BOOT_GRACE_MS)
-    strober = pio.Strober()
+    pins, sync = LINES
+    strober = pio.Strober(STROBE_BASE_PIN, pins, sync)
     # GP11 .. GP22 (TIMECODE.md); leds.TimecodePanel(11, oe_pin=26) if the 595s' /OE is wired
     # to GP26, which keeps the code LEDs dark until the 595s are cleared.
     panel = leds.TimecodePanel(11)

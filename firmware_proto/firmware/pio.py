@@ -3,8 +3,8 @@
 The program and its cycle budget are documented in firmware_proto/pio_timing.py,
 which turns a CONFIGURE into the four words each state machine pulls.
 
-Line c is GPIO STROBE_BASE_PIN + c and runs on state machine c (PIO0 for lines
-0-3, PIO1 for 4-7). Each line gets its own state machine so that its delay is
+Line c is the c-th pin main.py hands over (GP2 + c; main.py drives them low
+first thing at boot) and runs on state machine c (PIO0 for lines 0-3, PIO1 for 4-7). Each line gets its own state machine so that its delay is
 its own and no state machine ever writes another line's pin; lines with equal
 delays are simply phase-locked copies. Every state machine of a run waits on
 the SYNC pin, so all leave on the same system clock cycle when the CPU raises
@@ -26,8 +26,10 @@ import rp2
 from firmware_proto import pio_timing
 from firmware_proto import protocol as P
 
-STROBE_BASE_PIN = 2  # CH0 = GP2 ... CH7 = GP9
-SYNC_PIN = 10  # start line, driven by the CPU and read by the state machines; leave unconnected
+TYPE_CHECKING = False  # MicroPython has no typing module; mypy-rp2.ini makes this true
+if TYPE_CHECKING:
+    from rp2.asm_pio import *  # noqa: F403  the PIO assembler's names, for the checker
+
 RING = 64  # edge timestamps held for the main loop (power of two not required)
 
 
@@ -64,20 +66,27 @@ def strobe():
     wrap()
 
 
+# Instructions the CPU runs on the strobe state machines (no side-set), assembled once here:
+# StateMachine.exec(str) would run the assembler, an exec() of the text, at every call.
+_IRQ_CLEAR = rp2.asm_pio_encode("irq(clear, rel(0))", 0)
+_SET_PINS_LOW = rp2.asm_pio_encode("set(pins, 0)", 0)
+
+
 class Strober:
     """The strobe lines: prepare() a run, fire() it, pop() edge times, stop()."""
 
-    def __init__(self, channels=P.MAX_CHANNELS, base_pin=STROBE_BASE_PIN, sync_pin=SYNC_PIN):
-        self.channels = channels
+    def __init__(self, base_pin, pins, sync):
+        """base_pin: GPIO number of line 0; pins: the lines' machine.Pin outputs (GPIO
+        base_pin + c), already driven low; sync: the SYNC pin, an output driven low."""
+        self.channels = min(len(pins), P.MAX_CHANNELS)
         self.base_pin = base_pin
-        self.sync = machine.Pin(sync_pin, machine.Pin.OUT, value=0)
-        # Drive every line low from boot: a floating input would trigger cameras.
-        self.pins = [machine.Pin(base_pin + c, machine.Pin.OUT, value=0) for c in range(channels)]
+        self.pins = pins[:self.channels]
+        self.sync = sync
         self._ring = array.array("i", [0] * RING)
         self._head = 0
         self._tail = 0
-        self._sms = []
-        self._ref = None
+        self._sms = []  # type: list[rp2.StateMachine]
+        self._ref = None  # type: rp2.StateMachine | None
         self.timing = None
         self.ref_delay_us = 0
 
@@ -100,7 +109,7 @@ class Strober:
                 pin = self.pins[c]
                 sm = rp2.StateMachine(c)
                 sm.init(strobe, set_base=pin, in_base=self.sync, jmp_pin=pin if count else self.sync)
-                sm.exec("irq(clear, rel(0))")  # a flag left from an earlier run would fire at once
+                sm.exec(_IRQ_CLEAR)  # a flag left from an earlier run would fire at once
                 self._sms.append(sm)
                 for word in timing.fifo_words(c, count):
                     sm.put(word)
@@ -121,8 +130,14 @@ class Strober:
         self.sync.value(1)
 
     def done(self):
-        """True once a count run's reference line has made its last edge."""
-        return self._ref is not None and self._ref.rx_fifo() > 0
+        """True once every line of a count run has made its last pulse, low phase included
+        (each state machine pushes a word then, see strobe())."""
+        if not self._sms:
+            return False
+        for sm in self._sms:
+            if not sm.rx_fifo():
+                return False
+        return True
 
     def pop(self):
         """The oldest unread edge timestamp (raw ticks_us), or -1."""
@@ -140,7 +155,7 @@ class Strober:
             self._ref.irq(None)
         for sm in self._sms:
             sm.active(0)
-            sm.exec("set(pins, 0)")  # a line stopped mid-pulse would stay high
+            sm.exec(_SET_PINS_LOW)  # a line stopped mid-pulse would stay high
         self._sms = []
         self._ref = None
         self.timing = None
@@ -152,5 +167,5 @@ class Strober:
         h = self._head
         n = (h + 1) % RING
         if n != self._tail:
-            self._ring[h] = t
+            self._ring[h] = t  # type: ignore[call-overload]  # ticks_us() is a small int; the stubs type it apart
             self._head = n
