@@ -30,15 +30,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .camclock import (CameraClockFit, CameraTrack, StrobeTable, SyncParams, camera_fit_from_track, track_camera)
-from .clock import ClockFit, unwrap
+from .camclock import (CameraClockFit, CameraTrack, StrobeTable, SyncParams, camera_fit_from_track, rate_verdict,
+                       track_camera, unlocked_status)
+from .clock import as_clock, unwrap
 from .errors import SyncError
 from .numbering import MISMATCH_FLAG, SLIP_FLAG, seq_runs
 
 log = logging.getLogger(__name__)
 
 __all__ = ["OK", "LATE", "DUPLICATE", "UNEXPECTED", "SEQ_MISMATCH", "SLIP", "STROBE_MISSING", "flag_names",
-           "CameraSummary", "Association", "associate", "associate_frames", "confidence", "seq_runs"]
+           "CameraSummary", "Association", "associate", "associate_frames", "confidence", "frame_confidence",
+           "FLAG_CONFIDENCE", "seq_runs"]
 
 # Per-frame label codes: bit flags, 0 is a clean assignment.
 OK = 0
@@ -120,30 +122,37 @@ class Association:
         return self.cameras[camera].dropped
 
 
+# What each flag leaves of a frame's confidence (an UNEXPECTED frame has none).
+FLAG_CONFIDENCE = ((DUPLICATE, 0.5), (SEQ_MISMATCH, 0.4), (STROBE_MISSING, 0.9))
+
+
 def confidence(residual_us, tol_us: float, margin_us, margin_full_us: float, flags) -> np.ndarray:
-    """Confidence in [0, 1] of assignments.
+    """Confidence in [0, 1] of assignments, (F,) arrays (or scalars) -> (F,).
 
     time term 1 − (|residual|/tol)², anchor term 0.5 + 0.5·min(1, margin/margin_full),
-    × 0.5 for DUPLICATE, × 0.4 for SEQ_MISMATCH, × 0.9 for STROBE_MISSING; 0 if UNEXPECTED.
+    times FLAG_CONFIDENCE's factor of each flag set (DUPLICATE 0.5, SEQ_MISMATCH 0.4,
+    STROBE_MISSING 0.9); 0 if UNEXPECTED.
     """
     res = np.abs(np.asarray(residual_us, dtype=np.float64))
     flags = np.asarray(flags)
     ct = np.clip(1 - (res / tol_us) ** 2, 0, 1)
     ca = 0.5 + 0.5 * np.clip(np.asarray(margin_us, dtype=np.float64) / margin_full_us, 0, 1)
     c = ct * ca
-    c = np.where(flags & DUPLICATE, 0.5 * c, c)
-    c = np.where(flags & SEQ_MISMATCH, 0.4 * c, c)
-    c = np.where(flags & STROBE_MISSING, 0.9 * c, c)
+    for flag, factor in FLAG_CONFIDENCE:
+        c = np.where(flags & flag, factor * c, c)
     c = np.where((flags & UNEXPECTED) | ~np.isfinite(c), 0.0, c)
     return c
 
 
-def _as_clock(clock):
-    if clock is None:
-        return ClockFit.identity()
-    if not hasattr(clock, "host_to_board_us"):
-        raise SyncError("clock must be a ClockFit or BoardClock (from sync.clock), got %s" % type(clock).__name__)
-    return clock
+def frame_confidence(res: float, tol: float, margin: float, full: float, flags: int) -> float:
+    """``confidence`` of one frame, in plain floats (the online associator's per-frame call)."""
+    if flags & UNEXPECTED or not math.isfinite(res):
+        return 0.0
+    c = max(0.0, 1.0 - (abs(res) / tol) ** 2) * (0.5 + 0.5 * min(1.0, max(0.0, margin / full)))
+    for flag, factor in FLAG_CONFIDENCE:
+        if flags & flag:
+            c *= factor
+    return c if math.isfinite(c) else 0.0
 
 
 def associate(strobe_seq, strobe_t_board_us, camera, frame_seq, t_device, t_host_ns, *, clock=None,
@@ -160,7 +169,7 @@ def associate(strobe_seq, strobe_t_board_us, camera, frame_seq, t_device, t_host
     Returns an Association (per-frame arrays in input order plus per-camera summaries).
     """
     params = (params or SyncParams()).check()
-    clock = _as_clock(clock)
+    clock = as_clock(clock)
     table = StrobeTable.from_arrays(strobe_seq, strobe_t_board_us, params.max_fill)
     cam = np.asarray(camera)
     fseq = np.asarray(frame_seq)
@@ -193,7 +202,8 @@ def associate(strobe_seq, strobe_t_board_us, camera, frame_seq, t_device, t_host
         tracks[cid] = (idx, arr, su, tr)
     free = _free_run_segments(tracks, params)
     for cid, (idx, arr, su, tr) in tracks.items():
-        s = _label_camera(cid, idx, arr, su, tr, free.get(cid, set()), table, params, tol)
+        s = _label_camera(cid, idx, arr, su, tr, free.get(cid, set()), table, params, tol,
+                          float(getattr(clock, "drift_ppm", math.nan)))
         summaries[cid] = s["summary"]
         out_seq[idx] = s["seq"]
         out_flags[idx] = s["flags"]
@@ -242,33 +252,70 @@ def _free_run_segments(tracks: dict, params: SyncParams) -> dict:
 
 
 def _label_camera(cid, idx, arr, su, tr: CameraTrack, free: set, table: StrobeTable, params: SyncParams,
-                  tol: float) -> dict:
-    n = len(idx)
-    P = table.period_us
-    seg = tr.segment
-    assigned = tr.matched & (seg >= 0)
+                  tol: float, board_ppm: float = math.nan) -> dict:
+    """One camera's track -> per-frame seq, flags, confidence and its CameraSummary."""
+    assigned = tr.matched & (tr.segment >= 0)
     if free:
-        assigned &= ~np.isin(seg, list(free))
+        assigned &= ~np.isin(tr.segment, list(free))
     seq = np.where(assigned, tr.seq, -1)
+    flags, late = _time_flags(assigned, arr, tr, params)
+    primary = _primaries(assigned, late, seq, arr, tr, flags)
+    k0, slip_list = _numbering(primary, late, seq, su, flags, params)
+    margins = np.array(tr.margins_us + [math.nan])
+    m_frame = np.where(tr.segment >= 0, margins[np.clip(tr.segment, 0, None)], 0.0)
+    conf = confidence(tr.residual_us, tol, m_frame, params.margin_us(table.period_us), flags)
+    first_seq, dropped = _drops(primary, seq, table)
+    status, reason = _status(len(idx), assigned, free, tr, table, params, board_ppm)
+    try:
+        fit = camera_fit_from_track(tr, table, params)
+    except SyncError:
+        fit = None
+    fr = [f for f in tr.seg_free_run if f is not None]
+    summ = CameraSummary(
+        cid, status, n_frames=len(idx), n_assigned=int(assigned.sum()), n_dropped=int(len(dropped)),
+        n_duplicate=int((flags & DUPLICATE).astype(bool).sum()), n_late=int(late.sum()),
+        n_unexpected=int((flags & UNEXPECTED).astype(bool).sum()),
+        n_seq_mismatch=int((flags & SEQ_MISMATCH).astype(bool).sum()), slips=slip_list,
+        counter_offset=k0, first_seq=first_seq, dropped=dropped, clock=fit, frame_rate_hz=float(tr.frame_rate_hz),
+        anchor_margin_us=float(np.min(tr.margins_us)) if tr.margins_us else math.nan,
+        arrival_drift_ppm=float(fr[0][0]) if fr else math.nan, reason=reason)
+    if slip_list:
+        log.warning("camera %s: numbering slipped %s", cid, ", ".join("by %+d at strobe %d" % (k, s)
+                                                                      for s, k in slip_list))
+    return {"seq": seq, "flags": flags, "conf": conf, "summary": summ}
+
+
+def _time_flags(assigned: np.ndarray, arr: np.ndarray, tr: CameraTrack, params: SyncParams):
+    """(F,) flags (UNEXPECTED, LATE, STROBE_MISSING) and (F,) LATE mask of one camera's frames."""
     flags = np.where(assigned, 0, UNEXPECTED).astype(np.uint16)
     t_s = tr.t_board_rel - tr.residual_us
     late = assigned & (arr - t_s > params.late_us)
     flags |= np.where(late, LATE, 0).astype(np.uint16)
     flags |= np.where(assigned & ~tr.reported, STROBE_MISSING, 0).astype(np.uint16)
+    return flags, late
+
+
+def _primaries(assigned, late, seq, arr, tr: CameraTrack, flags: np.ndarray) -> np.ndarray:
+    """Indices of the frame holding each strobe, in strobe order; the others get DUPLICATE.
+
+    The on-time frame nearest its strobe on its segment's global fit (so that identical
+    stamps tie exactly), then the earliest to arrive.
+    """
     a = np.flatnonzero(assigned)
-    # tie-break on the segment's global fit, so that identical stamps tie exactly
+    t_s = tr.t_board_rel - tr.residual_us
     fits = np.array([f[:2] for f in tr.seg_fits] + [(0.0, 1.0)])
-    cg, rg = fits[seg[a], 0], fits[seg[a], 1]
+    cg, rg = fits[tr.segment[a], 0], fits[tr.segment[a], 1]
     res_g = np.abs(cg + rg * tr.t_dev_rel[a] - t_s[a])
     key2 = np.where(late[a], arr[a], res_g)
     o = a[np.lexsort((a, arr[a], key2, late[a], seq[a]))]
     first = np.ones(len(o), bool)
     first[1:] = seq[o][1:] != seq[o][:-1]
-    primary = np.zeros(n, bool)
-    primary[o[first]] = True
     flags[o[~first]] |= DUPLICATE
-    # numbering: camera counter − strobe seq over on-time primaries in strobe order
-    pr = o[first]
+    return o[first]
+
+
+def _numbering(pr: np.ndarray, late, seq, su, flags: np.ndarray, params: SyncParams):
+    """Counter cross-check over the primaries: sets SEQ_MISMATCH and SLIP; -> (k0, [(strobe, K)])."""
     ontime = pr[~late[pr]]
     kvals = su[ontime] - seq[ontime]
     mism, slips, kcur, k0 = seq_runs(kvals, params.slip_confirm)
@@ -281,45 +328,31 @@ def _label_camera(cid, idx, arr, su, tr: CameraTrack, free: set, table: StrobeTa
     if len(lp) and len(ontime):
         j = np.clip(np.searchsorted(seq[ontime], seq[lp]) - 1, 0, len(ontime) - 1)
         flags[lp[(su[lp] - seq[lp]) != kcur[j]]] |= SEQ_MISMATCH
-    margins = np.array(tr.margins_us + [math.nan])
-    m_frame = np.where(seg >= 0, margins[np.clip(seg, 0, None)], 0.0)
-    conf = confidence(tr.residual_us, tol, m_frame, params.margin_us(P), flags)
-    # drops: strobes from the first assigned one on with no frame
-    if len(pr):
-        first_seq = int(seq[pr].min())
-        ts = table.seq
-        span = ts[ts >= first_seq]
-        dropped = np.setdiff1d(span, seq[pr], assume_unique=False)
-    else:
-        first_seq = None
-        dropped = np.empty(0, np.int64)
-    fit = None
-    try:
-        fit = camera_fit_from_track(tr, table, params)
-    except SyncError:
-        pass
-    fr = [f for f in tr.seg_free_run if f is not None]
-    rate_ratio = tr.frame_rate_hz * P / 1e6
+    return k0, slip_list
+
+
+def _drops(pr: np.ndarray, seq: np.ndarray, table: StrobeTable):
+    """(first assigned strobe or None, (n,) strobes from it on with no frame)."""
+    if not len(pr):
+        return None, np.empty(0, np.int64)
+    first_seq = int(seq[pr].min())
+    span = table.seq[table.seq >= first_seq]
+    return first_seq, np.setdiff1d(span, seq[pr], assume_unique=False)
+
+
+def _status(n: int, assigned, free: set, tr: CameraTrack, table: StrobeTable, params: SyncParams,
+            board_ppm: float) -> tuple[str, str]:
+    """(status, reason) of one camera (see CameraSummary)."""
     if n == 0:
-        status, reason = "no_frames", "no frames from this camera"
-    elif not assigned.any():
-        if free:
-            status, reason = "free_running", "arrivals drift %.0f ppm against the strobes" % fr[0][0]
-        else:
-            status = "free_running" if abs(rate_ratio - 1) < 0.01 else "other_rate"
-            reason = (tr.failures[0] if tr.failures else "no frame matches a strobe") + \
-                (" (%d blocks)" % tr.n_failures if tr.n_failures > 1 else "")
-    else:
-        status, reason = "locked", ""
-    summ = CameraSummary(
-        cid, status, n_frames=n, n_assigned=int(assigned.sum()), n_dropped=int(len(dropped)),
-        n_duplicate=int((flags & DUPLICATE).astype(bool).sum()), n_late=int(late.sum()),
-        n_unexpected=int((flags & UNEXPECTED).astype(bool).sum()),
-        n_seq_mismatch=int((flags & SEQ_MISMATCH).astype(bool).sum()), slips=slip_list,
-        counter_offset=k0, first_seq=first_seq, dropped=dropped, clock=fit, frame_rate_hz=float(tr.frame_rate_hz),
-        anchor_margin_us=float(np.min(tr.margins_us)) if tr.margins_us else math.nan,
-        arrival_drift_ppm=float(fr[0][0]) if fr else math.nan, reason=reason)
-    if slip_list:
-        log.warning("camera %s: numbering slipped %s", cid, ", ".join("by %+d at strobe %d" % (k, s)
-                                                                      for s, k in slip_list))
-    return {"seq": seq, "flags": flags, "conf": conf, "summary": summ}
+        return "no_frames", "no frames from this camera"
+    if assigned.any():
+        return "locked", ""
+    if free:
+        fr = [f for f in tr.seg_free_run if f is not None]
+        return "free_running", "arrivals drift %.0f ppm against the strobes" % fr[0][0]
+    rate = tr.frame_rate_hz * table.period_us / 1e6 - 1
+    status = unlocked_status(rate, params)
+    if status == "clock_drift":
+        return status, rate_verdict(rate, params.max_rate_ppm, board_ppm)
+    return status, (tr.failures[0] if tr.failures else "no frame matches a strobe") + \
+        (" (%d blocks)" % tr.n_failures if tr.n_failures > 1 else "")

@@ -49,7 +49,7 @@ from .strobes import StrobeTable
 log = logging.getLogger(__name__)
 
 __all__ = ["SyncParams", "StrobeTable", "CameraClockFit", "Acquisition", "acquire", "CameraTrack",
-           "track_camera", "fit_camera_clock"]
+           "track_camera", "fit_camera_clock", "line_fit", "rate_verdict", "unlocked_status"]
 
 
 @dataclass(frozen=True)
@@ -60,7 +60,9 @@ class SyncParams:
         (None: already unwrapped).
     device_ticks_per_us: device timestamp units per µs.
     match_tol_us: a frame matches a strobe within this (default min(P/8, 500 µs)).
-    max_rate_ppm: largest device-vs-board rate difference accepted for a lock.
+    max_rate_ppm: largest device-vs-board rate difference accepted for a lock (the rate itself is
+        estimated from the frames): a board up to ±1000 ppm off the host and a camera up
+        to ±500 ppm off either; beyond it the camera's clock is named as off the board's.
     min_latency_us: smallest possible exposure→host latency of a camera (the
         anchor assumes the true floor is below this plus one strobe period).
     counter_offset: if the rig guarantees it (cameras armed before START, counters
@@ -92,7 +94,7 @@ class SyncParams:
     seq_bits: int | None = 32
     device_ticks_per_us: float = 1.0
     match_tol_us: float | None = None
-    max_rate_ppm: float = 500.0
+    max_rate_ppm: float = 1500.0
     min_latency_us: float = 0.0
     counter_offset: int | None = None
     causal_slack_us: float = 500.0
@@ -173,8 +175,8 @@ class CameraClockFit:
         return float(out) if np.ndim(out) == 0 else out
 
 
-def _ls(x: np.ndarray, y: np.ndarray, r_prior: float | None = None, min_span: float = 0.0):
-    """y ≈ c + r·x by least squares; with too small an x span, r stays r_prior."""
+def line_fit(x: np.ndarray, y: np.ndarray, r_prior: float | None = None, min_span: float = 0.0):
+    """y ≈ c + r·x by least squares, (n,), (n,) -> (c, r); with too small an x span, r stays r_prior."""
     xm, ym = float(np.mean(x)), float(np.mean(y))
     dx = x - xm
     sxx = float(np.dot(dx, dx))
@@ -198,6 +200,59 @@ class Acquisition:
     seq_offset: int | None  # strobe seq − camera counter, majority of the block
 
 
+# A device period within this of the strobe period, though beyond max_rate_ppm, is a
+# triggered camera whose clock runs off (or a wrong device_ticks_per_us); further off, the
+# camera runs at a rate of its own.
+CLOCK_RATE_SPAN = 0.01
+
+
+def rate_verdict(rate: float, limit_ppm: float, board_ppm: float = math.nan) -> str:
+    """Why a lattice whose device period is (1 + rate) strobe periods was refused.
+
+    board_ppm: the board's drift against the host, when known: if the board is the clock
+    further off the host, the verdict names the board rather than the camera.
+    """
+    if not math.isfinite(rate) or abs(rate) >= CLOCK_RATE_SPAN:
+        return "frame period is %+.2f%% off the strobe period" % (rate * 100)
+    cam_host_ppm = ((1 + rate) * (1 + board_ppm * 1e-6) - 1) * 1e6
+    if math.isfinite(board_ppm) and abs(board_ppm) > abs(cam_host_ppm):
+        return ("the board's clock runs %+.0f ppm against the host, so the camera's (%+.0f ppm against the host) "
+                "runs %+.0f ppm against the board's, beyond ±%g ppm: check the board's crystal"
+                % (board_ppm, cam_host_ppm, rate * 1e6, limit_ppm))
+    return ("camera clock runs %+.0f ppm against the board's (beyond ±%g ppm): check the camera's clock "
+            "and its timestamp unit (device_ticks_per_us)" % (rate * 1e6, limit_ppm))
+
+
+def unlocked_status(rate: float, params: SyncParams) -> str:
+    """Status of a camera whose frames never locked, from its frame rate's offset against the
+    strobe rate (rate = frame rate / strobe rate − 1): "clock_drift" when its frames sit on a
+    lattice just too far off (``rate_verdict``), "other_rate" far off, else "free_running"."""
+    if not math.isfinite(rate) or abs(rate) >= CLOCK_RATE_SPAN:
+        return "other_rate"
+    return "clock_drift" if abs(rate) * 1e6 > params.max_rate_ppm else "free_running"
+
+
+def _lattice_step(d: np.ndarray, P: float, tol: float, need: float) -> float | None:
+    """The device clock's step per strobe, estimated from the intervals d (device µs) themselves.
+
+    d: (m−1,) intervals between consecutive stamps.  Whole strobe counts come from the
+    board's period P (right while the rate error stays under 1/128: a gap of up to 64
+    strobes rounds true); the step is then their median per-strobe interval, so a
+    clock hundreds of ppm off the board's locks as well as a true one.  None when fewer
+    than `need` (and 3) intervals sit on that step within tol/2.
+    """
+    k = np.rint(d / P)
+    cand = (k >= 1) & (k <= 64)
+    if cand.sum() < 3:
+        return None
+    step = float(np.median(d[cand] / k[cand]))
+    k = np.rint(d / step)
+    ok = (k >= 1) & (k <= 64) & (np.abs(d - k * step) <= tol / 2)
+    if ok.sum() < max(3, need):
+        return None
+    return float(np.median(d[ok] / k[ok]))
+
+
 def acquire(t: np.ndarray, arrival: np.ndarray, cam_seq: np.ndarray | None, table: StrobeTable,
             params: SyncParams, min_latency_us: float | None = None):
     """Lock one block of frames onto the strobe lattice and anchor it.
@@ -215,11 +270,9 @@ def acquire(t: np.ndarray, arrival: np.ndarray, cam_seq: np.ndarray | None, tabl
     o = np.argsort(t, kind="stable")
     ts = t[o]
     d = np.diff(ts)
-    k = np.rint(d / P)
-    ok = (k >= 1) & (k <= 64) & (np.abs(d - k * P) <= k * P * rho + tol / 2)
-    if ok.sum() < max(3, params.min_lock_fraction * 0.75 * (m - 1)):
+    pd = _lattice_step(d, P, tol, params.min_lock_fraction * 0.75 * (m - 1))
+    if pd is None:
         return None, "frame intervals do not lock to the %.1f µs strobe period" % P
-    pd = float(np.median(d[ok] / k[ok]))
     u = (t - ts[0]) / pd
     phase = float(np.angle(np.mean(np.exp(2j * np.pi * u))) / (2 * np.pi))
     n = np.rint(u - phase).astype(np.int64)
@@ -241,14 +294,14 @@ def acquire(t: np.ndarray, arrival: np.ndarray, cam_seq: np.ndarray | None, tabl
     for _ in range(2):
         if use.sum() < 3:
             break
-        a, b = _ls(n[use].astype(np.float64), t[use])
+        a, b = line_fit(n[use].astype(np.float64), t[use])
         n = np.rint((t - a) / b).astype(np.int64)
         res = t - (a + b * n)
         good = np.abs(res) <= tol
         use = consistent(good)
         pd = b
     if abs(pd / P - 1) > rho:
-        return None, "frame period %.2f µs is off the strobe period %.2f µs" % (pd, P)
+        return None, rate_verdict(pd / P - 1, params.max_rate_ppm)
     if good.mean() < params.min_lock_fraction or use.sum() < 3:
         return None, "only %.0f%% of frames sit on the strobe lattice" % (100 * good.mean())
     seq_offset = None
@@ -269,9 +322,9 @@ def acquire(t: np.ndarray, arrival: np.ndarray, cam_seq: np.ndarray | None, tabl
                         "anchoring by arrival instead", params.counter_offset, n_ctr - N)
     if cam_seq is not None:
         seq_offset = int(seq[use][0] - cam_seq[use][0])
-    c, r = _ls(t[use], table.time_of(seq[use]))
+    c, r = line_fit(t[use], table.time_of(seq[use]))
     if abs(r - 1) > rho:
-        return None, "device clock rate %.0f ppm off the board's" % ((r - 1) * 1e6)
+        return None, rate_verdict(1 / r - 1, params.max_rate_ppm)
     return Acquisition(seq, good, use, c, r, margin, seq_offset), ""
 
 
@@ -418,7 +471,7 @@ def _track_epoch(out: CameraTrack, active: np.ndarray, t, arrival, cam_seq_u, ta
                 yw = np.concatenate(hy)[-W:]
                 hx, hy = [xw], [yw]
                 n_fit = len(xw)
-                c, r = _ls(xw, yw, r, min_span=50 * P)
+                c, r = line_fit(xw, yw, r, min_span=50 * P)
             if len(lost):
                 # the run of misses that ended the lock gets one more try, against the next lock
                 run_idx = cand[max(0, s0 - params.lost_after):s0]
@@ -432,13 +485,13 @@ def _track_epoch(out: CameraTrack, active: np.ndarray, t, arrival, cam_seq_u, ta
         if all_x:
             x = np.concatenate(all_x)
             y = np.concatenate(all_y)
-            cg, rg = _ls(x, y, r)
+            cg, rg = line_fit(x, y, r)
             e = y - (cg + rg * x)
             sig = 1.4826 * float(np.median(np.abs(e))) + 1e-3
             keep = np.abs(e) <= 6 * sig            # corrupt stamps that happened to land near a strobe
             if keep.sum() >= 3 and not keep.all():
                 x, y = x[keep], y[keep]
-                cg, rg = _ls(x, y, rg)
+                cg, rg = line_fit(x, y, rg)
             rms = float(np.sqrt(np.mean((y - (cg + rg * x)) ** 2)))
             out.seg_fits.append((cg, rg, rms, len(x), float(np.ptp(x))))
         else:

@@ -51,7 +51,21 @@ from .errors import SyncError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["unwrap", "Unwrapper", "ClockFit", "fit_board_clock", "BoardClock", "pings_to_array"]
+__all__ = ["unwrap", "Unwrapper", "ClockFit", "fit_board_clock", "BoardClock", "pings_to_array", "as_clock",
+           "ClockDriftError", "MAX_BOARD_DRIFT_PPM"]
+
+# Board drift against the host beyond which a fit is refused.  Crystals are specified at
+# ±20-50 ppm and association follows a board up to ±1000 ppm off; this leaves room for a
+# fit's noise on such a board, while a wrong unit (ns for µs) is off by orders of magnitude.
+MAX_BOARD_DRIFT_PPM = 1500.0
+
+
+class ClockDriftError(SyncError):
+    """A clock runs further off than the models follow; ``ppm`` is the figure that was found."""
+
+    def __init__(self, message: str, ppm: float):
+        super().__init__(message)
+        self.ppm = float(ppm)
 
 
 # --------------------------------------------------------------------------- unwrap
@@ -377,8 +391,9 @@ def _fit_array(p: np.ndarray, host_ref_ns: int, board_ref_us: int, *, min_drift_
     u, v = x1 - xm, x4 - xm
     drift = _shared_slope(u, upper, v, lower, quantile, 0.0, max(max_drift_ppm, 1.0) * 1e-6)
     if abs(drift) * 1e6 > max_drift_ppm:
-        raise SyncError("board clock drift %.1f ppm exceeds %.0f ppm; check that host_*_ns are ns and board_*_us "
-                        "are µs" % (drift * 1e6, max_drift_ppm))
+        raise ClockDriftError("board clock drift %.1f ppm exceeds %.0f ppm; check that host_*_ns are ns and "
+                              "board_*_us are µs, else the board's crystal" % (drift * 1e6, max_drift_ppm),
+                              drift * 1e6)
     ru = np.sort(upper - drift * u)      # θ(xm) + forward delay
     rl = np.sort(drift * v - lower)      # −θ(xm) + return delay
     ku = int(min(n - 1, math.floor(quantile * n)))
@@ -402,13 +417,15 @@ def _fit_array(p: np.ndarray, host_ref_ns: int, board_ref_us: int, *, min_drift_
                     float(bound), n_in, n, span_s, float(np.min(rtt)))
 
 
-def fit_board_clock(pings, *, min_drift_span_s: float = 2.0, max_drift_ppm: float = 1000.0) -> ClockFit:
+def fit_board_clock(pings, *, min_drift_span_s: float = 2.0,
+                    max_drift_ppm: float = MAX_BOARD_DRIFT_PPM) -> ClockFit:
     """Fit the board ← host clock from a batch of ping exchanges.
 
     pings: Pong-like tuples (host_send_ns, host_recv_ns, board_rx_us, board_tx_us)
         or an (N, 4) integer array with those columns.
     min_drift_span_s: below this host time span, drift is taken as 0 (offset only).
-    max_drift_ppm: a larger fitted drift means wrong units; raises SyncError.
+    max_drift_ppm: a larger fitted drift means wrong units (or a broken crystal); raises
+        ClockDriftError (a SyncError) with the figure.
     Returns a ClockFit referenced to the first ping.
     """
     p = pings_to_array(pings)
@@ -416,6 +433,15 @@ def fit_board_clock(pings, *, min_drift_span_s: float = 2.0, max_drift_ppm: floa
         raise SyncError("board clock fit has no pings; ping the board (TriggerBoard.ping) before mapping times")
     return _fit_array(p, int(p[0, 0]), int(p[0, 2]), min_drift_span_s=min_drift_span_s,
                       max_drift_ppm=max_drift_ppm)
+
+
+def as_clock(clock):
+    """None -> the identity ClockFit; a ClockFit or BoardClock as it is; anything else a SyncError."""
+    if clock is None:
+        return ClockFit.identity()
+    if not hasattr(clock, "host_to_board_us"):
+        raise SyncError("clock must be a ClockFit or BoardClock (from sync.clock), got %s" % type(clock).__name__)
+    return clock
 
 
 class BoardClock:
@@ -427,7 +453,7 @@ class BoardClock:
     """
 
     def __init__(self, window_s: float = 120.0, max_pings: int = 4096, *, min_drift_span_s: float = 2.0,
-                 max_drift_ppm: float = 1000.0):
+                 max_drift_ppm: float = MAX_BOARD_DRIFT_PPM):
         if window_s <= 0 or max_pings < 1:
             raise SyncError("BoardClock: window_s=%r and max_pings=%r must be positive" % (window_s, max_pings))
         self.window_s = float(window_s)

@@ -43,11 +43,11 @@ import math
 
 import numpy as np
 
-from .associate import DUPLICATE, LATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED, CameraSummary, _as_clock
-from .camclock import CameraClockFit, StrobeTable, SyncParams, _ls, acquire
-from .clock import envelope_line
+from .associate import DUPLICATE, LATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED, CameraSummary, frame_confidence
+from .camclock import CameraClockFit, StrobeTable, SyncParams, acquire, line_fit, rate_verdict, unlocked_status
+from .clock import MAX_BOARD_DRIFT_PPM, ClockDriftError, as_clock, envelope_line
 from .errors import SyncError
-from .online_state import Assignment, CameraEvent, Dropped, _Cam, _confidence1, _Rec
+from .online_state import Assignment, CameraEvent, CameraState, Dropped, FrameRecord
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ class OnlineAssociator:
     """
 
     def __init__(self, clock=None, params: SyncParams | None = None, cameras=None):
-        self.clock = _as_clock(clock)
+        self.clock = as_clock(clock)
         self.params = (params or SyncParams()).check()
         self.table = StrobeTable(self.params.max_fill)
         self._cams: dict = {}
@@ -75,6 +75,8 @@ class OnlineAssociator:
         self._nf = 0
         self._finished = False
         self._finishing = False
+        self.board_verdict: str | None = None   # why no frame is placed any more (the board's clock)
+        self._told_board_drift: set = set()
 
     # ------------------------------------------------------------------ input
     def add_strobe(self, seq: int, t_board_us: int) -> list:
@@ -102,12 +104,18 @@ class OnlineAssociator:
         cam = self._cam(camera)
         fid = self._nf if frame_id is None else frame_id
         self._nf += 1
-        arr_abs = float(self.clock.host_to_board_us(int(t_host_ns)))
+        arr_abs = self._board_us(t_host_ns)
+        cam.n["frames"] += 1
+        if arr_abs is None:     # the board's clock is off beyond following: kept, unplaced
+            self._out.append(Assignment(fid, cam.cid, -1, UNEXPECTED, 0.0, math.nan, math.nan))
+            cam.n["unexpected"] += 1
+            self._tell_board_drift()
+            return self._take()
         if self.table.ref_us is None:
             self.table.ref_us = int(arr_abs)
         arr = arr_abs - self.table.ref_us
-        rec = _Rec(fid, cam.ut(t_device), arr, cam.us(seq))     # x holds the unwrapped stamp until released
-        cam.n["frames"] += 1
+        # x holds the unwrapped stamp until released
+        rec = FrameRecord(fid, cam.ut(t_device), arr, int(t_host_ns), cam.us(seq))
         self._wm = max(self._wm, arr)
         cam.wm = max(cam.wm, arr)
         heapq.heappush(self._held, (arr, self._nf, cam.cid, rec))
@@ -135,8 +143,9 @@ class OnlineAssociator:
 
     def advance(self, now_host_ns: int) -> list:
         """Let time pass with no input (decides strobes whose wait is over)."""
-        if self.table.ref_us is not None:
-            self._wm = max(self._wm, float(self.clock.host_to_board_us(int(now_host_ns))) - self.table.ref_us)
+        now = self._board_us(now_host_ns) if self.table.ref_us is not None else None
+        if now is not None:
+            self._wm = max(self._wm, now - self.table.ref_us)
         self._pump()
         return self._take()
 
@@ -176,11 +185,12 @@ class OnlineAssociator:
             n = cam.n
             if n["frames"] == 0:
                 status, reason = "no_frames", "no frames from this camera"
+            elif self.board_verdict is not None:
+                status, reason = "clock_drift", self.board_verdict
             elif cam.free:
                 status, reason = "free_running", "arrivals drift %.0f ppm against the strobes" % cam.drift_ppm_env
             elif n["assigned"] == 0:
-                ratio = cam.rate_hz * P / 1e6
-                status = "free_running" if abs(ratio - 1) < 0.01 else "other_rate"
+                status = unlocked_status(cam.rate_hz * P / 1e6 - 1, self.params)
                 reason = (cam.failures[0] if cam.failures else "no frame matches a strobe") + \
                     (" (%d blocks)" % cam.n_failures if cam.n_failures > 1 else "")
             else:
@@ -189,7 +199,7 @@ class OnlineAssociator:
             if cam.ever_locked and len(cam.hist) >= 2:
                 x = np.array([h[0] for h in cam.hist])
                 y = np.array([h[1] for h in cam.hist])
-                c, r = _ls(x, y, cam.r)
+                c, r = line_fit(x, y, cam.r)
                 rms = float(np.sqrt(np.mean((y - (c + r * x)) ** 2)))
                 fit = CameraClockFit(int(cam.dev_ref), int(self.table.ref_us), c, r - 1,
                                      self.params.device_ticks_per_us, rms, len(x), float(np.ptp(x)) / 1e6)
@@ -205,21 +215,46 @@ class OnlineAssociator:
         return out
 
     # ------------------------------------------------------------------ internals
+    def _board_us(self, t_host_ns: int) -> float | None:
+        """Host ns on the board clock; None once the board's clock is found off beyond following."""
+        if self.board_verdict is None:
+            try:
+                return float(self.clock.host_to_board_us(int(t_host_ns)))
+            except ClockDriftError as exc:
+                self.board_verdict = ("the board's clock runs %+.0f ppm against the host, beyond ±%g ppm: check "
+                                      "the board's crystal; frames are not placed from here on"
+                                      % (exc.ppm, getattr(self.clock, "max_drift_ppm", MAX_BOARD_DRIFT_PPM)))
+                log.error("%s", self.board_verdict)
+        return None
+
+    def _board_ppm(self) -> float:
+        """The board's drift against the host, ppm (NaN when the clock model has none yet)."""
+        try:
+            return float(self.clock.drift_ppm)
+        except SyncError:
+            return math.nan
+
+    def _tell_board_drift(self) -> None:
+        for cam in self._cams.values():
+            if cam.cid not in self._told_board_drift:
+                self._told_board_drift.add(cam.cid)
+                self._out.append(CameraEvent(cam.cid, "clock_drift", -1, self.board_verdict))
+
     def _check_open(self):
         if self._finished:
             raise SyncError("OnlineAssociator.finish() was called; start a new one for a new run")
 
-    def _cam(self, cid) -> _Cam:
+    def _cam(self, cid) -> CameraState:
         cam = self._cams.get(cid)
         if cam is None:
-            cam = self._cams[cid] = _Cam(cid, self.params)
+            cam = self._cams[cid] = CameraState(cid, self.params)
         return cam
 
     def _take(self) -> list:
         out, self._out = self._out, []
         return out
 
-    def _horizon(self, cam: _Cam) -> float:
+    def _horizon(self, cam: CameraState) -> float:
         """How far (board µs from ref) time has gone for cam: its own newest arrival; the rig's
         when nothing is outstanding (it has a frame on the newest strobe, or has ended), or once
         it has fallen strobe_memory_s behind."""
@@ -230,12 +265,12 @@ class OnlineAssociator:
     def _tol(self) -> float:
         return self.params.tol_us(self.table.period_us)
 
-    def _emit(self, cam: _Cam, rec: _Rec, flags: int) -> None:
+    def _emit(self, cam: CameraState, rec: FrameRecord, flags: int) -> None:
         P = self.table.period_us
         unexpected = bool(flags & UNEXPECTED)
         seq = -1 if unexpected else rec.seq
         c, r, margin = cam.segs.get(rec.seg, (cam.c, cam.r, cam.margin))
-        conf = _confidence1(rec.res, self._tol(), margin, self.params.margin_us(P), flags)
+        conf = frame_confidence(rec.res, self._tol(), margin, self.params.margin_us(P), flags)
         b = c + r * rec.x
         tb = self.table.ref_us + b if cam.ever_locked else math.nan
         self._out.append(Assignment(rec.fid, cam.cid, int(seq), int(flags), conf, tb, rec.res))
@@ -248,7 +283,7 @@ class OnlineAssociator:
             n["dup"] += bool(flags & DUPLICATE)
         n["mismatch"] += bool(flags & SEQ_MISMATCH)
 
-    def _feed(self, cam: _Cam, rec: _Rec) -> None:
+    def _feed(self, cam: CameraState, rec: FrameRecord) -> None:
         if cam.locked:
             self._track(cam, rec)
             return
@@ -265,7 +300,7 @@ class OnlineAssociator:
         if len(cam.block) >= self.params.acquire_frames:
             self._close_block(cam)
 
-    def _close_block(self, cam: _Cam) -> bool:
+    def _close_block(self, cam: CameraState) -> bool:
         """Try to lock on the buffered block; False if it must wait for strobes."""
         if len(self.table) < 2:
             if not self._finishing:
@@ -286,12 +321,15 @@ class OnlineAssociator:
             cam.rate_hz = 1e6 / float(np.median(dd))
         acq, why = acquire(x, arr, su, self.table, p)
         if acq is None:
+            rate = cam.rate_hz * self.table.period_us / 1e6 - 1
+            kind = unlocked_status(rate, p)
+            if kind == "clock_drift":
+                why = rate_verdict(rate, p.max_rate_ppm, self._board_ppm())
             cam.n_failures += 1
             if len(cam.failures) < 4:
                 cam.failures.append(why)
             if cam.n_failures == 1:
-                P = self.table.period_us
-                kind = "free_running" if abs(cam.rate_hz * P / 1e6 - 1) < 0.01 else "other_rate"
+                (log.error if kind == "clock_drift" else log.warning)("camera %s: %s", cam.cid, why)
                 self._out.append(CameraEvent(cam.cid, kind, -1, why))
             for rec in cam.second + blk:
                 self._emit(cam, rec, UNEXPECTED)
@@ -332,15 +370,15 @@ class OnlineAssociator:
         return True
 
 
-    def _refit(self, cam: _Cam) -> None:
+    def _refit(self, cam: CameraState) -> None:
         if len(cam.hist) < 2:
             return
         h = np.array(cam.hist)
-        cam.c, cam.r = _ls(h[:, 0], h[:, 1], cam.r, min_span=50 * self.table.period_us)
+        cam.c, cam.r = line_fit(h[:, 0], h[:, 1], cam.r, min_span=50 * self.table.period_us)
         cam.segs[cam.seg] = (cam.c, cam.r, cam.margin)
         cam.since_fit = 0
 
-    def _track(self, cam: _Cam, rec: _Rec, refit: bool = True, retry: bool = False) -> None:
+    def _track(self, cam: CameraState, rec: FrameRecord, refit: bool = True, retry: bool = False) -> None:
         p = self.params
         b = cam.c + cam.r * rec.x
         seq, ts = self.table.nearest1(b)
@@ -367,7 +405,7 @@ class OnlineAssociator:
             cam.since_fit += 1
             if refit and cam.since_fit >= 64:
                 self._refit(cam)
-        self._check_free(cam, rec.x, rec.arr - b)
+        self._check_free(cam, rec.x, rec.host_ns, b)
         if cam.free:
             self._emit(cam, rec, UNEXPECTED)
             return
@@ -376,7 +414,7 @@ class OnlineAssociator:
         else:
             cam.pending.setdefault(seq, []).append(rec)
 
-    def _new_epoch(self, cam: _Cam) -> None:
+    def _new_epoch(self, cam: CameraState) -> None:
         """The device clock jumped (a reboot): forget the lock, start acquiring afresh."""
         if not cam.locked and cam.block and not self._close_block(cam):
             blk, cam.block = cam.block, []
@@ -392,23 +430,34 @@ class OnlineAssociator:
         cam.locked = False
         cam.free = False
 
-    def _flush_misses(self, cam: _Cam) -> None:
+    def _flush_misses(self, cam: CameraState) -> None:
         held, cam.misses = cam.misses, []
         for r in held:
             self._emit(cam, r, UNEXPECTED)
 
-    def _check_free(self, cam: _Cam, x: float, e: float) -> None:
+    def _check_free(self, cam: CameraState, x: float, host_ns: int, b: float) -> None:
+        """Is the lock's arrival floor drifting against the strobes (a nominal-rate free-runner)?
+
+        Arrivals are mapped to the board clock afresh with the current clock model, not the
+        one each frame met: a young model (drift 0 for its first seconds) tilts the early
+        arrivals by the board's drift, which would read as the camera's.
+        """
         p = self.params
-        cam.env.append((x, e))
+        cam.env.append((x, host_ns, b))
         cam.since_env += 1
         if cam.since_env < 256 or cam.free:
             return
         cam.since_env = 0
-        h = np.array(cam.env)
+        h = np.array(cam.env, dtype=np.float64)
         span = float(np.ptp(h[:, 0]))
         if span < p.free_run_min_span_s * 1e6:
             return
-        _, slope, spread = envelope_line(h[:, 0] - h[:, 0].mean(), h[:, 1])
+        try:
+            arr = np.asarray(self.clock.host_to_board_us(np.array([e[1] for e in cam.env], dtype=np.int64)))
+        except SyncError:
+            return
+        e = arr - self.table.ref_us - h[:, 2]
+        _, slope, spread = envelope_line(h[:, 0] - h[:, 0].mean(), e)
         noise = 6 * max(spread, 1.0) / (span / 2)
         cam.drift_ppm_env = slope * 1e6
         if abs(slope) * 1e6 > max(p.free_run_ppm, noise * 1e6):
@@ -422,16 +471,16 @@ class OnlineAssociator:
                         self._emit(cam, rec, UNEXPECTED)
                 pend.clear()
 
-    def _late(self, rec: _Rec, ts: float) -> bool:
+    def _late(self, rec: FrameRecord, ts: float) -> bool:
         return rec.arr - ts > self.params.late_us
 
     def _missing(self, s: int) -> int:
         tab = self.table
-        if s > tab.last_seq or tab._index(s) < 0:
+        if s > tab.last_seq or s not in tab:
             return 0
         return 0 if tab.is_reported(s) else STROBE_MISSING
 
-    def _after_final(self, cam: _Cam, rec: _Rec) -> None:
+    def _after_final(self, cam: CameraState, rec: FrameRecord) -> None:
         """A frame for a strobe this camera has already decided (without a frame, or with one)."""
         ts = self.table.time_at(rec.seq)
         c, r, _ = cam.segs.get(rec.seg, (cam.c, cam.r, cam.margin))
@@ -443,7 +492,7 @@ class OnlineAssociator:
         cam.late_pending.setdefault(rec.seq, []).append(rec)
         self._decide_late(cam, rec.seq)
 
-    def _decide_late(self, cam: _Cam, s: int) -> None:
+    def _decide_late(self, cam: CameraState, s: int) -> None:
         cands = cam.late_pending.pop(s)
         ts = self.table.time_at(s)
         keyed = []
@@ -468,7 +517,7 @@ class OnlineAssociator:
             flags |= SEQ_MISMATCH
         self._emit(cam, rec, flags)
 
-    def _finalize(self, cam: _Cam, s: int) -> None:
+    def _finalize(self, cam: CameraState, s: int) -> None:
         cands = cam.pending.pop(s, None)
         if not cands:
             if cam.first_seq is not None and s >= cam.first_seq:
@@ -497,7 +546,7 @@ class OnlineAssociator:
         else:
             self._emit_numbered(cam, cam.numbering.push(prim, prim.su - s))
 
-    def _emit_numbered(self, cam: _Cam, decided: list) -> None:
+    def _emit_numbered(self, cam: CameraState, decided: list) -> None:
         for rec, extra, dk in decided:
             if dk is not None:
                 cam.slips.append((int(rec.seq), int(dk)))
@@ -544,7 +593,7 @@ class OnlineAssociator:
         fins = [c.next_fin for c in self._cams.values() if c.next_fin is not None and c.locked]
         if fins:
             limit_t = min(limit_t, tab.time_at(min(fins)) - tab.period_us)
-        if tab._t[tab._lo] < limit_t - 1e6:       # evict in steps of a second
+        if tab.oldest_t < limit_t - 1e6:       # evict in steps of a second
             tab.evict_before_time(limit_t)
             lo = int(tab.seq[0])
             for cam in self._cams.values():

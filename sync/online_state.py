@@ -6,12 +6,11 @@ import collections
 import math
 from typing import NamedTuple
 
-from .associate import DUPLICATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED
 from .camclock import SyncParams
 from .clock import Unwrapper
 from .numbering import Numbering
 
-__all__ = ["Assignment", "Dropped", "CameraEvent"]
+__all__ = ["Assignment", "Dropped", "CameraEvent", "FrameRecord", "CameraState"]
 
 
 class Assignment(NamedTuple):
@@ -36,29 +35,26 @@ class CameraEvent(NamedTuple):
     value: object = None
 
 
-def _confidence1(res: float, tol: float, margin: float, full: float, flags: int) -> float:
-    """Scalar twin of associate.confidence."""
-    if flags & UNEXPECTED or not math.isfinite(res):
-        return 0.0
-    c = max(0.0, 1.0 - (abs(res) / tol) ** 2) * (0.5 + 0.5 * min(1.0, max(0.0, margin / full)))
-    if flags & DUPLICATE:
-        c *= 0.5
-    if flags & SEQ_MISMATCH:
-        c *= 0.4
-    if flags & STROBE_MISSING:
-        c *= 0.9
-    return c if math.isfinite(c) else 0.0
+class FrameRecord:
+    """One frame inside the online associator.
 
+    fid: the caller's frame id; x: device µs from the camera's first frame (the unwrapped
+    raw stamp until released); arr: host arrival on the board clock, µs from the strobe
+    table's reference; host_ns: that arrival as the host stamped it; su: unwrapped camera
+    counter; seq, res, ts, seg: the strobe it maps to, the residual, the strobe's time and
+    the lock (segment) it was tracked in, once tracked.
+    """
 
-class _Rec:
-    __slots__ = ("fid", "x", "arr", "su", "seq", "res", "ts", "seg")
+    __slots__ = ("fid", "x", "arr", "host_ns", "su", "seq", "res", "ts", "seg")
 
-    def __init__(self, fid, x, arr, su):
-        self.fid, self.x, self.arr, self.su = fid, x, arr, su
+    def __init__(self, fid: int, x: float, arr: float, host_ns: int, su: int):
+        self.fid, self.x, self.arr, self.host_ns, self.su = fid, x, arr, host_ns, su
         self.seq, self.res, self.ts, self.seg = -1, math.nan, math.nan, -1
 
 
-class _Cam:
+class CameraState:
+    """What the online associator knows of one camera: its lock, fit, pending strobes and counts."""
+
     def __init__(self, cid, params: SyncParams):
         self.cid = cid
         self.ut = Unwrapper(params.device_bits)

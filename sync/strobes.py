@@ -153,7 +153,7 @@ class StrobeTable:
         return self._period
 
     def _index(self, s: int) -> int:
-        """Array index of strobe seq s, or −1."""
+        """Array index (into the private arrays) of strobe seq s, or −1."""
         if self._hi == self._lo:
             return -1
         i = s - int(self._seq[self._lo]) + self._lo
@@ -161,6 +161,15 @@ class StrobeTable:
             return i
         i = int(np.searchsorted(self._seq[self._lo:self._hi], s)) + self._lo
         return i if i < self._hi and self._seq[i] == s else -1
+
+    def __contains__(self, s: int) -> bool:
+        """Strobe seq s is in the table (reported or filled, not evicted)."""
+        return self._index(int(s)) >= 0
+
+    @property
+    def oldest_t(self) -> float:
+        """Time (µs rel) of the oldest strobe still kept."""
+        return float(self._t[self._lo])
 
     def time_at(self, s: int) -> float:
         """Scalar time_of."""
