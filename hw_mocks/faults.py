@@ -17,6 +17,12 @@ if TYPE_CHECKING:  # pragma: no cover
 log = logging.getLogger(__name__)
 
 
+def device_ppm_against_board(board_ppm: float, ppm: float) -> float:
+    """A camera's device rate against the host (what CameraSim.device_ppm holds) such that its
+    clock runs ``ppm`` against a board running ``board_ppm`` against the host."""
+    return ((1 + ppm * 1e-6) * (1 + board_ppm * 1e-6) - 1) * 1e6
+
+
 class Faults:
     """What can go wrong between the board and the host; ``board.faults``.
 

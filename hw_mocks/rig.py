@@ -21,6 +21,7 @@ Fault specs (``--fault`` on the CLI):
     delay:cam=I,us=D         camera I exposes D µs later than the others
     host-latency:ms=M        every camera's frames reach the host M ms late for 0.5 s
     board-drift:ppm=P        the board's clock runs P ppm fast against the host
+    camera-drift:ppm=P       every camera's device clock runs P ppm fast against the board's
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from firmware_proto.errors import MocapRigError
 from host_sdk.cameras.base import CameraError
 from hw_mocks.board import MockTriggerBoard
 from hw_mocks.cameras import CameraSim, FrameScheduler, MockCamera, Renderer
+from hw_mocks.faults import device_ppm_against_board
 
 if TYPE_CHECKING:  # the scene machinery loads only for rigs that film a scene
     from hw_mocks.render import Sensor
@@ -67,6 +69,7 @@ _FAULTS = {
     "delay": {"cam": int, "us": float},
     "host-latency": {"ms": float},
     "board-drift": {"ppm": float},
+    "camera-drift": {"ppm": float},
 }
 
 
@@ -231,6 +234,9 @@ class SimRig:
                 self.sims[p["cam"]].freerun_hz = p["hz"]
             elif f.kind == "delay":
                 self.sims[p["cam"]].trigger_delay_us += p["us"]
+            elif f.kind == "camera-drift":
+                for s in self.sims:
+                    s.device_ppm = device_ppm_against_board(self.board.clock.ppm, p["ppm"])
             elif f.kind == "host-latency":
                 t0 = time.monotonic_ns() + 1_500_000_000  # a stall 1.5 s into the run, for 0.5 s
                 for s in self.sims:

@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .camclock import (CameraClockFit, CameraTrack, StrobeTable, SyncParams, camera_fit_from_track, rate_verdict,
-                       track_camera, unlocked_status)
-from .clock import as_clock, unwrap
+from .camclock import (CameraClockFit, CameraTrack, StrobeTable, SyncParams, camera_fit_from_track, lattice_rate,
+                       rate_verdict, track_camera, unlocked_status)
+from .clock import as_clock, measured_drift_ppm, unwrap
 from .errors import SyncError
 from .numbering import MISMATCH_FLAG, SLIP_FLAG, seq_runs
 
@@ -203,7 +203,7 @@ def associate(strobe_seq, strobe_t_board_us, camera, frame_seq, t_device, t_host
     free = _free_run_segments(tracks, params)
     for cid, (idx, arr, su, tr) in tracks.items():
         s = _label_camera(cid, idx, arr, su, tr, free.get(cid, set()), table, params, tol,
-                          float(getattr(clock, "drift_ppm", math.nan)))
+                          measured_drift_ppm(clock))
         summaries[cid] = s["summary"]
         out_seq[idx] = s["seq"]
         out_flags[idx] = s["flags"]
@@ -350,7 +350,9 @@ def _status(n: int, assigned, free: set, tr: CameraTrack, table: StrobeTable, pa
     if free:
         fr = [f for f in tr.seg_free_run if f is not None]
         return "free_running", "arrivals drift %.0f ppm against the strobes" % fr[0][0]
-    rate = tr.frame_rate_hz * table.period_us / 1e6 - 1
+    rate = lattice_rate(tr.t_dev_rel, table.period_us, params.tol_us(table.period_us))
+    if not math.isfinite(rate):
+        rate = 1e6 / (tr.frame_rate_hz * table.period_us) - 1     # device clock against the board's
     status = unlocked_status(rate, params)
     if status == "clock_drift":
         return status, rate_verdict(rate, params.max_rate_ppm, board_ppm)

@@ -49,7 +49,7 @@ from .strobes import StrobeTable
 log = logging.getLogger(__name__)
 
 __all__ = ["SyncParams", "StrobeTable", "CameraClockFit", "Acquisition", "acquire", "CameraTrack",
-           "track_camera", "fit_camera_clock", "line_fit", "rate_verdict", "unlocked_status"]
+           "track_camera", "fit_camera_clock", "line_fit", "lattice_rate", "rate_verdict", "unlocked_status"]
 
 
 @dataclass(frozen=True)
@@ -209,13 +209,17 @@ CLOCK_RATE_SPAN = 0.01
 def rate_verdict(rate: float, limit_ppm: float, board_ppm: float = math.nan) -> str:
     """Why a lattice whose device period is (1 + rate) strobe periods was refused.
 
-    board_ppm: the board's drift against the host, when known: if the board is the clock
-    further off the host, the verdict names the board rather than the camera.
+    board_ppm: the board's drift against the host (NaN: not known): if the board is the
+    clock further off the host, the verdict names the board rather than the camera.
     """
     if not math.isfinite(rate) or abs(rate) >= CLOCK_RATE_SPAN:
         return "frame period is %+.2f%% off the strobe period" % (rate * 100)
+    if not math.isfinite(board_ppm):
+        return ("camera clock runs %+.0f ppm against the board's (beyond ±%g ppm; the board's own drift against "
+                "the host is not measured yet): check the camera's clock, its timestamp unit (device_ticks_per_us) "
+                "and the board's crystal" % (rate * 1e6, limit_ppm))
     cam_host_ppm = ((1 + rate) * (1 + board_ppm * 1e-6) - 1) * 1e6
-    if math.isfinite(board_ppm) and abs(board_ppm) > abs(cam_host_ppm):
+    if abs(board_ppm) > abs(cam_host_ppm):
         return ("the board's clock runs %+.0f ppm against the host, so the camera's (%+.0f ppm against the host) "
                 "runs %+.0f ppm against the board's, beyond ±%g ppm: check the board's crystal"
                 % (board_ppm, cam_host_ppm, rate * 1e6, limit_ppm))
@@ -230,6 +234,25 @@ def unlocked_status(rate: float, params: SyncParams) -> str:
     if not math.isfinite(rate) or abs(rate) >= CLOCK_RATE_SPAN:
         return "other_rate"
     return "clock_drift" if abs(rate) * 1e6 > params.max_rate_ppm else "free_running"
+
+
+def lattice_rate(t: np.ndarray, period_us: float, tol_us: float) -> float:
+    """Device clock rate against the board's − 1, from a camera's stamps t (m,) device µs (any order).
+
+    The step per strobe is fitted by least squares over the whole lattice (a median of
+    intervals only resolves the stamps' µs, 240 ppm at 240 Hz); NaN when the stamps do
+    not sit on a lattice near the strobe period.
+    """
+    ts = np.sort(np.asarray(t, dtype=np.float64))
+    if len(ts) < 4:
+        return math.nan
+    step = _lattice_step(np.diff(ts), period_us, tol_us, 0.5 * (len(ts) - 1))
+    if step is None:
+        return math.nan
+    n = np.rint((ts - ts[0]) / step)
+    on = np.abs(ts - ts[0] - n * step) <= tol_us / 2
+    _, r = line_fit(n[on], ts[on])
+    return r / period_us - 1
 
 
 def _lattice_step(d: np.ndarray, P: float, tol: float, need: float) -> float | None:

@@ -52,7 +52,7 @@ from .errors import SyncError
 log = logging.getLogger(__name__)
 
 __all__ = ["unwrap", "Unwrapper", "ClockFit", "fit_board_clock", "BoardClock", "pings_to_array", "as_clock",
-           "ClockDriftError", "MAX_BOARD_DRIFT_PPM"]
+           "ClockDriftError", "MAX_BOARD_DRIFT_PPM", "measured_drift_ppm"]
 
 # Board drift against the host beyond which a fit is refused.  Crystals are specified at
 # ±20-50 ppm and association follows a board up to ±1000 ppm off; this leaves room for a
@@ -442,6 +442,17 @@ def as_clock(clock):
     if not hasattr(clock, "host_to_board_us"):
         raise SyncError("clock must be a ClockFit or BoardClock (from sync.clock), got %s" % type(clock).__name__)
     return clock
+
+
+def measured_drift_ppm(clock, min_span_s: float = 2.0) -> float:
+    """The board's drift against the host (ppm) by a ClockFit or BoardClock; NaN while the
+    pings span too little time for a drift (the fit then holds it at 0), or the fit fails."""
+    try:
+        fit = getattr(clock, "fit", clock)
+        min_span_s = getattr(clock, "min_drift_span_s", min_span_s)
+        return float(fit.drift_ppm) if fit.span_s >= min_span_s else math.nan
+    except SyncError:
+        return math.nan
 
 
 class BoardClock:

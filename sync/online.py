@@ -44,8 +44,9 @@ import math
 import numpy as np
 
 from .associate import DUPLICATE, LATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED, CameraSummary, frame_confidence
-from .camclock import CameraClockFit, StrobeTable, SyncParams, acquire, line_fit, rate_verdict, unlocked_status
-from .clock import MAX_BOARD_DRIFT_PPM, ClockDriftError, as_clock, envelope_line
+from .camclock import (CameraClockFit, StrobeTable, SyncParams, acquire, lattice_rate, line_fit, rate_verdict,
+                       unlocked_status)
+from .clock import MAX_BOARD_DRIFT_PPM, ClockDriftError, as_clock, envelope_line, measured_drift_ppm
 from .errors import SyncError
 from .online_state import Assignment, CameraEvent, CameraState, Dropped, FrameRecord
 
@@ -190,8 +191,10 @@ class OnlineAssociator:
             elif cam.free:
                 status, reason = "free_running", "arrivals drift %.0f ppm against the strobes" % cam.drift_ppm_env
             elif n["assigned"] == 0:
-                status = unlocked_status(cam.rate_hz * P / 1e6 - 1, self.params)
-                reason = (cam.failures[0] if cam.failures else "no frame matches a strobe") + \
+                rate = self._clock_rate(cam)
+                status = unlocked_status(rate, self.params)
+                reason = rate_verdict(rate, self.params.max_rate_ppm, measured_drift_ppm(self.clock)) if status == "clock_drift" \
+                    else (cam.failures[0] if cam.failures else "no frame matches a strobe") + \
                     (" (%d blocks)" % cam.n_failures if cam.n_failures > 1 else "")
             else:
                 status, reason = "locked", ""
@@ -227,12 +230,12 @@ class OnlineAssociator:
                 log.error("%s", self.board_verdict)
         return None
 
-    def _board_ppm(self) -> float:
-        """The board's drift against the host, ppm (NaN when the clock model has none yet)."""
-        try:
-            return float(self.clock.drift_ppm)
-        except SyncError:
-            return math.nan
+    def _clock_rate(self, cam: CameraState) -> float:
+        """The camera's device clock rate against the board's − 1: its last failed block's lattice,
+        else its median frame interval."""
+        if math.isfinite(cam.clock_rate):
+            return cam.clock_rate
+        return 1e6 / (cam.rate_hz * self.table.period_us) - 1
 
     def _tell_board_drift(self) -> None:
         for cam in self._cams.values():
@@ -321,10 +324,11 @@ class OnlineAssociator:
             cam.rate_hz = 1e6 / float(np.median(dd))
         acq, why = acquire(x, arr, su, self.table, p)
         if acq is None:
-            rate = cam.rate_hz * self.table.period_us / 1e6 - 1
+            cam.clock_rate = lattice_rate(x, self.table.period_us, self._tol())
+            rate = self._clock_rate(cam)
             kind = unlocked_status(rate, p)
             if kind == "clock_drift":
-                why = rate_verdict(rate, p.max_rate_ppm, self._board_ppm())
+                why = rate_verdict(rate, p.max_rate_ppm, measured_drift_ppm(self.clock))
             cam.n_failures += 1
             if len(cam.failures) < 4:
                 cam.failures.append(why)
@@ -571,8 +575,11 @@ class OnlineAssociator:
                 if s > self.table.last_seq:
                     if not cam.pending or s > max(cam.pending):
                         break
+                    # Past the newest strobe: its report may lag the frames (a slow link, a loaded
+                    # host running behind), which is no proof it never came, so the frames wait
+                    # as long as strobes are remembered for late frames.
                     ts = self.table.time_at(s)
-                    if not self._finishing and self._wm < ts + wait + 1e6:
+                    if not self._finishing and self._wm < ts + wait + p.strobe_memory_s * 1e6:
                         break
                     for rec in cam.pending.pop(s, []):
                         self._emit(cam, rec, UNEXPECTED)

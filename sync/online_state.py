@@ -91,6 +91,7 @@ class CameraState:
         self.failures: list = []
         self.n_failures = 0
         self.rate_hz = math.nan
+        self.clock_rate = math.nan      # device clock rate against the board's − 1, of a block that failed
         self.drift_ppm_env = math.nan
         self.ever_locked = False
         self.slips: list = []

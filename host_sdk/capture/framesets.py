@@ -27,6 +27,9 @@ from .grabber import Grabbed
 
 log = logging.getLogger(__name__)
 
+# Associator verdicts after which a camera's frames follow no strobe (they go to the take unplaced).
+UNSYNCED_KINDS = ("free_running", "other_rate", "clock_drift")
+
 
 @dataclass
 class CameraCounts:
@@ -43,7 +46,7 @@ class CameraCounts:
     missing_disconnected: int = 0
     missing_timeout: int = 0
     missing_unsynced: int = 0
-    status: str = "ok"          # ok | disconnected | error text
+    status: str = "ok"          # ok | disconnected | free_running | other_rate | clock_drift | error text
     events: list = field(default_factory=list)
 
 
@@ -289,12 +292,18 @@ class FrameSetAssembler:
                       "value": e.value if isinstance(e.value, (int, float, str)) or e.value is None else str(e.value)}
                 self.counts[e.camera].events.append(ev)
                 self.events.append(ev)
-                if e.kind in ("free_running", "other_rate"):
+                c = self.counts[e.camera]
+                if e.kind in UNSYNCED_KINDS:
                     self._unsynced.add(e.camera)  # its framesets need not wait for it
+                    if c.status == "ok":
+                        c.status = e.kind  # its frames are kept, unplaced; the event says why
                 elif e.kind == "locked":
                     self._unsynced.discard(e.camera)
-                if e.kind in ("free_running", "other_rate", "lost"):
-                    log.warning("camera %s: %s at strobe %d", e.camera, e.kind, e.strobe_seq)
+                    if c.status in UNSYNCED_KINDS:
+                        c.status = "ok"
+                if e.kind in UNSYNCED_KINDS or e.kind == "lost":
+                    log.warning("camera %s: %s at strobe %d%s", e.camera, e.kind, e.strobe_seq,
+                                ": %s" % e.value if isinstance(e.value, str) else "")
 
     def _dropped(self, camera: str, seq: int) -> None:
         """Strobe seq's frame was skipped by the camera's stream (proven by a later frame of it)."""

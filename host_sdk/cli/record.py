@@ -138,7 +138,7 @@ def run(args) -> int:
 
 
 def _log_event(ev: dict) -> None:
-    if ev["kind"] in ("disconnected", "lost", "free_running", "other_rate", "slip", "board_error"):
+    if ev["kind"] in ("disconnected", "lost", "free_running", "other_rate", "clock_drift", "slip", "board_error"):
         log.warning("%s: %s at strobe %s", ev.get("camera", "board"), ev["kind"], ev.get("strobe_seq"))
 
 
