@@ -463,8 +463,11 @@ class OnlineAssociator:
         e = arr - self.table.ref_us - h[:, 2]
         _, slope, spread = envelope_line(h[:, 0] - h[:, 0].mean(), e)
         noise = 6 * max(spread, 1.0) / (span / 2)
+        # the arrivals reach the board clock through its model: its drift error tilts them all
+        noise = max(noise, 3 * float(getattr(getattr(self.clock, "fit", self.clock), "sigma_drift", 0.0)))
         cam.drift_ppm_env = slope * 1e6
-        if abs(slope) * 1e6 > max(p.free_run_ppm, noise * 1e6):
+        cam.env_limit_ppm = max(p.free_run_ppm, noise * 1e6)
+        if abs(slope) * 1e6 > cam.env_limit_ppm and self._drifts_alone(cam):
             cam.free = True
             log.warning("camera %s: arrivals drift %.0f ppm against its strobe lock: free-running", cam.cid,
                         slope * 1e6)
@@ -474,6 +477,27 @@ class OnlineAssociator:
                     for rec in pend[s]:
                         self._emit(cam, rec, UNEXPECTED)
                 pend.clear()
+
+    def _drifts_alone(self, cam: CameraState) -> bool:
+        """cam's arrivals drift against its lock, and not as every locked camera's do.
+
+        The same drift on every camera is the board clock model's error (on a loaded host its
+        pings wander), not a rig of free-running cameras, whose crystals differ: as in the
+        batch form, no camera is then marked.  Until every other locked camera has been
+        judged once, the verdict waits.
+        """
+        others = [c for c in self._cams.values() if c is not cam and c.locked and not c.free]
+        if not others:
+            return True
+        if any(not math.isfinite(c.drift_ppm_env) for c in others):
+            return False
+        slopes = [cam.drift_ppm_env] + [c.drift_ppm_env for c in others]
+        same = max(slopes) - min(slopes) < 2 * self.params.free_run_ppm and \
+            all(abs(c.drift_ppm_env) > c.env_limit_ppm for c in others)
+        if same:
+            log.warning("every camera's arrivals drift %.0f ppm against its lock; the board clock model looks wrong; "
+                        "not marking cameras free-running", float(np.median(slopes)))
+        return not same
 
     def _late(self, rec: FrameRecord, ts: float) -> bool:
         return rec.arr - ts > self.params.late_us

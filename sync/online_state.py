@@ -93,6 +93,7 @@ class CameraState:
         self.rate_hz = math.nan
         self.clock_rate = math.nan      # device clock rate against the board's − 1, of a block that failed
         self.drift_ppm_env = math.nan
+        self.env_limit_ppm = math.inf   # the arrival drift beyond which its last check found it free-running
         self.ever_locked = False
         self.slips: list = []
         self.n = collections.Counter()

@@ -32,6 +32,7 @@ from sync.types import FrameSet, Strobe
 
 from .framesets import Emitted, FrameSetAssembler
 from .grabber import Detector, Grabber
+from .interrupt import DeferredInterrupt
 
 log = logging.getLogger(__name__)
 
@@ -100,6 +101,7 @@ class Capture:
         self._drained = False
         self._closed = False
         self._next_ping = 0.0
+        self._atomic = DeferredInterrupt()
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> "Capture":
@@ -215,26 +217,30 @@ class Capture:
             yield from self._step(ping=False, deadlines=not self.asm.acquiring())
             self._wake.wait(0.005)
             self._wake.clear()
-        self._collect()
-        self._drained = True  # the associator is finished: nothing more may be fed
-        yield from self._out(self.asm.finish())
-        self._flush_side()
+        with self._atomic:
+            self._collect()
+            self._drained = True  # the associator is finished: nothing more may be fed
+            out = self._out(self.asm.finish())
+            self._flush_side()
+        yield from out
 
     def _step(self, ping: bool = True, deadlines: bool = True) -> Iterator[FrameSet]:
-        now = time.monotonic()
-        if ping and now >= self._next_ping and not self.board_error:
-            try:
-                self.clock.add(self.board.ping())
-            except BoardError as exc:
-                self._board_failed(exc)
-            self._next_ping = now + self.ping_interval_s
-        self._collect()
-        now_ns = time.monotonic_ns()
-        self.asm.advance(now_ns)
-        yield from self._out(self.asm.poll(now_ns, deadlines=deadlines))
-        self._flush_side()
-        if self.take is not None:
-            self.take.tick()  # sync_ms holds while no frameset goes out, too
+        with self._atomic:  # a Ctrl-C waits until what was taken in is placed and written
+            now = time.monotonic()
+            if ping and now >= self._next_ping and not self.board_error:
+                try:
+                    self.clock.add(self.board.ping())
+                except BoardError as exc:
+                    self._board_failed(exc)
+                self._next_ping = now + self.ping_interval_s
+            self._collect()
+            now_ns = time.monotonic_ns()
+            self.asm.advance(now_ns)
+            out = self._out(self.asm.poll(now_ns, deadlines=deadlines))
+            self._flush_side()
+            if self.take is not None:
+                self.take.tick()  # sync_ms holds while no frameset goes out, too
+        yield from out
 
     def _collect(self) -> None:
         """Feed what arrived since the last step to the assembler, in host arrival order.

@@ -61,12 +61,13 @@ def record_and_check(tmp_path, rigs, capsys, board, camera, seed, seconds):
     for name in rig.camera_names:
         truth = dict(rig.camera(name).exposures)     # frame counter -> strobe that exposed it
         rows = take.frames(name)
-        assert len(rows) > 0.9 * n_strobes
+        c = stats["cameras"][name]
+        # every frame the take lacks was shed by the host's grab ring (a loaded machine), none by association
+        assert len(rows) + c["dropped_host"] >= n_strobes and len(rows) > 0.2 * n_strobes
         assert not (rows["extra"] == EXTRA_UNEXPECTED).any(), f"{name}: frames placed on no strobe"
         got = rows["strobe_seq"]
         want = np.array([truth[int(s)] for s in rows["seq"]])
         assert np.array_equal(got, want), f"{name}: {int((got != want).sum())} frames on another strobe"
-        c = stats["cameras"][name]
         assert c["status"] == "ok" and c["sync"] == "locked" and c["unexpected"] == 0 and c["dropped_device"] == 0
         # from the first frames: the first strobe has this camera's frame, unless the host shed it
         assert got.min() == 0 or c["dropped_host"] > 0
