@@ -1,27 +1,32 @@
-"""Capture for sync diagnostics: every strobe, every frame's metadata, and pings, for a fixed run.
+"""Capture for sync diagnostics, through the same capture loop and online associator as `record`.
 
-Images are kept (the LED panel's region only is small) and their timecode decoded in one
-vectorised pass after the run, so the grab threads keep up at any rate. The result is plain
-numpy arrays that ``sync.report`` turns into verdicts.
+A fixed run with the board's LED timecode on: every strobe, every ping, and every frame with
+the decision the online associator made for it (host_sdk.capture.Capture's observers), the LED
+panel's crop of each image riding along. The panels' timecode is decoded in one vectorised pass
+after the run. The result is plain numpy arrays and the associator's own per-frame decisions
+and per-camera summaries, which ``sync.report`` turns into verdicts: sync-test judges the path
+that records takes, not a second one.
 """
 
 from __future__ import annotations
 
 import logging
-import threading
-import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
 import numpy as np
 
 from host_sdk.board import Pong, TriggerBoard
-from host_sdk.board.errors import BoardError
-from host_sdk.cameras.base import Camera, CameraError
+from host_sdk.cameras.base import Camera
+from host_sdk.capture import Capture
+from sync.associate import Association
+from sync.online import Assignment
+from sync.panel import PixelLayout
 from sync.report import CameraRecord
-from sync.types import Strobe
+from sync.types import Frame, Strobe
 
 log = logging.getLogger(__name__)
+
 
 class PanelDecoder(Protocol):
     """What RawCamera.record needs of an LED timecode decoder (sync.timecode.TimecodeDecoder)."""
@@ -72,105 +77,66 @@ class RawCamera:
 class SyncCapture:
     rate_hz: float
     period_ns: int
-    strobes: np.ndarray  # (S, 2) int64: seq, t_board_us
+    strobes: np.ndarray  # (S, 2) int64: seq, t_board_us, as the board reported them
     pongs: list[Pong]
     cameras: list[RawCamera]
     expected: int  # strobes requested
+    association: Association  # the online associator's decisions, aligned with cameras' frames in order
     board_error: str | None = None
 
 
-class _Collector(threading.Thread):
-    """One thread drains every camera in turn.
+class _Decisions:
+    """Every frame and what the online associator decided for it, per camera (Capture's on_frame)."""
 
-    Sync diagnostics keep frames, they do not process them, so one polling thread does;
-    a thread per camera only adds wake-ups that delay the simulated devices sharing this
-    process.
-    """
+    def __init__(self, names: list[str]):
+        self.rows: dict[str, list] = {n: [] for n in names}
 
-    def __init__(self, cameras: list[Camera], stop: threading.Event, poll_s: float = 0.002):
-        super().__init__(name="sync-collect", daemon=True)
-        self.cameras = cameras
-        self.stop_event = stop
-        self.poll_s = poll_s
-        self.rows: list[list[tuple[int, int, int]]] = [[] for _ in cameras]
-        self.images: list[list] = [[] for _ in cameras]
-        self.errors: list[str | None] = [None] * len(cameras)
+    def add(self, camera: str, frame: Frame, a: Assignment) -> None:
+        self.rows[camera].append((frame, a))
 
-    def run(self) -> None:
-        while not self.stop_event.is_set():
-            if not self._drain():
-                self.stop_event.wait(self.poll_s)
-        self._drain()  # what arrived while stopping is kept too
-
-    def _drain(self) -> int:
-        got = 0
-        for i, cam in enumerate(self.cameras):
-            if self.errors[i] is not None:
-                continue
-            try:
-                while (f := cam.read(0.0)) is not None:
-                    self.rows[i].append((f.seq, f.t_device_us, f.t_host_ns))
-                    self.images[i].append(f.image)
-                    got += 1
-            except CameraError as exc:
-                self.errors[i] = str(exc)  # keep what arrived; report the camera as failed
-        return got
-
-    def results(self) -> list[RawCamera]:
-        out = []
-        for cam, rows, images, error in zip(self.cameras, self.rows, self.images, self.errors):
-            r = np.array(rows, dtype=np.int64).reshape(-1, 3)
-            out.append(RawCamera(cam.info.name, cam.info.hardware_sync, r[:, 0], r[:, 1], r[:, 2], images, error))
-        return out
+    def cameras(self, cameras: list[Camera], errors: dict) -> tuple[list[RawCamera], dict]:
+        """-> RawCameras (frames in arrival order) and the per-frame decision arrays in the same order."""
+        out, cols = [], {k: [] for k in ("strobe_seq", "flags", "confidence", "t_board_us", "residual_us")}
+        for cam in cameras:
+            rows = sorted(self.rows[cam.info.name], key=lambda r: (r[0].t_host_ns, r[1].frame_id))
+            meta = np.array([(f.seq, f.t_device_us, f.t_host_ns) for f, _ in rows], np.int64).reshape(-1, 3)
+            out.append(RawCamera(cam.info.name, cam.info.hardware_sync, meta[:, 0], meta[:, 1], meta[:, 2],
+                                 [f.image for f, _ in rows], errors.get(cam.info.name)))
+            for key in cols:
+                cols[key].extend(getattr(a, key) for _, a in rows)
+        return out, cols
 
 
 def capture(board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, seconds: float,
-            ping_interval_s: float = 0.005, settle_s: float = 0.3,
+            ping_interval_s: float = 0.005, panel: PixelLayout = PixelLayout(), deadline_s: float = 2.0,
             progress: Callable[[int, int], None] | None = None) -> SyncCapture:
-    """Run the board for rate·seconds strobes with timecode on; collect everything.
+    """Run the board for rate·seconds strobes with timecode on, through Capture; keep everything.
 
     Pings go every ping_interval_s through the run: the clock fit's drift needs many of
-    them over a short test, and each costs a few bytes each way.
+    them over a short test, and each costs a few bytes each way. panel: where the LED panel
+    is in each image (its top-left region of the layout's size is kept). deadline_s: how long
+    a frameset waits for a late frame (Capture's); generous, since a diagnostic run has nobody
+    waiting on its framesets and a frame decided after its frameset went out still counts here,
+    but a frame that has not come when the run's last frameset goes out is lost to the report.
     """
     count = max(2, round(rate_hz * seconds))
     strobes: list[Strobe] = []
-    board.on_strobe(strobes.append)
-    stop = threading.Event()
-    collector = _Collector(cameras, stop)
     pongs: list[Pong] = []
-    board_error = None
-    try:
-        board.configure(rate_hz=rate_hz, count=count, timecode=True)
-        for c in cameras:
-            c.start()
-        collector.start()
-        for _ in range(10):  # a clock model before the run starts
-            pongs.append(board.ping())
-        board.start()
-        deadline = time.monotonic() + count / rate_hz + 5.0
-        next_ping = time.monotonic()
-        while len(strobes) < count and time.monotonic() < deadline:
-            if time.monotonic() >= next_ping:
-                pongs.append(board.ping())
-                next_ping += ping_interval_s
+    decisions = _Decisions([c.info.name for c in cameras])
+    cap = Capture(board, cameras, rate_hz=rate_hz, count=count, ping_interval_s=ping_interval_s, timecode=True,
+                  deadline_s=deadline_s,
+                  crop=(0, 0, panel.width, panel.height), on_strobes=strobes.extend, on_pong=pongs.append,
+                  on_frame=decisions.add)
+    with cap:
+        for _ in cap.framesets():
             if progress is not None:
-                progress(len(strobes), count)
-            time.sleep(min(ping_interval_s, 0.02))
-        for _ in range(10):
-            pongs.append(board.ping())
-        time.sleep(settle_s)  # the last frames are still on their way
-    except BoardError as exc:
-        board_error = str(exc)
-        log.error("board failed during sync capture: %s", exc)
-    finally:
-        board.on_strobe(None)
-        stop.set()
-        collector.join(timeout=2.0)
-        for c in cameras:
-            try:
-                c.stop()
-            except CameraError as exc:
-                log.warning("stopping %s: %s", c.info.name, exc)
+                progress(cap.strobes_received, count)
+    errors = {g.camera_name: g.error for g in cap.grabbers if g.error is not None}
+    raw, cols = decisions.cameras(cameras, errors)
+    summary = cap.assoc.summary()
+    assoc = Association(np.array(cols["strobe_seq"], np.int64), np.array(cols["flags"], np.uint16),
+                        np.array(cols["confidence"], float), np.array(cols["t_board_us"], float),
+                        np.array(cols["residual_us"], float), summary)
     arr = np.array([(s.seq, s.t_board_us) for s in strobes], dtype=np.int64).reshape(-1, 2)
     period_ns = board.config["period_ns"] if board.config else round(1e9 / rate_hz)
-    return SyncCapture(rate_hz, period_ns, arr, pongs, collector.results(), count, board_error)
+    return SyncCapture(rate_hz, period_ns, arr, pongs, raw, count, assoc, cap.board_error)

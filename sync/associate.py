@@ -19,7 +19,10 @@ one whose arrival floor drifts against its lattice lock by more than
 ``free_run_ppm`` is free-running at the nominal rate.
 
 ``associate`` is the batch form (whole take, arrays in and out, vectorised);
-``sync.online.OnlineAssociator`` is the streaming form, with the same rules.
+``sync.online.OnlineAssociator`` is the streaming form, with the same rules. The capture
+(`record` and `sync-test` alike) decides with the streaming form; this batch form is the
+offline re-check of a recorded run (``sync.report.analyze`` given no association), and the
+two are tested against each other on the same frames.
 """
 
 from __future__ import annotations

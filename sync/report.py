@@ -17,7 +17,7 @@ import numpy as np
 
 from firmware_proto import timecode as TC
 
-from .associate import associate
+from .associate import Association, associate
 from .clock import fit_board_clock
 from .errors import SyncError
 
@@ -134,12 +134,16 @@ def _pct(x: np.ndarray, q: float) -> float | None:
 
 
 def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz: float, expected: int,
-            thresholds: Thresholds | None = None, board_error: str | None = None) -> SyncReport:
+            thresholds: Thresholds | None = None, board_error: str | None = None,
+            association: Association | None = None) -> SyncReport:
     """One run -> SyncReport.
 
     strobes: (S, 2) int64 board seq and t_board_us as received; pongs: ping exchanges
     (host_sdk.board.Pong or (host_send_ns, host_recv_ns, board_rx_us, board_tx_us));
     cameras: what each camera delivered; expected: strobes the board was asked for.
+    association: the decisions the capture made (the online associator's, per frame in the
+    order of cameras' frames, and its camera summaries): sync-test judges those. None: the
+    frames are associated here by the batch associator, an offline re-check of a recorded run.
     """
     th = thresholds or Thresholds()
     strobes = np.asarray(strobes, dtype=np.int64).reshape(-1, 2)
@@ -159,8 +163,14 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
     names = [c.name for c in cameras]
     cam_col = np.concatenate([np.full(len(c.seq), c.name, dtype=object) for c in cameras]) if cameras else np.empty(0, object)
     cat = lambda attr: np.concatenate([getattr(c, attr) for c in cameras]) if cameras else np.empty(0)  # noqa: E731
-    assoc = associate(strobes[:, 0], strobes[:, 1], cam_col, cat("seq"), cat("t_device_us"), cat("t_host_ns"),
-                      clock=clock, cameras=names)
+    if association is None:
+        assoc = associate(strobes[:, 0], strobes[:, 1], cam_col, cat("seq"), cat("t_device_us"), cat("t_host_ns"),
+                          clock=clock, cameras=names)
+    else:
+        assoc = association
+        if len(assoc.strobe_seq) != len(cam_col):
+            raise SyncError(f"the association holds {len(assoc.strobe_seq)} frames, the cameras {len(cam_col)}; "
+                            "pass the decisions made for exactly these frames")
     order = np.argsort(strobes[:, 0], kind="stable")
     s_seq, s_t = strobes[order, 0], strobes[order, 1].astype(float)
     verdicts = []

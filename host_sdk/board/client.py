@@ -26,7 +26,7 @@ from firmware_proto import protocol as P
 from firmware_proto.core import WrapExtender
 from sync.types import Strobe
 
-from .errors import (BoardDisconnected, BoardError, BoardNack, BoardTimeout,
+from .errors import (BoardConfigError, BoardDisconnected, BoardError, BoardNack, BoardTimeout,
                      BoardVersionError, StrobeOverflow)
 from .transports import Transport, open_transport
 
@@ -175,9 +175,9 @@ class TriggerBoard:
                   timecode: bool = False) -> dict:
         """Set the strobe timing. Give rate_hz or period_s; count=None strobes until stop()."""
         if (rate_hz is None) == (period_s is None):
-            raise ValueError("give exactly one of rate_hz or period_s")
+            raise BoardConfigError("give exactly one of rate_hz or period_s")
         if rate_hz is not None and not rate_hz > 0:
-            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+            raise BoardConfigError(f"rate_hz must be positive, got {rate_hz}")
         period_ns = round(1e9 / rate_hz) if rate_hz is not None else round(period_s * 1e9)
         pulse_ns = round(pulse_s * 1e9) if pulse_s is not None else min(100_000, period_ns // 2)
         n_ch = self.info.channels if self.info else P.MAX_CHANNELS
@@ -185,11 +185,11 @@ class TriggerBoard:
         mask = 0
         for c in chans:
             if not 0 <= c < n_ch:
-                raise ValueError(f"channel {c} is not among the board's {n_ch} channels (0..{n_ch - 1})")
+                raise BoardConfigError(f"channel {c} is not among the board's {n_ch} channels (0..{n_ch - 1})")
             mask |= 1 << c
         delays = [round(d * 1e9) for d in (delays_s or ())]
         if count is not None and count < 1:
-            raise ValueError(f"count must be at least 1, got {count}")
+            raise BoardConfigError(f"count must be at least 1, got {count}")
         fields = dict(period_ns=period_ns, pulse_ns=pulse_ns, channel_mask=mask,
                       mode=P.MODE_COUNT if count else P.MODE_CONTINUOUS, count=count or 0,
                       timecode=1 if timecode else 0, delays_ns=delays)

@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import collections
 import logging
+import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 from sync.associate import DUPLICATE, UNEXPECTED
 from sync.online import Assignment, CameraEvent, Dropped, OnlineAssociator
 from sync.types import (EXTRA_DUPLICATE, EXTRA_LATE, EXTRA_UNEXPECTED, MISSING_DISCONNECTED, MISSING_DROPPED,
-                        MISSING_HOST_BUFFER, MISSING_TIMEOUT, MISSING_UNSYNCED, FrameSet, Strobe)
+                        MISSING_HOST_BUFFER, MISSING_TIMEOUT, MISSING_UNSYNCED, Frame, FrameSet, Strobe)
 
 from .grabber import Grabbed
 
@@ -76,12 +78,16 @@ class FrameSetAssembler:
 
     cameras: the rig's camera names (the order of FrameSet.missing).
     deadline_ns: how long after a strobe reached the host its frameset may wait.
+    on_frame(camera, frame, assignment): every frame as the associator decides it (placed, late,
+        duplicate or unexpected alike; a frame never decided comes at finish as UNEXPECTED, strobe -1).
     """
 
-    def __init__(self, cameras: list[str], associator: OnlineAssociator, *, deadline_ns: int = 500_000_000):
+    def __init__(self, cameras: list[str], associator: OnlineAssociator, *, deadline_ns: int = 500_000_000,
+                 on_frame: Callable[[str, Frame, Assignment], None] | None = None):
         self.cameras = list(cameras)
         self.assoc = associator
         self.deadline_ns = int(deadline_ns)
+        self.on_frame = on_frame
         self.counts = {c: CameraCounts() for c in self.cameras}
         self._slots: dict[int, _Slot] = {}
         self._next: int | None = None  # lowest strobe seq not emitted yet
@@ -202,6 +208,8 @@ class FrameSetAssembler:
             self._next = min(self._slots)
             out.append(self._emit(self._slots[self._next]))
         for fid, (camera, g) in sorted(self._pending.items()):
+            if self.on_frame is not None:
+                self.on_frame(camera, g.frame, Assignment(fid, camera, -1, UNEXPECTED, 0.0, math.nan, math.nan))
             self._extra(camera, g, -1, UNEXPECTED, EXTRA_UNEXPECTED)  # never decided
         self._pending.clear()
         return out
@@ -324,6 +332,8 @@ class FrameSetAssembler:
 
     def _assigned(self, a: Assignment) -> None:
         camera, g = self._pending.pop(a.frame_id)
+        if self.on_frame is not None:
+            self.on_frame(camera, g.frame, a)
         if a.flags & UNEXPECTED or a.strobe_seq < 0:
             self._extra(camera, g, -1, a.flags, EXTRA_UNEXPECTED)
             return

@@ -5,7 +5,8 @@ fills it while the capture loop drains it, so neither waits on the other. When t
 falls behind and the ring is full, a new frame's payload (image, detections) is shed but
 its metadata (seq, stamps: a few bytes) is still handed on, so association stays exact
 and the loss is counted as the host's, not the device's. Only past ``meta_limit`` entries
-is metadata lost too (counted as ``lost``).
+is metadata lost too (counted as ``lost``). With ``crop``, only a region of each image is
+handed on (sync-test keeps the LED panel's, not whole frames).
 
 A camera that goes away (CameraDisconnected, or any error from read) ends its thread;
 ``error`` says why. No exception leaves the thread.
@@ -41,7 +42,8 @@ class Grabber(threading.Thread):
     """The grab thread of one camera. wake is set whenever something is handed over."""
 
     def __init__(self, camera: Camera, wake: threading.Event, *, ring_size: int = 256,
-                 detector: Detector | None = None, read_timeout_s: float = 0.05, meta_limit: int = 1 << 16):
+                 detector: Detector | None = None, read_timeout_s: float = 0.05, meta_limit: int = 1 << 16,
+                 crop: tuple[int, int, int, int] | None = None):
         super().__init__(name=f"grab {camera.info.name}", daemon=True)
         if ring_size < 1:
             raise ValueError(f"ring_size must be at least 1, got {ring_size}")
@@ -52,6 +54,7 @@ class Grabber(threading.Thread):
         self.meta_limit = max(meta_limit, ring_size)
         self.detector = detector
         self.read_timeout_s = read_timeout_s
+        self.crop = crop  # (x, y, width, height): only this region of each image is handed on
         self._ring: collections.deque[Grabbed] = collections.deque()
         self._full = 0  # entries in the ring that still carry their payload
         self._lock = threading.Lock()
@@ -121,7 +124,11 @@ class Grabber(threading.Thread):
             item = Grabbed(frame._replace(image=None), None, True)
             self.shed += 1
         else:
-            item = Grabbed(frame, self._detect(frame), False)
+            dets = self._detect(frame)
+            if self.crop is not None and frame.image is not None:
+                x, y, w, h = self.crop
+                frame = frame._replace(image=frame.image[y:y + h, x:x + w].copy())  # the rest is freed now
+            item = Grabbed(frame, dets, False)
         with self._lock:
             self._ring.append(item)
             if not item.shed:

@@ -21,14 +21,14 @@ import time
 from typing import Callable, Iterator
 
 from firmware_proto.errors import MocapRigError
-from host_sdk.board import TriggerBoard
+from host_sdk.board import Pong, TriggerBoard
 from host_sdk.board.errors import BoardError
 from host_sdk.cameras.base import Camera, CameraError
 from host_sdk.io.take import TakeWriter
 from sync.camclock import SyncParams
 from sync.clock import BoardClock
-from sync.online import OnlineAssociator
-from sync.types import FrameSet, Strobe
+from sync.online import Assignment, OnlineAssociator
+from sync.types import Frame, FrameSet, Strobe
 
 from .framesets import Emitted, FrameSetAssembler
 from .grabber import Detector, Grabber
@@ -52,13 +52,23 @@ class Capture:
         is kept as LATE, never counted as the device's drop.
     ring_size: frames per camera between its grab thread and this loop.
     on_event(dict): camera events as they happen (disconnected, lost, slip, ...).
+    timecode: the board drives its LED timecode panel during the run (sync-test reads it).
+    crop: (x, y, width, height): hand on only this region of each image (after detection).
+    Observers, called on the caller's thread: on_strobes(list of Strobe) as the board's strobes
+    come in; on_pong(Pong) for every ping of the clock model; on_frame(camera, frame,
+    sync.online.Assignment) for every frame as the online associator decides it (what
+    sync-test judges: the decisions this loop placed frames by).
     """
 
     def __init__(self, board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, count: int | None = None,
                  take: TakeWriter | None = None, detector: Detector | None = None, raw: bool = False,
                  deadline_s: float | None = None, ring_size: int = 256, params: SyncParams | None = None,
                  ping_interval_s: float = 0.05, exposure_us: float | None = None,
-                 on_event: Callable[[dict], None] | None = None):
+                 on_event: Callable[[dict], None] | None = None, timecode: bool = False,
+                 crop: tuple[int, int, int, int] | None = None,
+                 on_strobes: Callable[[list[Strobe]], None] | None = None,
+                 on_pong: Callable[[Pong], None] | None = None,
+                 on_frame: Callable[[str, Frame, Assignment], None] | None = None):
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
         if not cameras:
@@ -74,6 +84,9 @@ class Capture:
         self.raw = raw
         self.exposure_us = exposure_us
         self.on_event = on_event
+        self.on_strobes = on_strobes
+        self.on_pong = on_pong
+        self.timecode = timecode
         self.ping_interval_s = ping_interval_s
         self.params = params or SyncParams()
         lag_s = (self.params.late_us + self.params.reorder_us) / 1e6
@@ -86,9 +99,10 @@ class Capture:
             self.params = dataclasses.replace(self.params, strobe_memory_s=2 * deadline_s)
         self.clock = BoardClock()
         self.assoc = OnlineAssociator(self.clock, self.params, cameras=self.names)
-        self.asm = FrameSetAssembler(self.names, self.assoc, deadline_ns=round(deadline_s * 1e9))
+        self.asm = FrameSetAssembler(self.names, self.assoc, deadline_ns=round(deadline_s * 1e9), on_frame=on_frame)
         self._wake = threading.Event()
-        self.grabbers = [Grabber(c, self._wake, ring_size=ring_size, detector=detector) for c in self.cameras]
+        self.grabbers = [Grabber(c, self._wake, ring_size=ring_size, detector=detector, crop=crop)
+                         for c in self.cameras]
         self._strobes: collections.deque[tuple[Strobe, int]] = collections.deque()
         self._lost_seen = [0] * len(self.grabbers)
         self.strobes_received = 0
@@ -122,14 +136,14 @@ class Capture:
         self.board.on_strobe(self._on_strobe)
         try:
             for _ in range(10):  # a clock model before the first frame needs it
-                self.clock.add(self.board.ping())
+                self._ping()
             for c in self.cameras:
                 if self.exposure_us is not None:
                     c.configure(exposure_us=self.exposure_us, external_trigger=True)
                 c.start()
             for g in self.grabbers:
                 g.start()
-            self.board.configure(rate_hz=self.rate_hz, count=self.count)
+            self.board.configure(rate_hz=self.rate_hz, count=self.count, timecode=self.timecode)
             self.board.start()
         except (BoardError, CameraError) as exc:
             self.close(error=f"cannot start: {exc}")
@@ -229,7 +243,7 @@ class Capture:
             now = time.monotonic()
             if ping and now >= self._next_ping and not self.board_error:
                 try:
-                    self.clock.add(self.board.ping())
+                    self._ping()
                 except BoardError as exc:
                     self._board_failed(exc)
                 self._next_ping = now + self.ping_interval_s
@@ -254,6 +268,8 @@ class Capture:
             strobes.append(self._strobes.popleft())
         if strobes and self.take is not None:
             self.take.write_strobes([s for s, _ in strobes])
+        if strobes and self.on_strobes is not None:
+            self.on_strobes([s for s, _ in strobes])
         batch = [(host_ns, 0, s) for s, host_ns in strobes]
         ended = [g.gone for g in self.grabbers]  # before draining: then its last frames are in this batch
         for g in self.grabbers:
@@ -297,6 +313,12 @@ class Capture:
                     self.on_event(ev)
                 except Exception:  # a user's callback must not end the capture
                     log.exception("on_event callback failed")
+
+    def _ping(self) -> None:
+        pong = self.board.ping()
+        self.clock.add(pong)
+        if self.on_pong is not None:
+            self.on_pong(pong)
 
     def _on_strobe(self, s: Strobe) -> None:  # the board's reader thread
         self._strobes.append((s, time.monotonic_ns()))

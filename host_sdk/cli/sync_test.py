@@ -50,7 +50,10 @@ def run(args) -> int:
                 bar.update(done - bar.n)
 
         try:
-            cap = capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, seconds=args.seconds, progress=progress)
+            # A simulated scene may render behind real time: wait for its frames as record does.
+            deadline = 10.0 + args.seconds if rig.lags_real_time else 2.0
+            cap = capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, seconds=args.seconds, deadline_s=deadline,
+                          progress=progress)
         finally:
             if bar is not None:
                 bar.close()
@@ -59,7 +62,7 @@ def run(args) -> int:
     th = Thresholds(max_skew_us=args.max_skew_us, max_board_drift_ppm=args.max_drift_ppm,
                     max_latency_ms=args.max_latency_ms)
     report = analyze(cap.strobes, cap.pongs, records, rate_hz=cap.rate_hz, expected=cap.expected,
-                     thresholds=th, board_error=cap.board_error)
+                     thresholds=th, board_error=cap.board_error, association=cap.association)
     if args.plot:
         from host_sdk.plots import plot_sync_report
 
