@@ -149,12 +149,10 @@ def private_imports(root: Path) -> list[str]:
     return out
 
 
-# Crossings inside sync/ that issue 18 (the drift work) takes apart; no other may appear.
-KNOWN_IN_SYNC = ["sync.online imports sync.associate._as_clock", "sync.online imports sync.camclock._ls",
-                 "sync.online imports sync.online_state._Cam", "sync.online imports sync.online_state._confidence1",
-                 "sync.online imports sync.online_state._Rec"]
-
-
 def test_no_module_imports_another_modules_private_names():
-    found = private_imports(ROOT)
-    assert [f for f in found if f not in KNOWN_IN_SYNC] == []
+    assert private_imports(ROOT) == []
+
+
+def test_the_check_sees_a_private_name_imported(tmp_path):
+    root = _tree(tmp_path, {"sync/a.py": "def _fit():\n    pass\n", "sync/b.py": "from .a import _fit, __doc__\n"})
+    assert private_imports(root) == ["sync.b imports sync.a._fit"]
