@@ -1,7 +1,7 @@
 """Plugins found through entry points: board and camera URL schemes, rig specs, CLI command groups.
 
 A distribution plugs into mocap-rig by declaring entry points in its own pyproject.toml,
-exactly as this one declares its built-in schemes and as ``hw_mocks`` declares ``sim``::
+exactly as this one declares its built-in schemes and the simulated rig its ``sim``::
 
     [project.entry-points."mocap_rig.cameras"]
     flir = "mocap_flir:open_camera"         # open_camera("flir://SERIAL", **kw) -> Camera

@@ -2,7 +2,7 @@
 
     serial:///dev/ttyACM0   or a bare device path    USB CDC (or any serial port)
     usb://1209:4d52[/SERIAL]                         USB vendor interface through pyusb
-    sim://[?ppm=P&...]                               a mock board, from the hw_mocks plugin
+    sim://[?ppm=P&...]                               a mock board, from the simulated rig's plugin
 
 Schemes are plugins (host_sdk.plugins, entry point group ``mocap_rig.boards``); these two are built in.
 

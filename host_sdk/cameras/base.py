@@ -2,7 +2,7 @@
 
     uvc://INDEX     a UVC camera through OpenCV: free-running, host timestamps only
     oak://MXID      a Luxonis OAK camera through depthai, externally triggered (FSIN)
-    sim://NAME      a mock camera on the simulated rig (the hw_mocks plugin)
+    sim://NAME      a mock camera on the simulated rig (its plugin)
 
 Schemes are plugins (host_sdk.plugins, entry point group ``mocap_rig.cameras``), built in or not.
 """

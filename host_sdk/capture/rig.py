@@ -6,7 +6,7 @@
 A rig file's board is opened with TriggerBoard.open(url) and its cameras with
 open_camera(url), named as the file names them. A spec ``NAME[:options]`` whose NAME is a
 ``mocap_rig.rigs`` entry point (host_sdk.plugins) goes to that plugin: ``sim`` is the
-simulated rig of hw_mocks, found the way a third-party rig would be.
+simulated rig's, found the way a third-party rig would be.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """`mocap-rig`: the command line. Each command group lives in its own module.
 
 Command groups are plugins: each is an entry point of group ``mocap_rig.commands`` (this
-distribution's own ones in pyproject.toml, ``sim`` from hw_mocks, any other package's
+distribution's own ones in pyproject.toml, the simulated rig's ``sim``, any other package's
 alike) naming a function ``add_parser(subparsers)`` that adds its command with
 ``set_defaults(func=run)``; ``run(args)`` returns the exit code. A group with subcommands
 takes more from group ``mocap_rig.commands.<command>`` (``common.add_subcommands``), as

@@ -2,7 +2,7 @@
 
 The file's own units and axes are kept (CMU's cgspeed conversions: Y up, the subject faces +Z
 in the rest pose, lengths in the ASF's unit of 1/0.45 inch); converting to a world frame is
-the caller's job (``hw_mocks.scene.motion`` does metres and Z up).
+the caller's job (the simulated scene does metres and Z up).
 
 Conventions, as the format's common readers (Blender, bvh11) have them:
 - a joint's rotation channels are Euler angles in degrees, applied in the order listed, as
