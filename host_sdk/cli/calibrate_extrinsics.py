@@ -14,20 +14,19 @@ frame: origin at the corner, +X along the long arm, Z up. The `calibrate` group 
 from __future__ import annotations
 
 import logging
-import math
 
 import numpy as np
 
 from host_sdk.errors import UsageError
+from host_sdk.geometry.observations import blobs_from_take
 
 from .common import emit
 
-__all__ = ["add_commands", "blobs_from_take", "run_wand", "run_ground"]
+__all__ = ["add_commands", "run_wand", "run_ground"]
 
 log = logging.getLogger(__name__)
 
 WAND_MIN_COVERAGE = 0.15  # of each camera's image (8 x 6 grid), see add_commands
-MAX_WAND_BLOBS = 12  # the wand (or L-frame) among reflections; more in one image is too cluttered
 
 
 def add_commands(csub) -> None:
@@ -68,30 +67,6 @@ def add_commands(csub) -> None:
     p.set_defaults(func=run_ground)
 
 
-def blobs_from_take(take, max_blobs: int) -> np.ndarray:
-    """A Take's detections -> (C, F, max_blobs, 2) NaN-padded blob centroids, one row per frameset.
-
-    A camera's frame with more usable blobs than max_blobs (too cluttered to search), or with a
-    merged or edge-cut blob (its centroid is off), is left empty.
-    """
-    from host_sdk.vision.params import EDGE, MERGED, REJECTED
-
-    cams = list(take.cameras)
-    rows = []
-    for fs in take.framesets(images=False):
-        row = np.full((len(cams), max_blobs, 2), np.nan)
-        for name, det in fs.detections.items():
-            flags = np.asarray(det.flags, int).reshape(-1)
-            keep = (flags & REJECTED) == 0
-            xy = np.asarray(det.xy, float).reshape(-1, 2)[keep]
-            if len(xy) <= max_blobs and not np.any(flags[keep] & (MERGED | EDGE)):
-                row[cams.index(name), :len(xy)] = xy
-        rows.append(row)
-    if not rows:
-        raise UsageError(f"{take.path}: the take has no framesets; record the wand or L-frame first")
-    return np.stack(rows, axis=1)
-
-
 def _open_take(path: str):
     from host_sdk.io.take import Take
 
@@ -110,60 +85,71 @@ def _cameras_for(take, cal, what: str) -> list:
 
 
 def run_wand(args) -> int:
-    from host_sdk.geometry.calibration import Calibration, CameraResiduals, WandStats, coverage_fraction
-    from host_sdk.geometry.report import plot_calibration_report
-    from host_sdk.geometry.wand import Wand, calibrate_wand, label_wand_blobs
+    from host_sdk.geometry.wand import calibrate_wand, label_wand_blobs
     from host_sdk.io.calibfile import load_calibration, save_calibration
 
-    from .calibrate import check_number, check_outputs, gates_from_args
+    from .calibrate import check_outputs, gates_from_args
 
     gates = gates_from_args(args)
-    check_number("--wand-length", args.wand_length, 0, low_open=True)
-    check_number("--wand-middle", args.wand_middle, 0, low_open=True)
+    wand = _wand_from_args(args)
     check_outputs(args.out, args.report)
-    if args.markers == 2:
-        wand = Wand((0.0, args.wand_length / 1e3))
-    else:
-        middle = args.wand_middle if args.wand_middle is not None else 0.4 * args.wand_length
-        if not 0 < middle < args.wand_length:
-            raise UsageError(f"--wand-middle {middle} mm must lie between the ends (0 and {args.wand_length} mm)")
-        wand = Wand.three_marker(args.wand_length / 1e3, middle / 1e3)
     take = _open_take(args.take)
     if len(take.cameras) < 2:
         raise UsageError(f"{args.take}: the take has {len(take.cameras)} camera ({', '.join(take.cameras)}); a wand "
                          "calibration needs at least 2 cameras that see the wand together")
     cameras = _cameras_for(take, load_calibration(args.intrinsics, max_age_days=None), args.intrinsics)
-    labelled = label_wand_blobs(blobs_from_take(take, MAX_WAND_BLOBS), wand, cameras)
+    labelled = label_wand_blobs(blobs_from_take(take), wand, cameras)
     result = calibrate_wand(labelled, cameras, wand, refine_intrinsics=args.refine_intrinsics)
-    st = result.stats
-    res = result.bundle.residuals
-    residuals = {}
-    for c, cam in enumerate(result.cameras):
-        r = res[c][np.isfinite(res[c])]
-        seen = labelled[c].reshape(-1, 2)
-        residuals[cam.name] = CameraResiduals(rms_px=float(st.per_camera_rms_px[c]),
-                                              max_px=float(r.max()) if r.size else math.nan,
-                                              samples=int(r.size), views=int(st.samples_per_camera[c]),
-                                              coverage=coverage_fraction(seen[np.isfinite(seen).all(axis=1)],
-                                                                         cam.size))
-    cal = Calibration({c.name: c for c in result.cameras}, residuals,
-                      WandStats(st.wand_length_mean_mm / 1e3, st.wand_length_sd_mm / 1e3, st.n_frames, wand.length),
-                      method="wand")
+    cal = result.to_calibration()
     warnings = cal.quality_warnings(gates)
     if args.out:
         save_calibration(cal, args.out)
     if args.report:
-        try:
-            plot_calibration_report(cal, args.report, gates, wand_lengths_m=st.lengths_mm / 1e3)
-        except (OSError, ValueError) as exc:
-            kept = f"; the calibration itself was written to {args.out}" if args.out else ""
-            raise UsageError(f"--report {args.report}: cannot write the report ({exc}){kept}") from None
+        _write_wand_report(cal, args, gates)
     names = [c.name for c in result.cameras]
-    lines = [f"wand calibration of {len(names)} cameras from {labelled.shape[1]} framesets of {args.take}",
-             f"  reprojection RMS {st.rms_px:.4f} px; wand {st.wand_length_mean_mm:.2f} mm mean, "
-             f"{st.wand_length_sd_mm:.3f} mm SD over {st.n_frames} frames",
-             f"  spanning tree: {', '.join(f'{names[a]}-{names[b]}' for a, b in result.edges)}"]
     set_aside = result.rejected.sum(axis=1) if result.rejected.size else np.zeros(len(names), int)
+    out = cal.wand.as_dict(names)
+    for n in names:
+        out["cameras"][n]["coverage"] = cal.residuals[n].coverage
+    emit({**out, "edges": [[names[a], names[b]] for a, b in result.edges],
+          "set_aside": {n: int(k) for n, k in zip(names, set_aside)},
+          "warnings": warnings, "out": args.out}, args.json, _wand_lines(result, set_aside, warnings, args))
+    return 0
+
+
+def _wand_from_args(args):
+    """--markers, --wand-length, --wand-middle (mm) -> the Wand (metres)."""
+    from host_sdk.geometry.wand import Wand
+
+    from .calibrate import check_number
+
+    check_number("--wand-length", args.wand_length, 0, low_open=True)
+    check_number("--wand-middle", args.wand_middle, 0, low_open=True)
+    if args.markers == 2:
+        return Wand((0.0, args.wand_length / 1e3))
+    middle = args.wand_middle if args.wand_middle is not None else 0.4 * args.wand_length
+    if not 0 < middle < args.wand_length:
+        raise UsageError(f"--wand-middle {middle} mm must lie between the ends (0 and {args.wand_length} mm)")
+    return Wand.three_marker(args.wand_length / 1e3, middle / 1e3)
+
+
+def _write_wand_report(cal, args, gates) -> None:
+    from host_sdk.geometry.report import plot_calibration_report
+
+    try:
+        plot_calibration_report(cal, args.report, gates, wand_lengths_m=cal.wand.lengths_m)
+    except (OSError, ValueError) as exc:
+        kept = f"; the calibration itself was written to {args.out}" if args.out else ""
+        raise UsageError(f"--report {args.report}: cannot write the report ({exc}){kept}") from None
+
+
+def _wand_lines(result, set_aside: np.ndarray, warnings: list[str], args) -> list[str]:
+    st = result.stats
+    names = [c.name for c in result.cameras]
+    lines = [f"wand calibration of {len(names)} cameras from {result.observed.shape[1]} framesets of {args.take}",
+             f"  reprojection RMS {st.rms_px:.4f} px; wand {st.length_mean_m * 1e3:.2f} mm mean, "
+             f"{st.length_sd_m * 1e3:.3f} mm SD over {st.samples} frames",
+             f"  spanning tree: {', '.join(f'{names[a]}-{names[b]}' for a, b in result.edges)}"]
     if set_aside.any():
         lines.append(f"  {int(set_aside.sum())} camera-frames set aside as inconsistent with the other cameras: "
                      + ", ".join(f"{n} {k}" for n, k in zip(names, set_aside) if k))
@@ -174,13 +160,7 @@ def run_wand(args) -> int:
         lines.append(f"calibration written to {args.out} (camera {names[0]}'s frame: run `calibrate ground` next)")
     if args.report:
         lines.append(f"quality report written to {args.report}")
-    out = st.as_dict(names)
-    for n in names:
-        out["cameras"][n]["coverage"] = residuals[n].coverage
-    emit({**out, "edges": [[names[a], names[b]] for a, b in result.edges],
-          "set_aside": {n: int(k) for n, k in zip(names, set_aside)},
-          "warnings": warnings, "out": args.out}, args.json, lines)
-    return 0
+    return lines
 
 
 def run_ground(args) -> int:
@@ -203,7 +183,7 @@ def run_ground(args) -> int:
     if all(np.array_equal(c.R, np.eye(3)) and not np.any(c.t) for c in cameras):
         raise UsageError(f"{args.calibration} holds no camera poses (every camera at the origin: intrinsics only, "
                          f"method {cal.method!r}); run `calibrate wand` first and give its output as --calibration")
-    world, S, markers = ground_from_blobs(blobs_from_take(take, MAX_WAND_BLOBS), cameras, geometry)
+    world, S, markers = ground_from_blobs(blobs_from_take(take), cameras, geometry)
     moved = dict(cal.cameras)
     moved.update({c.name: c for c in world})
     save_calibration(replace(cal, cameras=moved), out)

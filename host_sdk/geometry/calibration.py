@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
+from typing import Sequence
 
 import numpy as np
 
@@ -60,13 +61,31 @@ class CameraResiduals:
 
 @dataclass
 class WandStats:
-    """Wand length as reconstructed over the calibration (metres): mean, SD, samples, and the nominal
-    length the wand was built to (NaN when unknown)."""
+    """The wand as reconstructed over a calibration, in metres.
+
+    length_mean_m, length_sd_m: end-to-end length triangulated with the final cameras, over
+    samples frames; nominal_m: the length the wand was built to (NaN when unknown). What a
+    calibration file keeps ends there; a fresh wand calibration also has rms_px (all
+    reprojections), per_camera_rms_px (C,), samples_per_camera (C,) frames with the whole
+    wand labelled, and lengths_m (samples,) each frame's length, for the report's histogram
+    (diagnostics of the run: equality compares what a file keeps).
+    """
 
     length_mean_m: float
     length_sd_m: float
     samples: int
     nominal_m: float = math.nan
+    rms_px: float = math.nan
+    per_camera_rms_px: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False, compare=False)
+    samples_per_camera: np.ndarray = field(default_factory=lambda: np.zeros(0, int), repr=False, compare=False)
+    lengths_m: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False, compare=False)
+
+    def as_dict(self, names: Sequence[str]) -> dict:
+        """The figures a person reads (lengths in mm), with per-camera RMS and samples by name."""
+        return {"rms_px": self.rms_px, "wand_length_mean_mm": self.length_mean_m * 1e3,
+                "wand_length_sd_mm": self.length_sd_m * 1e3, "n_frames": self.samples,
+                "cameras": {n: {"rms_px": float(r), "samples": int(s)}
+                            for n, r, s in zip(names, self.per_camera_rms_px, self.samples_per_camera)}}
 
 
 @dataclass

@@ -21,6 +21,7 @@ floor.
 from __future__ import annotations
 
 import logging
+import math
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -30,6 +31,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 
 from .bundle import BundleResult, bundle_adjust
+from .calibration import Calibration, CameraResiduals, WandStats, coverage_fraction
 from .camera import CameraModel
 from .errors import CalibrationError
 from .essential import relative_pose
@@ -471,36 +473,30 @@ def _restart_avoiding(W: np.ndarray, edges, suspect: np.ndarray, avoid, cameras)
 
 
 @dataclass
-class WandStats:
-    """per_camera_rms_px (C,); rms_px; wand_length_mean_mm, wand_length_sd_mm (end to end, triangulated
-    with the final cameras); samples_per_camera (C,) frames with the whole wand labelled; n_frames used;
-    lengths_mm (n_frames,) each frame's triangulated end-to-end length, for the report's histogram."""
-
-    per_camera_rms_px: np.ndarray
-    rms_px: float
-    wand_length_mean_mm: float
-    wand_length_sd_mm: float
-    samples_per_camera: np.ndarray
-    n_frames: int
-    lengths_mm: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
-
-    def as_dict(self, names: Sequence[str]) -> dict:
-        return {"rms_px": self.rms_px, "wand_length_mean_mm": self.wand_length_mean_mm,
-                "wand_length_sd_mm": self.wand_length_sd_mm, "n_frames": self.n_frames,
-                "cameras": {n: {"rms_px": float(r), "samples": int(s)}
-                            for n, r, s in zip(names, self.per_camera_rms_px, self.samples_per_camera)}}
-
-
-@dataclass
 class WandCalibration:
     """cameras in camera 0's frame (metres); stats; edges of the spanning tree; the bundle result;
-    rejected (C, F) camera-frames set aside as inconsistent with the other cameras (reject_inconsistent)."""
+    rejected (C, F) camera-frames set aside as inconsistent with the other cameras (reject_inconsistent);
+    observed (C, F, M, 2) the labelled pixels it was solved from."""
 
     cameras: list[CameraModel]
     stats: WandStats
     edges: list[tuple[int, int]]
     bundle: BundleResult = field(repr=False)
     rejected: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool), repr=False)
+    observed: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 0, 2)), repr=False)
+
+    def to_calibration(self) -> Calibration:
+        """A Calibration, method "wand": the cameras, their residuals and coverage, the wand's figures."""
+        residuals = {}
+        for c, cam in enumerate(self.cameras):
+            r = self.bundle.residuals[c]
+            r = r[np.isfinite(r)]
+            seen = self.observed[c].reshape(-1, 2) if len(self.observed) else np.zeros((0, 2))
+            residuals[cam.name] = CameraResiduals(
+                rms_px=float(self.stats.per_camera_rms_px[c]), max_px=float(r.max()) if r.size else math.nan,
+                samples=int(r.size), views=int(self.stats.samples_per_camera[c]),
+                coverage=coverage_fraction(seen[np.isfinite(seen).all(axis=1)], cam.size))
+        return Calibration({c.name: c for c in self.cameras}, residuals, self.stats, method="wand")
 
 
 def wand_stats(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand) -> WandStats:
@@ -514,10 +510,9 @@ def wand_stats(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand)
     per_cam = np.array([np.sqrt(np.nanmean(res[c] ** 2)) if np.isfinite(res[c]).any() else np.nan for c in range(C)])
     r = res[np.isfinite(res)]
     full = np.all(np.isfinite(labelled), axis=(2, 3))
-    return WandStats(per_cam, float(np.sqrt(np.mean(r * r))) if r.size else float("nan"),
-                     float(np.mean(L) * 1e3) if len(L) else float("nan"),
-                     float(np.std(L, ddof=1) * 1e3) if len(L) > 1 else float("nan"),
-                     full.sum(axis=1), int(len(L)), L * 1e3)
+    return WandStats(float(np.mean(L)) if len(L) else math.nan, float(np.std(L, ddof=1)) if len(L) > 1 else math.nan,
+                     int(len(L)), wand.length, float(np.sqrt(np.mean(r * r))) if r.size else math.nan, per_cam,
+                     full.sum(axis=1), L)
 
 
 def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
@@ -593,4 +588,4 @@ def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: W
                                f"cameras with fewer than {min_samples} wand frames: {', '.join(few)}; check the "
                                f"labelling (reflections lined up with the wand?) or wave the wand longer")
     stats = wand_stats(clean, ba.cameras, wand)
-    return WandCalibration(ba.cameras, stats, edges, ba, rejected)
+    return WandCalibration(ba.cameras, stats, edges, ba, rejected, labelled)

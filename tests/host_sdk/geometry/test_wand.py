@@ -23,7 +23,8 @@ from hw_mocks.scene.layout import ring_layout
 from hw_mocks.scene.wand import WAND_SPACING_M
 from hw_mocks.scene.wand import Wand as SceneWand
 
-from host_sdk.cli.calibrate_extrinsics import add_commands, blobs_from_take
+from host_sdk.cli.calibrate_extrinsics import add_commands
+from host_sdk.geometry.observations import blobs_from_take
 from host_sdk.geometry.calibration import Calibration
 from host_sdk.io.calibfile import load_calibration, save_calibration
 from host_sdk.io.take import Take, TakeWriter
@@ -140,7 +141,7 @@ def test_two_marker_wand_labelled_by_epipolar_geometry_and_calibrated():
     cal = calibrate_wand(lab, intrinsics_only(truth), wand2)
     d_mm, d_deg = pose_errors(align_by_camera0(cal.cameras, truth), truth)
     assert d_mm.max() < 1.0 and d_deg.max() < 0.05, (d_mm, d_deg)
-    assert abs(cal.stats.wand_length_mean_mm - 500.0) < 0.05 and cal.stats.wand_length_sd_mm <= 0.2
+    assert abs(1e3 * cal.stats.length_mean_m - 500.0) < 0.05 and 1e3 * cal.stats.length_sd_m <= 0.2
 
 
 def test_spanning_tree_keeps_the_best_shared_edges():
@@ -169,10 +170,18 @@ def test_ring_calibration_matches_truth(caplog):
     assert 0.98 * floor.rms_px <= cal.stats.rms_px <= 1.02 * floor.rms_px   # fitting absorbs a little noise
     assert np.all(cal.stats.per_camera_rms_px <= 1.05 * floor.per_camera_rms_px)
     assert cal.stats.rms_px < SIGMA_PX * np.sqrt(2)        # the 2D residual norm of pure noise, sqrt(2) sigma
-    assert abs(cal.stats.wand_length_mean_mm - 500.0) < 0.05
-    assert cal.stats.wand_length_sd_mm <= min(0.2, 1.1 * floor.wand_length_sd_mm)
+    assert abs(1e3 * cal.stats.length_mean_m - 500.0) < 0.05
+    assert 1e3 * cal.stats.length_sd_m <= min(0.2, 1.1 * 1e3 * floor.length_sd_m)
     assert np.array_equal(cal.stats.samples_per_camera, np.all(np.isfinite(labelled), axis=(2, 3)).sum(axis=1))
     assert len(cal.edges) == len(truth) - 1
+    # as a Calibration: the same cameras, the wand in metres against its nominal, each camera's figures
+    c = cal.to_calibration()
+    assert c.method == "wand" and list(c.cameras) == [t.name for t in truth] and c.wand is cal.stats
+    assert c.wand.nominal_m == WAND.length and abs(c.wand.length_mean_m - 0.5) < 5e-5
+    for i, t in enumerate(truth):
+        r = c.residuals[t.name]
+        assert r.rms_px == cal.stats.per_camera_rms_px[i] and r.views == cal.stats.samples_per_camera[i]
+        assert r.samples == np.isfinite(cal.bundle.residuals[i]).sum() and 0.15 < r.coverage <= 1
 
 
 def test_calibration_needs_enough_wand_frames():
@@ -254,7 +263,7 @@ def test_rendered_wand_take_through_detection_matches_truth(tmp_path, capsys):
     labelled = label_wand_blobs(blobs_from_take(Take.open(take), 12), WAND, truth)
     floor = wand_stats(labelled, truth, WAND)
     assert js["rms_px"] <= 1.02 * floor.rms_px
-    assert js["wand_length_sd_mm"] <= min(0.2, 1.1 * floor.wand_length_sd_mm)
+    assert js["wand_length_sd_mm"] <= min(0.2, 1.1 * 1e3 * floor.length_sd_m)
     assert abs(js["wand_length_mean_mm"] - 500.0) < 0.1
     assert min(c["samples"] for c in js["cameras"].values()) >= 200
     assert all(0.15 <= c["coverage"] <= 1 for c in js["cameras"].values())

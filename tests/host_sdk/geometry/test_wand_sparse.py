@@ -135,8 +135,8 @@ def test_sparse_take_calibrates_to_truth():
     cal = calibrate_wand(lab, intrinsics_only(cams), WAND)
     d_mm, d_deg = pose_errors(align_by_camera0(cal.cameras, cams), cams)
     assert d_mm.max() < 1.0 and d_deg.max() < 0.05, (d_mm, d_deg)
-    assert abs(cal.stats.wand_length_mean_mm - 500.0) < 0.05
-    assert cal.stats.wand_length_sd_mm <= 0.2
+    assert abs(1e3 * cal.stats.length_mean_m - 500.0) < 0.05
+    assert 1e3 * cal.stats.length_sd_m <= 0.2
     assert np.all(cal.stats.per_camera_rms_px < 2 * SIGMA_PX), cal.stats.per_camera_rms_px
     wrong = wrong_labels(lab, obs)
     assert np.all(cal.rejected[wrong])                     # every impostor set aside
@@ -173,4 +173,4 @@ def test_a_poisoned_tree_edge_is_replaced_by_another_tree(monkeypatch, caplog):
     assert f"restarting without [('{cams[p].name}', '{cams[c].name}')]" in caplog.text
     d_mm, d_deg = pose_errors(align_by_camera0(cal.cameras, cams), cams)
     assert d_mm.max() < 1.0 and d_deg.max() < 0.05, (d_mm, d_deg)
-    assert cal.stats.wand_length_sd_mm <= 0.2
+    assert 1e3 * cal.stats.length_sd_m <= 0.2
