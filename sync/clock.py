@@ -51,7 +51,7 @@ from .errors import SyncError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["unwrap", "Unwrapper", "ClockFit", "fit_board_clock", "BoardClock", "pings_to_array", "as_clock",
+__all__ = ["unwrap", "ClockFit", "fit_board_clock", "BoardClock", "pings_to_array", "as_clock",
            "ClockDriftError", "MAX_BOARD_DRIFT_PPM", "measured_drift_ppm"]
 
 # Board drift against the host beyond which a fit is refused.  Crystals are specified at
@@ -72,6 +72,10 @@ class ClockDriftError(SyncError):
 
 def unwrap(values, bits: int, *, reference=None) -> np.ndarray:
     """Unwrap a counter that wraps at ``2**bits`` into a monotone-capable int64 array.
+
+    The array form of ``firmware_proto.core.WrapExtender`` (the one streaming form, which the
+    board, the board client and the online associator use): each step is taken as the
+    difference within half a wrap.
 
     values: (N,) integer readings (a device µs timestamp, a frame counter), in an
         order where consecutive readings differ by less than half the wrap
@@ -108,30 +112,6 @@ def unwrap(values, bits: int, *, reference=None) -> np.ndarray:
     np.cumsum(d, out=out[1:])
     out[1:] += raw[0]
     return out
-
-
-class Unwrapper:
-    """Streaming twin of unwrap: feed raw readings one by one, get unwrapped ints."""
-
-    __slots__ = ("bits", "last_raw", "last")
-
-    def __init__(self, bits):
-        self.bits = bits
-        self.last_raw = None
-        self.last = 0
-
-    def __call__(self, raw: int) -> int:
-        raw = int(raw)
-        if not self.bits:
-            return raw
-        m = 1 << self.bits
-        raw %= m
-        if self.last_raw is None:
-            self.last_raw, self.last = raw, raw
-            return raw
-        d = (raw - self.last_raw + (m >> 1)) % m - (m >> 1)
-        self.last_raw, self.last = raw, self.last + d
-        return self.last
 
 
 # --------------------------------------------------------------------------- envelope fit

@@ -6,8 +6,9 @@ import collections
 import math
 from typing import NamedTuple
 
+from firmware_proto.core import WrapExtender
+
 from .camclock import SyncParams
-from .clock import Unwrapper
 from .numbering import Numbering
 
 __all__ = ["Assignment", "Dropped", "CameraEvent", "FrameRecord", "CameraState"]
@@ -52,13 +53,18 @@ class FrameRecord:
         self.seq, self.res, self.ts, self.seg = -1, math.nan, math.nan, -1
 
 
+def _extender(bits: int | None):
+    """raw reading -> unwrapped int: the board's own counter extension (None or 0 bits: no wrap)."""
+    return WrapExtender(bits).extend if bits else int
+
+
 class CameraState:
     """What the online associator knows of one camera: its lock, fit, pending strobes and counts."""
 
     def __init__(self, cid, params: SyncParams):
         self.cid = cid
-        self.ut = Unwrapper(params.device_bits)
-        self.us = Unwrapper(params.seq_bits)
+        self.ut = _extender(params.device_bits)
+        self.us = _extender(params.seq_bits)
         self.dev_ref = None
         self.locked = False
         self.free = False            # the current lock drifts against the strobes
