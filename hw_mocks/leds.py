@@ -27,6 +27,8 @@ import numpy as np
 from firmware_proto import timecode as TC
 from sync.panel import PixelLayout, spot_images
 
+from .render import Sensor
+
 __all__ = ["PanelRenderer", "lit_times_ns"]
 
 _PHASE = np.arange(TC.PHASE0, TC.CODE0)
@@ -97,6 +99,9 @@ class PanelRenderer:
         self.black_dn = float(black_dn)
         self.noise_dn = float(noise_dn)
         self.electrons_per_dn = electrons_per_dn
+        # the mock sensors' one noise model (hw_mocks.render.Sensor), with this panel's levels
+        self.sensor = Sensor(layout.width, layout.height, self.black_dn, self.noise_dn,
+                             1.0 / electrons_per_dn if electrons_per_dn else 0.0)
         self.gains = np.ones(TC.N_LEDS) if gains is None else np.asarray(gains, dtype=float)
         if self.gains.shape != (TC.N_LEDS,):
             raise ValueError(f"gains must have {TC.N_LEDS} entries, got {self.gains.shape}")
@@ -128,8 +133,7 @@ class PanelRenderer:
             i, j, a, b = rng.integers(0, (_BANK, _BANK, n, n))
             noise = (self._bank[i, a:a + n] + self._bank[j, b:b + n]) * (self.noise_dn / np.sqrt(2))
         if self.electrons_per_dn:
-            noise += rng.standard_normal(signal.shape) * np.sqrt(np.maximum(signal, 0) / self.electrons_per_dn)
-        img = np.clip(signal + noise + (self.black_dn + 0.5), 0, 255.49)  # +0.5, then truncate: rounds
-        return img.astype(np.uint8).reshape(self.layout.height, self.layout.width)
+            noise += rng.standard_normal(signal.shape) * self.sensor.shot_sd(signal)
+        return self.sensor.to_dn(signal + noise + self.black_dn).reshape(self.layout.height, self.layout.width)
 
     __call__ = render

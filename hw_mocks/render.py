@@ -39,18 +39,31 @@ class Sensor:
     gain_dn_per_e: float = 0.04  # shot noise: variance (DN²) = signal (DN) x this
     full_scale: int = 255
 
+    # The one noise model of the mock sensors (scene spots, the LED panel, calibration boards).
+    def shot_sd(self, signal_dn):
+        """Shot noise SD (DN) at signal_dn (the light's DN, any shape): variance = signal x gain."""
+        return np.sqrt(self.gain_dn_per_e * np.maximum(signal_dn, 0))
+
+    def noise_sd(self, signal_dn):
+        """Read and shot noise together, SD (DN) per pixel at signal_dn."""
+        return np.sqrt(self.read_noise_dn ** 2 + self.gain_dn_per_e * np.maximum(signal_dn, 0))
+
+    def to_dn(self, values) -> np.ndarray:
+        """Analog values (DN, noise included) -> the 8-bit output: rounded, clipped to 0..full_scale."""
+        return np.clip(np.rint(values), 0, self.full_scale).astype(np.uint8)
+
 
 _BANK_FRAMES = 3
 
 
 @functools.lru_cache(maxsize=4)
-def _noise_bank(width: int, height: int, black_dn: float, read_noise_dn: float, full_scale: int, seed: int):
+def _noise_bank(sensor: Sensor, seed: int):
     """(float32 background, uint8 background) flat banks of _BANK_FRAMES + 1 frames, read-only."""
-    n = width * height * (_BANK_FRAMES + 1)
+    n = sensor.width * sensor.height * (_BANK_FRAMES + 1)
     bg = np.random.default_rng(seed).standard_normal(n, dtype=np.float32)
-    bg *= np.float32(read_noise_dn)
-    bg += np.float32(black_dn)
-    u8 = np.clip(np.rint(bg), 0, full_scale).astype(np.uint8)
+    bg *= np.float32(sensor.read_noise_dn)
+    bg += np.float32(sensor.black_dn)
+    u8 = sensor.to_dn(bg)
     bg.setflags(write=False)
     u8.setflags(write=False)
     return bg, u8
@@ -66,8 +79,7 @@ class SpotRenderer:
 
     def __init__(self, sensor: Sensor = Sensor(), noise_seed: int = 0):
         self.sensor = sensor
-        self._bg, self._bg8 = _noise_bank(sensor.width, sensor.height, sensor.black_dn, sensor.read_noise_dn,
-                                          sensor.full_scale, noise_seed)
+        self._bg, self._bg8 = _noise_bank(sensor, noise_seed)
 
     def background(self, rng: np.random.Generator) -> tuple[np.ndarray, int]:
         """A fresh noisy dark frame (H, W) uint8 and the bank offset it came from."""
@@ -132,6 +144,5 @@ class SpotRenderer:
         idx, sig = self.spot_signal(paths, flux, sigma)
         if not len(idx):
             return
-        shot = rng.standard_normal(len(idx)) * np.sqrt(sig * s.gain_dn_per_e)
-        vals = self._bg[offset + idx] + sig + shot
-        img.reshape(-1)[idx] = np.clip(np.rint(vals), 0, s.full_scale).astype(np.uint8)
+        shot = rng.standard_normal(len(idx)) * s.shot_sd(sig)
+        img.reshape(-1)[idx] = s.to_dn(self._bg[offset + idx] + sig + shot)

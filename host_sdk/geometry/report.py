@@ -14,21 +14,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from host_sdk.plots import pyplot, save_figure
+
 from .calibration import Calibration, QualityGates
 
 if TYPE_CHECKING:
     from .intrinsics import IntrinsicsResult
 
 __all__ = ["plot_intrinsics_report", "plot_calibration_report"]
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")  # no display needed
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _warnings_box(ax, warnings: list[str]) -> None:
@@ -51,7 +44,7 @@ def _distortion_shift(camera, step: int = 20) -> tuple[np.ndarray, np.ndarray, n
 def plot_intrinsics_report(result: "IntrinsicsResult", path: str | Path, gates: QualityGates | None = None,
                            arrow_gain: float = 50.0) -> Path:
     """IntrinsicsResult -> PNG at path: corners and residuals (arrows arrow_gain x), coverage, per-image RMS."""
-    plt = _pyplot()
+    plt = pyplot()
     gates = gates or QualityGates()
     cam = result.camera
     w, h = cam.size
@@ -100,15 +93,13 @@ def plot_intrinsics_report(result: "IntrinsicsResult", path: str | Path, gates: 
                 transform=ax_txt.transAxes)
     fig.suptitle(f"mocap-rig intrinsics: {result.pattern}", fontsize=11)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=90)
 
 
 def plot_calibration_report(cal: Calibration, path: str | Path, gates: QualityGates | None = None,
                             wand_lengths_m: np.ndarray | None = None) -> Path:
     """Calibration -> PNG at path: per-camera RMS, samples, coverage against the gates; wand lengths (N,) m."""
-    plt = _pyplot()
+    plt = pyplot()
     gates = gates or QualityGates()
     names = list(cal.cameras)
     res = [cal.residuals.get(n) for n in names]
@@ -143,6 +134,4 @@ def plot_calibration_report(cal: Calibration, path: str | Path, gates: QualityGa
     if has_wand:  # the warnings still belong on the page
         fig.text(0.01, 0.005, "; ".join(cal.quality_warnings(gates)) or "all quality gates passed", fontsize=7)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=90)

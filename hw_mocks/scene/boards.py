@@ -217,8 +217,7 @@ def render_board_view(camera: CameraModel, board: Board, R: np.ndarray, t: np.nd
     if rng is None:
         rng = np.random.default_rng(zlib.crc32(f"board-{camera.name}".encode()))
     noise = rng.standard_normal(img.shape).astype(np.float32)
-    img = img + noise * np.sqrt(sensor.read_noise_dn ** 2 + sensor.gain_dn_per_e * np.maximum(img, 0))
-    out = np.clip(np.rint(img), 0, sensor.full_scale).astype(np.uint8)
+    out = sensor.to_dn(img + noise * sensor.noise_sd(img))
     corners = board.corners()
     cpx = camera.project(corners @ R.T + t)
     cpx[~camera.in_image(cpx)] = np.nan
