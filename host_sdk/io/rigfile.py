@@ -22,15 +22,9 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlsplit
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 import tomli_w
 
@@ -38,6 +32,7 @@ from firmware_proto.errors import MocapRigError
 from host_sdk.plugins import BOARDS, CAMERAS, Registry
 
 from .atomic import atomic_write_text
+from .toml_compat import tomllib
 
 VERSION = 1
 
