@@ -146,85 +146,109 @@ def read_bvh(path: str | Path) -> Bvh:
 
 def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
     """BVH text -> Bvh. Indentation is free (CMU files mix tabs and none)."""
-    lines = text.splitlines()
-    tokens: list[tuple[int, str]] = [(n + 1, tok) for n, line in enumerate(lines) for tok in line.split()]
-    pos = 0
+    tokens = _Tokens(text, source)
+    tokens.expect("HIERARCHY")
+    tokens.expect("ROOT")
+    joints: list[BvhJoint] = []
+    _read_joint(tokens, tokens.take(), -1, joints)
+    n_frames, frame_time = _read_motion_header(tokens)
+    frames = _read_frames(tokens, n_frames, sum(len(j.channels) for j in joints))
+    return Bvh(joints, frames, frame_time)
 
-    def fail(msg: str) -> BvhError:
-        line = tokens[min(pos, len(tokens) - 1)][0] if tokens else 0
-        return BvhError(f"{source} line {line}: {msg}")
 
-    def take() -> str:
-        nonlocal pos
-        if pos >= len(tokens):
-            raise fail("file ends inside the hierarchy")
-        pos += 1
-        return tokens[pos - 1][1]
+class _Tokens:
+    """The file's whitespace-separated words with their line numbers, read in order."""
 
-    def expect(word: str) -> None:
-        got = take()
+    def __init__(self, text: str, source: str):
+        self.source = source
+        self.words = [(n + 1, tok) for n, line in enumerate(text.splitlines()) for tok in line.split()]
+        self.pos = 0
+
+    def fail(self, msg: str) -> BvhError:
+        line = self.words[min(self.pos, len(self.words) - 1)][0] if self.words else 0
+        return BvhError(f"{self.source} line {line}: {msg}")
+
+    def take(self) -> str:
+        if self.pos >= len(self.words):
+            raise self.fail("file ends inside the hierarchy")
+        self.pos += 1
+        return self.words[self.pos - 1][1]
+
+    def expect(self, word: str) -> None:
+        got = self.take()
         if got != word:
-            raise fail(f"expected {word!r}, found {got!r}")
+            raise self.fail(f"expected {word!r}, found {got!r}")
 
-    def numbers(n: int) -> np.ndarray:
+    def offset(self) -> np.ndarray:
+        """OFFSET x y z -> (3,) finite floats."""
+        self.expect("OFFSET")
         try:
-            values = np.array([float(take()) for _ in range(n)])
+            values = np.array([float(self.take()) for _ in range(3)])
         except ValueError:
-            raise fail(f"expected {n} numbers") from None
+            raise self.fail("expected 3 numbers") from None
         if not np.isfinite(values).all():
-            raise fail(f"an OFFSET holds {values}; offsets must be finite numbers")
+            raise self.fail(f"an OFFSET holds {values}; offsets must be finite numbers")
         return values
 
-    joints: list[BvhJoint] = []
+    def rest(self) -> list[tuple[int, str]]:
+        return self.words[self.pos:]
 
-    def joint(name: str, parent: int) -> None:
-        expect("{")
-        expect("OFFSET")
-        offset = numbers(3)
-        expect("CHANNELS")
-        try:
-            n = int(take())
-        except ValueError:
-            raise fail("CHANNELS needs a count") from None
-        channels = tuple(take() for _ in range(n))
-        bad = [c for c in channels if c not in _ROT and c not in _POS]
-        if bad:
-            raise fail(f"unknown channel {bad[0]!r} on joint {name!r}")
-        me = len(joints)
-        joints.append(BvhJoint(name, parent, offset, channels))
-        while True:
-            word = take()
-            if word == "JOINT":
-                joint(take(), me)
-            elif word == "End":
-                expect("Site")
-                expect("{")
-                expect("OFFSET")
-                joints[me].end_site = numbers(3)
-                expect("}")
-            elif word == "}":
-                return
-            else:
-                raise fail(f"expected JOINT, End Site or '}}' in joint {name!r}, found {word!r}")
 
-    expect("HIERARCHY")
-    expect("ROOT")
-    joint(take(), -1)
-    expect("MOTION")
-    expect("Frames:")
+def _read_channels(tokens: _Tokens, name: str) -> tuple[str, ...]:
+    tokens.expect("CHANNELS")
     try:
-        n_frames = int(take())
-        expect("Frame")
-        expect("Time:")
-        frame_time = float(take())
+        n = int(tokens.take())
     except ValueError:
-        raise fail("the MOTION header needs 'Frames: N' and 'Frame Time: seconds'") from None
+        raise tokens.fail("CHANNELS needs a count") from None
+    channels = tuple(tokens.take() for _ in range(n))
+    bad = [c for c in channels if c not in _ROT and c not in _POS]
+    if bad:
+        raise tokens.fail(f"unknown channel {bad[0]!r} on joint {name!r}")
+    return channels
+
+
+def _read_joint(tokens: _Tokens, name: str, parent: int, joints: list[BvhJoint]) -> None:
+    """One joint's block (its children too, depth first) appended to joints."""
+    tokens.expect("{")
+    offset = tokens.offset()
+    me = len(joints)
+    joints.append(BvhJoint(name, parent, offset, _read_channels(tokens, name)))
+    while True:
+        word = tokens.take()
+        if word == "JOINT":
+            _read_joint(tokens, tokens.take(), me, joints)
+        elif word == "End":
+            tokens.expect("Site")
+            tokens.expect("{")
+            joints[me].end_site = tokens.offset()
+            tokens.expect("}")
+        elif word == "}":
+            return
+        else:
+            raise tokens.fail(f"expected JOINT, End Site or '}}' in joint {name!r}, found {word!r}")
+
+
+def _read_motion_header(tokens: _Tokens) -> tuple[int, float]:
+    """MOTION / Frames: N / Frame Time: s -> (N, s)."""
+    tokens.expect("MOTION")
+    tokens.expect("Frames:")
+    try:
+        n_frames = int(tokens.take())
+        tokens.expect("Frame")
+        tokens.expect("Time:")
+        frame_time = float(tokens.take())
+    except ValueError:
+        raise tokens.fail("the MOTION header needs 'Frames: N' and 'Frame Time: seconds'") from None
     if not (np.isfinite(frame_time) and frame_time > 0):
-        raise fail(f"frame time {frame_time} s must be positive and finite")
+        raise tokens.fail(f"frame time {frame_time} s must be positive and finite")
     if n_frames < 0:
-        raise fail(f"'Frames: {n_frames}' must not be negative")
-    n_ch = sum(len(j.channels) for j in joints)
-    body = tokens[pos:]
+        raise tokens.fail(f"'Frames: {n_frames}' must not be negative")
+    return n_frames, frame_time
+
+
+def _read_frames(tokens: _Tokens, n_frames: int, n_ch: int) -> np.ndarray:
+    """The motion's numbers -> (n_frames, n_ch) finite floats."""
+    source, body = tokens.source, tokens.rest()
     if len(body) < n_frames * n_ch:
         raise BvhError(f"{source}: {n_frames} frames of {n_ch} channels need {n_frames * n_ch} numbers, "
                        f"the file has {len(body)}; it is truncated")
@@ -235,4 +259,4 @@ def parse_bvh(text: str, source: str = "<bvh>") -> Bvh:
     if not np.isfinite(frames).all():
         f, c = np.argwhere(~np.isfinite(frames))[0]
         raise BvhError(f"{source}: frame {f} channel {c} is {frames[f, c]}; channel values must be finite numbers")
-    return Bvh(joints, frames, frame_time)
+    return frames
