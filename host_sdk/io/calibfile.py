@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import tomllib
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -41,7 +42,6 @@ from host_sdk.geometry.calibration import (CALIBRATION_VERSION, Calibration, Cam
 from host_sdk.geometry.camera import CameraModel
 from host_sdk.geometry.errors import CalibrationError
 from host_sdk.io.atomic import atomic_write_text
-from host_sdk.io.toml_compat import tomllib
 
 __all__ = ["CalibrationFileError", "KIND", "calibration_to_dict", "calibration_from_dict", "dumps_calibration", "save_calibration",
            "load_calibration"]

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import os
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from urllib.parse import urlsplit
@@ -32,7 +33,6 @@ from firmware_proto.errors import MocapRigError
 from host_sdk.plugins import BOARDS, CAMERAS, Registry
 
 from .atomic import atomic_write_text
-from .toml_compat import tomllib
 
 VERSION = 1
 

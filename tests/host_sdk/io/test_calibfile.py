@@ -2,6 +2,7 @@
 
 import logging
 import math
+import tomllib
 from datetime import datetime, timedelta, timezone
 
 import numpy as np
@@ -11,7 +12,6 @@ import tomli_w
 from host_sdk.geometry.calibration import CALIBRATION_VERSION, Calibration, CameraResiduals, WandStats
 from host_sdk.geometry.camera import CameraModel
 from host_sdk.io.calibfile import CalibrationFileError, load_calibration, save_calibration
-from host_sdk.io.toml_compat import tomllib
 
 DATE = datetime(2026, 12, 1, 9, 30, 5, tzinfo=timezone.utc)
 
