@@ -26,6 +26,7 @@ import io
 import logging
 import math
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -55,18 +56,20 @@ def write_csv(path: str | Path, markers: Markers3D, units: str = "m") -> None:
         raise CsvError(f"{path}: CSV units must be one of m, cm, mm, in; got {units!r}")
     scale = UNITS[units]
     out = io.StringIO()
-    out.write(f"{_MAGIC}; rate_hz={_num(markers.rate_hz)}; first_frame={markers.first_frame}; units={units}\n")
+    out.write(f"{_MAGIC}; rate_hz={markers.rate_hz!r}; first_frame={markers.first_frame}; units={units}\n")
     w = _csv.writer(out, lineterminator="\n")
     w.writerow(["frame", "time_s"] + [f"{s}:{f}" for s in markers.labels for f in _FIELDS])
-    xyz = markers.xyz / scale
-    res = markers.residual / scale
-    for i in range(markers.n_frames):
-        frame = markers.first_frame + i
-        row = [str(frame), _num(frame / markers.rate_hz)]
-        for m in range(markers.n_markers):
-            row += [_num(v) for v in xyz[i, m]]
-            row += [_num(res[i, m]), str(int(markers.cameras[i, m])), "1" if markers.filled[i, m] else "0"]
-        w.writerow(row)
+    F, M = markers.n_frames, markers.n_markers
+    frames = markers.first_frame + np.arange(F)
+    columns = [frames.tolist(), (frames / markers.rate_hz).tolist()]
+    xyz, res = markers.xyz / scale, markers.residual / scale
+    for m in range(M):
+        columns += [xyz[:, m, 0].tolist(), xyz[:, m, 1].tolist(), xyz[:, m, 2].tolist(), res[:, m].tolist(),
+                    markers.cameras[:, m].tolist(), markers.filled[:, m].astype(int).tolist()]
+    # 12 significant digits: a picometre at a metre, and three times faster to print than repr.
+    # "nan" (in no number's text) becomes the empty cell of a gap.
+    row = ",".join(["%d", "%.12g"] + ["%.12g", "%.12g", "%.12g", "%.12g", "%d", "%d"] * M) + "\n"
+    out.write("".join(row % r for r in zip(*columns)).replace("nan", ""))
     atomic_write_text(path, out.getvalue())
     log.debug("wrote %s: %d markers, %d frames", path, markers.n_markers, markers.n_frames)
 
@@ -84,10 +87,9 @@ def read_csv(path: str | Path, units: str | None = None) -> Markers3D:
     if lines and lines[0].startswith("#"):
         meta = dict(re.findall(r"(\w+)=([^;\s]+)", lines[0]))
         skip = 1
-    rows = list(_csv.reader(lines[skip:]))
-    if not rows:
+    if len(lines) <= skip:
         raise CsvError(f"{path}: no header row; a marker CSV starts 'frame,time_s,LABEL:x,...'")
-    head = rows[0]
+    head = next(_csv.reader(lines[skip:skip + 1]))
     if head[:2] != ["frame", "time_s"]:
         raise CsvError(f"{path} line {skip + 1}: the header must start with 'frame,time_s', found {','.join(head[:2])!r}")
     columns: dict[str, dict[str, int]] = {}
@@ -105,32 +107,55 @@ def read_csv(path: str | Path, units: str | None = None) -> Markers3D:
     except UnitsError as e:
         raise CsvError(f"{path}: {e}") from None
 
-    body = rows[1:]
-    F, M = len(body), len(labels)
-    xyz = np.full((F, M, 3), np.nan)
+    body_lines = lines[skip + 1:]
+    F, M = len(body_lines), len(labels)
+    cells = _fast_table(body_lines, F, len(head))
+    if cells is None:  # something numpy's parser refuses: the csv module's rows name the line
+        body = list(_csv.reader(body_lines))
+        for i, row in enumerate(body):
+            if len(row) != len(head):
+                raise CsvError(f"{path} line {skip + 2 + i}: {len(row)} cells, the header has {len(head)}"
+                               + ("; the file is truncated" if i == F - 1 else ""))
+        cells = np.array(body, dtype=str).reshape(F, len(head))
+        cells[np.char.str_len(cells) == 0] = "nan"
+
+    def numbers(block: np.ndarray, dtype) -> np.ndarray:
+        """(F, k) cells -> numbers; a CsvError naming the line of the first cell that is not one."""
+        try:
+            out = block.astype(dtype)
+        except (ValueError, OverflowError):
+            for i, row in enumerate(block):
+                try:
+                    row.astype(dtype)
+                except (ValueError, OverflowError):
+                    raise CsvError(f"{path} line {skip + 2 + i}: a cell is not a number") from None
+            raise
+        if out.dtype.kind == "f" and np.isinf(out).any():
+            raise CsvError(f"{path} line {skip + 2 + int(np.argwhere(np.isinf(out))[0][0])}: a cell is infinite")
+        return out
+    frames = numbers(cells[:, 0], float)
+    times = numbers(cells[:, 1], float)
+    if F and not (np.isfinite(frames).all() and (frames == np.rint(frames)).all()):
+        raise CsvError(f"{path}: the frame column must hold whole numbers")
+    frames = frames.astype(np.int64)
+    xyz = numbers(cells[:, [columns[s][a] for s in labels for a in "xyz"]], float).reshape(F, M, 3)
     residual = np.full((F, M), np.nan)
     cameras = np.zeros((F, M), dtype=np.uint64)
     filled = np.zeros((F, M), dtype=bool)
-    frames = np.empty(F, dtype=np.int64)
-    times = np.empty(F)
-    for i, row in enumerate(body):
-        line = skip + 2 + i
-        if len(row) != len(head):
-            raise CsvError(f"{path} line {line}: {len(row)} cells, the header has {len(head)}"
-                           + ("; the file is truncated" if i == F - 1 else ""))
-        try:
-            frames[i], times[i] = int(row[0]), float(row[1])
-            for m, s in enumerate(labels):
-                col = columns[s]
-                xyz[i, m] = [_float(row[col[a]]) for a in "xyz"]
-                if "residual" in col:
-                    residual[i, m] = _float(row[col["residual"]])
-                if "cameras" in col and row[col["cameras"]]:
-                    cameras[i, m] = int(row[col["cameras"]])
-                if "filled" in col:
-                    filled[i, m] = row[col["filled"]] in ("1", "true", "True")
-        except (ValueError, OverflowError):
-            raise CsvError(f"{path} line {line}: a cell is not a number") from None
+    for m, s in enumerate(labels):
+        col = columns[s]
+        if "residual" in col:
+            residual[:, m] = numbers(cells[:, col["residual"]], float)
+        if "cameras" in col:
+            cam = cells[:, col["cameras"]]
+            if cam.dtype.kind == "f" and np.nanmax(cam, initial=0) < 2.0**53:  # exact in a float64
+                cameras[:, m] = np.nan_to_num(cam).astype(np.uint64)
+            else:
+                cam = np.array([r[col["cameras"]] or "0" for r in _csv.reader(body_lines)])
+                cameras[:, m] = numbers(cam, np.uint64)
+        if "filled" in col:
+            flag = cells[:, col["filled"]]
+            filled[:, m] = flag == 1 if flag.dtype.kind == "f" else np.isin(flag, ("1", "true", "True"))
     if not text.endswith("\n") and F:
         raise CsvError(f"{path} line {skip + 1 + F}: the last line has no end; the file is truncated")
     rate = _rate(path, meta, frames, times)
@@ -162,12 +187,18 @@ def _rate(path: Path, meta: dict, frames: np.ndarray, times: np.ndarray) -> floa
     return rate
 
 
-def _num(v: float) -> str:
-    return repr(float(v)) if math.isfinite(v) else ""  # the shortest text that reads back the same float
-
-
-def _float(s: str) -> float:
-    v = float(s) if s.strip() else math.nan
-    if math.isinf(v):
-        raise ValueError(s)
-    return v
+def _fast_table(lines: list[str], rows: int, width: int) -> np.ndarray | None:
+    """The body's cells as (rows, width) float64 through numpy's C parser, empty cells NaN; None
+    when it refuses them (the caller's string table then finds the bad cell)."""
+    text = "\n".join(lines)
+    # Empty cells, at a line's start, middle (twice: ",,," holds two) or end.
+    text = text.replace(",,", ",nan,").replace(",,", ",nan,")
+    text = re.sub(r"(?m)^,", "nan,", text)
+    text = re.sub(r"(?m),$", ",nan", text)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty body
+            table = np.loadtxt(io.StringIO(text), delimiter=",", dtype=np.float64, ndmin=2)
+    except ValueError:
+        return None
+    return table if table.shape == (rows, width) else None

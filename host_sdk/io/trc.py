@@ -23,6 +23,7 @@ or fill flags.
 
 from __future__ import annotations
 
+import io
 import logging
 import math
 from pathlib import Path
@@ -66,15 +67,13 @@ def write_trc(path: str | Path, markers: Markers3D, units: str = "mm") -> None:
         "\t\t" + "".join(f"X{i}\tY{i}\tZ{i}\t" for i in range(1, M + 1)),
         "",
     ]
-    values = markers.xyz / UNITS[units]
-    seen = markers.visible()
-    for i in range(F):
-        frame = first + i
-        cells = [str(frame), f"{(frame - 1) / markers.rate_hz:.10g}"]
-        for m in range(M):
-            cells.extend(f"{v:.10g}" for v in values[i, m]) if seen[i, m] else cells.extend(("", "", ""))
-        lines.append("\t".join(cells) + "\t")
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    values = np.where(markers.visible()[..., None], markers.xyz / UNITS[units], np.nan).reshape(F, 3 * M)
+    frames = first + np.arange(F)
+    table = np.column_stack([frames, (frames - 1) / markers.rate_hz, values])
+    body = io.StringIO()
+    # Every cell tab-terminated; "nan" (no number's text contains it) becomes the empty cell of a gap.
+    np.savetxt(body, table, fmt=["%d"] + ["%.10g"] * (1 + 3 * M), delimiter="\t", newline="\t\n")
+    atomic_write_text(path, "\n".join(lines) + "\n" + body.getvalue().replace("nan", ""))
     log.debug("wrote %s: %d markers, %d frames in %s", path, M, F, units)
 
 

@@ -96,11 +96,12 @@ def test_damaged_trc_is_one_error_naming_the_file(tmp_path, edit, match):
 
 def test_csv_round_trips_everything(tmp_path):
     m = _markers()
+    m.cameras[0, 0] = (1 << 63) | 1                              # past a float64's exact integers
     write_csv(tmp_path / "a.csv", m)
     back = read_csv(tmp_path / "a.csv")
     assert back.labels == m.labels and back.rate_hz == m.rate_hz and back.first_frame == m.first_frame
-    np.testing.assert_array_equal(back.xyz, m.xyz)                   # shortest-repr floats: exact
-    np.testing.assert_array_equal(back.residual, m.residual)
+    np.testing.assert_allclose(back.xyz, m.xyz, rtol=1e-11, atol=0)   # 12 significant digits
+    np.testing.assert_allclose(back.residual, m.residual, rtol=1e-11, atol=0)
     np.testing.assert_array_equal(back.cameras, m.cameras)
     np.testing.assert_array_equal(back.filled, m.filled)
 
