@@ -60,9 +60,9 @@ import leds
 import pio
 import transport
 
-# MicroPython releases: strobes need 1.20 (rp2.bootsel_button, the way out of serve()); the
-# timecode panel needs rp2.DMA, which came with 1.22.0 (ports/rp2/rp2_dma.c). Older boards
-# strobe, and a CONFIGURE asking for timecode is NACKed with both versions named.
+# MicroPython releases: the timecode panel needs rp2.DMA, which came with 1.22.0
+# (ports/rp2/rp2_dma.c); older boards strobe, and a CONFIGURE asking for timecode is NACKed
+# with both versions named. BOOTSEL as the way out of serve() needs 1.20 (rp2.bootsel_button).
 TIMECODE_MIN_VERSION = (1, 22, 0)
 
 SPIN_US = 2000  # busy-wait this close to a scheduled start, for a start within a few µs
