@@ -1,0 +1,108 @@
+"""Many-point triangulation: host_sdk.recon.triangulate_many against aniposelib's CameraGroup.triangulate.
+
+Same data, same process: the simulated 8-camera ring (hw_mocks.scene.layout, 1280x800, wide-angle
+distortion), N points spread through the capture volume, projected through each camera's full
+model with Gaussian noise (0.1 px), and a share of the views removed (NaN) as occlusion does,
+keeping at least two per point. Both get the distorted pixels and undistort themselves; the error
+of each against the true points is printed beside its speed.
+
+aniposelib triangulates with jax (compiled per array shape): it runs once on the benchmark's own
+observations before timing, so no compile time counts against it; ours is warmed up the same way.
+
+    python benchmarks/bench_triangulation.py [--points 100000] [--missing 0.3] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+import warnings
+
+import numpy as np
+
+from host_sdk.geometry.triangulate import triangulate
+from host_sdk.recon import CameraPack, triangulate_many
+from hw_mocks.scene.layout import ring_layout
+
+
+def observations(cameras, n: int, missing: float, sigma_px: float, seed: int):
+    """-> true points (n, 3) m and (C, n, 2) noisy pixels, NaN where unseen or removed."""
+    rng = np.random.default_rng(seed)
+    X = np.column_stack([rng.uniform(-1.5, 1.5, n), rng.uniform(-1.5, 1.5, n), rng.uniform(0.05, 2.0, n)])
+    obs = np.stack([c.project(X) for c in cameras])
+    obs[~np.stack([c.in_image(o) for c, o in zip(cameras, obs)])] = np.nan
+    obs += rng.normal(0, sigma_px, obs.shape)
+    drop = rng.random(obs.shape[:2]) < missing
+    seen = np.isfinite(obs[..., 0])
+    # keep two views of every point: the two that the draw would have dropped last
+    keep = np.argsort(np.where(seen, rng.random(seen.shape), 2.0), axis=0)[:2]
+    drop[keep, np.arange(n)] = False
+    obs[drop] = np.nan
+    ok = np.isfinite(obs[..., 0]).sum(axis=0) >= 2
+    return X[ok], obs[:, ok]
+
+
+def anipose_group(cameras):
+    import cv2
+    from aniposelib.cameras import Camera, CameraGroup
+
+    return CameraGroup([Camera(matrix=c.K, dist=c.dist, size=c.size, rvec=cv2.Rodrigues(c.R)[0].ravel(), tvec=c.t,
+                               name=c.name) for c in cameras])
+
+
+def best_of(fn, repeat: int):
+    best, out = np.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def rms_mm(P: np.ndarray, X: np.ndarray) -> float:
+    d = np.linalg.norm(P - X, axis=1)
+    return float(1e3 * np.sqrt(np.nanmean(d * d)))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--points", type=int, default=100_000)
+    ap.add_argument("--missing", type=float, default=0.3, help="share of views removed")
+    ap.add_argument("--sigma", type=float, default=0.1, help="centroid noise, px")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    warnings.filterwarnings("ignore")
+    cams = ring_layout(8)
+    X, obs = observations(cams, args.points, args.missing, args.sigma, seed=1)
+    n = len(X)
+    views = np.isfinite(obs[..., 0]).sum(axis=0)
+    print(f"{n} points, 8 cameras, {100 * (1 - views.mean() / 8):.0f} % of views missing "
+          f"(views per point {views.min()}..{views.max()}), noise {args.sigma} px")
+
+    pack = CameraPack.from_cameras(cams)
+    ours = lambda: triangulate_many(obs, pack, max_px=0.0, warn=False)  # noqa: E731 (every view: as the peer)
+    ours_robust = lambda: triangulate_many(obs, pack, max_px=2.0, warn=False)  # noqa: E731
+    seed_dlt = lambda: triangulate(obs, cams, min_angle_deg=0.0)  # noqa: E731
+    group = anipose_group(cams)
+    peer = lambda: group.triangulate(obs, undistort=True)  # noqa: E731
+    for fn in (ours, ours_robust, peer):
+        fn()  # compile (numba, jax) outside the timing
+    rows = []
+    for name, fn in (("host_sdk.recon.triangulate_many", ours),
+                     ("  same, leave-one-out outlier rejection at 2 px", ours_robust),
+                     ("host_sdk.geometry.triangulate (numpy DLT)", seed_dlt),
+                     ("aniposelib CameraGroup.triangulate", peer)):
+        dt, out = best_of(fn, args.repeat)
+        P = out if isinstance(out, np.ndarray) else out.points
+        rows.append((name, dt, rms_mm(P, X)))
+    t_peer = rows[-1][1]
+    print(f"{'solver':50s} {'time ms':>9s} {'M points/s':>11s} {'vs aniposelib':>14s} {'RMS vs truth mm':>16s}")
+    for name, dt, err in rows:
+        print(f"{name:50s} {1e3 * dt:9.1f} {n / dt / 1e6:11.3f} {t_peer / dt:13.1f}x {err:16.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

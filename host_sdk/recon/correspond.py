@@ -1,0 +1,134 @@
+"""Correspondence: which 2D centroids of which cameras are one marker, and where it is in 3D.
+
+    frame = correspond(centroids, pack, predicted=tracker.predicted())
+    frame.points (P, 3) m, frame.detection (C, P) index into each camera's centroids (-1: not used)
+
+Two passes over one frame's unlabelled centroids (per camera (N_c, 2) px):
+
+1. Seeded: the previous frame's 3D tracks, predicted to this frame and projected into every
+   camera, take their nearest centroid within ``seed_gate_px`` (each centroid to one track);
+   each track's views are triangulated with leave-one-out rejection, and kept when the point
+   lands within ``seed_gate_m`` of the prediction. A tracked marker may rest on two views.
+2. New: the centroids left over are paired across cameras by epipolar distance, each pair
+   gathers the other cameras' centroids its point projects near, and the best-supported
+   clusters are taken first (``host_sdk.recon.correspond_kernel``). A new point needs
+   ``min_views`` (3) consistent views; one only two cameras agree on where a third camera
+   should see it is a ghost and is rejected (counted in ``ghosts``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .correspond_kernel import nearest_kernel, new_points_kernel
+from .errors import ReconError
+from .triangulation import CameraPack, Points3D, triangulate_many
+
+__all__ = ["CorrespondParams", "FramePoints", "correspond", "flatten"]
+
+
+@dataclass(frozen=True)
+class CorrespondParams:
+    """seed_gate_px: how far from a track's projection its centroid may lie; seed_gate_m: how far
+    its point may land from the prediction; epipolar_px: a pair's distance from the epipolar
+    line; gate_px: a further view's distance from the pair's projection; max_px: the residual
+    above which a view is dropped (leave one out); min_views: views of a new point; margin_px:
+    how far inside a third camera's image a two-view point must project to be called a ghost."""
+
+    seed_gate_px: float = 4.0
+    seed_gate_m: float = 0.02
+    epipolar_px: float = 2.0
+    gate_px: float = 2.5
+    max_px: float = 2.0
+    min_views: int = 3
+    margin_px: float = 4.0
+
+    def __post_init__(self) -> None:
+        for name in ("seed_gate_px", "seed_gate_m", "epipolar_px", "gate_px", "max_px"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ReconError(f"CorrespondParams.{name} must be a positive number, got {v!r}")
+        if self.min_views < 2:
+            raise ReconError(f"CorrespondParams.min_views must be at least 2, got {self.min_views}")
+
+
+@dataclass
+class FramePoints:
+    """One frame's 3D points: tri (Points3D over P points); detection (C, P) index into each
+    camera's centroids (-1 where a camera did not contribute); seed (P,) index of the predicted
+    track that found the point, -1 for a new one; ghosts: two-view hypotheses rejected."""
+
+    tri: Points3D
+    detection: np.ndarray
+    seed: np.ndarray
+    ghosts: int
+
+    @property
+    def points(self) -> np.ndarray:
+        return self.tri.points
+
+    def __len__(self) -> int:
+        return len(self.seed)
+
+
+def flatten(centroids: Sequence[np.ndarray | None], pack: CameraPack) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per camera (N_c, 2) px (None: camera missing) -> uv (D, 2), xn (D, 2) normalised, start (C + 1,)."""
+    if len(centroids) != len(pack):
+        raise ReconError(f"correspondence needs one centroid array per calibrated camera ({len(pack)}), "
+                         f"got {len(centroids)}")
+    rows = [np.zeros((0, 2)) if c is None else np.asarray(c, float).reshape(-1, 2) for c in centroids]
+    counts = np.array([len(r) for r in rows])
+    start = np.zeros(len(rows) + 1, np.int64)
+    np.cumsum(counts, out=start[1:])
+    uv = np.ascontiguousarray(np.concatenate(rows)) if start[-1] else np.zeros((0, 2))
+    ok = np.all(np.isfinite(uv), axis=1)
+    uv[~ok] = np.nan
+    xn = pack.undistort(uv, np.repeat(np.arange(len(rows)), counts))
+    return uv, xn, start
+
+
+def _gather(uv: np.ndarray, det: np.ndarray) -> np.ndarray:
+    """(D, 2), (C, P) indices -> (C, P, 2) px, NaN where -1."""
+    out = uv[np.maximum(det, 0)] if len(uv) else np.full(det.shape + (2,), np.nan)
+    out[det < 0] = np.nan
+    return out
+
+
+def correspond(centroids: Sequence[np.ndarray | None], pack: CameraPack, predicted: np.ndarray | None = None,
+               params: CorrespondParams = CorrespondParams()) -> FramePoints:
+    """Per camera (N_c, 2) px centroids (the pack's camera order), predicted (T, 3) m track positions
+    (or None) -> FramePoints."""
+    uv, xn, start = flatten(centroids, pack)
+    C = len(pack)
+    free = np.all(np.isfinite(uv), axis=1)
+    dets, seeds = [], []
+    if predicted is not None and len(predicted) and start[-1]:
+        pred = np.asarray(predicted, float).reshape(-1, 3)
+        idx, _ = nearest_kernel(pack.project(pred), uv, start, free, params.seed_gate_px)
+        tri = triangulate_many(_gather(uv, idx), pack, min_views=2, max_px=params.max_px, warn=False)
+        with np.errstate(invalid="ignore"):
+            ok = np.linalg.norm(tri.points - pred, axis=1) <= params.seed_gate_m
+        idx = np.where(tri.used & ok, idx, -1)
+        free[idx[idx >= 0]] = False
+        dets.append(idx[:, ok])
+        seeds.append(np.flatnonzero(ok))
+    new, ghosts = new_points_kernel(uv, xn, start, free, pack.K, pack.dist, pack.R, pack.t, pack.size, pack.max_r2,
+                                    params.epipolar_px, params.gate_px, params.max_px, params.min_views,
+                                    params.margin_px)
+    dets.append(new)
+    seeds.append(np.full(new.shape[1], -1))
+    det = np.concatenate(dets, axis=1) if dets else np.zeros((C, 0), np.int64)
+    seed = np.concatenate(seeds)
+    tri = triangulate_many(_gather(uv, det), pack, min_views=2, max_px=params.max_px)
+    det = np.where(tri.used, det, -1)
+    keep = np.isfinite(tri.points[:, 0])
+    if not keep.all():
+        tri = Points3D(tri.points[keep], tri.residual_px[:, keep], tri.used[:, keep], tri.residual_m[keep],
+                       tri.angle_deg[keep], tri.weak[keep])
+        det, seed = det[:, keep], seed[keep]
+    # start offsets back to per-camera indices
+    det = np.where(det >= 0, det - start[:-1, None], -1)
+    return FramePoints(tri, det, seed, int(ghosts))
