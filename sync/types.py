@@ -74,9 +74,12 @@ class FrameSet(NamedTuple):
     detections: camera name -> Detections, where detection ran.
     missing: names of the rig's cameras with no frame for this strobe (dropped, unplugged, late);
         why each one is missing is a MISSING_* code, which the capture hands on beside it.
+    markers: the frameset's labelled 3D markers (a one-frame host_sdk.markers.Markers3D) when the
+        capture runs a reconstructor, else None.
     """
 
     strobe: Strobe
     frames: dict
     detections: dict
     missing: tuple
+    markers: Any = None

@@ -52,13 +52,16 @@ class Capture:
         is kept as LATE, never counted as the device's drop.
     ring_size: frames per camera between its grab thread and this loop.
     on_event(dict): camera events as they happen (disconnected, lost, slip, ...).
+    reconstructor: frameset -> Markers3D (host_sdk.recon.Reconstructor), run on each frameset as
+        it goes out; its result rides on the frameset as ``fs.markers``. A failure there is
+        logged and leaves ``markers`` None: it never ends the capture or the take.
     """
 
     def __init__(self, board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, count: int | None = None,
                  take: TakeWriter | None = None, detector: Detector | None = None, raw: bool = False,
                  deadline_s: float | None = None, ring_size: int = 256, params: SyncParams | None = None,
                  ping_interval_s: float = 0.05, exposure_us: float | None = None,
-                 on_event: Callable[[dict], None] | None = None):
+                 on_event: Callable[[dict], None] | None = None, reconstructor: Callable | None = None):
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
         if not cameras:
@@ -74,6 +77,7 @@ class Capture:
         self.raw = raw
         self.exposure_us = exposure_us
         self.on_event = on_event
+        self.reconstructor = reconstructor
         self.ping_interval_s = ping_interval_s
         self.params = params or SyncParams()
         lag_s = (self.params.late_us + self.params.reorder_us) / 1e6
@@ -282,7 +286,16 @@ class Capture:
             self.complete_out += not e.frameset.missing
             if self.take is not None:
                 self.take.write_frameset(e.frameset, reasons=e.reasons, flags=e.flags, raw=self.raw)
-        return [e.frameset for e in emitted]
+        if self.reconstructor is None:
+            return [e.frameset for e in emitted]
+        return [self._reconstruct(e.frameset) for e in emitted]
+
+    def _reconstruct(self, fs: FrameSet) -> FrameSet:
+        try:
+            return fs._replace(markers=self.reconstructor(fs))
+        except Exception:  # the take is written already; a reconstruction bug must not end it
+            log.exception("reconstruction failed on strobe %d; the frameset goes on without markers", fs.strobe.seq)
+            return fs
 
     def _flush_side(self) -> None:
         extras = self.asm.take_extras()

@@ -14,6 +14,8 @@ Two passes over one frame's unlabelled centroids (per camera (N_c, 2) px):
    clusters are taken first (``host_sdk.recon.correspond_kernel``). A new point needs
    ``min_views`` (3) consistent views; one only two cameras agree on where a third camera
    should see it is a ghost and is rejected (counted in ``ghosts``).
+
+Points whose rays are too close to parallel carry ``tri.weak``; the Reconstructor warns of them.
 """
 
 from __future__ import annotations
@@ -35,14 +37,16 @@ class CorrespondParams:
     """seed_gate_px: how far from a track's projection its centroid may lie; seed_gate_m: how far
     its point may land from the prediction; epipolar_px: a pair's distance from the epipolar
     line; gate_px: a further view's distance from the pair's projection; max_px: the residual
-    above which a view is dropped (leave one out); min_views: views of a new point; margin_px:
+    above which a view is dropped (leave one out): some five times a sharp centroid's error (the
+    detector's 0.05 px), so that a centroid pulled off by a merged or clipped spot does not bend
+    the point; raise it for noisier cameras or a calibration with a larger RMS; min_views: views of a new point; margin_px:
     how far inside a third camera's image a two-view point must project to be called a ghost."""
 
     seed_gate_px: float = 4.0
     seed_gate_m: float = 0.02
     epipolar_px: float = 2.0
     gate_px: float = 2.5
-    max_px: float = 2.0
+    max_px: float = 0.25
     min_views: int = 3
     margin_px: float = 4.0
 
@@ -97,6 +101,17 @@ def _gather(uv: np.ndarray, det: np.ndarray) -> np.ndarray:
     return out
 
 
+def _take(tri: Points3D, keep: np.ndarray) -> Points3D:
+    return Points3D(tri.points[keep], tri.residual_px[:, keep], tri.used[:, keep], tri.residual_m[keep],
+                    tri.angle_deg[keep], tri.weak[keep])
+
+
+def _join(tris: list[Points3D]) -> Points3D:
+    cat = lambda f, axis: np.concatenate([getattr(t, f) for t in tris], axis=axis)  # noqa: E731
+    return Points3D(cat("points", 0), cat("residual_px", 1), cat("used", 1), cat("residual_m", 0),
+                    cat("angle_deg", 0), cat("weak", 0))
+
+
 def correspond(centroids: Sequence[np.ndarray | None], pack: CameraPack, predicted: np.ndarray | None = None,
                params: CorrespondParams = CorrespondParams()) -> FramePoints:
     """Per camera (N_c, 2) px centroids (the pack's camera order), predicted (T, 3) m track positions
@@ -104,7 +119,7 @@ def correspond(centroids: Sequence[np.ndarray | None], pack: CameraPack, predict
     uv, xn, start = flatten(centroids, pack)
     C = len(pack)
     free = np.all(np.isfinite(uv), axis=1)
-    dets, seeds = [], []
+    parts: list[tuple[Points3D, np.ndarray, np.ndarray]] = []
     if predicted is not None and len(predicted) and start[-1]:
         pred = np.asarray(predicted, float).reshape(-1, 3)
         idx, _ = nearest_kernel(pack.project(pred), uv, start, free, params.seed_gate_px)
@@ -113,22 +128,20 @@ def correspond(centroids: Sequence[np.ndarray | None], pack: CameraPack, predict
             ok = np.linalg.norm(tri.points - pred, axis=1) <= params.seed_gate_m
         idx = np.where(tri.used & ok, idx, -1)
         free[idx[idx >= 0]] = False
-        dets.append(idx[:, ok])
-        seeds.append(np.flatnonzero(ok))
+        parts.append((_take(tri, ok), idx[:, ok], np.flatnonzero(ok)))
     new, ghosts = new_points_kernel(uv, xn, start, free, pack.K, pack.dist, pack.R, pack.t, pack.size, pack.max_r2,
                                     params.epipolar_px, params.gate_px, params.max_px, params.min_views,
                                     params.margin_px)
-    dets.append(new)
-    seeds.append(np.full(new.shape[1], -1))
-    det = np.concatenate(dets, axis=1) if dets else np.zeros((C, 0), np.int64)
-    seed = np.concatenate(seeds)
-    tri = triangulate_many(_gather(uv, det), pack, min_views=2, max_px=params.max_px)
-    det = np.where(tri.used, det, -1)
-    keep = np.isfinite(tri.points[:, 0])
-    if not keep.all():
-        tri = Points3D(tri.points[keep], tri.residual_px[:, keep], tri.used[:, keep], tri.residual_m[keep],
-                       tri.angle_deg[keep], tri.weak[keep])
-        det, seed = det[:, keep], seed[keep]
+    if new.shape[1]:
+        tri = triangulate_many(_gather(uv, new), pack, min_views=2, max_px=params.max_px, warn=False)
+        ok = np.isfinite(tri.points[:, 0])
+        parts.append((_take(tri, ok), np.where(tri.used, new, -1)[:, ok], np.full(int(ok.sum()), -1)))
+    if not parts:
+        parts.append((_take(triangulate_many(np.zeros((C, 0, 2)), pack), np.zeros(0, bool)),
+                      np.zeros((C, 0), np.int64), np.zeros(0, np.int64)))
+    tri = parts[0][0] if len(parts) == 1 else _join([p[0] for p in parts])
+    det = np.concatenate([p[1] for p in parts], axis=1)
+    seed = np.concatenate([p[2] for p in parts])
     # start offsets back to per-camera indices
     det = np.where(det >= 0, det - start[:-1, None], -1)
     return FramePoints(tri, det, seed, int(ghosts))

@@ -1,0 +1,72 @@
+"""`mocap-rig process`: a take recorded with --detect to labelled 3D markers.
+
+    mocap-rig process walk.take --calibration world.toml [--markerset SET] --out walk.npz [--json]
+
+Correspondence, triangulation, 3D tracks, labels from the marker set, gap filling and optional
+smoothing (host_sdk.recon). The output is a NumPy .npz of the Markers3D arrays
+(host_sdk.recon.offline.save_markers_npz documents its fields).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from .common import check_positive, emit
+
+__all__ = ["add_parser", "run_process"]
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("process", help="reconstruct labelled 3D markers from a take recorded with --detect",
+                       description="Correspondence and triangulation of the take's 2D detections, 3D tracks, "
+                                   "labels from a marker set, gap filling; writes the labelled markers.")
+    p.add_argument("take", metavar="TAKE", help="a take recorded with `mocap-rig record --detect`")
+    p.add_argument("--calibration", required=True, metavar="TOML",
+                   help="the rig's calibration (after `calibrate wand` and `calibrate ground`)")
+    p.add_argument("--markerset", default="plug-in-gait-39", metavar="SET",
+                   help="marker set: a built-in name (plug-in-gait-39) or a .toml file (default plug-in-gait-39)")
+    p.add_argument("--out", required=True, metavar="NPZ", help="write the labelled markers (.npz)")
+    p.add_argument("--max-gap", type=int, default=10, metavar="FRAMES",
+                   help="longest gap a spline fills (default 10; rigid clusters fill longer ones)")
+    p.add_argument("--cutoff", type=float, metavar="HZ", help="zero-phase low-pass cut-off (default: no smoothing)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run_process)
+
+
+def run_process(args) -> int:
+    from host_sdk.io.atomic import check_writable
+    from host_sdk.io.calibfile import load_calibration
+    from host_sdk.io.take import Take
+    from host_sdk.recon.markerset import load_markerset
+    from host_sdk.recon.offline import process_take, save_markers_npz
+
+    check_positive("--cutoff", args.cutoff, "frequency in Hz")
+    if args.max_gap < 0:
+        raise ValueError(f"--max-gap must be a number of frames >= 0, got {args.max_gap}")
+    if not str(args.out).endswith(".npz"):
+        raise ValueError(f"--out {args.out}: the labelled markers are written as .npz; give a name ending in .npz")
+    check_writable(args.out, "--out")
+    markerset = load_markerset(args.markerset)
+    calibration = load_calibration(args.calibration)
+    take = Take.open(args.take)
+    bar = None
+    if sys.stderr.isatty() and not args.json:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(take), unit="frameset", file=sys.stderr, leave=False)
+    try:
+        markers, summary = process_take(take, calibration, markerset, max_spline=args.max_gap,
+                                        cutoff_hz=args.cutoff, progress=bar.update if bar else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    save_markers_npz(markers, args.out)
+    d = summary.as_dict()
+    d["out"] = str(args.out)
+    emit(d, args.json, [
+        f"{args.take}: {d['frames']} frames, {d['markers']} labelled markers, "
+        f"{100 * d['labelled_fraction']:.2f} % of {d['points']} points labelled, {d['unlabelled_tracks']} unlabelled tracks",
+        f"gaps filled: {d['gaps_filled']} ({d['samples_filled']} samples), left open: {d['gaps_left']}; "
+        f"mean residual {d['mean_residual_mm']:.3f} mm; ghosts rejected: {d['ghosts']}",
+        f"wrote {args.out}"])
+    return 0

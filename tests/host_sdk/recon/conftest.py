@@ -1,0 +1,67 @@
+"""Session fixtures of the reconstruction tests: a wand-calibrated rig and a rendered walk.
+
+``world``: the simulated 8-camera ring (1280x800) calibrated the way a user does it: the rendered
+wand take (tests/host_sdk/geometry/test_wand.py renders it once per session; the same frames
+serve both) through detection, wand labelling, ``calibrate_wand`` and the L-frame's ground plane.
+``walk``: the procedural walk rendered at 240 Hz on the same ring, each camera's frames through
+the tracked detector (``RigDetector``, as ``record --detect`` runs it), with the renderer's truth.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
+from test_wand import WAND, intrinsics_only, rendered, write_take  # noqa: E402
+
+from host_sdk.cli.calibrate_extrinsics import MAX_WAND_BLOBS, blobs_from_take  # noqa: E402
+from host_sdk.geometry.ground import LFrameGeometry, ground_from_blobs  # noqa: E402
+from host_sdk.geometry.wand import calibrate_wand, label_wand_blobs  # noqa: E402
+from host_sdk.io.take import Take  # noqa: E402
+from host_sdk.vision import RigDetector  # noqa: E402
+from hw_mocks.scene import Scene  # noqa: E402
+from hw_mocks.scene.layout import ring_layout  # noqa: E402
+from hw_mocks.scene.wand import LFRAME_ARMS_M  # noqa: E402
+from hw_mocks.scene_render import render_take  # noqa: E402
+from sync.types import Frame  # noqa: E402
+
+WALK_RATE = 240.0
+WALK_FRAMES = 120   # half a second: every limb through a good part of its swing; the long tests take more
+
+
+@pytest.fixture(scope="session")
+def world(tmp_path_factory):
+    """-> (true cameras, the calibrated cameras in the world frame)."""
+    cams, scene, times, dets = rendered()
+    n = int(np.sum(times < scene.part("wand").present[1]))
+    d = tmp_path_factory.mktemp("chain")
+    wand_take = Take.open(write_take(d / "wand.take", cams, dets[:n], times[:n]))
+    start = intrinsics_only(cams)
+    result = calibrate_wand(label_wand_blobs(blobs_from_take(wand_take, MAX_WAND_BLOBS), WAND, start), start, WAND)
+    lframe_take = Take.open(write_take(d / "lframe.take", cams, dets[n:], times[n:]))
+    geometry = LFrameGeometry(*LFRAME_ARMS_M, marker_height_m=0.012)
+    solved, _, _ = ground_from_blobs(blobs_from_take(lframe_take, MAX_WAND_BLOBS), result.cameras, geometry)
+    return cams, solved
+
+
+def render_walk(n_frames: int, rate: float = WALK_RATE, seed: int = 0):
+    """-> (true cameras, scene, times (F,), [{camera: Detections}], [[ViewTruth per camera]])."""
+    cams = ring_layout(8)
+    scene = Scene.default(lframe=False, seed=seed)
+    times = np.arange(n_frames) / rate
+    detector = RigDetector()
+    dets, truths = [], []
+    for k, (t, images, tr) in enumerate(render_take(scene, cams, times, seed=seed)):
+        t_us = int(round(t * 1e6))
+        dets.append({c.name: detector(Frame(c.name, k, t_us, 0, img)) for c, img in zip(cams, images)})
+        truths.append(tr)
+    return cams, scene, times, dets, truths
+
+
+@pytest.fixture(scope="session")
+def walk():
+    return render_walk(WALK_FRAMES)
