@@ -276,8 +276,9 @@ def _triangulate_range(lo, hi, uv, xn, K, dist, R, t, min_views, max_px, points,
             xc = R[a, 0, 0] * X[0] + R[a, 0, 1] * X[1] + R[a, 0, 2] * X[2] + t[a, 0]
             yc = R[a, 1, 0] * X[0] + R[a, 1, 1] * X[1] + R[a, 1, 2] * X[2] + t[a, 1]
             zc = R[a, 2, 0] * X[0] + R[a, 2, 1] * X[1] + R[a, 2, 2] * X[2] + t[a, 2]
-            along = (xc * dx + yc * dy + zc) / dn
-            s += xc * xc + yc * yc + zc * zc - along * along
+            # |X_c x ray| / |ray|: the distance from the ray, without the cancellation of |X_c|^2 - along^2
+            cx, cy, cz = yc - zc * dy, zc * dx - xc, xc * dy - yc * dx
+            s += (cx * cx + cy * cy + cz * cz) / (dn * dn)
             for j in range(3):
                 rays[a, j] = (R[a, 0, j] * dx + R[a, 1, j] * dy + R[a, 2, j]) / dn
         best_cos = 1.0

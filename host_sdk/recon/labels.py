@@ -227,9 +227,11 @@ class Labeller:
         k_of = np.full(M, -1, np.int64)
         k_of[label[label >= 0]] = np.flatnonzero(label >= 0)
         for m, o in zip(i[off], j[off]):
-            if n_vis[m] == 1 and n_vis[o] == 1:
-                # one mate each: the younger track of the two is the likelier mistake
-                bad.add(int(m) if age[k_of[m]] <= age[k_of[o]] else int(o))
+            if m < o and n_vis[m] == 1 and n_vis[o] == 1:
+                # one mate each: the younger track of the two is the likelier mistake; when they are
+                # as old, neither can be trusted
+                am, ao = age[k_of[m]], age[k_of[o]]
+                bad.update([int(m)] if am < ao else [int(o)] if ao < am else [int(m), int(o)])
         for m in bad:
             label[label == m] = -1
             cur[m] = np.nan

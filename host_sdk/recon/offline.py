@@ -64,8 +64,8 @@ def process_framesets(framesets: Iterable, recon: Reconstructor,
     """FrameSets in strobe order -> one FrameResult each."""
     out = []
     for fs in framesets:
-        if not fs.detections and fs.frames:
-            continue  # a frameset whose cameras all delivered nothing to detect in: no markers there
+        if not fs.detections:
+            continue  # detection did not run on this strobe (recorded without --detect, or every camera missing)
         out.append(recon.step(fs))
         if progress is not None:
             progress(1)

@@ -1,0 +1,103 @@
+"""Many-point triangulation against truth, the numpy DLT and OpenCV's undistortion."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from host_sdk.geometry.camera import CameraModel
+from host_sdk.geometry.triangulate import triangulate
+from host_sdk.recon import CameraPack, ReconError, triangulate_many
+from hw_mocks.scene.layout import ring_layout
+
+CAMS = ring_layout(8)
+
+
+def scene_points(n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(-1.2, 1.2, n), rng.uniform(-1.2, 1.2, n), rng.uniform(0.1, 1.9, n)])
+
+
+def observe(X: np.ndarray, sigma: float, seed: int = 1) -> np.ndarray:
+    obs = np.stack([c.project(X) for c in CAMS])
+    obs[~np.stack([c.in_image(o) for c, o in zip(CAMS, obs)])] = np.nan
+    return obs + np.random.default_rng(seed).normal(0, sigma, obs.shape)
+
+
+def test_undistortion_matches_opencv():
+    X = scene_points(5000)
+    obs = observe(X, 0.0)
+    pack = CameraPack.from_cameras(CAMS)
+    C, N = obs.shape[:2]
+    ours = pack.undistort(obs.reshape(-1, 2), np.repeat(np.arange(C), N)).reshape(C, N, 2)
+    ref = np.stack([c.undistort_points(o) for c, o in zip(CAMS, obs)])
+    assert np.array_equal(np.isnan(ours), np.isnan(ref))
+    assert np.nanmax(np.abs(ours - ref)) < 1e-12
+
+
+def test_exact_views_give_the_points_and_zero_residuals():
+    X = scene_points(2000)
+    tri = triangulate_many(observe(X, 0.0), CAMS)
+    assert np.nanmax(np.linalg.norm(tri.points - X, axis=1)) < 1e-9
+    assert np.nanmax(tri.residual_px) < 1e-6 and np.nanmax(tri.residual_m) < 1e-9
+    assert np.all(tri.cameras[tri.n_views == 8] == 255)
+
+
+def test_noisy_views_as_accurate_as_the_dlt_and_residuals_in_px_and_m():
+    X = scene_points(3000)
+    obs = observe(X, 0.1)
+    ours = triangulate_many(obs, CAMS, max_px=0.0)
+    dlt = triangulate(obs, CAMS)
+    e_ours = np.linalg.norm(ours.points - X, axis=1)
+    e_dlt = np.linalg.norm(dlt.points - X, axis=1)
+    assert np.sqrt(np.nanmean(e_ours ** 2)) <= 1.01 * np.sqrt(np.nanmean(e_dlt ** 2))  # refined: no worse
+    r = ours.residual_px[np.isfinite(ours.residual_px)]
+    # 2D residual norms of 0.1 px noise per axis, the point taking 3 of each point's 2 n_views degrees of freedom
+    n = ours.n_views[ours.n_views > 0]
+    expected = 0.1 * np.sqrt(np.sum(2 * n - 3) / np.sum(n))
+    assert np.sqrt(np.mean(r ** 2)) == pytest.approx(expected, rel=0.05)
+    # ray distance: about the pixel residual seen from the camera's distance (~4 m at f = 820 px)
+    assert 0.3e-3 < np.nanmedian(ours.residual_m) < 1.0e-3
+
+
+def test_leave_one_out_drops_the_outlying_camera():
+    X = scene_points(500, seed=3)
+    obs = observe(X, 0.05)
+    seen = np.isfinite(obs[..., 0]).sum(axis=0) >= 4
+    X, obs = X[seen], obs[:, seen]
+    bad = np.argmax(np.isfinite(obs[..., 0]), axis=0)  # the first camera that sees each point
+    obs[bad, np.arange(len(X))] += 6.0  # px: a centroid of the wrong marker's spot
+    kept = triangulate_many(obs, CAMS, max_px=0.0)
+    robust = triangulate_many(obs, CAMS, max_px=0.5)
+    assert np.median(np.linalg.norm(kept.points - X, axis=1)) > 5e-3
+    assert np.max(np.linalg.norm(robust.points - X, axis=1)) < 2e-3
+    assert not robust.used[bad, np.arange(len(X))].any()
+    assert np.all(robust.n_views == np.isfinite(obs[..., 0]).sum(axis=0) - 1)
+
+
+def test_two_views_minimum_and_nan_for_missing():
+    X = scene_points(10)
+    obs = observe(X, 0.0)
+    obs[1:, 0] = np.nan            # point 0: one view
+    obs[2:, 1] = np.nan            # point 1: two views
+    tri = triangulate_many(obs, CAMS)
+    assert np.isnan(tri.points[0]).all() and tri.cameras[0] == 0
+    assert np.linalg.norm(tri.points[1] - X[1]) < 1e-9 and tri.n_views[1] == 2 and tri.cameras[1] == 0b11
+
+
+def test_weak_baseline_is_flagged_and_warned(caplog):
+    a = CameraModel.look_at("a", (1280, 800), 820.0, (0, -4, 1), (0, 0, 1))
+    b = CameraModel.look_at("b", (1280, 800), 820.0, (0.05, -4, 1), (0, 0, 1))
+    X = np.array([[0.0, 0.0, 1.0]])
+    with caplog.at_level(logging.WARNING):
+        tri = triangulate_many(np.stack([a.project(X), b.project(X)]), [a, b])
+    assert tri.weak[0] and tri.angle_deg[0] < 2 and "baseline too small" in caplog.text
+
+
+def test_shape_errors_say_what_to_stack():
+    with pytest.raises(ReconError, match=r"\(C, N, 2\) with C = 8 cameras"):
+        triangulate_many(np.zeros((3, 5, 2)), CAMS)
+    with pytest.raises(ReconError, match="min_views"):
+        triangulate_many(np.zeros((8, 5, 2)), CAMS, min_views=1)
