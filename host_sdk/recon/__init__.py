@@ -6,7 +6,7 @@ each frameset's Markers3D on ``fs.markers``) and ``process_take`` runs them over
 take. What comes out is ``host_sdk.markers.Markers3D``.
 """
 
-from .correspond import CorrespondParams, FramePoints, correspond
+from .correspondence import CorrespondParams, FramePoints, correspond
 from .errors import ReconError
 from .gapfill import GapReport, fill_gaps, smooth
 from .labels import Labeller, fit_markerset

@@ -23,7 +23,7 @@ from host_sdk.geometry.camera import CameraModel
 from host_sdk.geometry.triangulate import MIN_ANGLE_DEG
 from host_sdk.markers import Markers3D
 
-from .correspond import CorrespondParams, correspond
+from .correspondence import CorrespondParams, correspond
 from .errors import ReconError
 from .labels import Labeller
 from .markerset import MarkerSet, load_markerset
