@@ -1,10 +1,11 @@
 """`mocap-rig process`: a take recorded with --detect to labelled 3D markers.
 
-    mocap-rig process walk.take --calibration world.toml [--markerset SET] --out walk.npz [--json]
+    mocap-rig process walk.take --calibration world.toml [--markerset SET] --out walk.c3d [--json]
 
 Correspondence, triangulation, 3D tracks, labels from the marker set, gap filling and optional
-smoothing (host_sdk.recon). The output is a NumPy .npz of the Markers3D arrays
-(host_sdk.recon.offline.save_markers_npz documents its fields).
+smoothing (host_sdk.recon). The output's extension picks its format: .c3d, .trc or .csv
+(host_sdk.io.markerfile), or .npz for the Markers3D arrays themselves, filled flags and camera
+masks included (host_sdk.recon.offline.save_markers_npz documents its fields).
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ def add_parser(sub) -> None:
                    help="the rig's calibration (after `calibrate wand` and `calibrate ground`)")
     p.add_argument("--markerset", default="plug-in-gait-39", metavar="SET",
                    help="marker set: a built-in name (plug-in-gait-39) or a .toml file (default plug-in-gait-39)")
-    p.add_argument("--out", required=True, metavar="NPZ", help="write the labelled markers (.npz)")
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="write the labelled markers: .c3d, .trc, .csv, or .npz (every Markers3D array)")
     p.add_argument("--max-gap", type=int, default=10, metavar="FRAMES",
                    help="longest gap a spline fills (default 10; rigid clusters fill longer ones)")
     p.add_argument("--cutoff", type=float, metavar="HZ", help="zero-phase low-pass cut-off (default: no smoothing)")
@@ -34,17 +36,23 @@ def add_parser(sub) -> None:
 
 
 def run_process(args) -> int:
+    from pathlib import Path
+
+    from host_sdk.errors import UsageError
     from host_sdk.io.atomic import check_writable
     from host_sdk.io.calibfile import load_calibration
+    from host_sdk.io.markerfile import WRITE_EXTENSIONS, write_markers
     from host_sdk.io.take import Take
     from host_sdk.recon.markerset import load_markerset
     from host_sdk.recon.offline import process_take, save_markers_npz
 
     check_positive("--cutoff", args.cutoff, "frequency in Hz")
     if args.max_gap < 0:
-        raise ValueError(f"--max-gap must be a number of frames >= 0, got {args.max_gap}")
-    if not str(args.out).endswith(".npz"):
-        raise ValueError(f"--out {args.out}: the labelled markers are written as .npz; give a name ending in .npz")
+        raise UsageError(f"--max-gap must be a number of frames >= 0, got {args.max_gap}")
+    ext = Path(args.out).suffix.lower()
+    if ext not in (*WRITE_EXTENSIONS, ".npz"):
+        raise UsageError(f"--out {args.out}: the labelled markers are written as {', '.join(WRITE_EXTENSIONS)} "
+                         "or .npz; give a name with one of those extensions")
     check_writable(args.out, "--out")
     markerset = load_markerset(args.markerset)
     calibration = load_calibration(args.calibration)
@@ -60,7 +68,10 @@ def run_process(args) -> int:
     finally:
         if bar is not None:
             bar.close()
-    save_markers_npz(markers, args.out)
+    if ext == ".npz":
+        save_markers_npz(markers, args.out)
+    else:
+        write_markers(args.out, markers)
     d = summary.as_dict()
     d["out"] = str(args.out)
     emit(d, args.json, [

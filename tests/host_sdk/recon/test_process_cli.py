@@ -11,6 +11,7 @@ from conftest import WALK_RATE
 from host_sdk.cli.main import main
 from host_sdk.geometry.calibration import Calibration
 from host_sdk.geometry.camera import CameraModel
+from host_sdk.io.c3d import read_c3d
 from host_sdk.io.calibfile import save_calibration
 from host_sdk.recon import load_markers_npz
 from test_wand import write_take
@@ -54,11 +55,18 @@ def test_process_writes_labelled_markers_and_a_json_summary(files, walk, capsys)
     assert np.all(m.cameras[:, :39][measured] != 0)
 
 
-def test_process_cutoff_smooths(files, capsys):
+def test_process_writes_c3d_that_reads_back(files, walk, capsys):
+    """--out .c3d (host_sdk.io.c3d, millimetres), smoothed at 20 Hz: the labels and positions read back."""
     d, take, cal = files
-    rc, so, _ = run(capsys, "process", take, "--calibration", cal, "--out", str(d / "s.npz"), "--cutoff", "12",
+    _, scene, _, _, truths = walk
+    rc, so, _ = run(capsys, "process", take, "--calibration", cal, "--out", str(d / "walk.c3d"), "--cutoff", "20",
                     "--json")
-    assert rc == 0 and json.loads(so)["frames"] > 0
+    assert rc == 0 and json.loads(so)["frames"] == len(truths)
+    m = read_c3d(d / "walk.c3d")
+    assert m.labels[:39] == scene.labels
+    X = np.stack([tr[0].xyz for tr in truths])
+    err = np.linalg.norm(m.xyz[:, :39] - X, axis=2)
+    assert np.nanmedian(err) < 5e-4 and np.nanmax(err) < 0.005
 
 
 def test_bad_input_gets_one_line_saying_what_to_do(files, walk, tmp_path, capsys):
@@ -91,5 +99,5 @@ def test_bad_input_gets_one_line_saying_what_to_do(files, walk, tmp_path, capsys
     rc, _, err = run(capsys, "process", take, "--calibration", cal, "--markerset", str(tmp_path / "nope.toml"),
                      "--out", str(tmp_path / "o.npz"))
     assert rc == 1 and "no such file" in err and "plug-in-gait-39" in err
-    rc, _, err = run(capsys, "process", take, "--calibration", cal, "--out", str(tmp_path / "o.c3d"))
-    assert rc == 1 and ".npz" in err
+    rc, _, err = run(capsys, "process", take, "--calibration", cal, "--out", str(tmp_path / "o.bvh"))
+    assert rc == 1 and ".c3d" in err and ".npz" in err
