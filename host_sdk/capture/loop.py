@@ -58,6 +58,9 @@ class Capture:
     come in; on_pong(Pong) for every ping of the clock model; on_frame(camera, frame,
     sync.online.Assignment) for every frame as the online associator decides it (what
     sync-test judges: the decisions this loop placed frames by).
+    reconstructor: frameset -> Markers3D (host_sdk.recon.Reconstructor), run on each frameset as
+        it goes out; its result rides on the frameset as ``fs.markers``. A failure there is
+        logged and leaves ``markers`` None: it never ends the capture or the take.
     """
 
     def __init__(self, board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, count: int | None = None,
@@ -68,7 +71,8 @@ class Capture:
                  crop: tuple[int, int, int, int] | None = None,
                  on_strobes: Callable[[list[Strobe]], None] | None = None,
                  on_pong: Callable[[Pong], None] | None = None,
-                 on_frame: Callable[[str, Frame, Assignment], None] | None = None):
+                 on_frame: Callable[[str, Frame, Assignment], None] | None = None,
+                 reconstructor: Callable | None = None):
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
         if not cameras:
@@ -87,6 +91,7 @@ class Capture:
         self.on_strobes = on_strobes
         self.on_pong = on_pong
         self.timecode = timecode
+        self.reconstructor = reconstructor
         self.ping_interval_s = ping_interval_s
         self.params = params or SyncParams()
         lag_s = (self.params.late_us + self.params.reorder_us) / 1e6
@@ -298,7 +303,16 @@ class Capture:
             self.complete_out += not e.frameset.missing
             if self.take is not None:
                 self.take.write_frameset(e.frameset, reasons=e.reasons, flags=e.flags, raw=self.raw)
-        return [e.frameset for e in emitted]
+        if self.reconstructor is None:
+            return [e.frameset for e in emitted]
+        return [self._reconstruct(e.frameset) for e in emitted]
+
+    def _reconstruct(self, fs: FrameSet) -> FrameSet:
+        try:
+            return fs._replace(markers=self.reconstructor(fs))
+        except Exception:  # the take is written already; a reconstruction bug must not end it
+            log.exception("reconstruction failed on strobe %d; the frameset goes on without markers", fs.strobe.seq)
+            return fs
 
     def _flush_side(self) -> None:
         extras = self.asm.take_extras()
