@@ -1,0 +1,362 @@
+"""Footskate cleanup after Kovar, Schreiner and Gleicher (2002): plants, constraints, two-bone IK.
+
+1. Plants: per foot, the heel (the ankle joint) and the toe (the toe joint, the ball of the
+   foot) are each planted while near their own floor level and slow, with hysteresis (enter
+   below the lower thresholds, leave above the higher ones). Thresholds are in the body's own
+   measure — leg lengths above the point's floor level, leg lengths per second — so that one
+   set fits any performer, unit and frame rate.
+2. One constraint position per plant: where the point was, on average, during the plant.
+3. Ankle targets: the heel's constraint when the heel is planted; else the ankle moved with the
+   toe's offset (the foot translated rigidly), and the foot turned about the ankle so that the
+   toe meets its constraint when both are planted.
+4. Root adjustment: where a target lies beyond the leg's reach (the longest the clip's own leg
+   ever was), the root moves toward it, smoothly in time.
+5. Analytic two-bone IK on each leg (``twobone``), the foot keeping its world orientation.
+6. Blending: each plant's offset (constraint − original position) fades out smoothly (C¹)
+   over ``blend`` seconds either side of it, so that no pop appears.
+
+Positions in metres in the motion's own axes (``skeleton.up`` is vertical).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from .errors import AnimationError
+from .motion import Motion
+from .skeleton import Skeleton
+from .twobone import rotation_between, two_bone
+
+__all__ = ["Foot", "Plant", "PlantThresholds", "FootskateResult", "find_feet", "detect_plants",
+           "cleanup_footskate", "rotation_change_deg"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PlantThresholds:
+    """Plant detection and blending; lengths in leg lengths (hip to ankle), times in seconds."""
+
+    height_enter: float = 0.08   # above the point's floor level
+    height_exit: float = 0.12
+    speed_enter: float = 0.20    # leg lengths per second
+    speed_exit: float = 0.40
+    min_duration: float = 0.05   # shorter plants are ignored
+    hold: float = 0.004          # a plant ends once its point strays this far (leg lengths) from where it began
+    smooth: float = 0.015        # Gaussian sigma on positions before the speed is taken
+    blend: float = 0.10          # adjustments fade over this long either side of a plant
+
+    def check(self) -> None:
+        if not (0 < self.height_enter <= self.height_exit and 0 < self.speed_enter <= self.speed_exit):
+            raise AnimationError("plant thresholds: need 0 < enter <= exit for height and speed")
+        if not (self.min_duration >= 0 and self.smooth >= 0 and self.blend > 0):
+            raise AnimationError("plant thresholds: min_duration and smooth must be >= 0, blend > 0")
+
+
+@dataclass(frozen=True)
+class Foot:
+    """A leg's joints: hip (moves the thigh), knee, ankle (the heel point), toe (the toe point)."""
+
+    name: str
+    hip: int
+    knee: int
+    ankle: int
+    toe: int
+
+
+@dataclass
+class Plant:
+    """A point held on the floor over frames start..stop-1 at one constraint position (3,) m."""
+
+    foot: str
+    point: str  # "heel" | "toe"
+    start: int
+    stop: int
+    position: np.ndarray
+
+
+@dataclass
+class FootskateResult:
+    motion: Motion
+    plants: list[Plant]
+    report: dict = field(default_factory=dict)
+
+
+def find_feet(skeleton: Skeleton) -> list[Foot]:
+    """The two legs: the two lowest chains ending in a toe (a leaf) under ankle, knee and hip.
+
+    Found by the rest pose's geometry, not by names, so any skeleton with legs of at least
+    four joints works; named from the joints' side (the sign of the rest offset across the body
+    is not known, so the names are the toe joints' own).
+    """
+    rest = skeleton.rest_positions()
+    tips = rest + np.nan_to_num(skeleton.end_sites)
+    leaves = [j for j in range(skeleton.n_joints) if not skeleton.children[j] and len(skeleton.chain(j)) >= 5]
+    leaves.sort(key=lambda j: tips[j, skeleton.up])
+    feet: list[Foot] = []
+    for toe in leaves:
+        ankle = int(skeleton.parents[toe])
+        knee = int(skeleton.parents[ankle])
+        hip = int(skeleton.parents[knee])
+        if any(f.ankle == ankle for f in feet):
+            continue
+        if np.linalg.norm(skeleton.offsets[knee]) < 1e-6 or np.linalg.norm(skeleton.offsets[ankle]) < 1e-6:
+            continue  # a zero-length thigh or shin is no leg
+        feet.append(Foot(skeleton.names[toe], hip, knee, ankle, toe))
+        if len(feet) == 2:
+            break
+    if len(feet) < 2:
+        raise AnimationError("cannot find two legs (hip, knee, ankle, toe chains at the bottom of the rest pose) "
+                             "in this skeleton")
+    return feet
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(F,) bool -> [(start, stop)] of its True runs."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def detect_plants(points: np.ndarray, up: int, leg: float, frame_time: float,
+                  th: PlantThresholds = PlantThresholds()) -> list[tuple[int, int]]:
+    """(F, 3) m positions of one contact point -> [(start, stop)] frame ranges where it is planted."""
+    F = len(points)
+    if F < 3:
+        return []
+    smooth = gaussian_filter1d(points, th.smooth / frame_time, axis=0, mode="nearest") if th.smooth > 0 else points
+    speed = np.linalg.norm(np.gradient(smooth, frame_time, axis=0), axis=1) / leg
+    height = (smooth[:, up] - np.percentile(smooth[:, up], 5)) / leg
+    enter = (speed < th.speed_enter) & (height < th.height_enter)
+    stay = (speed < th.speed_exit) & (height < th.height_exit)
+    planted = np.zeros(F, bool)
+    on = False
+    for f in range(F):  # hysteresis: one pass, the state carried
+        on = stay[f] if on else enter[f]
+        planted[f] = on
+    # A run that reached the enter thresholds may also reach back over frames that only stay.
+    for s, _ in _runs(planted):
+        while s > 0 and stay[s - 1] and not planted[s - 1]:
+            s -= 1
+            planted[s] = True
+    n_min = max(1, int(np.ceil(th.min_duration / frame_time)))
+    n_gap = max(1, int(round(th.blend / frame_time)))
+    out = []
+    for s, e in _runs(planted):
+        # A foot that creeps along the floor is held in steps, each within `hold` of where it
+        # began, with room between them to blend from one constraint to the next.
+        while e - s >= n_min:
+            away = np.linalg.norm(smooth[s:e] - smooth[s], axis=1) > th.hold * leg
+            stop = s + int(np.argmax(away)) if away.any() else e
+            if stop - s >= n_min:
+                out.append((int(s), int(stop)))
+                s = stop + n_gap
+            else:
+                s = stop
+    return out
+
+
+def _agree(heels: list[Plant], toes: list[Plant], foot_len: float) -> None:
+    """Moves each toe constraint held while a heel is held to one foot-length from that heel's
+    constraint (the heel plant it shares most frames with), so that both can be met at once."""
+    for toe in toes:
+        overlap = [(min(toe.stop, h.stop) - max(toe.start, h.start), h) for h in heels]
+        overlap = [(n, h) for n, h in overlap if n > 0]
+        if overlap:
+            heel = max(overlap, key=lambda x: x[0])[1]
+            v = toe.position - heel.position
+            toe.position = heel.position + foot_len * v / max(np.linalg.norm(v), 1e-12)
+
+
+def _fade(F: int, plants: list[Plant], values: list[np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame weight (F,) and blended offset (F, 3): each plant's own offsets inside it, its edge
+    offsets fading out over n frames either side (smoothstep, so the blend is C¹)."""
+    weight = np.zeros(F)
+    offset = np.zeros((F, 3))
+    u = np.arange(1, n + 1) / (n + 1)
+    fade = 1 - (3 * u ** 2 - 2 * u ** 3)  # 1 at the plant's edge, 0 beyond, flat at both ends
+    for plant, d in zip(plants, values):
+        s, e = plant.start, plant.stop
+        weight[s:e] = 1.0
+        offset[s:e] = d
+        before = np.arange(s - 1, s - 1 - n, -1)
+        after = np.arange(e, e + n)
+        for idx, edge in ((before, d[0]), (after, d[-1])):
+            keep = (idx >= 0) & (idx < F)
+            idx, w = idx[keep], fade[keep]
+            free = weight[idx] < 1.0  # frames inside another plant keep that plant's offset
+            idx, w = idx[free], w[free]
+            offset[idx] += w[:, None] * edge
+            weight[idx] += w
+    over = weight > 1.0  # two fades overlap in a short gap: share, never add up past one plant's
+    offset[over] /= weight[over, None]
+    weight = np.minimum(weight, 1.0)
+    return weight, offset
+
+
+def _hinge(world: np.ndarray, thigh: np.ndarray, shin: np.ndarray, hip_rot: np.ndarray) -> np.ndarray:
+    """(F, 3) world knee axis from the frames where the leg is bent, carried in the thigh's frame."""
+    n = np.cross(thigh, shin)
+    nn = np.linalg.norm(n, axis=1)
+    good = nn > 0.05 * np.linalg.norm(thigh, axis=1) * np.linalg.norm(shin, axis=1)
+    if not good.any():
+        local = np.array([1.0, 0.0, 0.0])
+    else:
+        local = np.einsum("fba,fb->fa", hip_rot[good], n[good] / nn[good, None]).mean(axis=0)
+        local /= np.linalg.norm(local)
+    return np.einsum("fab,b->fa", hip_rot, local)
+
+
+def _root_shift(v: np.ndarray, alpha: np.ndarray, r: np.ndarray, iterations: int = 6,
+                damping: float = 0.1) -> np.ndarray:
+    """A small root move δ (F, 3) with |v_i − α_i δ| ≈ r_i for each leg i held (weight α_i).
+
+    v (F, L, 3): from each hip to its ankle target; r (F, L): the leg's own extension. A leg
+    held at weight α rides the root for the rest. Damped Gauss-Newton: two nearly parallel legs
+    asking for different lengths (standing) would otherwise throw the root far sideways; what
+    the root does not give, the knees do.
+    """
+    F, L, _ = v.shape
+    delta = np.zeros((F, 3))
+    for _ in range(iterations):
+        w = v - alpha[..., None] * delta[:, None]
+        n = np.linalg.norm(w, axis=2)
+        g = alpha * (n - r)                                                    # (F, L)
+        J = -(alpha ** 2)[..., None] * w / np.maximum(n, 1e-12)[..., None]    # (F, L, 3)
+        A = J @ np.swapaxes(J, 1, 2) + damping * np.eye(L)
+        delta = delta - np.einsum("fla,fl->fa", J, np.linalg.solve(A, g[..., None])[..., 0])
+    return delta
+
+
+def rotation_change_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(..., 3, 3), (..., 3, 3) -> (...,) degrees of the rotation taking a to b."""
+    c = (np.einsum("...ij,...ij->...", a, b) - 1) / 2  # trace(a^T b) = 1 + 2 cos
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def cleanup_footskate(motion: Motion, thresholds: PlantThresholds = PlantThresholds(),
+                      feet: list[Foot] | None = None) -> FootskateResult:
+    """Motion -> the same motion with its planted feet held still (see the module docstring)."""
+    thresholds.check()
+    sk = motion.skeleton
+    feet = find_feet(sk) if feet is None else feet
+    F, dt, up = motion.n_frames, motion.frame_time, sk.up
+    pos, world = motion.forward()
+    n_blend = max(1, int(round(thresholds.blend / dt)))
+    plants: list[Plant] = []
+    legs = []
+    for foot in feet:
+        leg = float(np.linalg.norm(sk.offsets[foot.knee]) + np.linalg.norm(sk.offsets[foot.ankle]))
+        found = {point: [Plant(foot.name, point, s, e, pos[s:e, j].mean(axis=0))
+                         for s, e in detect_plants(pos[:, j], up, leg, dt, thresholds)]
+                 for point, j in (("heel", foot.ankle), ("toe", foot.toe))}
+        _agree(found["heel"], found["toe"], float(np.linalg.norm(sk.offsets[foot.toe])))
+        per_point = {}
+        for point, j in (("heel", foot.ankle), ("toe", foot.toe)):
+            plants += found[point]
+            per_point[point] = _fade(F, found[point], [p.position - pos[p.start:p.stop, j] for p in found[point]],
+                                     n_blend)
+        legs.append((foot, leg, per_point))
+    # Ankle targets as offsets from the original ankle: the heel's, else the toe's carried rigidly.
+    targets = []
+    for foot, leg, pp in legs:
+        (wh, dh), (wt, dtoe) = pp["heel"], pp["toe"]
+        active = np.maximum(wh, wt)
+        ankle = pos[:, foot.ankle] + dh + (1 - wh)[:, None] * dtoe
+        # A held toe keeps the ankle one foot-length away from it.
+        toe = pos[:, foot.toe] + dtoe
+        away = ankle - toe
+        foot_len = np.linalg.norm(sk.offsets[foot.toe])
+        on_sphere = toe + foot_len * away / np.maximum(np.linalg.norm(away, axis=1), 1e-12)[:, None]
+        ankle += wt[:, None] * (on_sphere - ankle)
+        targets.append((ankle - pos[:, foot.ankle], active, wh))
+    # Root adjustment: move the root so that each held leg keeps the extension (hip to ankle) it
+    # had, which leaves the knees alone: a nearly straight knee would otherwise have to turn far
+    # for a millimetre of length.
+    hips = np.stack([pos[:, f.hip] for f, _, _ in legs], axis=1)                   # (F, L, 3)
+    want = np.stack([pos[:, f.ankle] + t[0] for (f, _, _), t in zip(legs, targets)], axis=1)
+    alpha = np.stack([t[1] for t in targets], axis=1)                              # (F, L)
+    r = np.linalg.norm(np.stack([pos[:, f.ankle] for f, _, _ in legs], axis=1) - hips, axis=2)
+    shift = _root_shift(want - hips, alpha, r)
+    if np.any(shift):
+        log.info("footskate: root moved by up to %.1f mm to keep the legs' extension",
+                 1e3 * np.linalg.norm(shift, axis=1).max())
+    rotations = motion.rotations.copy()
+    for (foot, _, pp), (d_ankle, active, wh) in zip(legs, targets):
+        hip, knee, ankle = pos[:, foot.hip] + shift, pos[:, foot.knee] + shift, pos[:, foot.ankle] + shift
+        # A planted target is absolute; an unplanted foot rides with the root.
+        target = pos[:, foot.ankle] + d_ankle + (1 - active)[:, None] * shift
+        hinge = _hinge(world, pos[:, foot.knee] - pos[:, foot.hip], pos[:, foot.ankle] - pos[:, foot.knee],
+                       world[:, foot.hip])
+        # Inside a plant the leg reaches its target exactly; in the blend either side the knee and
+        # foot turn only with the square of the weight, the hip's swing carrying the rest, so that
+        # a nearly straight knee is not turned far for a millimetre of length.
+        held = active ** 2
+        swing, bend = two_bone(hip, knee, ankle, target, hinge, held)
+        w_hip = swing @ world[:, foot.hip]
+        w_knee = swing @ bend @ world[:, foot.knee]
+        # The foot keeps its world orientation, turned about the ankle where heel and toe are both held.
+        wt, dtoe = pp["toe"]
+        toe_now = np.einsum("fab,b->fa", world[:, foot.ankle], sk.offsets[foot.toe])
+        toe_want = pos[:, foot.toe] + dtoe + (1 - active)[:, None] * shift - target
+        w_ankle = rotation_between(toe_now, toe_want, np.minimum(wt, held)) @ world[:, foot.ankle]
+        parent = world[:, sk.parents[foot.hip]]
+        rotations[:, foot.hip] = np.swapaxes(parent, 1, 2) @ w_hip
+        rotations[:, foot.knee] = np.swapaxes(w_hip, 1, 2) @ w_knee
+        rotations[:, foot.ankle] = np.swapaxes(w_knee, 1, 2) @ w_ankle
+    cleaned = Motion(sk, motion.root + shift, rotations, dt)
+    result = FootskateResult(cleaned, plants)
+    result.report = footskate_report(motion, cleaned, plants, feet)
+    return result
+
+
+def footskate_report(original: Motion, cleaned: Motion, plants: list[Plant], feet: list[Foot]) -> dict:
+    """Per foot: plants, slide during plants before and after (mean, max mm; distance from the
+    plant's constraint position), the largest joint-angle change outside its plants (degrees);
+    for the clip: the largest frame-to-frame joint move before and after (mm)."""
+    sk = original.skeleton
+    p0, _ = original.forward()
+    p1, _ = cleaned.forward()
+    change = rotation_change_deg(original.rotations, cleaned.rotations)  # (F, J)
+    out: dict = {"frames": original.n_frames, "feet": {}}
+    in_any = np.zeros(original.n_frames, bool)
+    leg_joints: set[int] = set()
+    worst_outside = 0.0
+    for foot in feet:
+        mine = [p for p in plants if p.foot == foot.name]
+        planted = np.zeros(original.n_frames, bool)
+        before, after = [], []
+        for p in mine:
+            j = foot.ankle if p.point == "heel" else foot.toe
+            planted[p.start:p.stop] = True
+            before.append(np.linalg.norm(p0[p.start:p.stop, j] - p.position, axis=1))
+            after.append(np.linalg.norm(p1[p.start:p.stop, j] - p.position, axis=1))
+        in_any |= planted
+        joints = [foot.hip, foot.knee, foot.ankle]
+        leg_joints.update(joints)
+        outside = float(change[~planted][:, joints].max()) if (~planted).any() else 0.0
+        worst_outside = max(worst_outside, outside)
+
+        def stats(parts: list[np.ndarray]) -> dict:
+            if not parts:
+                return {"mean_mm": 0.0, "max_mm": 0.0}
+            v = np.concatenate(parts)
+            return {"mean_mm": 1e3 * float(v.mean()), "max_mm": 1e3 * float(v.max())}
+
+        out["feet"][foot.name] = {
+            "plants": {pt: sum(p.point == pt for p in mine) for pt in ("heel", "toe")},
+            "planted_frames": int(planted.sum()),
+            "slide_before": stats(before), "slide_after": stats(after),
+            "max_angle_change_outside_plants_deg": outside}
+    others = [j for j in range(sk.n_joints) if j not in leg_joints]
+    out["max_angle_change_other_joints_deg"] = float(change[:, others].max()) if others else 0.0
+    out["max_angle_change_outside_plants_deg"] = max(worst_outside, out["max_angle_change_other_joints_deg"])
+    step0 = np.linalg.norm(np.diff(p0, axis=0), axis=2)
+    step1 = np.linalg.norm(np.diff(p1, axis=0), axis=2)
+    out["max_joint_step_before_mm"] = 1e3 * float(step0.max()) if step0.size else 0.0
+    out["max_joint_step_after_mm"] = 1e3 * float(step1.max()) if step1.size else 0.0
+    out["root_shift_max_mm"] = 1e3 * float(np.linalg.norm(cleaned.root - original.root, axis=1).max())
+    return out

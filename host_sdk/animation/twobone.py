@@ -1,0 +1,65 @@
+"""Analytic two-bone IK (hip-knee-ankle) and the small rotation helpers footskate cleanup uses.
+
+Pure functions over arrays of frames; positions in metres, rotations as (..., 3, 3) matrices.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["rotation_between", "axis_angle", "two_bone"]
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 0, n, 1.0)
+
+
+def axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(..., 3) unit axes, (...,) radians -> (..., 3, 3) rotations (Rodrigues)."""
+    x, y, z = np.moveaxis(axis, -1, 0)
+    c, s = np.cos(angle), np.sin(angle)
+    C = 1 - c
+    return np.stack([np.stack([c + x * x * C, x * y * C - z * s, x * z * C + y * s], -1),
+                     np.stack([y * x * C + z * s, c + y * y * C, y * z * C - x * s], -1),
+                     np.stack([z * x * C - y * s, z * y * C + x * s, c + z * z * C], -1)], -2)
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray, weight: np.ndarray | float = 1.0) -> np.ndarray:
+    """(..., 3), (..., 3) -> (..., 3, 3): weight times the smallest rotation turning direction a onto b."""
+    a, b = _unit(a), _unit(b)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=-1)
+    angle = np.arctan2(s, np.sum(a * b, axis=-1))
+    # Parallel (or antiparallel, which never arises for small corrections): no turn.
+    axis = np.where((s > 1e-12)[..., None], axis / np.where(s > 1e-12, s, 1.0)[..., None], [1.0, 0.0, 0.0])
+    return axis_angle(axis, angle * weight)
+
+
+def two_bone(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, target: np.ndarray,
+             hinge: np.ndarray, bend_weight: np.ndarray | float = 1.0,
+             margin: float = 1e-4) -> tuple[np.ndarray, np.ndarray]:
+    """Bend the knee, then swing the leg about the hip, so that the ankle reaches the target.
+
+    hip, knee, ankle, target (F, 3) m; hinge (F, 3) the knee's bending axis in the world, used
+    where thigh and shin are too near parallel to give one. Bones keep their lengths; a target
+    beyond reach (less margin m) is approached along its direction. bend_weight (F,) in [0, 1]
+    takes only that part of the knee's turn (the rest of the distance is left unreached).
+    -> (R_swing (F, 3, 3), R_bend (F, 3, 3)): the thigh's new world rotation is R_swing @ old,
+    the shin's is R_swing @ R_bend @ old (R_bend turns about the knee).
+    """
+    thigh, shin = knee - hip, ankle - knee
+    l1, l2 = np.linalg.norm(thigh, axis=-1), np.linalg.norm(shin, axis=-1)
+    d = np.clip(np.linalg.norm(target - hip, axis=-1), np.abs(l1 - l2) + margin, l1 + l2 - margin)
+    # Interior angle at the knee, now and as wanted (law of cosines).
+    now = np.arccos(np.clip(np.sum(-thigh * shin, axis=-1) / (l1 * l2), -1.0, 1.0))
+    want = np.arccos(np.clip((l1 ** 2 + l2 ** 2 - d ** 2) / (2 * l1 * l2), -1.0, 1.0))
+    n = np.cross(thigh, shin)
+    nn = np.linalg.norm(n, axis=-1)
+    ok = nn > 1e-6 * l1 * l2
+    axis = np.where(ok[..., None], n / np.where(ok, nn, 1.0)[..., None], _unit(hinge))
+    # Turning the shin by +x about thigh x shin closes the interior angle by x.
+    bend = axis_angle(axis, (now - want) * bend_weight)
+    new_ankle = knee + np.einsum("fab,fb->fa", bend, shin)
+    swing = rotation_between(new_ankle - hip, target - hip)
+    return swing, bend
