@@ -9,7 +9,7 @@ may carry limits per angle for the solver.
 A TOML definition (lengths in its ``units``; angles in degrees)::
 
     version = 1
-    units = "m"                 # m, cm, mm, in, or metres per unit as a number
+    units = "m"                 # as host_sdk.io.units.parse_units takes: m, cm, mm, in, cmu or a number
     up = "y"
     [[joints]]
     name = "pelvis"             # the first joint is the root; it has 6 channels by default
@@ -37,30 +37,14 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from host_sdk.io.bvh import Bvh, BvhJoint
+from host_sdk.io.units import UnitsError, parse_units
 
 from .errors import AnimationError
 
-__all__ = ["Skeleton", "load_skeleton_toml", "unit_metres"]
+__all__ = ["Skeleton", "load_skeleton_toml"]
 
 _AXES = "XYZ"
-_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
 _ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition")
-
-
-def unit_metres(units: str | float) -> float:
-    """'m' | 'cm' | 'mm' | 'in' | a positive number -> metres per unit."""
-    if isinstance(units, (int, float)):
-        value = float(units)
-    elif units in _UNITS:
-        value = _UNITS[units]
-    else:
-        try:
-            value = float(units)
-        except ValueError:
-            raise AnimationError(f"units {units!r}: give m, cm, mm, in, or metres per unit as a number") from None
-    if not (np.isfinite(value) and value > 0):
-        raise AnimationError(f"units {units!r} must be a positive, finite number of metres per unit")
-    return value
 
 
 @dataclass
@@ -171,7 +155,10 @@ def load_skeleton_toml(path: str | Path) -> Skeleton:
     if doc.get("version") != 1:
         raise AnimationError(f"skeleton file {path}: version {doc.get('version')!r} is not 1; "
                              "this reader knows version 1")
-    scale = unit_metres(doc.get("units", "m"))
+    try:
+        scale = parse_units(str(doc.get("units", "m")))
+    except UnitsError as e:
+        raise AnimationError(f"skeleton file {path}: {e}") from None
     up = str(doc.get("up", "y")).upper()
     if up not in _AXES:
         raise AnimationError(f"skeleton file {path}: up = {up!r} must be x, y or z")
