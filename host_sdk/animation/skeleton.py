@@ -143,15 +143,20 @@ class Skeleton:
         return out
 
 
+def read_toml(path: Path, what: str) -> dict:
+    """A TOML file -> dict; AnimationError naming the file (as `what`) when unreadable or not TOML."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise AnimationError(f"cannot read {what} {path}: {e.strerror}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise AnimationError(f"{what} {path} is not valid TOML: {e}") from None
+
+
 def load_skeleton_toml(path: str | Path) -> Skeleton:
     """A skeleton definition file (see the module docstring) -> Skeleton in metres."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise AnimationError(f"cannot read skeleton file {path}: {e.strerror}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise AnimationError(f"skeleton file {path} is not valid TOML: {e}") from None
+    doc = read_toml(path, "skeleton file")
     if doc.get("version") != 1:
         raise AnimationError(f"skeleton file {path}: version {doc.get('version')!r} is not 1; "
                              "this reader knows version 1")

@@ -16,7 +16,6 @@ Markers arrive in the rig's world (Z up); ``to_skeleton`` turns them into the sk
 from __future__ import annotations
 
 import logging
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,16 +24,11 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
 from host_sdk.markers import Markers3D
 
 from .errors import AnimationError
 from .motion import Motion
-from .skeleton import Skeleton
+from .skeleton import Skeleton, read_toml
 
 __all__ = ["MarkerSet", "Z_UP_TO_Y_UP", "solve", "scale_to_static", "model_markers", "load_markerset_toml"]
 
@@ -60,12 +54,7 @@ class MarkerSet:
 def load_markerset_toml(path: str | Path, skeleton: Skeleton) -> MarkerSet:
     """``[[markers]] label, segment, offset = [x, y, z]`` (metres, the segment's rest axes) -> MarkerSet."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as e:
-        raise AnimationError(f"cannot read marker set {path}: {e.strerror}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise AnimationError(f"marker set {path} is not valid TOML: {e}") from None
+    doc = read_toml(path, "marker set")
     labels, segs, offs = [], [], []
     for i, row in enumerate(doc.get("markers", [])):
         try:
