@@ -7,14 +7,19 @@
    set fits any performer, unit and frame rate.
 2. One constraint position per plant: where the point was, on average, during the plant.
 3. Ankle targets: the heel's constraint when the heel is planted; else the ankle moved with the
-   toe's offset (the foot translated rigidly), and the foot turned about the ankle so that the
-   toe meets its constraint when both are planted.
-4. Root adjustment: where a target lies beyond the leg's reach (the longest the clip's own leg
-   ever was), the root moves toward it, smoothly in time.
-5. Analytic two-bone IK on each leg (``twobone``), the foot keeping its world orientation.
-6. Blending: each plant's offset (constraint − original position) fades out smoothly (C¹)
-   over ``blend`` seconds either side of it, so that no pop appears.
+   toe's offset (the foot translated rigidly, kept one foot-length from the toe), the foot
+   turned about the ankle so that the toe meets its constraint whenever the toe is planted.
+   Heel and toe constraints held together are made one foot-length apart first.
+4. Root adjustment, which also does the blending: the root moves along a C¹ curve (PCHIP)
+   that, at each plant's first and last frame, equals that leg's offset (constraint − original
+   position) and settles to zero away from plants. A leg off the floor rides the root with its
+   angles untouched, so it leaves and meets its constraint with no jump and no pop; inside
+   plants the root also moves, smoothly, so that each held leg keeps its own extension (a
+   nearly straight knee cannot give length without turning far).
+5. Analytic two-bone IK on each planted leg (``twobone``), the foot keeping its world
+   orientation but for the toe's turn.
 
+Thresholds and blend length are in the body's measure and in seconds, never tuned per clip.
 Positions in metres in the motion's own axes (``skeleton.up`` is vertical).
 """
 
@@ -24,6 +29,7 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.interpolate import PchipInterpolator
 from scipy.ndimage import gaussian_filter1d
 
 from .errors import AnimationError
@@ -46,9 +52,8 @@ class PlantThresholds:
     speed_enter: float = 0.20    # leg lengths per second
     speed_exit: float = 0.40
     min_duration: float = 0.05   # shorter plants are ignored
-    hold: float = 0.004          # a plant ends once its point strays this far (leg lengths) from where it began
     smooth: float = 0.015        # Gaussian sigma on positions before the speed is taken
-    blend: float = 0.10          # adjustments fade over this long either side of a plant
+    blend: float = 0.10          # heel-toe hand-overs and the root's return to zero take this long
 
     def check(self) -> None:
         if not (0 < self.height_enter <= self.height_exit and 0 < self.speed_enter <= self.speed_exit):
@@ -143,32 +148,24 @@ def detect_plants(points: np.ndarray, up: int, leg: float, frame_time: float,
             s -= 1
             planted[s] = True
     n_min = max(1, int(np.ceil(th.min_duration / frame_time)))
-    n_gap = max(1, int(round(th.blend / frame_time)))
-    out = []
-    for s, e in _runs(planted):
-        # A foot that creeps along the floor is held in steps, each within `hold` of where it
-        # began, with room between them to blend from one constraint to the next.
-        while e - s >= n_min:
-            away = np.linalg.norm(smooth[s:e] - smooth[s], axis=1) > th.hold * leg
-            stop = s + int(np.argmax(away)) if away.any() else e
-            if stop - s >= n_min:
-                out.append((int(s), int(stop)))
-                s = stop + n_gap
-            else:
-                s = stop
-    return out
+    return [(int(s), int(e)) for s, e in _runs(planted) if e - s >= n_min]
 
 
 def _agree(heels: list[Plant], toes: list[Plant], foot_len: float) -> None:
-    """Moves each toe constraint held while a heel is held to one foot-length from that heel's
-    constraint (the heel plant it shares most frames with), so that both can be met at once."""
+    """Makes heel and toe constraints held at the same time one foot-length apart, so that both
+    can be met: a toe plant sharing frames with one heel plant moves onto that heel's sphere;
+    one spanning several heel plants stays, and they move onto its sphere."""
+
+    def onto(p: Plant, centre: np.ndarray) -> None:
+        v = p.position - centre
+        p.position = centre + foot_len * v / max(float(np.linalg.norm(v)), 1e-12)
+
     for toe in toes:
-        overlap = [(min(toe.stop, h.stop) - max(toe.start, h.start), h) for h in heels]
-        overlap = [(n, h) for n, h in overlap if n > 0]
-        if overlap:
-            heel = max(overlap, key=lambda x: x[0])[1]
-            v = toe.position - heel.position
-            toe.position = heel.position + foot_len * v / max(np.linalg.norm(v), 1e-12)
+        shared = [h for h in heels if min(toe.stop, h.stop) > max(toe.start, h.start)]
+        if len(shared) == 1:
+            onto(toe, shared[0].position)
+        for h in shared if len(shared) > 1 else []:
+            onto(h, toe.position)
 
 
 def _fade(F: int, plants: list[Plant], values: list[np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -210,6 +207,35 @@ def _hinge(world: np.ndarray, thigh: np.ndarray, shin: np.ndarray, hip_rot: np.n
     return np.einsum("fab,b->fa", hip_rot, local)
 
 
+def _carry(targets: list[tuple[np.ndarray, np.ndarray]], F: int, n: int) -> np.ndarray:
+    """The root's move δ (F, 3): a C¹ curve (PCHIP) through each plant's edge offsets.
+
+    targets: per leg (ankle offset (F, 3), planted (F,) bool). At the first and last frame of
+    every plant δ equals that leg's offset, so that a leg leaving or meeting the floor rides the
+    root with its angles untouched and no jump; between plants δ runs smoothly from one edge to
+    the next (the planted leg's IK absorbs it), and it settles to zero n frames beyond the first
+    and last edges and across long stretches with no plant.
+    """
+    knots: dict[int, list[np.ndarray]] = {}
+    for offset, planted in targets:
+        for s, e in _runs(planted):
+            knots.setdefault(int(s), []).append(offset[s])
+            knots.setdefault(int(e - 1), []).append(offset[e - 1])
+    if not knots:
+        return np.zeros((F, 3))
+    t = np.array(sorted(knots))
+    v = np.array([np.mean(knots[k], axis=0) for k in t])
+    zeros = [t[0] - n, t[-1] + n]
+    gaps = np.flatnonzero(np.diff(t) > 4 * n)
+    zeros += [t[i] + n for i in gaps] + [t[i + 1] - n for i in gaps]
+    t = np.concatenate([t, zeros])
+    v = np.concatenate([v, np.zeros((len(zeros), 3))])
+    order = np.argsort(t)
+    t, v = t[order], v[order]
+    shift = PchipInterpolator(t, v, axis=0, extrapolate=False)(np.arange(F))
+    return np.nan_to_num(shift)
+
+
 def _root_shift(v: np.ndarray, alpha: np.ndarray, r: np.ndarray, iterations: int = 6,
                 damping: float = 0.1) -> np.ndarray:
     """A small root move δ (F, 3) with |v_i − α_i δ| ≈ r_i for each leg i held (weight α_i).
@@ -229,6 +255,16 @@ def _root_shift(v: np.ndarray, alpha: np.ndarray, r: np.ndarray, iterations: int
         A = J @ np.swapaxes(J, 1, 2) + damping * np.eye(L)
         delta = delta - np.einsum("fla,fl->fa", J, np.linalg.solve(A, g[..., None])[..., 0])
     return delta
+
+
+def _edge_window(targets: list[tuple[np.ndarray, np.ndarray]], F: int, n: int) -> np.ndarray:
+    """(F,) weight: 0 at every plant edge, rising smoothly (smoothstep) to 1 n frames away."""
+    edges = sorted({int(x) for _, planted in targets for s, e in _runs(planted) for x in (s, e - 1)})
+    if not edges:
+        return np.ones(F)
+    dist = np.abs(np.arange(F)[:, None] - np.array(edges)[None, :]).min(axis=1)
+    u = np.clip(dist / n, 0.0, 1.0)
+    return 3 * u ** 2 - 2 * u ** 3
 
 
 def rotation_change_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -264,45 +300,51 @@ def cleanup_footskate(motion: Motion, thresholds: PlantThresholds = PlantThresho
     targets = []
     for foot, leg, pp in legs:
         (wh, dh), (wt, dtoe) = pp["heel"], pp["toe"]
-        active = np.maximum(wh, wt)
         ankle = pos[:, foot.ankle] + dh + (1 - wh)[:, None] * dtoe
-        # A held toe keeps the ankle one foot-length away from it.
+        # A held toe keeps the ankle one foot-length away from it, unless the heel is held at that frame
+        # (then the heel's constraint stands and the foot turns to the toe's, which _agree made
+        # one foot-length away).
         toe = pos[:, foot.toe] + dtoe
         away = ankle - toe
         foot_len = np.linalg.norm(sk.offsets[foot.toe])
         on_sphere = toe + foot_len * away / np.maximum(np.linalg.norm(away, axis=1), 1e-12)[:, None]
-        ankle += wt[:, None] * (on_sphere - ankle)
-        targets.append((ankle - pos[:, foot.ankle], active, wh))
-    # Root adjustment: move the root so that each held leg keeps the extension (hip to ankle) it
-    # had, which leaves the knees alone: a nearly straight knee would otherwise have to turn far
-    # for a millimetre of length.
-    hips = np.stack([pos[:, f.hip] for f, _, _ in legs], axis=1)                   # (F, L, 3)
-    want = np.stack([pos[:, f.ankle] + t[0] for (f, _, _), t in zip(legs, targets)], axis=1)
-    alpha = np.stack([t[1] for t in targets], axis=1)                              # (F, L)
-    r = np.linalg.norm(np.stack([pos[:, f.ankle] for f, _, _ in legs], axis=1) - hips, axis=2)
-    shift = _root_shift(want - hips, alpha, r)
+        heel_held = np.zeros(F, bool)
+        for p in plants:
+            if p.foot == foot.name and p.point == "heel":
+                heel_held[p.start:p.stop] = True
+        ankle += np.where(heel_held, 0.0, wt)[:, None] * (on_sphere - ankle)
+        planted = np.zeros(F, bool)
+        for p in plants:
+            if p.foot == foot.name:
+                planted[p.start:p.stop] = True
+        targets.append((ankle - pos[:, foot.ankle], planted))
+    shift = _carry(targets, F, n_blend)
+    # Where legs are held, also move the root so that each keeps the extension (hip to ankle) it
+    # had: a nearly straight knee cannot give a millimetre of length without turning far, or at
+    # all. Zero at the plants' edges, where the carry alone holds.
+    hips = np.stack([pos[:, f.hip] for f, _, _ in legs], axis=1) + shift[:, None]
+    want = np.stack([pos[:, f.ankle] + d for (f, _, _), (d, _) in zip(legs, targets)], axis=1)
+    held = np.stack([pl for _, pl in targets], axis=1).astype(float)
+    reach = np.linalg.norm(np.stack([pos[:, f.ankle] - pos[:, f.hip] for f, _, _ in legs], axis=1), axis=2)
+    shift += _edge_window(targets, F, max(2, n_blend // 2))[:, None] * _root_shift(want - hips, held, reach)
     if np.any(shift):
-        log.info("footskate: root moved by up to %.1f mm to keep the legs' extension",
-                 1e3 * np.linalg.norm(shift, axis=1).max())
+        log.info("footskate: root moved by up to %.1f mm", 1e3 * np.linalg.norm(shift, axis=1).max())
     rotations = motion.rotations.copy()
-    for (foot, _, pp), (d_ankle, active, wh) in zip(legs, targets):
+    for (foot, _, pp), (d_ankle, planted) in zip(legs, targets):
         hip, knee, ankle = pos[:, foot.hip] + shift, pos[:, foot.knee] + shift, pos[:, foot.ankle] + shift
-        # A planted target is absolute; an unplanted foot rides with the root.
-        target = pos[:, foot.ankle] + d_ankle + (1 - active)[:, None] * shift
+        # A planted foot reaches for its constraint; a free one rides with the root, unchanged.
+        offset = np.where(planted[:, None], d_ankle, shift)
+        target = pos[:, foot.ankle] + offset
         hinge = _hinge(world, pos[:, foot.knee] - pos[:, foot.hip], pos[:, foot.ankle] - pos[:, foot.knee],
                        world[:, foot.hip])
-        # Inside a plant the leg reaches its target exactly; in the blend either side the knee and
-        # foot turn only with the square of the weight, the hip's swing carrying the rest, so that
-        # a nearly straight knee is not turned far for a millimetre of length.
-        held = active ** 2
-        swing, bend = two_bone(hip, knee, ankle, target, hinge, held)
+        swing, bend = two_bone(hip, knee, ankle, target, hinge)
         w_hip = swing @ world[:, foot.hip]
         w_knee = swing @ bend @ world[:, foot.knee]
-        # The foot keeps its world orientation, turned about the ankle where heel and toe are both held.
+        # The foot keeps its world orientation, turned about the ankle where its toe is held.
         wt, dtoe = pp["toe"]
         toe_now = np.einsum("fab,b->fa", world[:, foot.ankle], sk.offsets[foot.toe])
-        toe_want = pos[:, foot.toe] + dtoe + (1 - active)[:, None] * shift - target
-        w_ankle = rotation_between(toe_now, toe_want, np.minimum(wt, held)) @ world[:, foot.ankle]
+        toe_want = pos[:, foot.toe] + np.where(planted[:, None], dtoe, shift) - target
+        w_ankle = rotation_between(toe_now, toe_want, np.where(planted, wt, 0.0)) @ world[:, foot.ankle]
         parent = world[:, sk.parents[foot.hip]]
         rotations[:, foot.hip] = np.swapaxes(parent, 1, 2) @ w_hip
         rotations[:, foot.knee] = np.swapaxes(w_hip, 1, 2) @ w_knee

@@ -50,7 +50,9 @@ def two_bone(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, target: np.nd
     """
     thigh, shin = knee - hip, ankle - knee
     l1, l2 = np.linalg.norm(thigh, axis=-1), np.linalg.norm(shin, axis=-1)
-    d = np.clip(np.linalg.norm(target - hip, axis=-1), np.abs(l1 - l2) + margin, l1 + l2 - margin)
+    # A leg already straighter than the margin allows is not bent to honour it.
+    top = np.maximum(l1 + l2 - margin, np.linalg.norm(ankle - hip, axis=-1))
+    d = np.clip(np.linalg.norm(target - hip, axis=-1), np.abs(l1 - l2) + margin, top)
     # Interior angle at the knee, now and as wanted (law of cosines).
     now = np.arccos(np.clip(np.sum(-thigh * shin, axis=-1) / (l1 * l2), -1.0, 1.0))
     want = np.arccos(np.clip((l1 ** 2 + l2 ** 2 - d ** 2) / (2 * l1 * l2), -1.0, 1.0))
