@@ -207,6 +207,16 @@ def _hinge(world: np.ndarray, thigh: np.ndarray, shin: np.ndarray, hip_rot: np.n
     return np.einsum("fab,b->fa", hip_rot, local)
 
 
+def _edges(planted: np.ndarray) -> list[int]:
+    """The first and last frames of each run of planted (F,), but for the clip's own ends: a
+    plant cut by the clip's start or end hands over to nothing there."""
+    F = len(planted)
+    out = []
+    for s, e in _runs(planted):
+        out += ([int(s)] if s > 0 else []) + ([int(e - 1)] if e < F else [])
+    return out
+
+
 def _carry(targets: list[tuple[np.ndarray, np.ndarray]], F: int, n: int) -> np.ndarray:
     """The root's move δ (F, 3): a C¹ curve (PCHIP) through each plant's edge offsets.
 
@@ -218,9 +228,8 @@ def _carry(targets: list[tuple[np.ndarray, np.ndarray]], F: int, n: int) -> np.n
     """
     knots: dict[int, list[np.ndarray]] = {}
     for offset, planted in targets:
-        for s, e in _runs(planted):
-            knots.setdefault(int(s), []).append(offset[s])
-            knots.setdefault(int(e - 1), []).append(offset[e - 1])
+        for f in _edges(planted):
+            knots.setdefault(f, []).append(offset[f])
     if not knots:
         return np.zeros((F, 3))
     t = np.array(sorted(knots))
@@ -259,7 +268,7 @@ def _root_shift(v: np.ndarray, alpha: np.ndarray, r: np.ndarray, iterations: int
 
 def _edge_window(targets: list[tuple[np.ndarray, np.ndarray]], F: int, n: int) -> np.ndarray:
     """(F,) weight: 0 at every plant edge, rising smoothly (smoothstep) to 1 n frames away."""
-    edges = sorted({int(x) for _, planted in targets for s, e in _runs(planted) for x in (s, e - 1)})
+    edges = sorted({f for _, planted in targets for f in _edges(planted)})
     if not edges:
         return np.ones(F)
     dist = np.abs(np.arange(F)[:, None] - np.array(edges)[None, :]).min(axis=1)
@@ -326,7 +335,7 @@ def cleanup_footskate(motion: Motion, thresholds: PlantThresholds = PlantThresho
     want = np.stack([pos[:, f.ankle] + d for (f, _, _), (d, _) in zip(legs, targets)], axis=1)
     held = np.stack([pl for _, pl in targets], axis=1).astype(float)
     reach = np.linalg.norm(np.stack([pos[:, f.ankle] - pos[:, f.hip] for f, _, _ in legs], axis=1), axis=2)
-    shift += _edge_window(targets, F, max(2, n_blend // 2))[:, None] * _root_shift(want - hips, held, reach)
+    shift += _edge_window(targets, F, max(1, n_blend // 3))[:, None] * _root_shift(want - hips, held, reach)
     if np.any(shift):
         log.info("footskate: root moved by up to %.1f mm", 1e3 * np.linalg.norm(shift, axis=1).max())
     rotations = motion.rotations.copy()

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from host_sdk.io.bvh import Bvh
 
@@ -107,6 +107,19 @@ class Motion:
     def forward(self) -> tuple[np.ndarray, np.ndarray]:
         """-> (world positions (F, J, 3) m, world rotations (F, J, 3, 3)) of every joint."""
         return forward_kinematics(self.skeleton, self.root, self.rotations)
+
+    def resampled(self, frame_time: float, speed: float = 1.0) -> "Motion":
+        """The motion played at speed (2 = twice as fast) and sampled every frame_time s: root
+        linearly, rotations by slerp."""
+        if not (frame_time > 0 and speed > 0):
+            raise AnimationError(f"resample: frame time {frame_time} s and speed {speed} must be positive")
+        src = np.arange(self.n_frames) * self.frame_time
+        t = np.arange(0.0, src[-1] / speed + 1e-9, frame_time) * speed
+        root = np.stack([np.interp(t, src, self.root[:, k]) for k in range(3)], axis=1)
+        rot = np.empty((len(t), self.skeleton.n_joints, 3, 3))
+        for j in range(self.skeleton.n_joints):
+            rot[:, j] = Slerp(src, Rotation.from_matrix(self.rotations[:, j]))(t).as_matrix()
+        return Motion(self.skeleton, root, rot, frame_time)
 
     def copy(self) -> "Motion":
         return Motion(self.skeleton, self.root.copy(), self.rotations.copy(), self.frame_time)

@@ -1,0 +1,123 @@
+"""Footskate cleanup on CMU 131_01 and on clips it was not tuned on; two-bone IK and plant detection."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from host_sdk.animation.footskate import PlantThresholds, cleanup_footskate, detect_plants
+from host_sdk.animation.motion import Motion
+from host_sdk.animation.twobone import two_bone
+from host_sdk.cli.main import main
+from host_sdk.io.bvh import read_bvh
+from hw_mocks.scene.motion import CMU_UNIT_M, procedural_walk_bvh
+
+CMU_CLIP = Path(__file__).resolve().parents[4] / "shared" / "data" / "bvh" / "cmu_131_01_walk.bvh"
+
+
+@pytest.fixture(scope="module")
+def cmu() -> Motion:
+    if not CMU_CLIP.exists():
+        pytest.skip(f"reference clip {CMU_CLIP} is absent")
+    return Motion.from_bvh(read_bvh(CMU_CLIP), CMU_UNIT_M)
+
+
+def _check(report: dict) -> None:
+    """The issue's bar: slide during plants <= 1 mm mean and <= 3 mm max, angles outside plants
+    changed <= 0.5 deg, no frame-to-frame joint move larger than the clip's own largest."""
+    for name, foot in report["feet"].items():
+        assert foot["slide_after"]["mean_mm"] <= 1.0, name
+        assert foot["slide_after"]["max_mm"] <= 3.0, name
+        assert foot["max_angle_change_outside_plants_deg"] <= 0.5, name
+    assert report["max_angle_change_other_joints_deg"] <= 0.5
+    assert report["max_joint_step_after_mm"] <= report["max_joint_step_before_mm"] + 1e-6
+
+
+def test_cmu_walk_feet_stay_put(cmu):
+    result = cleanup_footskate(cmu)
+    report = result.report
+    # The clip's own footskate, as the issue describes it: several mm on average, tens at worst.
+    before = [f["slide_before"] for f in report["feet"].values()]
+    assert min(b["mean_mm"] for b in before) > 5 and max(b["max_mm"] for b in before) > 20
+    assert all(sum(f["plants"].values()) >= 10 for f in report["feet"].values())
+    _check(report)
+
+
+@pytest.mark.parametrize("make", [
+    lambda m: m.resampled(1 / 90),                           # another frame rate
+    lambda m: m.resampled(m.frame_time, 0.8),                # the walk slowed down
+    lambda m: Motion(m.skeleton.scaled(1.25), 1.25 * m.root, m.rotations, m.frame_time),  # a taller performer
+], ids=["90Hz", "slower", "taller"])
+def test_clips_it_was_not_tuned_on(cmu, make):
+    clip = make(cmu)
+    report = cleanup_footskate(clip).report
+    assert max(f["slide_before"]["max_mm"] for f in report["feet"].values()) > 20
+    _check(report)
+
+
+def test_procedural_walk_never_plants_and_is_left_alone():
+    # The procedural walk's feet never stop (they skate at >= 0.27 m/s): no plant, no change.
+    walk = Motion.from_bvh(procedural_walk_bvh(4.0, 120.0), 1.0)
+    result = cleanup_footskate(walk)
+    assert result.plants == []
+    np.testing.assert_allclose(result.motion.rotations, walk.rotations, atol=1e-9)
+    np.testing.assert_allclose(result.motion.root, walk.root, atol=1e-12)
+
+
+def test_two_bone_reaches_every_reachable_target():
+    rng = np.random.default_rng(1)
+    F = 500
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)
+    hip = rng.normal(size=(F, 3))
+    knee = hip + 0.42 * unit(rng.normal(size=(F, 3)))
+    ankle = knee + 0.40 * unit(rng.normal(size=(F, 3)))
+    target = ankle + 0.05 * rng.normal(size=(F, 3))
+    swing, bend = two_bone(hip, knee, ankle, target, np.tile([1.0, 0, 0], (F, 1)))
+    new_knee = hip + np.einsum("fab,fb->fa", swing, knee - hip)
+    new_ankle = new_knee + np.einsum("fab,fb->fa", swing @ bend, ankle - knee)
+    d = np.linalg.norm(target - hip, axis=1)
+    ok = (d < 0.82 - 1e-3) & (d > 0.02 + 1e-3)
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(new_ankle[ok], target[ok], atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(new_knee - hip, axis=1), 0.42)  # bones keep their lengths
+
+
+def test_plant_detection_hysteresis_on_a_known_signal():
+    # A point resting 0.3 s, moving 0.2 s at 1 leg/s, resting again; noise crossing the enter
+    # threshold mid-rest must not split the rest.
+    dt, leg = 1 / 100, 1.0
+    x = np.concatenate([np.zeros(30), np.linspace(0, 0.2, 20), np.full(30, 0.2)])
+    pts = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
+    plants = detect_plants(pts, 1, leg, dt, PlantThresholds(smooth=0.0))
+    assert len(plants) == 2
+    (s0, e0), (s1, e1) = plants
+    assert s0 == 0 and 29 <= e0 <= 31 and 49 <= s1 <= 51 and e1 == 80
+
+
+def test_cli_footskate_json_and_refuses_to_overwrite(tmp_path, cmu, capsys):
+    out = tmp_path / "clean.bvh"
+    assert main(["cleanup", "footskate", str(CMU_CLIP), "--out", str(out), "--units", "cmu", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["units_m"] == pytest.approx(CMU_UNIT_M)
+    _check(report)
+    again = read_bvh(out)
+    assert again.names == read_bvh(CMU_CLIP).names and again.n_frames == cmu.n_frames
+    assert main(["cleanup", "footskate", str(out), "--out", str(out)]) == 1
+    assert "never overwritten" in capsys.readouterr().err
+    bad = tmp_path / "bad.bvh"
+    bad.write_text(CMU_CLIP.read_text()[:5000])
+    assert main(["cleanup", "footskate", str(bad), "--out", str(tmp_path / "x.bvh")]) == 1
+    err = capsys.readouterr().err
+    assert "bad.bvh" in err and "truncated" in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_without_units_says_what_it_inferred(tmp_path):
+    out = tmp_path / "clean.bvh"
+    r = subprocess.run([sys.executable, "-m", "host_sdk.cli.main", "cleanup", "footskate", str(CMU_CLIP),
+                        "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "inferred as cmu" in r.stderr and "Traceback" not in r.stderr
+    assert "plants" in r.stdout
