@@ -8,10 +8,10 @@ from pathlib import Path
 
 from host_sdk.animation.footskate import cleanup_footskate
 from host_sdk.animation.motion import Motion
+from host_sdk.errors import UsageError
 from host_sdk.io.atomic import check_writable
 from host_sdk.io.bvh import Bvh, read_bvh
 from host_sdk.io.bvh_write import write_bvh
-from host_sdk.errors import UsageError
 from host_sdk.io.units import UnitsError, infer_bvh_units, parse_units
 
 from .common import emit
