@@ -8,6 +8,7 @@ from pathlib import Path
 
 from host_sdk.animation.footskate import cleanup_footskate
 from host_sdk.animation.motion import Motion
+from host_sdk.animation.splice import channel_names, read_keys, splice
 from host_sdk.errors import UsageError
 from host_sdk.io.atomic import check_writable
 from host_sdk.io.bvh import Bvh, read_bvh
@@ -75,5 +76,52 @@ def run_footskate(args) -> int:
                      f"{foot['max_angle_change_outside_plants_deg']:.2f} deg")
     lines.append(f"largest frame-to-frame joint move {report['max_joint_step_before_mm']:.1f} mm -> "
                  f"{report['max_joint_step_after_mm']:.1f} mm; root moved up to {report['root_shift_max_mm']:.1f} mm")
+    emit(report, args.json, lines)
+    return 0
+
+
+def add_splice_parser(sub) -> None:
+    p = sub.add_parser("splice", help="cut a new clip from library clips to follow keyframed joint angles, "
+                                      "joined with the seed's quadratic fit and cos² blend")
+    p.add_argument("clips", nargs="+", metavar="CLIP.bvh", help="library clips with one hierarchy")
+    p.add_argument("--target", required=True, metavar="KEYS",
+                   help="keys file: a header 'time, Joint.Channel, ...' (e.g. time, LeftKnee.Xrotation), then one "
+                        "line per key: seconds, then degrees per channel (an empty cell is no key there); '#' starts "
+                        "a comment. Keyed channels follow a shape-preserving cubic between keys")
+    p.add_argument("--out", required=True, metavar="OUT.bvh", help="the spliced clip (never one of the inputs)")
+    p.add_argument("--units", help=UNITS_HELP)
+    p.add_argument("--json", action="store_true", help="print one JSON object: segments, joins, blend length, "
+                                                       "how closely the target is followed")
+    p.set_defaults(func=run_splice)
+
+
+def run_splice(args) -> int:
+    out = output_path(args.out, [*args.clips, args.target])
+    keys = read_keys(args.target)
+    first, unit_m, units = load_clip(args.clips[0], args.units)
+    base = Motion.from_bvh(first, unit_m)
+    library = [base.to_bvh(unit_m)]
+    names = channel_names(library[0])
+    for path in args.clips[1:]:
+        bvh, scale, _ = load_clip(path, args.units)
+        if channel_names(bvh) != channel_names(first):
+            raise UsageError(f"{path}: its joints or channels differ from {args.clips[0]}'s; splice clips of one "
+                             "skeleton")
+        motion = Motion.from_bvh(bvh, scale)
+        if abs(motion.frame_time - base.frame_time) > 1e-9:
+            motion = motion.resampled(base.frame_time)
+        # The first clip's bone lengths and units for all: only the angles and the root's path are spliced.
+        library.append(Motion(base.skeleton, motion.root, motion.rotations, base.frame_time).to_bvh(unit_m))
+    root = library[0].joints[0].channels
+    horizontal = tuple(root.index(f"{a}position") for a in "XYZ" if a != "XYZ"[base.skeleton.up])
+    result = splice([b.frames for b in library], names, base.frame_time, keys, root_xz=horizontal)
+    write_bvh(Bvh(library[0].joints, result.frames, base.frame_time), out)
+    report = {"clips": args.clips, "target": args.target, "output": str(out), "units_m": unit_m,
+              "units_from": units, **result.report, "pieces": result.segments}
+    lines = [f"{out}: {report['frames']} frames from {report['segments']} segments of {report['segment_frames']} "
+             f"frames (period {report['period_s']:.2f} s), {len(report['joins'])} joins blended over "
+             f"{report['blend_frames']} frames; target followed to {report['target_rms_deg']:.2f} deg RMS"]
+    lines += [f"  frame {s['at']}: {args.clips[s['clip']]} frames {s['start']}..{s['start'] + s['frames'] - 1} "
+              f"(match {s['match_rms_deg']:.2f} deg RMS)" for s in result.segments]
     emit(report, args.json, lines)
     return 0
