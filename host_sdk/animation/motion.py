@@ -46,31 +46,35 @@ def _nearest_turn(x: np.ndarray, near: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _follow(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """Frame by frame, the triple of a or b (shifted by whole turns) nearest the frame before."""
+def _follow(a: np.ndarray, b: np.ndarray, start: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """Frame by frame, the triple of a or b (shifted by whole turns) nearest the frame before
+    (the first frame: nearest start)."""
     out = np.empty_like(a)
-    out[0] = a[0]
-    for f in range(1, a.shape[0]):
+    prev = start
+    for f in range(a.shape[0]):
         best = 1e300
         for cand in (a[f], b[f]):
-            c = cand + 360.0 * np.round((out[f - 1] - cand) / 360.0)
-            d = np.abs(c - out[f - 1]).sum()
+            c = cand + 360.0 * np.round((prev - cand) / 360.0)
+            d = np.abs(c - prev).sum()
             if d < best:
                 best = d
                 out[f] = c
+        prev = out[f]
     return out
 
 
-def continuous_euler(rot: np.ndarray, order: str, reference: np.ndarray | None = None) -> np.ndarray:
+def continuous_euler(rot: np.ndarray, order: str, reference: np.ndarray | None = None,
+                     start: np.ndarray | None = None) -> np.ndarray:
     """(F, 3, 3) rotations -> (F, 3) intrinsic Euler degrees in order, continuous over frames.
 
     Each frame takes whichever of the two equivalent triples, shifted by whole turns, lies
-    nearest the reference's angles for that frame (F, 3), or else the previous frame's.
+    nearest the reference's angles for that frame (F, 3), or else the previous frame's (the
+    first frame's: nearest start (3,), by default its own canonical triple).
     """
     a = Rotation.from_matrix(rot).as_euler(order, degrees=True)
     b = np.stack([a[:, 0] + 180.0, 180.0 - a[:, 1], a[:, 2] + 180.0], axis=1)
     if reference is None:
-        return _follow(a, b) if len(a) else a
+        return _follow(a, b, a[0] if start is None else np.asarray(start, float)) if len(a) else a
     ca, cb = _nearest_turn(a, reference), _nearest_turn(b, reference)
     use_b = np.abs(cb - reference).sum(axis=1) < np.abs(ca - reference).sum(axis=1)
     return np.where(use_b[:, None], cb, ca)

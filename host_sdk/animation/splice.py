@@ -14,7 +14,8 @@ root's position in file units):
    the N frames before the join (through the last one) and run on past it:
    ``s(t) = f(t) q(t) + (1 − f(t)) m(t)``, ``f(t) = cos²(π t / (2N + 1))`` for t = 0..N,
    so s starts on the old clip's path with its velocity (C¹) and ends on the new clip's.
-   The root's horizontal position is carried on from the old clip at each join.
+   At each join the new piece is first turned about the vertical to the old one's heading and
+   its root's horizontal position carried on from the old clip.
 
 Keys (``parse_keys``): a text file, ``time`` then ``Joint.Channel`` columns (comma
 separated), one key per line, seconds and degrees; an empty cell is no key for that channel.
@@ -30,10 +31,12 @@ from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import PchipInterpolator
+from scipy.spatial.transform import Rotation
 
 from host_sdk.io.bvh import Bvh
 
 from .errors import AnimationError
+from .motion import continuous_euler
 
 __all__ = ["Keys", "parse_keys", "read_keys", "blend_weight", "join", "dominant_period", "splice",
            "SpliceResult", "channel_names"]
@@ -157,12 +160,47 @@ class SpliceResult:
     report: dict = field(default_factory=dict)
 
 
+def _root_rotation(names: list[str]) -> tuple[list[int], str]:
+    """Columns and Euler order of the root's rotation channels (the first joint's)."""
+    root = names[0].split(".")[0]
+    cols = [k for k, nm in enumerate(names) if nm.split(".")[0] == root and nm.endswith("rotation")]
+    return cols, "".join(names[k].split(".")[1][0] for k in cols)
+
+
+def _heading(rot: np.ndarray, up: int) -> np.ndarray:
+    """(..., 3, 3) root rotations -> (...,) radians about the up axis of a horizontal rest axis."""
+    a, b = (up + 1) % 3, (up + 2) % 3
+    f = rot[..., :, a]  # where the rest axis after `up` points
+    return np.arctan2(f[..., b], f[..., a])
+
+
+def _turn(piece: np.ndarray, names: list[str], up: int, horizontal: tuple[int, int], angle: float,
+          near: np.ndarray) -> np.ndarray:
+    """The piece turned by angle (radians) about the vertical through its first frame's root, its
+    root's Euler angles running on from near (C,), the frame the piece follows."""
+    cols, order = _root_rotation(names)
+    if len(cols) != 3:
+        return piece
+    axis = np.zeros(3)
+    axis[up] = 1.0
+    turn = Rotation.from_rotvec(axis * angle)
+    rot = turn * Rotation.from_euler(order, piece[:, cols], degrees=True)
+    out = piece.copy()
+    out[:, cols] = continuous_euler(rot.as_matrix(), order, start=near[cols])
+    h = list(horizontal)
+    d = np.zeros((len(piece), 3))
+    d[:, h] = piece[:, h] - piece[0, h]
+    out[:, h] = piece[0, h] + turn.apply(d)[:, h]
+    return out
+
+
 def splice(clips: list[np.ndarray], names: list[str], frame_time: float, keys: Keys,
-           root_xz: tuple[int, int] = (0, 2), jump_weight: float = 1.0) -> SpliceResult:
+           root_xz: tuple[int, int] = (0, 2), up: int = 1, jump_weight: float = 1.0) -> SpliceResult:
     """clips: (F_c, C) continuous channel values (same hierarchy, frame time); names (C,)
     'Joint.Channel'; keys over some of those channels -> the spliced (T, C) channels.
 
-    root_xz: columns of the root's horizontal position, carried on across joins.
+    root_xz: columns of the root's horizontal position, carried on across joins; up: the
+    vertical axis, about which each new piece is turned to carry on the old one's heading.
     """
     missing = [k for k in keys.channels if k not in names]
     if missing:
@@ -213,6 +251,8 @@ def splice(clips: list[np.ndarray], names: list[str], frame_time: float, keys: K
     out = np.empty((T, len(names)))
     segments: list[dict] = []
     joins: list[int] = []
+    h = list(root_xz)
+    rcols, order = _root_rotation(names)
     for i, k in enumerate(chosen):
         a = i * W
         w = min(W, T - a)
@@ -220,18 +260,30 @@ def splice(clips: list[np.ndarray], names: list[str], frame_time: float, keys: K
         if 0 < i and w <= N and segments[-1]["start"] + W + w <= len(clips[segments[-1]["clip"]]):
             # A tail too short to blend into: the previous clip runs on instead.
             clip, s = segments[-1]["clip"], segments[-1]["start"] + W
-        piece = clips[clip][s:s + max(w, N + 1)].copy()  # W > N, so a window always has N + 1 frames
-        if i > 0 and not (segments[-1]["clip"] == clip and segments[-1]["start"] + W == s):
-            # Carry the root's horizontal position on, then blend from the old path into the new clip.
-            step = out[a - 1, list(root_xz)] - out[a - 2, list(root_xz)]
-            piece[:, list(root_xz)] += out[a - 1, list(root_xz)] + step - piece[0, list(root_xz)]
-            if len(piece) > N:
-                piece = join(out[:a], piece, N)
-            joins.append(a)
+        runs_on = i > 0 and segments[-1]["clip"] == clip and segments[-1]["start"] + W == s
+        turn = segments[-1]["turn"] if runs_on else 0.0
+        if i > 0 and not runs_on and len(rcols) == 3:
+            was, now = (Rotation.from_euler(order, x[rcols], degrees=True).as_matrix()
+                        for x in (out[a - 1], clips[clip][s]))
+            turn = float(_heading(was, up) - _heading(now, up))
+        # The piece with the frame before it when the clip runs on (so that it turns and moves on
+        # from where the output is), W > N so there are always N + 1 frames to blend into.
+        first = s - 1 if runs_on else s
+        piece = _turn(clips[clip][first:s + max(w, N + 1)].copy(), names, up, root_xz, turn,
+                      out[a - 1] if i > 0 else clips[clip][s])
+        if runs_on:
+            piece = piece[1:] + np.where(np.isin(np.arange(len(names)), h), out[a - 1] - piece[0], 0.0)
         elif i > 0:
-            piece[:, list(root_xz)] += out[a - 1, list(root_xz)] - clips[clip][s - 1, list(root_xz)]
+            # Carry the root's horizontal position on, then blend from the old path into the new clip.
+            step = out[a - 1, h] - out[a - 2, h]
+            piece[:, h] += out[a - 1, h] + step - piece[0, h]
+            piece = join(out[:a], piece, N)
+            joins.append(a)
         out[a:a + w] = piece[:w]
-        segments.append({"clip": clip, "start": s, "frames": w, "at": a, "match_rms_deg": float(cost[i][path[i]])})
+        segments.append({"clip": clip, "start": s, "frames": w, "at": a, "turn_deg": float(np.degrees(turn)),
+                         "turn": turn, "match_rms_deg": float(cost[i][path[i]])})
+    for sg in segments:
+        del sg["turn"]
     err = np.sqrt(np.mean((out[:, cols] - target) ** 2))
     report = {"frames": T, "segment_frames": W, "blend_frames": N, "period_s": period,
               "segments": len(segments), "joins": joins, "target_rms_deg": float(err)}

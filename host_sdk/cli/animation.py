@@ -114,7 +114,8 @@ def run_splice(args) -> int:
         library.append(Motion(base.skeleton, motion.root, motion.rotations, base.frame_time).to_bvh(unit_m))
     root = library[0].joints[0].channels
     horizontal = tuple(root.index(f"{a}position") for a in "XYZ" if a != "XYZ"[base.skeleton.up])
-    result = splice([b.frames for b in library], names, base.frame_time, keys, root_xz=horizontal)
+    result = splice([b.frames for b in library], names, base.frame_time, keys, root_xz=horizontal,
+                    up=base.skeleton.up)
     write_bvh(Bvh(library[0].joints, result.frames, base.frame_time), out)
     report = {"clips": args.clips, "target": args.target, "output": str(out), "units_m": unit_m,
               "units_from": units, **result.report, "pieces": result.segments}

@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 import pytest
 
 from host_sdk.animation import AnimationError
@@ -133,3 +134,38 @@ def test_cli_splice(tmp_path, cmu, capsys):
     assert "differ" in capsys.readouterr().err
     assert main(["splice", str(CMU_CLIP), "--target", str(keys), "--out", str(keys)]) == 1
     assert "never overwritten" in capsys.readouterr().err
+
+
+def test_a_join_carries_on_the_heading_and_the_path(cmu):
+    motion, lib = cmu
+    names = channel_names(lib)
+    cols = [names.index(c) for c in LEGS]
+    turn = Rotation.from_euler("Y", 90, degrees=True).as_matrix()
+    rotations = motion.rotations.copy()
+    rotations[:, 0] = turn @ rotations[:, 0]
+    turned = Motion(motion.skeleton, motion.root @ turn.T, rotations, motion.frame_time).to_bvh(CMU_UNIT_M)
+    # The library: the first half of the walk as it was, the second half turned a quarter round.
+    clips = [lib.frames[:640], turned.frames[640:]]
+    slow = motion.resampled(motion.frame_time, 0.8).to_bvh(CMU_UNIT_M).frames
+    keys = Keys(np.arange(25) * 0.1, LEGS, slow[600:900:12][:, cols])
+    r = splice(clips, names, motion.frame_time, keys)
+    assert {s["clip"] for s in r.segments} == {0, 1}, "the path must use both clips"
+
+    def heading(frames):
+        R = Rotation.from_euler("ZYX", frames[:, 3:6], degrees=True).as_matrix()
+        return np.unwrap(np.arctan2(R[:, 0, 2], R[:, 2, 2]))
+
+    within = max(np.abs(np.diff(heading(c))).max() for c in clips)
+    out = heading(r.frames)
+    # The quadratic run-on of a turning walk and the blend out of it may turn a little faster
+    # than the clips ever do, never by the quarter turn between the clips.
+    assert np.abs(np.diff(out)).max() <= 1.5 * within
+    n = r.report["blend_frames"] + 1
+    span = max(np.abs(heading(c)[n:] - heading(c)[:-n]).max() for c in clips)  # the clips' own turn over n frames
+    for j in r.report["joins"]:
+        assert abs(out[j + n - 1] - out[j - 1]) <= span
+    # The root travels on: its horizontal acceleration where two clips of different pace meet stays
+    # near the clips' own largest (measured 1.24 times it here; a hard cut without the carry is a jump
+    # of metres).
+    v_within = max(np.abs(np.diff(c[:, [0, 2]], 2, axis=0)).max() for c in clips)
+    assert np.abs(np.diff(r.frames[:, [0, 2]], 2, axis=0)).max() <= 1.5 * v_within
