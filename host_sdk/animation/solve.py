@@ -118,6 +118,14 @@ class _Model:
         axes = np.einsum("jab,jkb->jka", parent_world, local_axes)
         return pos, world, axes
 
+    def sparsity(self) -> np.ndarray:
+        """(M, n) bool: which parameters move each marker (the root's always, a joint's if an ancestor)."""
+        out = np.zeros((len(self.ms.labels), self.n), bool)
+        out[:, :3] = True
+        for j in self.rotating:
+            out[:, self.col[j]:self.col[j] + 3] = self.ancestor[:, j, None]
+        return out
+
     def markers(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pos, world, axes = self.pose(x)
         seg = self.ms.segments
@@ -153,7 +161,8 @@ def _initial(model: _Model, obs: np.ndarray) -> np.ndarray:
     return np.clip(x, model.bounds[0] + 1e-9, model.bounds[1] - 1e-9)
 
 
-def _frame(model: _Model, obs: np.ndarray, x0: np.ndarray, pull: float, max_nfev: int) -> np.ndarray:
+def _frame(model: _Model, obs: np.ndarray, x0: np.ndarray, pull: float, max_nfev: int,
+           jacobian: str = "analytic") -> np.ndarray:
     seen = np.all(np.isfinite(obs), axis=1)
     rows = np.repeat(seen, 3)
     target = obs[seen].ravel()
@@ -170,7 +179,13 @@ def _frame(model: _Model, obs: np.ndarray, x0: np.ndarray, pull: float, max_nfev
         J = model.jacobian(mk, pos, axes)[rows]
         return np.vstack([J, w * np.eye(model.n)[reg]])
 
-    r = least_squares(fun, x0, jac=jac, bounds=model.bounds, method="trf", max_nfev=max_nfev, xtol=1e-9, ftol=1e-9)
+    if jacobian == "sparse-fd":  # scipy's grouped finite differences over the known sparsity
+        pattern = np.vstack([np.repeat(model.sparsity(), 3, axis=0)[rows], np.eye(model.n, dtype=bool)[reg]])
+        r = least_squares(fun, x0, jac="2-point", jac_sparsity=pattern, bounds=model.bounds, method="trf",
+                          tr_solver="lsmr", max_nfev=max_nfev, xtol=1e-9, ftol=1e-9)
+    else:
+        r = least_squares(fun, x0, jac=jac, bounds=model.bounds, method="trf", max_nfev=max_nfev,
+                          xtol=1e-9, ftol=1e-9)
     return r.x
 
 
@@ -191,12 +206,16 @@ def _observations(markers: Markers3D, markerset: MarkerSet, to_skeleton: np.ndar
 
 
 def solve(skeleton: Skeleton, markerset: MarkerSet, markers: Markers3D, to_skeleton: np.ndarray | None = None,
-          pull: float = 1e-6, max_nfev: int = 30) -> tuple[Motion, np.ndarray]:
+          pull: float = 1e-6, max_nfev: int = 30, jacobian: str = "analytic") -> tuple[Motion, np.ndarray]:
     """Markers3D (F, M) -> (Motion at the markers' rate, per-frame marker RMS residual (F,) m).
 
     pull: weight (m² per rad²) of the pull towards the previous frame's angles.
+    jacobian: "analytic", or "sparse-fd" (scipy's finite differences over the Jacobian's sparsity,
+    the benchmark's peer).
     A frame with fewer than 3 markers seen keeps the previous frame's pose.
     """
+    if jacobian not in ("analytic", "sparse-fd"):
+        raise AnimationError(f"jacobian {jacobian!r}: use 'analytic' or 'sparse-fd'")
     model = _Model(skeleton, markerset)
     obs = _observations(markers, markerset, to_skeleton)
     F = markers.n_frames
@@ -207,20 +226,20 @@ def solve(skeleton: Skeleton, markerset: MarkerSet, markers: Markers3D, to_skele
     # a busy machine), so the solve runs it on one thread.
     with threadpool_limits(limits=1, user_api="blas"):
         for f in range(F):
-            x = _solve_frame(model, obs[f], x, pull, max_nfev, xs, rms, f)
+            x = _solve_frame(model, obs[f], x, pull, max_nfev, xs, rms, f, jacobian)
     return _to_motion(model, xs, 1.0 / markers.rate_hz), rms
 
 
 def _solve_frame(model: _Model, obs: np.ndarray, x: np.ndarray | None, pull: float, max_nfev: int,
-                 xs: np.ndarray, rms: np.ndarray, f: int) -> np.ndarray:
+                 xs: np.ndarray, rms: np.ndarray, f: int, jacobian: str) -> np.ndarray:
     """Solves frame f into xs[f] and rms[f] from the previous solution x; returns the new one."""
     seen = np.all(np.isfinite(obs), axis=1)
     if seen.sum() < 3:
         xs[f] = np.zeros(model.n) if x is None else x
         return x
     if x is None:  # the first frame starts cold: more iterations
-        x = _frame(model, obs, _initial(model, obs), pull, 10 * max_nfev)
-    x = _frame(model, obs, x, pull, max_nfev)
+        x = _frame(model, obs, _initial(model, obs), pull, 10 * max_nfev, jacobian)
+    x = _frame(model, obs, x, pull, max_nfev, jacobian)
     xs[f] = x
     mk, _, _ = model.markers(x)
     rms[f] = float(np.sqrt(np.mean(np.sum((mk[seen] - obs[seen]) ** 2, axis=1))))
