@@ -13,7 +13,7 @@ import math
 import numba
 import numpy as np
 
-from .kernels import JIT, _project_one, _residuals, _solve_point
+from .kernels import JIT, project_one, point_residuals, solve_point
 
 __all__ = ["new_points_kernel", "nearest_kernel"]
 
@@ -28,7 +28,7 @@ def _in_view(X, K, dist, R, t, size, max_r2, c, margin):
     y = (R[c, 1, 0] * X[0] + R[c, 1, 1] * X[1] + R[c, 1, 2] * X[2] + t[c, 1]) / zc
     if x * x + y * y >= max_r2[c]:
         return False
-    u, v = _project_one(X[0], X[1], X[2], K, dist, R, t, c)
+    u, v = project_one(X[0], X[1], X[2], K, dist, R, t, c)
     return (u >= -0.5 + margin) and (u <= size[c, 0] - 0.5 - margin) and (v >= -0.5 + margin) \
         and (v <= size[c, 1] - 0.5 - margin)
 
@@ -151,16 +151,16 @@ def new_points_kernel(uv, xn, start, free, K, dist, R, t, size, max_r2, epipolar
             use[c] = True
             hu[c, 0, 0], hu[c, 0, 1] = uv[d, 0], uv[d, 1]
             hx[c, 0, 0], hx[c, 0, 1] = xn[d, 0], xn[d, 1]
-        if not _solve_point(hx, 0, use, K, R, t, X):
+        if not solve_point(hx, 0, use, K, R, t, X):
             continue
-        if _residuals(hu, 0, use, X, K, dist, R, t, res) > max_px:
+        if point_residuals(hu, 0, use, X, K, dist, R, t, res) > max_px:
             continue  # behind a camera, or the rays miss each other
         hdet[h, a] = i
         hdet[h, b] = j
         for c in range(C):
             if c == a or c == b:
                 continue
-            u, v = _project_one(X[0], X[1], X[2], K, dist, R, t, c)
+            u, v = project_one(X[0], X[1], X[2], K, dist, R, t, c)
             if not (math.isfinite(u) and math.isfinite(v)):
                 continue
             best = g2
@@ -181,8 +181,8 @@ def new_points_kernel(uv, xn, start, free, K, dist, R, t, size, max_r2, epipolar
                 nv += 1
                 hu[c, 0, 0], hu[c, 0, 1] = uv[d, 0], uv[d, 1]
                 hx[c, 0, 0], hx[c, 0, 1] = xn[d, 0], xn[d, 1]
-        _solve_point(hx, 0, use, K, R, t, X)
-        worst = _residuals(hu, 0, use, X, K, dist, R, t, res)
+        solve_point(hx, 0, use, K, R, t, X)
+        worst = point_residuals(hu, 0, use, X, K, dist, R, t, res)
         while worst > max_px and nv > 2:
             drop = -1
             wr = -1.0
@@ -195,8 +195,8 @@ def new_points_kernel(uv, xn, start, free, K, dist, R, t, size, max_r2, epipolar
             use[drop] = False
             hdet[h, drop] = -1
             nv -= 1
-            _solve_point(hx, 0, use, K, R, t, X)
-            worst = _residuals(hu, 0, use, X, K, dist, R, t, res)
+            solve_point(hx, 0, use, K, R, t, X)
+            worst = point_residuals(hu, 0, use, X, K, dist, R, t, res)
         if worst > max_px:
             hdet[h, :] = -1
             continue

@@ -84,7 +84,7 @@ def undistort_kernel(uv, cam, K, dist):
 
 
 @numba.njit(**JIT)
-def _project_one(X0, X1, X2, K, d, R, t, c):
+def project_one(X0, X1, X2, K, d, R, t, c):
     """World point -> camera c's distorted pixel; NaN behind it."""
     zc = R[c, 2, 0] * X0 + R[c, 2, 1] * X1 + R[c, 2, 2] * X2 + t[c, 2]
     if not zc > 1e-6:
@@ -115,7 +115,7 @@ def project_kernel(X, K, dist, R, t, max_r2):
             yc = (R[c, 1, 0] * X[i, 0] + R[c, 1, 1] * X[i, 1] + R[c, 1, 2] * X[i, 2] + t[c, 1]) / zc
             if xc * xc + yc * yc >= max_r2[c]:
                 continue
-            out[c, i, 0], out[c, i, 1] = _project_one(X[i, 0], X[i, 1], X[i, 2], K, dist, R, t, c)
+            out[c, i, 0], out[c, i, 1] = project_one(X[i, 0], X[i, 1], X[i, 2], K, dist, R, t, c)
     return out
 
 
@@ -136,7 +136,7 @@ def _solve3(a00, a01, a02, a11, a12, a22, b0, b1, b2):
 
 
 @numba.njit(**JIT)
-def _solve_point(xn, i, use, K, R, t, X):
+def solve_point(xn, i, use, K, R, t, X):
     """Linear solve + Gauss-Newton for point i over the cameras in use (bool (C,)); writes X (3,);
     False if singular."""
     C = use.shape[0]
@@ -204,14 +204,14 @@ def _solve_point(xn, i, use, K, R, t, X):
 
 
 @numba.njit(**JIT)
-def _residuals(uv, i, use, X, K, dist, R, t, res):
+def point_residuals(uv, i, use, X, K, dist, R, t, res):
     """Distorted-pixel residual of X per camera in use into res (C,); returns the largest."""
     worst = 0.0
     for c in range(use.shape[0]):
         res[c] = np.nan
         if not use[c]:
             continue
-        u, v = _project_one(X[0], X[1], X[2], K, dist, R, t, c)
+        u, v = project_one(X[0], X[1], X[2], K, dist, R, t, c)
         e = math.sqrt((u - uv[c, i, 0]) ** 2 + (v - uv[c, i, 1]) ** 2)
         if not math.isfinite(e):
             e = 1e9  # behind the camera: the worst there is
@@ -237,9 +237,9 @@ def _triangulate_range(lo, hi, uv, xn, K, dist, R, t, min_views, max_px, points,
             n += use[c]
         if n < min_views:
             continue
-        if not _solve_point(xn, i, use, K, R, t, X):
+        if not solve_point(xn, i, use, K, R, t, X):
             continue
-        worst = _residuals(uv, i, use, X, K, dist, R, t, res)
+        worst = point_residuals(uv, i, use, X, K, dist, R, t, res)
         while max_px > 0 and worst > max_px and n > min_views:
             best = np.inf
             drop = -1
@@ -249,9 +249,9 @@ def _triangulate_range(lo, hi, uv, xn, K, dist, R, t, min_views, max_px, points,
                 for j in range(C):
                     trial[j] = use[j]
                 trial[c] = False
-                if not _solve_point(xn, i, trial, K, R, t, Xt):
+                if not solve_point(xn, i, trial, K, R, t, Xt):
                     continue
-                w = _residuals(uv, i, trial, Xt, K, dist, R, t, rt)
+                w = point_residuals(uv, i, trial, Xt, K, dist, R, t, rt)
                 if w < best:
                     best = w
                     drop = c
@@ -259,8 +259,8 @@ def _triangulate_range(lo, hi, uv, xn, K, dist, R, t, min_views, max_px, points,
                 break
             use[drop] = False
             n -= 1
-            _solve_point(xn, i, use, K, R, t, X)
-            worst = _residuals(uv, i, use, X, K, dist, R, t, res)
+            solve_point(xn, i, use, K, R, t, X)
+            worst = point_residuals(uv, i, use, X, K, dist, R, t, res)
         if max_px > 0 and worst > max_px:
             continue
         points[i, 0], points[i, 1], points[i, 2] = X[0], X[1], X[2]

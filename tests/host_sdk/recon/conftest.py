@@ -18,7 +18,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "geometry"))
 from test_wand import WAND, intrinsics_only, rendered, write_take  # noqa: E402
 
-from host_sdk.cli.calibrate_extrinsics import MAX_WAND_BLOBS, blobs_from_take  # noqa: E402
+from host_sdk.geometry.observations import MAX_WAND_BLOBS, blobs_from_take  # noqa: E402
 from host_sdk.geometry.ground import LFrameGeometry, ground_from_blobs  # noqa: E402
 from host_sdk.geometry.wand import calibrate_wand, label_wand_blobs  # noqa: E402
 from host_sdk.io.take import Take  # noqa: E402
