@@ -50,8 +50,9 @@ def run(args) -> int:
                 bar.update(done - bar.n)
 
         try:
-            # A simulated scene may render behind real time: wait for its frames as record does.
-            deadline = 10.0 + args.seconds if rig.lags_real_time else 2.0
+            # A diagnostic waits for late frames rather than call them dropped: as long as the run again
+            # (software cameras on a loaded host fall behind by a share of it), a scene rig as record does.
+            deadline = 10.0 + args.seconds if rig.lags_real_time else 2.0 + args.seconds
             cap = capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, seconds=args.seconds, deadline_s=deadline,
                           progress=progress)
         finally:
