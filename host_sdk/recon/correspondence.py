@@ -90,7 +90,7 @@ def flatten(centroids: Sequence[np.ndarray | None], pack: CameraPack) -> tuple[n
     uv = np.ascontiguousarray(np.concatenate(rows)) if start[-1] else np.zeros((0, 2))
     ok = np.all(np.isfinite(uv), axis=1)
     uv[~ok] = np.nan
-    xn = pack.undistort(uv, np.repeat(np.arange(len(rows)), counts))
+    xn = pack.undistort(uv, start)
     return uv, xn, start
 
 

@@ -31,56 +31,79 @@ _FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
 @numba.njit(fastmath=_FAST, **JIT)
-def _undistort_range(lo, hi, uv, cam, K, dist, out):
-    """Rows lo..hi-1 of (N, 2) distorted pixels, (N,) camera index -> out (N, 2) undistorted
-    normalised (NaN kept). Newton's method on the forward model, from one fixed-point step."""
-    for i in range(lo, hi):
-        c = cam[i]
-        yd = (uv[i, 1] - K[c, 1, 2]) / K[c, 1, 1]
-        xd = (uv[i, 0] - K[c, 0, 2] - K[c, 0, 1] * yd) / K[c, 0, 0]
-        k1, k2, p1, p2, k3 = dist[c, 0], dist[c, 1], dist[c, 2], dist[c, 3], dist[c, 4]
+def _undistort_run(u, v, xout, yout, fx, fy, cx, cy, skew, k1, k2, p1, p2, k3):
+    """One camera's pixels (u, v) -> undistorted normalised (xout, yout): the same constants for
+    the whole loop and no branch in it, so that it runs on the vector units."""
+    for i in range(u.shape[0]):
+        yd = (v[i] - cy) / fy
+        xd = (u[i] - cx - skew * yd) / fx
         rd2 = xd * xd + yd * yd
-        inv = 1.0 / (1.0 + rd2 * (k1 + rd2 * (k2 + rd2 * k3)))
+        inv = 1.0 / (1.0 + rd2 * (k1 + rd2 * (k2 + rd2 * k3)))  # one fixed-point step: a start near the root
         x, y = xd * inv, yd * inv
         for _ in range(_NEWTON):
             r2 = x * x + y * y
             radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
             dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-            fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
-            fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
+            fxr = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xd
+            fyr = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - yd
             a = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
             b = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y  # = d fy / d x
             e = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
             inv_det = 1.0 / (a * e - b * b)
-            x -= (e * fx - b * fy) * inv_det
-            y -= (a * fy - b * fx) * inv_det
-        out[i, 0] = x
-        out[i, 1] = y
+            x -= (e * fxr - b * fyr) * inv_det
+            y -= (a * fyr - b * fxr) * inv_det
+        xout[i] = x
+        yout[i] = y
 
 
-_CHUNK = 512  # rows per parallel task; below _PARALLEL rows one thread is quicker than waking others
+@numba.njit(**JIT)
+def _undistort_cam(u, v, xout, yout, K, dist, c):
+    _undistort_run(u, v, xout, yout, K[c, 0, 0], K[c, 1, 1], K[c, 0, 2], K[c, 1, 2], K[c, 0, 1], dist[c, 0],
+                   dist[c, 1], dist[c, 2], dist[c, 3], dist[c, 4])
+
+
+_CHUNK = 512  # points per parallel task; below _PARALLEL points one thread is quicker than waking others
 _PARALLEL = 8192
 
 
 @numba.njit(**JIT)
-def _undistort_serial(uv, cam, K, dist):
-    out = np.empty((uv.shape[0], 2))
-    _undistort_range(0, uv.shape[0], uv, cam, K, dist, out)
+def _undistort_serial(uv, start, K, dist):
+    """(D, 2) pixels, rows start[c]..start[c+1]-1 of camera c -> (D, 2) normalised."""
+    u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
+    x, y = np.empty_like(u), np.empty_like(v)
+    for c in range(start.shape[0] - 1):
+        a, b = start[c], start[c + 1]
+        _undistort_cam(u[a:b], v[a:b], x[a:b], y[a:b], K, dist, c)
+    out = np.empty_like(uv)
+    out[:, 0] = x
+    out[:, 1] = y
     return out
 
 
 @numba.njit(parallel=True, **JIT)
-def _undistort_parallel(uv, cam, K, dist):
-    n = uv.shape[0]
-    out = np.empty((n, 2))
-    for k in numba.prange((n + _CHUNK - 1) // _CHUNK):
-        _undistort_range(k * _CHUNK, min(n, (k + 1) * _CHUNK), uv, cam, K, dist, out)
+def _undistort_parallel(uv, start, K, dist):
+    u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
+    x, y = np.empty_like(u), np.empty_like(v)
+    C = start.shape[0] - 1
+    n_chunks = np.empty(C + 1, np.int64)  # chunk offsets, camera by camera
+    n_chunks[0] = 0
+    for c in range(C):
+        n_chunks[c + 1] = n_chunks[c] + (start[c + 1] - start[c] + _CHUNK - 1) // _CHUNK
+    for k in numba.prange(n_chunks[C]):
+        c = np.searchsorted(n_chunks, k, side="right") - 1
+        a = start[c] + (k - n_chunks[c]) * _CHUNK
+        b = min(start[c + 1], a + _CHUNK)
+        _undistort_cam(u[a:b], v[a:b], x[a:b], y[a:b], K, dist, c)
+    out = np.empty_like(uv)
+    out[:, 0] = x
+    out[:, 1] = y
     return out
 
 
-def undistort_kernel(uv, cam, K, dist):
-    """(N, 2) distorted pixels, (N,) camera index -> (N, 2) undistorted normalised (NaN kept)."""
-    return (_undistort_parallel if len(uv) >= _PARALLEL else _undistort_serial)(uv, cam, K, dist)
+def undistort_kernel(uv, start, K, dist):
+    """(D, 2) distorted pixels, camera c's rows start[c]..start[c+1]-1 -> (D, 2) undistorted
+    normalised (NaN kept). Newton's method on the forward model, from one fixed-point step."""
+    return (_undistort_parallel if len(uv) >= _PARALLEL else _undistort_serial)(uv, start, K, dist)
 
 
 @numba.njit(**JIT)

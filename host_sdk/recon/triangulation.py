@@ -62,9 +62,10 @@ class CameraPack:
         """(C, 3) optical centres, world metres."""
         return -np.einsum("cji,cj->ci", self.R, self.t)
 
-    def undistort(self, uv: np.ndarray, cam: np.ndarray) -> np.ndarray:
-        """(N, 2) pixels, (N,) camera index -> (N, 2) undistorted normalised coordinates."""
-        return undistort_kernel(np.ascontiguousarray(uv, dtype=float), np.ascontiguousarray(cam, dtype=np.int64),
+    def undistort(self, uv: np.ndarray, start: np.ndarray) -> np.ndarray:
+        """(D, 2) pixels, camera c's rows start[c]..start[c+1]-1 ((C + 1,) offsets) -> (D, 2)
+        undistorted normalised coordinates."""
+        return undistort_kernel(np.ascontiguousarray(uv, dtype=float), np.ascontiguousarray(start, dtype=np.int64),
                                 self.K, self.dist)
 
     def project(self, X: np.ndarray) -> np.ndarray:
@@ -127,8 +128,7 @@ def triangulate_many(obs: np.ndarray, cameras: CameraPack | Sequence[CameraModel
     if min_views < 2:
         raise ReconError(f"triangulate_many: min_views must be at least 2, got {min_views}")
     C, N = obs.shape[:2]
-    cam = np.repeat(np.arange(C), N)
-    xn = pack.undistort(obs.reshape(-1, 2), cam).reshape(C, N, 2)
+    xn = pack.undistort(obs.reshape(-1, 2), np.arange(C + 1) * N).reshape(C, N, 2)
     pts, res, used, ray_m, angle = triangulate_kernel(np.ascontiguousarray(obs), xn, pack.K, pack.dist, pack.R,
                                                       pack.t, int(min_views), float(max_px))
     with np.errstate(invalid="ignore"):

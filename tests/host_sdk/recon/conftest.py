@@ -22,16 +22,8 @@ from host_sdk.geometry.observations import MAX_WAND_BLOBS, blobs_from_take  # no
 from host_sdk.geometry.ground import LFrameGeometry, ground_from_blobs  # noqa: E402
 from host_sdk.geometry.wand import calibrate_wand, label_wand_blobs  # noqa: E402
 from host_sdk.io.take import Take  # noqa: E402
-from host_sdk.vision import RigDetector  # noqa: E402
-from hw_mocks.scene import Scene  # noqa: E402
-from hw_mocks.scene.layout import ring_layout  # noqa: E402
 from hw_mocks.scene.wand import LFRAME_ARMS_M  # noqa: E402
-from hw_mocks.scene_render import render_take  # noqa: E402
-from sync.types import Frame  # noqa: E402
-
-WALK_RATE = 240.0
-WALK_FRAMES = 120   # half a second: every limb through a good part of its swing; the long tests take more
-
+from recon_data import WALK_FRAMES, render_walk  # noqa: E402
 
 @pytest.fixture(scope="session")
 def world(tmp_path_factory):
@@ -46,20 +38,6 @@ def world(tmp_path_factory):
     geometry = LFrameGeometry(*LFRAME_ARMS_M, marker_height_m=0.012)
     solved, _, _ = ground_from_blobs(blobs_from_take(lframe_take, MAX_WAND_BLOBS), result.cameras, geometry)
     return cams, solved
-
-
-def render_walk(n_frames: int, rate: float = WALK_RATE, seed: int = 0):
-    """-> (true cameras, scene, times (F,), [{camera: Detections}], [[ViewTruth per camera]])."""
-    cams = ring_layout(8)
-    scene = Scene.default(lframe=False, seed=seed)
-    times = np.arange(n_frames) / rate
-    detector = RigDetector()
-    dets, truths = [], []
-    for k, (t, images, tr) in enumerate(render_take(scene, cams, times, seed=seed)):
-        t_us = int(round(t * 1e6))
-        dets.append({c.name: detector(Frame(c.name, k, t_us, 0, img)) for c, img in zip(cams, images)})
-        truths.append(tr)
-    return cams, scene, times, dets, truths
 
 
 @pytest.fixture(scope="session")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import WALK_RATE, render_walk
+from recon_data import WALK_RATE, render_walk
 from host_sdk.markers import Markers3D
 from host_sdk.recon import CameraPack, Reconstructor, fill_gaps, load_markerset, triangulate_many
 from host_sdk.recon.offline import assemble

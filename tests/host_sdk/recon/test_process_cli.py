@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import WALK_RATE
+from recon_data import WALK_RATE
 from host_sdk.cli.main import main
 from host_sdk.geometry.calibration import Calibration
 from host_sdk.geometry.camera import CameraModel

@@ -31,7 +31,7 @@ def test_undistortion_matches_opencv():
     obs = observe(X, 0.0)
     pack = CameraPack.from_cameras(CAMS)
     C, N = obs.shape[:2]
-    ours = pack.undistort(obs.reshape(-1, 2), np.repeat(np.arange(C), N)).reshape(C, N, 2)
+    ours = pack.undistort(obs.reshape(-1, 2), np.arange(C + 1) * N).reshape(C, N, 2)
     ref = np.stack([c.undistort_points(o) for c, o in zip(CAMS, obs)])
     assert np.array_equal(np.isnan(ours), np.isnan(ref))
     assert np.nanmax(np.abs(ours - ref)) < 1e-12
