@@ -25,16 +25,11 @@ A TOML definition (lengths in its ``units``; angles in degrees)::
 
 from __future__ import annotations
 
-import sys
+import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 from host_sdk.io.bvh import Bvh, BvhJoint
 from host_sdk.io.units import UnitsError, parse_units
