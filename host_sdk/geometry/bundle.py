@@ -225,6 +225,7 @@ class _Reduced:
         self.weight, self.loss, self.f_scale = weight, loss, f_scale
         self._key: bytes | None = None
         self._S = None
+        self._points_at = self.points
 
     def _linearise(self, x: np.ndarray, X: np.ndarray, want_camera: bool = True, groups=slice(None)):
         """X (G', M, 3) points of the groups given -> r (C, G', M, 2), Jp (C, G', M, 2, 3), Jc
@@ -274,7 +275,7 @@ class _Reduced:
         A = A.reshape(G, 3 * M, 3 * M) + 1e-12 * np.eye(3 * M)
         return A, gm.reshape(G, 3 * M), H
 
-    def solve_points(self, x: np.ndarray, max_iter: int = 10, tol: float = 1e-7):
+    def solve_points(self, x: np.ndarray, max_iter: int = 10, tol: float = 1e-7, want_camera: bool = True):
         """Points for cameras x by IRLS Gauss-Newton steps from the predicted solution -> linearisation at them."""
         X = self.points
         if self._S is not None:      # first-order prediction from the last Jacobian: d points / d cameras
@@ -289,33 +290,47 @@ class _Reduced:
             active = active[np.max(np.abs(step), axis=1) >= tol]
             if not len(active):
                 break
-        lin = self._linearise(x, X)
+        lin = self._linearise(x, X, want_camera)
         log.debug("points solved in %d iterations, %d groups short of %.0e m", it + 1, len(active), tol)
         self.points = X
         return lin
 
-    def _at(self, x: np.ndarray):
+    def _cost2(self, r: np.ndarray, rd: np.ndarray) -> float:
+        """-> sum f_scale^2 rho(z) over reprojection and distance residuals: twice least_squares' cost."""
+        fs = self.f_scale
+        return fs * fs * float(np.sum(_rho(self.loss, (r / fs) ** 2)) + np.sum(_rho(self.loss, (rd / fs) ** 2)))
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        """-> f (n + 1,) = [0, ..., 0, sqrt(cost2)]: only the cost, from the points solved for x.
+
+        least_squares reads f alone at every trial point, and f with the Jacobian only at the points it
+        accepts (its gradient is J' f there); jac() turns the reduced system into a J whose J' f is the
+        reduced gradient for exactly this f. A trial step it rejects, and the last evaluation that ends
+        the run, so cost no Schur complement."""
         key = x.tobytes()
         if key != self._key:
-            self._cache = self._compressed(x)
-            self._key = key
-        return self._cache
+            r, _, _, rd, _ = self.solve_points(x, want_camera=False)
+            self._f = np.zeros(self.cams.n + 1)
+            self._f[-1] = np.sqrt(self._cost2(r, rd))
+            self._key, self._points_at = key, self.points
+        return self._f
 
-    def _compressed(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """-> f (n + 1,), J (n + 1, n): the reduced problem at x, compressed to n + 1 rows.
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        """-> J (n + 1, n): the reduced problem at x, compressed to n + 1 rows, for fun(x)'s f.
 
         With w = rho'(z) (IRLS weights), the reduced camera system M = J_r' W J_r (the Schur complement
-        Jc' W Jc - B' A^-1 B, never forming J_r) and gradient b = J_r' W r give J = [R; 0] with
-        R' R = M and f = [R'^-1 b; e], e chosen so that |f|^2 = sum f_scale^2 rho(z), the robust cost.
-        least_squares then sees exactly the cost, its gradient and a Gauss-Newton model, in n + 1 rows
+        Jc' W Jc - B' A^-1 B, never forming J_r) and gradient b = J_r' W r give [R; 0] with R' R = M and
+        z = [R'^-1 b; e], e chosen so that |z|^2 = sum f_scale^2 rho(z), the robust cost. The Householder
+        reflection H taking z onto f (|z| = |f|) makes J = H [R; 0]: J' J = M and J' f = R' z_1..n = b.
+        least_squares thus sees exactly the cost, its gradient and a Gauss-Newton model, in n + 1 rows
         instead of one per observation. (e is real: b' M^-1 b <= sum w r^2 <= the cost, rho concave.)
         """
         import scipy.linalg as sl
 
-        r, Jp, Jc, rd, u = self.solve_points(x)
+        f = self.fun(x)
+        self.points = self._points_at
+        r, Jp, Jc, rd, u = self._linearise(x, self.points)
         G, M, n = self.G, self.M, self.cams.n
-        fs2 = self.f_scale ** 2
-        cost2 = fs2 * (np.sum(_rho(self.loss, (r / self.f_scale) ** 2)) + np.sum(_rho(self.loss, (rd / self.f_scale) ** 2)))
         A, gp, w = self._normal(r, Jp, rd, u)
         B = np.zeros((G, M, 3, n))
         Mc = np.zeros((n, n))
@@ -337,14 +352,13 @@ class _Reduced:
         Mr = 0.5 * (Mr + Mr.T) + 1e-12 * np.trace(Mr) / max(n, 1) * np.eye(n)
         R = sl.cholesky(Mr, lower=False)
         head = sl.solve_triangular(R, b, trans="T", lower=False)
-        e = np.sqrt(max(cost2 - head @ head, 0.0))
-        return np.r_[head, e], np.vstack([R, np.zeros((1, n))])
-
-    def fun(self, x: np.ndarray) -> np.ndarray:
-        return self._at(x)[0]
-
-    def jac(self, x: np.ndarray) -> np.ndarray:
-        return self._at(x)[1]
+        z = np.r_[head, np.sqrt(max(f[-1] ** 2 - head @ head, 0.0))]
+        J = np.vstack([R, np.zeros((1, n))])
+        v = z - f
+        vv = v @ v
+        if vv > 1e-30 * max(f @ f, 1e-300):
+            J -= np.outer(v, (2.0 / vv) * (v @ J))
+        return J
 
 
 class _Full:
@@ -397,12 +411,29 @@ class _Full:
         return sp.csr_matrix((np.concatenate(data), self.indices, self.indptr), shape=(self.rows, self.n))
 
 
+COARSE_GROUPS = 400  # groups in the first coarse level; each further level holds 8 times as many
+
+
+def _coarse_levels(G: int, first: int) -> list[np.ndarray]:
+    """G groups -> indices of the nested, evenly strided subsets solved before all G (none when G is small).
+
+    The reduced method's cost per evaluation is linear in groups, and most evaluations are spent
+    walking from the start to the basin of the minimum: those steps are taken on a subset, so that
+    the full problem starts next to its minimum and needs only its last few evaluations. The result
+    is the full problem's minimum (all groups), not the subset's."""
+    levels, n = [], first
+    while first > 0 and 2 * n <= G:
+        levels.append(np.unique(np.linspace(0, G - 1, n).round().astype(int)))
+        n *= 8
+    return levels
+
+
 def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.ndarray,
                   fixed_cameras: Sequence[int] = (0,), refine_intrinsics: bool = False,
                   pairs: np.ndarray | None = None, distances: np.ndarray | None = None,
                   distance_weight: float = 1000.0, loss: str = "soft_l1", f_scale_px: float = 1.0,
                   method: str = "reduced", jac: str = "analytic", max_nfev: int = 100,
-                  ftol: float = 1e-6, xtol: float = 1e-10) -> BundleResult:
+                  ftol: float = 1e-6, xtol: float = 1e-10, coarse_groups: int = COARSE_GROUPS) -> BundleResult:
     """Refine C cameras and G x M points from (C, G, M, 2) distorted-pixel observations (NaN: not seen).
 
     (C, P, 2) observations with (P, 3) points are read as M = 1. points: (G, M, 3) start, metres.
@@ -410,6 +441,9 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
     weighted distance_weight px per metre (1000: 1 mm counts as 1 px). A group takes part only if
     each of its points is seen by two cameras. loss / f_scale_px: robust loss and its scale (px).
     method: 'reduced' or 'full'; jac ('full' only): 'analytic' or '2-point' (finite differences).
+    coarse_groups ('reduced' only): the reduced method first solves evenly strided subsets of the
+    groups (coarse_groups, then 8 times as many, ..., while under half of them), each from the last
+    one's cameras, then all groups (_coarse_levels); 0 solves all groups from the start.
     """
     obs = np.asarray(obs, float)
     points = np.asarray(points, float)
@@ -443,11 +477,21 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
     kw = dict(method="trf", x_scale="jac", loss=loss, f_scale=f_scale_px, max_nfev=max_nfev,
               ftol=ftol, xtol=xtol, gtol=1e-12)
     if method == "reduced":
-        prob = _Reduced(cams, o, p, pairs, dists, distance_weight, loss, f_scale_px)
         # the robust loss is inside the compressed residuals (see _Reduced._compressed)
-        sol = least_squares(prob.fun, cams.pack(), jac=prob.jac, tr_solver="exact", **{**kw, "loss": "linear"})
-        prob._at(sol.x)
-        x_cam, solved = sol.x, prob.points
+        kw_r = {**kw, "loss": "linear"}
+        x_cam, nfev_coarse = cams.pack(), 0
+        seen_o = np.all(np.isfinite(o), axis=3)
+        for sub in _coarse_levels(len(p), coarse_groups):
+            if seen_o[:, sub].sum(axis=(1, 2)).min() < 50:     # a camera barely in the subset: no coarse start
+                break
+            coarse = _Reduced(cams, o[:, sub], p[sub], pairs, dists, distance_weight, loss, f_scale_px)
+            sol = least_squares(coarse.fun, x_cam, jac=coarse.jac, tr_solver="exact", **kw_r)
+            x_cam, nfev_coarse = sol.x, nfev_coarse + sol.nfev
+            log.debug("bundle_adjust: %d of %d groups first: %d evaluations", len(sub), len(p), sol.nfev)
+        prob = _Reduced(cams, o, p, pairs, dists, distance_weight, loss, f_scale_px)
+        sol = least_squares(prob.fun, x_cam, jac=prob.jac, tr_solver="exact", **kw_r)
+        prob.fun(sol.x)
+        x_cam, solved = sol.x, prob._points_at
     else:
         full = _Full(cams, o, pairs, dists, distance_weight)
         x0 = np.r_[cams.pack(), p.ravel()]
@@ -470,6 +514,7 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
     r = residuals[np.isfinite(residuals)]
     rms = float(np.sqrt(np.mean(r * r)))
     log.info("bundle_adjust (%s): %d cameras, %d groups of %d points, %d observations: rms %.4f px after %d "
-             "evaluations (%s)", method, C, int(use.sum()), M, r.size, rms, sol.nfev, sol.message)
+             "evaluations (%s)%s", method, C, int(use.sum()), M, r.size, rms, sol.nfev, sol.message,
+             f", {nfev_coarse} on subsets before" if method == "reduced" and nfev_coarse else "")
     return BundleResult(new, out, residuals, rms, per_cam, int(sol.nfev), int(sol.njev or 0), float(sol.cost),
                         str(sol.message))

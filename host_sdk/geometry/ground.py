@@ -137,11 +137,13 @@ def marker_points(blobs: np.ndarray, cameras: Sequence[CameraModel], max_px: flo
         for c in range(C):
             if c == ref or not ok[c].any():
                 continue
-            # every (reference blob, blob of c) pair at once: (len(ri) * K) two-view points
-            o = np.full((C, len(ri), K, 2), np.nan)
-            o[ref] = blobs[ref, ri][:, None]
-            o[c] = blobs[c][None]
-            err = _worst(triangulate(o.reshape(C, -1, 2), cameras, min_angle_deg=0.0)).reshape(len(ri), K)
+            # every (reference blob, blob of c) pair at once: (len(ri) * K) two-view points, from the two
+            # cameras alone (the other C - 2 would only add empty rows: the cost grew with C^3)
+            o = np.empty((2, len(ri), K, 2))
+            o[0] = blobs[ref, ri][:, None]
+            o[1] = blobs[c][None]
+            err = _worst(triangulate(o.reshape(2, -1, 2), [cameras[ref], cameras[c]],
+                                     min_angle_deg=0.0)).reshape(len(ri), K)
             order = np.argsort(err, axis=1)
             best, second = np.take_along_axis(err, order[:, :2], axis=1).T if K > 1 else (err[:, 0], np.full(len(ri), np.inf))
             good = (best <= max_px) & (second > 3 * best)

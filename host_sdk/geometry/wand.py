@@ -38,7 +38,7 @@ from .essential import relative_pose
 from .triangulate import normalized_observations, triangulate
 
 __all__ = ["Wand", "WandStats", "WandCalibration", "label_wand_blobs", "covisibility", "spanning_tree",
-           "initial_poses", "calibrate_wand", "reject_inconsistent", "pairwise_epipolar_px", "wand_stats", "static_blobs", "label_two_marker_wand"]
+           "initial_poses", "spread_frames", "calibrate_wand", "reject_inconsistent", "pairwise_epipolar_px", "wand_stats", "static_blobs", "label_two_marker_wand"]
 
 log = logging.getLogger(__name__)
 
@@ -321,11 +321,46 @@ def _pair_scale(xa: np.ndarray, xb: np.ndarray, R: np.ndarray, t: np.ndarray, wa
     return wand.length / float(np.median(lengths))
 
 
+MAX_START_FRAMES = 500   # per camera pair: 1500 correspondences pin a pose far below the noise BA removes
+
+
+def spread_frames(xa: np.ndarray, xb: np.ndarray, max_frames: int = MAX_START_FRAMES, grid: int = 6,
+                  seed: int = 0) -> np.ndarray:
+    """(F, M, 2), (F, M, 2) a camera pair's shared wand frames (normalised) -> (n,) indices, n <= max_frames,
+    spread over both images: the frames are binned by where the wand's centre falls in a grid x grid over
+    each image's extent, and taken round-robin over the (cell in a, cell in b) bins, so that a pause or a
+    stretch in one corner of the view does not crowd out the rest."""
+    F = len(xa)
+    if F <= max_frames:
+        return np.arange(F)
+
+    def cell(x):
+        c = np.nanmean(x, axis=1)                                          # (F, 2)
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        ij = np.clip(((c - lo) / np.where(hi > lo, hi - lo, 1.0) * grid).astype(int), 0, grid - 1)
+        return ij[:, 0] * grid + ij[:, 1]
+
+    key = cell(xa) * grid * grid + cell(xb)
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(F)                                             # which frames of a bin come first
+    order = order[np.argsort(key[order], kind="stable")]
+    k = key[order]
+    first = np.r_[0, np.flatnonzero(np.diff(k)) + 1]
+    rank = np.arange(F) - np.repeat(first, np.diff(np.r_[first, F]))       # position within its bin
+    shuffle = rng.permutation(grid ** 4)                                   # bins of one round in random order
+    pick = order[np.lexsort((shuffle[k], rank))[:max_frames]]
+    return np.sort(pick)
+
+
 def initial_poses(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
-                  threshold_px: float = 1.0, avoid: Sequence[tuple[int, int]] = ()
-                  ) -> tuple[list[CameraModel], list[tuple[int, int]]]:
+                  threshold_px: float = 1.0, avoid: Sequence[tuple[int, int]] = (),
+                  max_frames: int = MAX_START_FRAMES) -> tuple[list[CameraModel], list[tuple[int, int]]]:
     """(C, F, M, 2) labelled pixels + cameras (intrinsics used) -> cameras posed in camera 0's frame
-    (metric, from the wand), and the spanning-tree edges used (never one of the camera pairs in avoid)."""
+    (metric, from the wand), and the spanning-tree edges used (never one of the camera pairs in avoid).
+
+    Each edge's essential matrix is estimated from at most max_frames of the pair's shared frames,
+    spread over both images (spread_frames), and so is its scale (the median wand length): the start's
+    cost and memory stay bounded however long the take; bundle adjustment then uses every frame."""
     C, F, M, _ = labelled.shape
     xn = normalized_observations(labelled.reshape(C, F * M, 2), cameras).reshape(C, F, M, 2)
     W = _without(covisibility(labelled), avoid)
@@ -335,12 +370,13 @@ def initial_poses(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wa
     for p, c in edges:
         both = np.all(np.isfinite(xn[p]), axis=(1, 2)) & np.all(np.isfinite(xn[c]), axis=(1, 2))
         f = 0.5 * (cameras[p].K[0, 0] + cameras[c].K[0, 0])
-        rel = relative_pose(xn[p, both].reshape(-1, 2), xn[c, both].reshape(-1, 2), threshold=threshold_px / f)
-        s = _pair_scale(xn[p, both], xn[c, both], rel.R, rel.t, wand)
+        sub = np.flatnonzero(both)[spread_frames(xn[p, both], xn[c, both], max_frames)]
+        rel = relative_pose(xn[p, sub].reshape(-1, 2), xn[c, sub].reshape(-1, 2), threshold=threshold_px / f)
+        s = _pair_scale(xn[p, sub], xn[c, sub], rel.R, rel.t, wand)
         R[c] = rel.R @ R[p]
         t[c] = rel.R @ t[p] + s * rel.t
-        log.info("wand: %s -> %s over %d frames, %d inliers, scale %.4f m", cameras[p].name, cameras[c].name,
-                 int(both.sum()), rel.n_inliers, s)
+        log.info("wand: %s -> %s over %d of %d shared frames, %d inliers, scale %.4f m", cameras[p].name,
+                 cameras[c].name, len(sub), int(both.sum()), rel.n_inliers, s)
     posed = [CameraModel(cam.name, cam.size, cam.K.copy(), cam.dist.copy(), R[c], t[c]) for c, cam in enumerate(cameras)]
     return posed, edges
 
