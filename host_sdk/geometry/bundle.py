@@ -219,36 +219,36 @@ class _Reduced:
                  weight: float, loss: str, f_scale: float):
         self.cams, self.pairs, self.dists = cams, pairs, dists
         self.C, self.G, self.M = obs.shape[:3]
-        self.seen = np.all(np.isfinite(obs), axis=3)                    # (C, G, M)
-        self.obs0 = np.where(self.seen[..., None], obs, 0.0)
+        self.seen = np.ascontiguousarray(np.all(np.isfinite(obs), axis=3))                    # (C, G, M)
+        self.obs0 = np.ascontiguousarray(np.where(self.seen[..., None], obs, 0.0))
+        self.pairs_i = np.ascontiguousarray(pairs, np.int64).reshape(-1, 2)
+        self.dists_f = np.ascontiguousarray(dists, float).reshape(-1)
         self.points = points.copy()
         self.weight, self.loss, self.f_scale = weight, loss, f_scale
         self._key: bytes | None = None
         self._S = None
         self._points_at = self.points
 
-    def _linearise(self, x: np.ndarray, X: np.ndarray, want_camera: bool = True, groups=slice(None)):
-        """X (G', M, 3) points of the groups given -> r (C, G', M, 2), Jp (C, G', M, 2, 3), Jc
-        [C x (G', M, 2, k_c)] or None (zero where unseen); distance residuals rd (G', K) and their
-        d/dX_a u (G', K, 3)."""
+    def _linearise(self, x: np.ndarray, X: np.ndarray):
+        """X (G, M, 3) points -> r (C, G, M, 2), Jp (C, G, M, 2, 3), Jc [C x (G, M, 2, k_c)] (zero where
+        unseen); distance residuals rd (G, K) and their d/dX_a u (G, K, 3)."""
         G, M = X.shape[0], self.M
-        seen, obs0 = self.seen[:, groups], self.obs0[:, groups]
+        seen, obs0 = self.seen, self.obs0
         r = np.empty((self.C, G, M, 2))
         Jp = np.empty((self.C, G, M, 2, 3))
         Jc = []
         flat = X.reshape(-1, 3)
         for c in range(self.C):
-            proj, jc, jp = self.cams.project(x, c, flat, want_camera)
+            proj, jc, jp = self.cams.project(x, c, flat)
             m = seen[c][..., None]
             r[c] = np.where(m, proj.reshape(G, M, 2) - obs0[c], 0.0)
             Jp[c] = np.where(m[..., None], jp.reshape(G, M, 2, 3), 0.0)
-            if want_camera:
-                Jc.append(np.where(m[..., None], jc.reshape(G, M, 2, -1), 0.0))
+            Jc.append(np.where(m[..., None], jc.reshape(G, M, 2, -1), 0.0))
         d = X[:, self.pairs[:, 0]] - X[:, self.pairs[:, 1]]              # (G, K, 3)
         n = np.linalg.norm(d, axis=2)
         rd = self.weight * (n - self.dists)
         u = self.weight * d / np.where(n > 0, n, 1.0)[..., None]
-        return r, Jp, Jc if want_camera else None, rd, u
+        return r, Jp, Jc, rd, u
 
     def _normal(self, r, Jp, rd, u):
         """IRLS normal equations of every group's points for the robust cost -> A (G, 3M, 3M),
@@ -275,30 +275,33 @@ class _Reduced:
         A = A.reshape(G, 3 * M, 3 * M) + 1e-12 * np.eye(3 * M)
         return A, gm.reshape(G, 3 * M), H
 
-    def solve_points(self, x: np.ndarray, max_iter: int = 10, tol: float = 1e-7, want_camera: bool = True):
-        """Points for cameras x by IRLS Gauss-Newton steps from the predicted solution -> linearisation at them."""
+    def solve_points(self, x: np.ndarray, max_iter: int = 10, tol: float = 1e-7) -> float:
+        """Points for cameras x by IRLS Gauss-Newton steps from the predicted solution (compiled:
+        bundle_kernels.point_steps) -> the robust cost sum f_scale^2 rho(z) at them; self.points set."""
+        import cv2
+
+        from .bundle_kernels import LOSS_CODES, point_steps
+
         X = self.points
         if self._S is not None:      # first-order prediction from the last Jacobian: d points / d cameras
             X = self._X_lin + (self._S @ (x - self._x_lin)).reshape(X.shape)
-        X = X.copy()
+        X = np.ascontiguousarray(X, float)
+        parts = [self.cams.unpack(x, c) for c in range(self.C)]
+        R = np.stack([cv2.Rodrigues(p[0])[0] for p in parts])
+        t, K, dist = (np.stack([p[i] for p in parts]).astype(float) for i in (1, 2, 3))
+        args = (R, t, K, dist, self.obs0, self.seen, self.pairs_i, self.dists_f, float(self.weight),
+                LOSS_CODES[self.loss], float(self.f_scale))
         active = np.arange(self.G)      # groups still moving: a few slow ones must not cost the rest
         for it in range(max_iter):
-            lin = self._linearise(x, X[active], want_camera=False, groups=active)
-            A, g, _ = self._normal(lin[0], lin[1], lin[3], lin[4])
-            step = -np.linalg.solve(A, g[..., None])[..., 0]
-            X[active] += step.reshape(-1, self.M, 3)
-            active = active[np.max(np.abs(step), axis=1) >= tol]
+            step, _ = point_steps(X, active, *args)
+            X[active] += step
+            active = active[np.max(np.abs(step), axis=(1, 2)) >= tol]
             if not len(active):
                 break
-        lin = self._linearise(x, X, want_camera)
+        _, costs = point_steps(X, np.arange(self.G), *args)
         log.debug("points solved in %d iterations, %d groups short of %.0e m", it + 1, len(active), tol)
         self.points = X
-        return lin
-
-    def _cost2(self, r: np.ndarray, rd: np.ndarray) -> float:
-        """-> sum f_scale^2 rho(z) over reprojection and distance residuals: twice least_squares' cost."""
-        fs = self.f_scale
-        return fs * fs * float(np.sum(_rho(self.loss, (r / fs) ** 2)) + np.sum(_rho(self.loss, (rd / fs) ** 2)))
+        return float(costs.sum())
 
     def fun(self, x: np.ndarray) -> np.ndarray:
         """-> f (n + 1,) = [0, ..., 0, sqrt(cost2)]: only the cost, from the points solved for x.
@@ -309,9 +312,9 @@ class _Reduced:
         the run, so cost no Schur complement."""
         key = x.tobytes()
         if key != self._key:
-            r, _, _, rd, _ = self.solve_points(x, want_camera=False)
+            cost2 = self.solve_points(x)
             self._f = np.zeros(self.cams.n + 1)
-            self._f[-1] = np.sqrt(self._cost2(r, rd))
+            self._f[-1] = np.sqrt(cost2)
             self._key, self._points_at = key, self.points
         return self._f
 
