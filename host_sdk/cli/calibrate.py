@@ -1,5 +1,5 @@
 """`mocap-rig calibrate`: the calibration command group; `intrinsics` lives here, `wand` and
-`ground` in calibrate_extrinsics.py.
+`ground` in calibrate_extrinsics.py, `dlt` in calibrate_dlt.py.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from host_sdk.errors import UsageError
 from host_sdk.geometry.calibration import QualityGates
 from host_sdk.geometry.errors import CalibrationError
 
-from . import calibrate_extrinsics
+from . import calibrate_dlt, calibrate_extrinsics
 from .common import add_subcommands, emit
 
 __all__ = ["add_parser", "expand_images", "gates_from_args", "check_number", "check_outputs"]
@@ -26,12 +26,13 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".pp
 
 def add_parser(sub) -> None:
     p = sub.add_parser("calibrate", help="calibrate cameras: intrinsics (chessboard/ChArUco), wand extrinsics, "
-                                         "ground plane")
+                                         "ground plane, DLT from surveyed points")
     csub = p.add_subparsers(dest="calibrate_command", metavar="SUBCOMMAND")
     csub.required = True
     _add_intrinsics(csub)
     calibrate_extrinsics.add_commands(csub)
-    add_subcommands(csub, "calibrate")  # e.g. a package's `calibrate dlt`
+    calibrate_dlt.add_commands(csub)
+    add_subcommands(csub, "calibrate")  # a package's own calibrate subcommands
 
 
 def add_gate_args(p, min_coverage: float | None = None) -> None:

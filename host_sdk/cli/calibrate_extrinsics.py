@@ -21,6 +21,7 @@ from host_sdk.errors import UsageError
 from host_sdk.geometry.observations import blobs_from_take
 
 from .common import emit
+from .progress import progress_bar
 
 __all__ = ["add_commands", "run_wand", "run_ground"]
 
@@ -98,8 +99,9 @@ def run_wand(args) -> int:
         raise UsageError(f"{args.take}: the take has {len(take.cameras)} camera ({', '.join(take.cameras)}); a wand "
                          "calibration needs at least 2 cameras that see the wand together")
     cameras = _cameras_for(take, load_calibration(args.intrinsics, max_age_days=None), args.intrinsics)
-    labelled = label_wand_blobs(blobs_from_take(take), wand, cameras)
-    result = calibrate_wand(labelled, cameras, wand, refine_intrinsics=args.refine_intrinsics)
+    with progress_bar("wand") as progress:
+        labelled = label_wand_blobs(blobs_from_take(take), wand, cameras, progress=progress)
+        result = calibrate_wand(labelled, cameras, wand, refine_intrinsics=args.refine_intrinsics, progress=progress)
     cal = result.to_calibration()
     warnings = cal.quality_warnings(gates)
     if args.out:
@@ -183,7 +185,8 @@ def run_ground(args) -> int:
     if all(np.array_equal(c.R, np.eye(3)) and not np.any(c.t) for c in cameras):
         raise UsageError(f"{args.calibration} holds no camera poses (every camera at the origin: intrinsics only, "
                          f"method {cal.method!r}); run `calibrate wand` first and give its output as --calibration")
-    world, S, markers = ground_from_blobs(blobs_from_take(take), cameras, geometry)
+    with progress_bar("ground") as progress:
+        world, S, markers = ground_from_blobs(blobs_from_take(take), cameras, geometry, progress=progress)
     moved = dict(cal.cameras)
     moved.update({c.name: c for c in world})
     save_calibration(replace(cal, cameras=moved), out)

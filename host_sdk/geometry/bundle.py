@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import scipy.sparse as sp
@@ -38,11 +38,14 @@ from scipy.optimize import least_squares
 from .camera import CameraModel
 from .errors import CalibrationError
 
-__all__ = ["BundleResult", "bundle_adjust", "N_INTRINSICS"]
+__all__ = ["BundleResult", "Progress", "bundle_adjust", "N_INTRINSICS"]
 
 log = logging.getLogger(__name__)
 
 N_INTRINSICS = 5  # f (aspect kept), cx, cy, k1, k2
+
+# progress(what, done, total): what long work is doing and how far through it (host_sdk.cli.progress draws it)
+Progress = Callable[[str, int, int], None]
 
 
 @dataclass
@@ -223,6 +226,13 @@ class _Reduced:
         self.obs0 = np.ascontiguousarray(np.where(self.seen[..., None], obs, 0.0))
         self.pairs_i = np.ascontiguousarray(pairs, np.int64).reshape(-1, 2)
         self.dists_f = np.ascontiguousarray(dists, float).reshape(-1)
+        # each camera's parameter columns in the kernels' order (rvec, t, f, cx, cy, k1, k2); -1: held
+        self.cam_cols = np.full((self.C, 11), -1, np.int64)
+        for c in range(self.C):
+            if cams.ext_col[c] is not None:
+                self.cam_cols[c, :6] = cams.ext_col[c] + np.arange(6)
+            if cams.intr_col[c] is not None:
+                self.cam_cols[c, 6:] = cams.intr_col[c] + np.arange(N_INTRINSICS)
         self.points = points.copy()
         self.weight, self.loss, self.f_scale = weight, loss, f_scale
         self._key: bytes | None = None
@@ -278,17 +288,13 @@ class _Reduced:
     def solve_points(self, x: np.ndarray, max_iter: int = 10, tol: float = 1e-7) -> float:
         """Points for cameras x by IRLS Gauss-Newton steps from the predicted solution (compiled:
         bundle_kernels.point_steps) -> the robust cost sum f_scale^2 rho(z) at them; self.points set."""
-        import cv2
-
         from .bundle_kernels import LOSS_CODES, point_steps
 
         X = self.points
         if self._S is not None:      # first-order prediction from the last Jacobian: d points / d cameras
             X = self._X_lin + (self._S @ (x - self._x_lin)).reshape(X.shape)
         X = np.ascontiguousarray(X, float)
-        parts = [self.cams.unpack(x, c) for c in range(self.C)]
-        R = np.stack([cv2.Rodrigues(p[0])[0] for p in parts])
-        t, K, dist = (np.stack([p[i] for p in parts]).astype(float) for i in (1, 2, 3))
+        R, _, t, K, dist, _ = self._kernel_cameras(x)
         args = (R, t, K, dist, self.obs0, self.seen, self.pairs_i, self.dists_f, float(self.weight),
                 LOSS_CODES[self.loss], float(self.f_scale))
         active = np.arange(self.G)      # groups still moving: a few slow ones must not cost the rest
@@ -302,6 +308,25 @@ class _Reduced:
         log.debug("points solved in %d iterations, %d groups short of %.0e m", it + 1, len(active), tol)
         self.points = X
         return float(costs.sum())
+
+    def _kernel_cameras(self, x: np.ndarray):
+        """Cameras at x as the kernels take them: R (C, 3, 3), dR (C, 3, 3, 3), t, K, dist, aspect (C,)."""
+        import cv2
+
+        parts = [self.cams.unpack(x, c) for c in range(self.C)]
+        RdR = [cv2.Rodrigues(p[0]) for p in parts]
+        R = np.stack([a for a, _ in RdR])
+        dR = np.stack([d.reshape(3, 3, 3) for _, d in RdR])      # Rodrigues' (3, 9): [k, 3 i + j]
+        t, K, dist = (np.ascontiguousarray(np.stack([p[i] for p in parts]), float) for i in (1, 2, 3))
+        return R, dR, t, K, dist, K[:, 1, 1] / K[:, 0, 0]
+
+    def _schur_blocks(self, x: np.ndarray):
+        from .bundle_kernels import LOSS_CODES, schur_blocks
+
+        R, dR, t, K, dist, aspect = self._kernel_cameras(x)
+        return schur_blocks(np.ascontiguousarray(self.points, float), R, dR, t, K, dist, aspect, self.cam_cols,
+                            self.cams.n, self.obs0, self.seen, self.pairs_i, self.dists_f, float(self.weight),
+                            LOSS_CODES[self.loss], float(self.f_scale))
 
     def fun(self, x: np.ndarray) -> np.ndarray:
         """-> f (n + 1,) = [0, ..., 0, sqrt(cost2)]: only the cost, from the points solved for x.
@@ -332,26 +357,13 @@ class _Reduced:
 
         f = self.fun(x)
         self.points = self._points_at
-        r, Jp, Jc, rd, u = self._linearise(x, self.points)
-        G, M, n = self.G, self.M, self.cams.n
-        A, gp, w = self._normal(r, Jp, rd, u)
-        B = np.zeros((G, M, 3, n))
-        Mc = np.zeros((n, n))
-        bc = np.zeros(n)
-        for c in range(self.C):
-            cols = self.cams.cols(c)
-            if not len(cols):
-                continue
-            B[..., cols] += np.matmul((Jp[c] * w[c][..., None]).swapaxes(2, 3), Jc[c])
-            jc = Jc[c].reshape(-1, len(cols))
-            ww = w[c].reshape(-1)
-            Mc[np.ix_(cols, cols)] += (jc * ww[:, None]).T @ jc
-            bc[cols] += jc.T @ (ww * r[c].reshape(-1))
-        B = B.reshape(G * 3 * M, n)
-        AiB = np.linalg.solve(A, B.reshape(G, 3 * M, n)).reshape(G * 3 * M, n)
-        self._S, self._X_lin, self._x_lin = -AiB, self.points.copy(), x.copy()    # d points / d cameras
-        Mr = Mc - B.T @ AiB
-        b = bc - AiB.T @ gp.reshape(-1)
+        Mc, bc, Y, gy, S = self._schur_blocks(x)
+        n = self.cams.n
+        Y = Y.reshape(-1, n)
+        self._S, self._X_lin, self._x_lin = S.reshape(-1, n), self.points.copy(), x.copy()  # d points / d cameras
+        Mr = Mc - sl.blas.dsyrk(1.0, Y.T, trans=0, lower=0) if n else Mc       # Y'Y: the upper triangle
+        Mr = np.triu(Mr) + np.triu(Mr, 1).T
+        b = bc - Y.T @ gy.reshape(-1)
         Mr = 0.5 * (Mr + Mr.T) + 1e-12 * np.trace(Mr) / max(n, 1) * np.eye(n)
         R = sl.cholesky(Mr, lower=False)
         head = sl.solve_triangular(R, b, trans="T", lower=False)
@@ -414,6 +426,20 @@ class _Full:
         return sp.csr_matrix((np.concatenate(data), self.indices, self.indptr), shape=(self.rows, self.n))
 
 
+def _counted(fun, progress: Progress | None, what: str, total: int):
+    """fun, reporting each call to progress (what, calls so far, total) when there is one."""
+    if progress is None:
+        return fun
+    calls = [0]
+
+    def counted(x):
+        calls[0] += 1
+        progress(what, min(calls[0], total), total)
+        return fun(x)
+
+    return counted
+
+
 COARSE_GROUPS = 400  # groups in the first coarse level; each further level holds 8 times as many
 
 
@@ -436,7 +462,8 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
                   pairs: np.ndarray | None = None, distances: np.ndarray | None = None,
                   distance_weight: float = 1000.0, loss: str = "soft_l1", f_scale_px: float = 1.0,
                   method: str = "reduced", jac: str = "analytic", max_nfev: int = 100,
-                  ftol: float = 1e-6, xtol: float = 1e-10, coarse_groups: int = COARSE_GROUPS) -> BundleResult:
+                  ftol: float = 1e-6, xtol: float = 1e-10, coarse_groups: int = COARSE_GROUPS,
+                  progress: Progress | None = None) -> BundleResult:
     """Refine C cameras and G x M points from (C, G, M, 2) distorted-pixel observations (NaN: not seen).
 
     (C, P, 2) observations with (P, 3) points are read as M = 1. points: (G, M, 3) start, metres.
@@ -447,6 +474,7 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
     coarse_groups ('reduced' only): the reduced method first solves evenly strided subsets of the
     groups (coarse_groups, then 8 times as many, ..., while under half of them), each from the last
     one's cameras, then all groups (_coarse_levels); 0 solves all groups from the start.
+    progress(what, done, total), if given, is called at each evaluation (done of at most max_nfev).
     """
     obs = np.asarray(obs, float)
     points = np.asarray(points, float)
@@ -488,11 +516,13 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
             if seen_o[:, sub].sum(axis=(1, 2)).min() < 50:     # a camera barely in the subset: no coarse start
                 break
             coarse = _Reduced(cams, o[:, sub], p[sub], pairs, dists, distance_weight, loss, f_scale_px)
-            sol = least_squares(coarse.fun, x_cam, jac=coarse.jac, tr_solver="exact", **kw_r)
+            sol = least_squares(_counted(coarse.fun, progress, f"bundle adjustment of {len(sub)} frames first",
+                                         max_nfev), x_cam, jac=coarse.jac, tr_solver="exact", **kw_r)
             x_cam, nfev_coarse = sol.x, nfev_coarse + sol.nfev
             log.debug("bundle_adjust: %d of %d groups first: %d evaluations", len(sub), len(p), sol.nfev)
         prob = _Reduced(cams, o, p, pairs, dists, distance_weight, loss, f_scale_px)
-        sol = least_squares(prob.fun, x_cam, jac=prob.jac, tr_solver="exact", **kw_r)
+        sol = least_squares(_counted(prob.fun, progress, f"bundle adjustment of {len(p)} frames", max_nfev),
+                            x_cam, jac=prob.jac, tr_solver="exact", **kw_r)
         prob.fun(sol.x)
         x_cam, solved = sol.x, prob._points_at
     else:

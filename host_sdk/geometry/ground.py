@@ -14,7 +14,7 @@ from __future__ import annotations
 import itertools
 import logging
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -198,11 +198,13 @@ def apply_similarity(cameras: Sequence[CameraModel], S: Similarity) -> list[Came
 
 
 def ground_from_blobs(blobs: np.ndarray, cameras: Sequence[CameraModel], geometry: LFrameGeometry,
-                      with_scale: bool = False) -> tuple[list[CameraModel], Similarity, np.ndarray]:
+                      with_scale: bool = False, progress: Callable[[str, int, int], None] | None = None
+                      ) -> tuple[list[CameraModel], Similarity, np.ndarray]:
     """(C, F, K, 2) blobs of a static L-frame over F frames + wand-frame cameras ->
     (cameras in the world frame, the similarity, (3, 3) markers in the world: corner, +X, +Y).
 
     Each frame is triangulated and ordered on its own; the median over frames is fitted.
+    progress(what, done, total), if given, is called after each frame.
     """
     blobs = np.asarray(blobs, float)
     if blobs.ndim != 4:
@@ -214,6 +216,8 @@ def ground_from_blobs(blobs: np.ndarray, cameras: Sequence[CameraModel], geometr
         except CalibrationError as e:
             why = str(e)
             log.debug("L-frame: frame %d skipped: %s", f, e)
+        if progress is not None:
+            progress("L-frame frames", f + 1, blobs.shape[1])
     if not per_frame:
         raise CalibrationError(f"no frame of {blobs.shape[1]} shows the L-frame; the last one: {why}")
     X = np.median(np.stack(per_frame), axis=0)

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 
-from .bundle import BundleResult, bundle_adjust
+from .bundle import BundleResult, Progress, bundle_adjust
 from .calibration import Calibration, CameraResiduals, WandStats, coverage_fraction
 from .camera import CameraModel
 from .errors import CalibrationError
@@ -150,7 +150,8 @@ def _check_marker_count(counts: np.ndarray, n_markers: int, cameras: Sequence[Ca
 
 
 def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraModel] | None = None,
-                     line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 1.5) -> np.ndarray:
+                     line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 1.5,
+                     progress: Progress | None = None) -> np.ndarray:
     """(C, F, K, 2) unlabelled blob centroids (NaN-padded, K >= M) -> (C, F, M, 2) labelled, NaN if dropped.
 
     A 2-marker wand goes to label_two_marker_wand (needs the cameras). For 3 markers, every triple of a camera's blobs is a candidate: collinear within line_tol_px, at least
@@ -158,7 +159,8 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
     by at most max_depth_ratio. Blobs that stay put (static_blobs: the L-frame, fixed reflections)
     are set aside first. A frame is kept only when exactly one triple qualifies, so a stray
     reflection is ignored, but a missing wand marker or a second wand-like line drops the frame. With cameras given, the tests run on undistorted pixels
-    (lines stay straight); the returned coordinates are the input's.
+    (lines stay straight); the returned coordinates are the input's. progress(what, done, total), if
+    given, is called after each camera.
     """
     from itertools import combinations
 
@@ -204,6 +206,8 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
             n = np.arange(len(sel))
             idx = T[best][n[:, None], lab[n, best]]                                  # (n, 3) blob per marker
             out[c, sel[one]] = np.take_along_axis(raw, idx[..., None], axis=1)[one]
+        if progress is not None:
+            progress("labelling the wand", c + 1, C)
     kept = np.all(np.isfinite(out), axis=(2, 3)).sum(axis=1)
     log.info("label_wand_blobs: frames kept per camera %s of %d", kept.tolist(), F)
     return out
@@ -354,13 +358,15 @@ def spread_frames(xa: np.ndarray, xb: np.ndarray, max_frames: int = MAX_START_FR
 
 def initial_poses(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
                   threshold_px: float = 1.0, avoid: Sequence[tuple[int, int]] = (),
-                  max_frames: int = MAX_START_FRAMES) -> tuple[list[CameraModel], list[tuple[int, int]]]:
+                  max_frames: int = MAX_START_FRAMES, progress: Progress | None = None
+                  ) -> tuple[list[CameraModel], list[tuple[int, int]]]:
     """(C, F, M, 2) labelled pixels + cameras (intrinsics used) -> cameras posed in camera 0's frame
     (metric, from the wand), and the spanning-tree edges used (never one of the camera pairs in avoid).
 
     Each edge's essential matrix is estimated from at most max_frames of the pair's shared frames,
     spread over both images (spread_frames), and so is its scale (the median wand length): the start's
-    cost and memory stay bounded however long the take; bundle adjustment then uses every frame."""
+    cost and memory stay bounded however long the take; bundle adjustment then uses every frame.
+    progress(what, done, total), if given, is called after each edge."""
     C, F, M, _ = labelled.shape
     xn = normalized_observations(labelled.reshape(C, F * M, 2), cameras).reshape(C, F, M, 2)
     W = _without(covisibility(labelled), avoid)
@@ -377,6 +383,8 @@ def initial_poses(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wa
         t[c] = rel.R @ t[p] + s * rel.t
         log.info("wand: %s -> %s over %d of %d shared frames, %d inliers, scale %.4f m", cameras[p].name,
                  cameras[c].name, len(sub), int(both.sum()), rel.n_inliers, s)
+        if progress is not None:
+            progress("camera pairs' essential matrices", len(R) - 1, len(edges))
     posed = [CameraModel(cam.name, cam.size, cam.K.copy(), cam.dist.copy(), R[c], t[c]) for c, cam in enumerate(cameras)]
     return posed, edges
 
@@ -554,7 +562,8 @@ def wand_stats(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand)
 def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
                    refine_intrinsics: bool = False, f_scale_px: float = 1.0, min_samples: int = 20,
                    max_nfev: int = 100, start_gate_px: float = 3.0, start_length_tol: float = 0.05,
-                   gate_px: float = 1.0, max_reject_fraction: float = 0.2, max_restarts: int = 2) -> WandCalibration:
+                   gate_px: float = 1.0, max_reject_fraction: float = 0.2, max_restarts: int = 2,
+                   progress: Progress | None = None) -> WandCalibration:
     """(C, F, M, 2) labelled wand pixels (label_wand_blobs) + cameras with intrinsics -> WandCalibration.
 
     No initial extrinsics are needed: essential matrices over the spanning tree give them. Camera-frames
@@ -564,7 +573,8 @@ def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: W
     disagrees with most other cameras' (pairwise epipolar error above start_gate_px), or that loses more
     than max_reject_fraction of its frames so, or whose RMS after adjustment stays above gate_px and five
     times the median camera's, was posed wrong from its tree edge: the start is rebuilt from a spanning
-    tree without that edge (at most max_restarts times).
+    tree without that edge (at most max_restarts times). progress(what, done, total), if given, follows
+    the start's edges and the bundle adjustments' evaluations.
     """
     labelled = np.asarray(labelled, float)
     C = len(cameras)
@@ -586,14 +596,14 @@ def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: W
         start = triangulate(lab.reshape(C, F * M, 2), start_cams, min_angle_deg=0.0)
         ba = bundle_adjust(start_cams, lab, start.points.reshape(F, M, 3), fixed_cameras=(0,),
                            refine_intrinsics=refine_intrinsics, pairs=pairs, distances=dists, f_scale_px=f_scale_px,
-                           max_nfev=max_nfev)
+                           max_nfev=max_nfev, progress=progress)
         log.info("wand: start rms %.3f px -> %.4f px after bundle adjustment", start.rms(), ba.rms)
         return ba
 
     W = covisibility(labelled)
     avoid: list[tuple[int, int]] = []
     for attempt in range(max_restarts + 1):
-        posed, edges = initial_poses(labelled, cameras, wand, avoid=avoid)
+        posed, edges = initial_poses(labelled, cameras, wand, avoid=avoid, progress=progress)
         # the start poses are good to a few px: set aside gross misfits (impostor triples) before BA, then
         # the finer ones the refined cameras reveal, and adjust again without them
         suspect = _misposed(labelled, posed, start_gate_px)

@@ -37,3 +37,39 @@ def test_point_step_and_cost_match_the_numpy_normal_equations(loss):
     assert np.allclose(steps, ref, rtol=1e-7, atol=1e-12)
     assert np.allclose(costs, cost_ref, rtol=1e-10)
     assert np.abs(ref).max() > 1e-3                                  # a real step, not a converged point
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_schur_blocks_match_the_numpy_schur_complement(refine):
+    """The reduced camera system (Schur complement, reduced gradient, d points / d cameras) from the
+    compiled pass against the same built from the numpy Jacobians, extrinsics alone and with intrinsics."""
+    truth = ring_layout(4)
+    X, obs = wand_observations(truth, 50, 0.3, seed=4)
+    cams = _Cams(perturbed(truth, 5), {0}, refine)
+    pairs, dists = WAND.pairs()
+    prob = _Reduced(cams, obs, X + 0.002, np.sort(pairs, axis=1), dists, 1000.0, "soft_l1", 1.0)
+    x = cams.pack() * (1 + 1e-4)
+    r, Jp, Jc, rd, u = prob._linearise(x, prob.points)
+    A, gp, w = prob._normal(r, Jp, rd, u)
+    G, M, n = prob.G, prob.M, cams.n
+    B = np.zeros((G, M, 3, n))
+    Mc = np.zeros((n, n))
+    bc = np.zeros(n)
+    for c in range(4):
+        cols = cams.cols(c)
+        if not len(cols):
+            continue
+        B[..., cols] += np.matmul((Jp[c] * w[c][..., None]).swapaxes(2, 3), Jc[c])
+        jc, ww = Jc[c].reshape(-1, len(cols)), w[c].reshape(-1)
+        Mc[np.ix_(cols, cols)] += (jc * ww[:, None]).T @ jc
+        bc[cols] += jc.T @ (ww * r[c].reshape(-1))
+    B = B.reshape(G, 3 * M, n)
+    AiB = np.linalg.solve(A, B)
+    ref_M = Mc - np.einsum("gia,gib->ab", B, AiB)
+    ref_b = bc - np.einsum("gia,gi->a", AiB, gp)
+    Mk, bk, Y, gy, S = prob._schur_blocks(x)
+    Yf = Y.reshape(-1, n)
+    assert np.allclose(Mk - Yf.T @ Yf, ref_M, rtol=1e-8, atol=1e-8 * np.abs(ref_M).max())
+    assert np.allclose(bk - Yf.T @ gy.reshape(-1), ref_b, rtol=1e-8, atol=1e-8 * np.abs(ref_b).max())
+    assert np.allclose(S, -AiB, rtol=1e-8, atol=1e-10)
+    assert n == 3 * (6 + 5 * refine) + 5 * refine                    # camera 0 held, its intrinsics refined

@@ -25,7 +25,7 @@ from hw_mocks.scene import LFrame, ring_layout
 from hw_mocks.scene.sweep import WandSweep, coverage_per_camera, observe
 from hw_mocks.scene.wand import LFRAME_ARMS_M, WAND_SPACING_M
 
-from test_wand import align_by_camera0, intrinsics_only, pose_errors
+from test_wand import align_by_camera0, intrinsics_only, pose_errors, wand_observations
 
 SIGMA_PX = 0.05
 WAND = Wand(WAND_SPACING_M)
@@ -126,6 +126,22 @@ def test_whole_chain_on_the_sweep_at_16_cameras():
     d_mm, d_deg = pose_errors(world, truth)
     assert d_mm.max() < 0.5 and d_deg.max() < 0.01, (d_mm, d_deg)
     assert abs(cal.stats.wand_length_mean_mm - 500.0) < 0.05
+
+
+def test_progress_reaches_the_end_of_each_stage():
+    truth = ring_layout(4)
+    _, obs = wand_observations(truth, 300, 0.05, seed=2)
+    seen: list[tuple[str, int, int]] = []
+    calibrate_wand(obs, intrinsics_only(truth), WAND, progress=lambda *a: seen.append(a))
+    stages = {w for w, _, _ in seen}
+    assert "camera pairs' essential matrices" in stages and any(w.startswith("bundle adjustment") for w in stages)
+    edges = [(d, t) for w, d, t in seen if w == "camera pairs' essential matrices"]
+    assert edges[-1] == (3, 3) and [d for d, _ in edges[:3]] == [1, 2, 3]
+    lf = LFrame().positions_at(np.zeros(5))                                      # (5, 3, 3)
+    blobs = np.stack([np.stack([c.project(p) for p in lf]) for c in truth])      # (C, 5, 3, 2)
+    ground = []
+    ground_from_blobs(blobs, truth, LFrameGeometry(0.4, 0.3, 0.012), progress=lambda *a: ground.append(a))
+    assert ground == [("L-frame frames", f + 1, 5) for f in range(5)]
 
 
 @pytest.mark.long
