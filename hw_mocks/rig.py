@@ -9,7 +9,8 @@ scene (``SimRig(scene=Scene.default())`` or ``sim:scene=walk``) every camera fil
 own ``CameraModel`` (``rig.camera_models``, a ring round the volume unless given) at the model's
 resolution; strobe k of a run exposes scene time k x period (+ trigger delay); a ``render``
 given as well is laid into the top-left corner (the panel beside the markers).
-Spec option scene: walk (procedural walker + L-frame), wand (wand take + L-frame), or the
+Spec option scene: walk (procedural walker + L-frame), wand (wand take + L-frame), sweep (an
+operator sweeping the whole studio with the wand + L-frame), or the
 path of a .bvh file (markers on that take). A 1280x800 scene frame costs ~1.5 ms of one core
 (hw_mocks.scene_render), so 8 cameras at 120 Hz fall behind on a small machine: their frames
 arrive late (stamped with their modelled times); render big takes offline with render_take.
@@ -110,16 +111,18 @@ def parse_rig_spec(spec: str) -> dict:
 
 
 def scene_from_name(name: str, seed: int = 0):
-    """'walk', 'wand' or a .bvh path -> hw_mocks.scene.Scene; RigSpecError for anything else."""
+    """'walk', 'wand', 'sweep' or a .bvh path -> hw_mocks.scene.Scene; RigSpecError for anything else."""
     from hw_mocks.scene import Scene  # numpy-heavy: only for rigs that film a scene
 
     if name == "walk":
         return Scene.default(seed=seed)
     if name == "wand":
         return Scene.calibration(seed=seed)
+    if name == "sweep":
+        return Scene.sweep(seed=seed)
     if name.lower().endswith(".bvh"):
         return Scene.default(bvh=name, seed=seed)
-    raise RigSpecError(f"sim rig scene={name!r}: use walk, wand or the path of a .bvh file")
+    raise RigSpecError(f"sim rig scene={name!r}: use walk, wand, sweep or the path of a .bvh file")
 
 
 DEFAULT_CAMERAS = 4

@@ -3,6 +3,7 @@
     scene = Scene.default()                      # procedural walker + L-frame, no data files
     scene = Scene.default(bvh="131_01.bvh")      # markers on a real take
     scene = Scene.calibration(seed=3)            # wand waved through the volume + L-frame
+    scene = Scene.sweep(seed=3)                  # an operator sweeping the whole studio with it
     xyz = scene.markers_at(t)                    # (..., M, 3) m, NaN where a marker is absent
     scene.labels                                 # M labels, e.g. 'LFHD', 'WAND2', 'LFRAME_X'
 
@@ -21,6 +22,7 @@ import numpy as np
 
 from .markerset import BodyMarkers
 from .motion import SceneError, SkeletonMotion
+from .sweep import WandSweep
 from .wand import LFrame, Wand
 
 __all__ = ["Scene", "StaticMarkers"]
@@ -84,6 +86,15 @@ class Scene:
     def calibration(cls, seed: int = 0, lframe: bool = True, **wand_kw) -> "Scene":
         """A wand take: the wand waved through the volume, the L-frame at the origin."""
         parts: list = [Wand(seed=seed, **wand_kw)]
+        if lframe:
+            parts.append(LFrame())
+        return cls(parts)
+
+    @classmethod
+    def sweep(cls, seed: int = 0, lframe: bool = True, **sweep_kw) -> "Scene":
+        """A studio wand take: an operator sweeping the whole volume (hw_mocks.scene.sweep), the L-frame
+        at the origin; the operator's body hides both from the cameras behind them."""
+        parts: list = [WandSweep(seed=seed, **sweep_kw)]
         if lframe:
             parts.append(LFrame())
         return cls(parts)

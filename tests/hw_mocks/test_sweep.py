@@ -80,3 +80,19 @@ def test_observe_noise_and_dropout():
 def test_sweep_refuses_a_nonsense_volume():
     with pytest.raises(SceneError, match="z_range"):
         WandSweep(z_range=(2.0, 1.0))
+
+
+def test_sim_rig_films_the_sweep():
+    from hw_mocks.rig import scene_from_name
+    from hw_mocks.scene_render import view_truth
+
+    scene = scene_from_name("sweep", seed=2)
+    assert scene.labels[:3] == ["WAND1", "WAND2", "WAND3"] and "LFRAME_O" in scene.labels
+    cams = ring_layout(16)
+    sweep = scene.part("wand")
+    # the renderer hides what the operator hides: its truth agrees with observe() on the wand
+    for t in (3.0, 41.5, 97.25):
+        _, obs = observe(sweep, cams, np.array([t]))
+        for c, cam in enumerate(cams):
+            truth, _ = view_truth(cam, scene, t, t, blur=False)
+            assert np.array_equal(truth.visible[:3], np.isfinite(obs[c, 0, :, 0])), (t, cam.name)
