@@ -19,7 +19,7 @@ import pytest
 from host_sdk.geometry import essential
 from host_sdk.geometry.bundle import bundle_adjust
 from host_sdk.geometry.ground import LFrameGeometry, ground_from_blobs
-from host_sdk.geometry.triangulate import normalized_observations, triangulate
+from host_sdk.geometry.triangulate import triangulate
 from host_sdk.geometry.wand import Wand, calibrate_wand, initial_poses, label_wand_blobs, spread_frames
 from hw_mocks.scene import LFrame, ring_layout
 from hw_mocks.scene.sweep import WandSweep, coverage_per_camera, observe
@@ -93,10 +93,10 @@ def test_start_on_a_long_take_uses_a_bounded_subset(monkeypatch):
         sizes.append(len(a))
         return real(a, b, **kw)
 
-    import host_sdk.geometry.wand as wand_mod
-    monkeypatch.setattr(wand_mod, "relative_pose", counting)
+    import host_sdk.geometry.wand_start as start_mod
+    monkeypatch.setattr(start_mod, "relative_pose", counting)
     start, edges = initial_poses(wand, intrinsics_only(truth), WAND)
-    assert len(sizes) == len(truth) - 1 and max(sizes) <= 3 * wand_mod.MAX_START_FRAMES
+    assert len(sizes) == len(truth) - 1 and max(sizes) <= 3 * start_mod.MAX_START_FRAMES
     d_mm, d_deg = pose_errors(align_by_camera0(start, truth), truth)
     assert d_mm.max() < 20 and d_deg.max() < 0.2, (d_mm, d_deg)     # a start, for bundle adjustment to finish
 

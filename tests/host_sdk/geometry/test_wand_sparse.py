@@ -148,6 +148,7 @@ def test_a_poisoned_tree_edge_is_replaced_by_another_tree(monkeypatch, caplog):
     start can give) is caught by the other cameras and the tree is rebuilt without that edge."""
     import cv2
     import host_sdk.geometry.wand as wand_mod
+    import host_sdk.geometry.wand_start as start_mod
     from host_sdk.geometry.triangulate import normalized_observations
 
     cams, obs, blobs, _ = sparse_take()
@@ -158,7 +159,7 @@ def test_a_poisoned_tree_edge_is_replaced_by_another_tree(monkeypatch, caplog):
     xn = normalized_observations(lab.reshape(C, F * 3, 2), cams).reshape(C, F, 3, 2)
     both = np.all(np.isfinite(xn[p]), axis=(1, 2)) & np.all(np.isfinite(xn[c]), axis=(1, 2))
     poisoned_a = xn[p, both].reshape(-1, 2)
-    real = wand_mod.relative_pose
+    real = start_mod.relative_pose
 
     def poisoned(a, b, **kw):
         rel = real(a, b, **kw)
@@ -166,7 +167,7 @@ def test_a_poisoned_tree_edge_is_replaced_by_another_tree(monkeypatch, caplog):
             rel.R = cv2.Rodrigues(np.radians([30.0, 0.0, 0.0]))[0] @ rel.R
         return rel
 
-    monkeypatch.setattr(wand_mod, "relative_pose", poisoned)
+    monkeypatch.setattr(start_mod, "relative_pose", poisoned)
     caplog.set_level("WARNING", logger="host_sdk.geometry.wand")
     cal = calibrate_wand(lab, intrinsics_only(cams), WAND)
     assert (p, c) not in cal.edges and (c, p) not in cal.edges
