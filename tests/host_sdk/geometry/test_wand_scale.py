@@ -125,7 +125,7 @@ def test_whole_chain_on_the_sweep_at_16_cameras():
     assert cover.min() >= 0.8, cover
     d_mm, d_deg = pose_errors(world, truth)
     assert d_mm.max() < 0.5 and d_deg.max() < 0.01, (d_mm, d_deg)
-    assert abs(cal.stats.wand_length_mean_mm - 500.0) < 0.05
+    assert abs(cal.stats.length_mean_m - 0.5) < 5e-5
 
 
 def test_progress_reaches_the_end_of_each_stage():
