@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import scipy.sparse as sp
@@ -38,11 +38,14 @@ from scipy.optimize import least_squares
 from .camera import CameraModel
 from .errors import CalibrationError
 
-__all__ = ["BundleResult", "bundle_adjust", "N_INTRINSICS"]
+__all__ = ["BundleResult", "Progress", "bundle_adjust", "N_INTRINSICS"]
 
 log = logging.getLogger(__name__)
 
 N_INTRINSICS = 5  # f (aspect kept), cx, cy, k1, k2
+
+# progress(what, done, total): what long work is doing and how far through it (host_sdk.cli.progress draws it)
+Progress = Callable[[str, int, int], None]
 
 
 @dataclass
@@ -219,35 +222,43 @@ class _Reduced:
                  weight: float, loss: str, f_scale: float):
         self.cams, self.pairs, self.dists = cams, pairs, dists
         self.C, self.G, self.M = obs.shape[:3]
-        self.seen = np.all(np.isfinite(obs), axis=3)                    # (C, G, M)
-        self.obs0 = np.where(self.seen[..., None], obs, 0.0)
+        self.seen = np.ascontiguousarray(np.all(np.isfinite(obs), axis=3))                    # (C, G, M)
+        self.obs0 = np.ascontiguousarray(np.where(self.seen[..., None], obs, 0.0))
+        self.pairs_i = np.ascontiguousarray(pairs, np.int64).reshape(-1, 2)
+        self.dists_f = np.ascontiguousarray(dists, float).reshape(-1)
+        # each camera's parameter columns in the kernels' order (rvec, t, f, cx, cy, k1, k2); -1: held
+        self.cam_cols = np.full((self.C, 11), -1, np.int64)
+        for c in range(self.C):
+            if cams.ext_col[c] is not None:
+                self.cam_cols[c, :6] = cams.ext_col[c] + np.arange(6)
+            if cams.intr_col[c] is not None:
+                self.cam_cols[c, 6:] = cams.intr_col[c] + np.arange(N_INTRINSICS)
         self.points = points.copy()
         self.weight, self.loss, self.f_scale = weight, loss, f_scale
         self._key: bytes | None = None
         self._S = None
+        self._points_at = self.points
 
-    def _linearise(self, x: np.ndarray, X: np.ndarray, want_camera: bool = True, groups=slice(None)):
-        """X (G', M, 3) points of the groups given -> r (C, G', M, 2), Jp (C, G', M, 2, 3), Jc
-        [C x (G', M, 2, k_c)] or None (zero where unseen); distance residuals rd (G', K) and their
-        d/dX_a u (G', K, 3)."""
+    def _linearise(self, x: np.ndarray, X: np.ndarray):
+        """X (G, M, 3) points -> r (C, G, M, 2), Jp (C, G, M, 2, 3), Jc [C x (G, M, 2, k_c)] (zero where
+        unseen); distance residuals rd (G, K) and their d/dX_a u (G, K, 3)."""
         G, M = X.shape[0], self.M
-        seen, obs0 = self.seen[:, groups], self.obs0[:, groups]
+        seen, obs0 = self.seen, self.obs0
         r = np.empty((self.C, G, M, 2))
         Jp = np.empty((self.C, G, M, 2, 3))
         Jc = []
         flat = X.reshape(-1, 3)
         for c in range(self.C):
-            proj, jc, jp = self.cams.project(x, c, flat, want_camera)
+            proj, jc, jp = self.cams.project(x, c, flat)
             m = seen[c][..., None]
             r[c] = np.where(m, proj.reshape(G, M, 2) - obs0[c], 0.0)
             Jp[c] = np.where(m[..., None], jp.reshape(G, M, 2, 3), 0.0)
-            if want_camera:
-                Jc.append(np.where(m[..., None], jc.reshape(G, M, 2, -1), 0.0))
+            Jc.append(np.where(m[..., None], jc.reshape(G, M, 2, -1), 0.0))
         d = X[:, self.pairs[:, 0]] - X[:, self.pairs[:, 1]]              # (G, K, 3)
         n = np.linalg.norm(d, axis=2)
         rd = self.weight * (n - self.dists)
         u = self.weight * d / np.where(n > 0, n, 1.0)[..., None]
-        return r, Jp, Jc if want_camera else None, rd, u
+        return r, Jp, Jc, rd, u
 
     def _normal(self, r, Jp, rd, u):
         """IRLS normal equations of every group's points for the robust cost -> A (G, 3M, 3M),
@@ -274,77 +285,95 @@ class _Reduced:
         A = A.reshape(G, 3 * M, 3 * M) + 1e-12 * np.eye(3 * M)
         return A, gm.reshape(G, 3 * M), H
 
-    def solve_points(self, x: np.ndarray, max_iter: int = 10, tol: float = 1e-7):
-        """Points for cameras x by IRLS Gauss-Newton steps from the predicted solution -> linearisation at them."""
+    def solve_points(self, x: np.ndarray, max_iter: int = 10, tol: float = 1e-7) -> float:
+        """Points for cameras x by IRLS Gauss-Newton steps from the predicted solution (compiled:
+        bundle_kernels.point_steps) -> the robust cost sum f_scale^2 rho(z) at them; self.points set."""
+        from .bundle_kernels import LOSS_CODES, point_steps
+
         X = self.points
         if self._S is not None:      # first-order prediction from the last Jacobian: d points / d cameras
             X = self._X_lin + (self._S @ (x - self._x_lin)).reshape(X.shape)
-        X = X.copy()
+        X = np.ascontiguousarray(X, float)
+        R, _, t, K, dist, _ = self._kernel_cameras(x)
+        args = (R, t, K, dist, self.obs0, self.seen, self.pairs_i, self.dists_f, float(self.weight),
+                LOSS_CODES[self.loss], float(self.f_scale))
         active = np.arange(self.G)      # groups still moving: a few slow ones must not cost the rest
         for it in range(max_iter):
-            lin = self._linearise(x, X[active], want_camera=False, groups=active)
-            A, g, _ = self._normal(lin[0], lin[1], lin[3], lin[4])
-            step = -np.linalg.solve(A, g[..., None])[..., 0]
-            X[active] += step.reshape(-1, self.M, 3)
-            active = active[np.max(np.abs(step), axis=1) >= tol]
+            step, _ = point_steps(X, active, *args)
+            X[active] += step
+            active = active[np.max(np.abs(step), axis=(1, 2)) >= tol]
             if not len(active):
                 break
-        lin = self._linearise(x, X)
+        _, costs = point_steps(X, np.arange(self.G), *args)
         log.debug("points solved in %d iterations, %d groups short of %.0e m", it + 1, len(active), tol)
         self.points = X
-        return lin
+        return float(costs.sum())
 
-    def _at(self, x: np.ndarray):
+    def _kernel_cameras(self, x: np.ndarray):
+        """Cameras at x as the kernels take them: R (C, 3, 3), dR (C, 3, 3, 3), t, K, dist, aspect (C,)."""
+        import cv2
+
+        parts = [self.cams.unpack(x, c) for c in range(self.C)]
+        RdR = [cv2.Rodrigues(p[0]) for p in parts]
+        R = np.stack([a for a, _ in RdR])
+        dR = np.stack([d.reshape(3, 3, 3) for _, d in RdR])      # Rodrigues' (3, 9): [k, 3 i + j]
+        t, K, dist = (np.ascontiguousarray(np.stack([p[i] for p in parts]), float) for i in (1, 2, 3))
+        return R, dR, t, K, dist, K[:, 1, 1] / K[:, 0, 0]
+
+    def _schur_blocks(self, x: np.ndarray):
+        from .bundle_kernels import LOSS_CODES, schur_blocks
+
+        R, dR, t, K, dist, aspect = self._kernel_cameras(x)
+        return schur_blocks(np.ascontiguousarray(self.points, float), R, dR, t, K, dist, aspect, self.cam_cols,
+                            self.cams.n, self.obs0, self.seen, self.pairs_i, self.dists_f, float(self.weight),
+                            LOSS_CODES[self.loss], float(self.f_scale))
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        """-> f (n + 1,) = [0, ..., 0, sqrt(cost2)]: only the cost, from the points solved for x.
+
+        least_squares reads f alone at every trial point, and f with the Jacobian only at the points it
+        accepts (its gradient is J' f there); jac() turns the reduced system into a J whose J' f is the
+        reduced gradient for exactly this f. A trial step it rejects, and the last evaluation that ends
+        the run, so cost no Schur complement."""
         key = x.tobytes()
         if key != self._key:
-            self._cache = self._compressed(x)
-            self._key = key
-        return self._cache
+            cost2 = self.solve_points(x)
+            self._f = np.zeros(self.cams.n + 1)
+            self._f[-1] = np.sqrt(cost2)
+            self._key, self._points_at = key, self.points
+        return self._f
 
-    def _compressed(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """-> f (n + 1,), J (n + 1, n): the reduced problem at x, compressed to n + 1 rows.
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        """-> J (n + 1, n): the reduced problem at x, compressed to n + 1 rows, for fun(x)'s f.
 
         With w = rho'(z) (IRLS weights), the reduced camera system M = J_r' W J_r (the Schur complement
-        Jc' W Jc - B' A^-1 B, never forming J_r) and gradient b = J_r' W r give J = [R; 0] with
-        R' R = M and f = [R'^-1 b; e], e chosen so that |f|^2 = sum f_scale^2 rho(z), the robust cost.
-        least_squares then sees exactly the cost, its gradient and a Gauss-Newton model, in n + 1 rows
+        Jc' W Jc - B' A^-1 B, never forming J_r) and gradient b = J_r' W r give [R; 0] with R' R = M and
+        z = [R'^-1 b; e], e chosen so that |z|^2 = sum f_scale^2 rho(z), the robust cost. The Householder
+        reflection H taking z onto f (|z| = |f|) makes J = H [R; 0]: J' J = M and J' f = R' z_1..n = b.
+        least_squares thus sees exactly the cost, its gradient and a Gauss-Newton model, in n + 1 rows
         instead of one per observation. (e is real: b' M^-1 b <= sum w r^2 <= the cost, rho concave.)
         """
         import scipy.linalg as sl
 
-        r, Jp, Jc, rd, u = self.solve_points(x)
-        G, M, n = self.G, self.M, self.cams.n
-        fs2 = self.f_scale ** 2
-        cost2 = fs2 * (np.sum(_rho(self.loss, (r / self.f_scale) ** 2)) + np.sum(_rho(self.loss, (rd / self.f_scale) ** 2)))
-        A, gp, w = self._normal(r, Jp, rd, u)
-        B = np.zeros((G, M, 3, n))
-        Mc = np.zeros((n, n))
-        bc = np.zeros(n)
-        for c in range(self.C):
-            cols = self.cams.cols(c)
-            if not len(cols):
-                continue
-            B[..., cols] += np.matmul((Jp[c] * w[c][..., None]).swapaxes(2, 3), Jc[c])
-            jc = Jc[c].reshape(-1, len(cols))
-            ww = w[c].reshape(-1)
-            Mc[np.ix_(cols, cols)] += (jc * ww[:, None]).T @ jc
-            bc[cols] += jc.T @ (ww * r[c].reshape(-1))
-        B = B.reshape(G * 3 * M, n)
-        AiB = np.linalg.solve(A, B.reshape(G, 3 * M, n)).reshape(G * 3 * M, n)
-        self._S, self._X_lin, self._x_lin = -AiB, self.points.copy(), x.copy()    # d points / d cameras
-        Mr = Mc - B.T @ AiB
-        b = bc - AiB.T @ gp.reshape(-1)
+        f = self.fun(x)
+        self.points = self._points_at
+        Mc, bc, Y, gy, S = self._schur_blocks(x)
+        n = self.cams.n
+        Y = Y.reshape(-1, n)
+        self._S, self._X_lin, self._x_lin = S.reshape(-1, n), self.points.copy(), x.copy()  # d points / d cameras
+        Mr = Mc - sl.blas.dsyrk(1.0, Y.T, trans=0, lower=0) if n else Mc       # Y'Y: the upper triangle
+        Mr = np.triu(Mr) + np.triu(Mr, 1).T
+        b = bc - Y.T @ gy.reshape(-1)
         Mr = 0.5 * (Mr + Mr.T) + 1e-12 * np.trace(Mr) / max(n, 1) * np.eye(n)
         R = sl.cholesky(Mr, lower=False)
         head = sl.solve_triangular(R, b, trans="T", lower=False)
-        e = np.sqrt(max(cost2 - head @ head, 0.0))
-        return np.r_[head, e], np.vstack([R, np.zeros((1, n))])
-
-    def fun(self, x: np.ndarray) -> np.ndarray:
-        return self._at(x)[0]
-
-    def jac(self, x: np.ndarray) -> np.ndarray:
-        return self._at(x)[1]
+        z = np.r_[head, np.sqrt(max(f[-1] ** 2 - head @ head, 0.0))]
+        J = np.vstack([R, np.zeros((1, n))])
+        v = z - f
+        vv = v @ v
+        if vv > 1e-30 * max(f @ f, 1e-300):
+            J -= np.outer(v, (2.0 / vv) * (v @ J))
+        return J
 
 
 class _Full:
@@ -397,12 +426,44 @@ class _Full:
         return sp.csr_matrix((np.concatenate(data), self.indices, self.indptr), shape=(self.rows, self.n))
 
 
+def _counted(fun, progress: Progress | None, what: str, total: int):
+    """fun, reporting each call to progress (what, calls so far, total) when there is one."""
+    if progress is None:
+        return fun
+    calls = [0]
+
+    def counted(x):
+        calls[0] += 1
+        progress(what, min(calls[0], total), total)
+        return fun(x)
+
+    return counted
+
+
+COARSE_GROUPS = 400  # groups in the first coarse level; each further level holds 8 times as many
+
+
+def _coarse_levels(G: int, first: int) -> list[np.ndarray]:
+    """G groups -> indices of the nested, evenly strided subsets solved before all G (none when G is small).
+
+    The reduced method's cost per evaluation is linear in groups, and most evaluations are spent
+    walking from the start to the basin of the minimum: those steps are taken on a subset, so that
+    the full problem starts next to its minimum and needs only its last few evaluations. The result
+    is the full problem's minimum (all groups), not the subset's."""
+    levels, n = [], first
+    while first > 0 and 2 * n <= G:
+        levels.append(np.unique(np.linspace(0, G - 1, n).round().astype(int)))
+        n *= 8
+    return levels
+
+
 def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.ndarray,
                   fixed_cameras: Sequence[int] = (0,), refine_intrinsics: bool = False,
                   pairs: np.ndarray | None = None, distances: np.ndarray | None = None,
                   distance_weight: float = 1000.0, loss: str = "soft_l1", f_scale_px: float = 1.0,
                   method: str = "reduced", jac: str = "analytic", max_nfev: int = 100,
-                  ftol: float = 1e-6, xtol: float = 1e-10) -> BundleResult:
+                  ftol: float = 1e-6, xtol: float = 1e-10, coarse_groups: int = COARSE_GROUPS,
+                  progress: Progress | None = None) -> BundleResult:
     """Refine C cameras and G x M points from (C, G, M, 2) distorted-pixel observations (NaN: not seen).
 
     (C, P, 2) observations with (P, 3) points are read as M = 1. points: (G, M, 3) start, metres.
@@ -410,6 +471,10 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
     weighted distance_weight px per metre (1000: 1 mm counts as 1 px). A group takes part only if
     each of its points is seen by two cameras. loss / f_scale_px: robust loss and its scale (px).
     method: 'reduced' or 'full'; jac ('full' only): 'analytic' or '2-point' (finite differences).
+    coarse_groups ('reduced' only): the reduced method first solves evenly strided subsets of the
+    groups (coarse_groups, then 8 times as many, ..., while under half of them), each from the last
+    one's cameras, then all groups (_coarse_levels); 0 solves all groups from the start.
+    progress(what, done, total), if given, is called at each evaluation (done of at most max_nfev).
     """
     obs = np.asarray(obs, float)
     points = np.asarray(points, float)
@@ -443,11 +508,23 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
     kw = dict(method="trf", x_scale="jac", loss=loss, f_scale=f_scale_px, max_nfev=max_nfev,
               ftol=ftol, xtol=xtol, gtol=1e-12)
     if method == "reduced":
-        prob = _Reduced(cams, o, p, pairs, dists, distance_weight, loss, f_scale_px)
         # the robust loss is inside the compressed residuals (see _Reduced._compressed)
-        sol = least_squares(prob.fun, cams.pack(), jac=prob.jac, tr_solver="exact", **{**kw, "loss": "linear"})
-        prob._at(sol.x)
-        x_cam, solved = sol.x, prob.points
+        kw_r = {**kw, "loss": "linear"}
+        x_cam, nfev_coarse = cams.pack(), 0
+        seen_o = np.all(np.isfinite(o), axis=3)
+        for sub in _coarse_levels(len(p), coarse_groups):
+            if seen_o[:, sub].sum(axis=(1, 2)).min() < 50:     # a camera barely in the subset: no coarse start
+                break
+            coarse = _Reduced(cams, o[:, sub], p[sub], pairs, dists, distance_weight, loss, f_scale_px)
+            sol = least_squares(_counted(coarse.fun, progress, f"bundle adjustment of {len(sub)} frames first",
+                                         max_nfev), x_cam, jac=coarse.jac, tr_solver="exact", **kw_r)
+            x_cam, nfev_coarse = sol.x, nfev_coarse + sol.nfev
+            log.debug("bundle_adjust: %d of %d groups first: %d evaluations", len(sub), len(p), sol.nfev)
+        prob = _Reduced(cams, o, p, pairs, dists, distance_weight, loss, f_scale_px)
+        sol = least_squares(_counted(prob.fun, progress, f"bundle adjustment of {len(p)} frames", max_nfev),
+                            x_cam, jac=prob.jac, tr_solver="exact", **kw_r)
+        prob.fun(sol.x)
+        x_cam, solved = sol.x, prob._points_at
     else:
         full = _Full(cams, o, pairs, dists, distance_weight)
         x0 = np.r_[cams.pack(), p.ravel()]
@@ -470,6 +547,7 @@ def bundle_adjust(cameras: Sequence[CameraModel], obs: np.ndarray, points: np.nd
     r = residuals[np.isfinite(residuals)]
     rms = float(np.sqrt(np.mean(r * r)))
     log.info("bundle_adjust (%s): %d cameras, %d groups of %d points, %d observations: rms %.4f px after %d "
-             "evaluations (%s)", method, C, int(use.sum()), M, r.size, rms, sol.nfev, sol.message)
+             "evaluations (%s)%s", method, C, int(use.sum()), M, r.size, rms, sol.nfev, sol.message,
+             f", {nfev_coarse} on subsets before" if method == "reduced" and nfev_coarse else "")
     return BundleResult(new, out, residuals, rms, per_cam, int(sol.nfev), int(sol.njev or 0), float(sol.cost),
                         str(sol.message))

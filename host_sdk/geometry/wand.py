@@ -14,7 +14,8 @@ static_blobs misses them) into the only qualifying triple; calibrate_wand sets s
 aside by the other cameras' view of the frame (reject_inconsistent). A 2-marker wand is labelled across cameras by epipolar geometry
 (label_two_marker_wand).
 
-The solution's frame is camera 0's (R = I, t = 0), scale from the wand; ground.py moves it onto the
+The start (spanning tree, essential matrices) is in wand_start.py. The solution's frame is camera
+0's (R = I, t = 0), scale from the wand; ground.py moves it onto the
 floor.
 """
 
@@ -22,23 +23,20 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 
-from .bundle import BundleResult, bundle_adjust
+from .bundle import BundleResult, Progress, bundle_adjust
 from .calibration import Calibration, CameraResiduals, WandStats, coverage_fraction
 from .camera import CameraModel
 from .errors import CalibrationError
-from .essential import relative_pose
 from .triangulate import normalized_observations, triangulate
+from .wand_start import _without, covisibility, initial_poses, spanning_tree, spread_frames
 
 __all__ = ["Wand", "WandStats", "WandCalibration", "label_wand_blobs", "covisibility", "spanning_tree",
-           "initial_poses", "calibrate_wand", "reject_inconsistent", "pairwise_epipolar_px", "wand_stats", "static_blobs", "label_two_marker_wand"]
+           "initial_poses", "spread_frames", "calibrate_wand", "reject_inconsistent", "pairwise_epipolar_px", "wand_stats", "static_blobs", "label_two_marker_wand"]
 
 log = logging.getLogger(__name__)
 
@@ -150,7 +148,8 @@ def _check_marker_count(counts: np.ndarray, n_markers: int, cameras: Sequence[Ca
 
 
 def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraModel] | None = None,
-                     line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 1.5) -> np.ndarray:
+                     line_tol_px: float = 1.5, min_length_px: float = 15.0, max_depth_ratio: float = 1.5,
+                     progress: Progress | None = None) -> np.ndarray:
     """(C, F, K, 2) unlabelled blob centroids (NaN-padded, K >= M) -> (C, F, M, 2) labelled, NaN if dropped.
 
     A 2-marker wand goes to label_two_marker_wand (needs the cameras). For 3 markers, every triple of a camera's blobs is a candidate: collinear within line_tol_px, at least
@@ -158,7 +157,8 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
     by at most max_depth_ratio. Blobs that stay put (static_blobs: the L-frame, fixed reflections)
     are set aside first. A frame is kept only when exactly one triple qualifies, so a stray
     reflection is ignored, but a missing wand marker or a second wand-like line drops the frame. With cameras given, the tests run on undistorted pixels
-    (lines stay straight); the returned coordinates are the input's.
+    (lines stay straight); the returned coordinates are the input's. progress(what, done, total), if
+    given, is called after each camera.
     """
     from itertools import combinations
 
@@ -204,6 +204,8 @@ def label_wand_blobs(blobs: np.ndarray, wand: Wand, cameras: Sequence[CameraMode
             n = np.arange(len(sel))
             idx = T[best][n[:, None], lab[n, best]]                                  # (n, 3) blob per marker
             out[c, sel[one]] = np.take_along_axis(raw, idx[..., None], axis=1)[one]
+        if progress is not None:
+            progress("labelling the wand", c + 1, C)
     kept = np.all(np.isfinite(out), axis=(2, 3)).sum(axis=1)
     log.info("label_wand_blobs: frames kept per camera %s of %d", kept.tolist(), F)
     return out
@@ -267,82 +269,6 @@ def label_two_marker_wand(blobs: np.ndarray, cameras: Sequence[CameraModel], thr
     kept = np.all(np.isfinite(out), axis=(2, 3)).sum(axis=1)
     log.info("label_two_marker_wand: frames kept per camera %s of %d", kept.tolist(), F)
     return out
-
-
-def covisibility(labelled: np.ndarray) -> np.ndarray:
-    """(C, F, M, 2) labelled wand observations -> (C, C) int frames in which both cameras saw the whole wand."""
-    full = np.all(np.isfinite(labelled), axis=(2, 3)).astype(np.int64)   # (C, F)
-    W = full @ full.T
-    np.fill_diagonal(W, 0)
-    return W
-
-
-def _without(W: np.ndarray, edges) -> np.ndarray:
-    W = W.copy()
-    for a, b in edges:
-        W[a, b] = W[b, a] = 0
-    return W
-
-
-def spanning_tree(W: np.ndarray, names: Sequence[str] | None = None) -> list[tuple[int, int]]:
-    """(C, C) co-visibility counts -> tree edges (parent, child) from camera 0, maximising shared frames."""
-    C = W.shape[0]
-    names = list(names) if names is not None else [str(c) for c in range(C)]
-    n_comp, comp = connected_components(csr_matrix(W > 0), directed=False)
-    if n_comp > 1:
-        lost = [names[c] for c in range(C) if comp[c] != comp[0]]
-        raise CalibrationError(f"wand: cameras {lost} never see the wand together with camera {names[0]}'s group; "
-                               f"wave the wand where their views overlap")
-    cost = np.zeros_like(W, dtype=float)
-    cost[W > 0] = 1.0 / W[W > 0]          # a maximum spanning tree over shared frames
-    T = minimum_spanning_tree(csr_matrix(cost)).toarray()
-    T = (T + T.T) > 0
-    edges, seen, queue = [], {0}, deque([0])
-    while queue:
-        p = queue.popleft()
-        for c in np.flatnonzero(T[p]):
-            if int(c) not in seen:
-                seen.add(int(c))
-                edges.append((p, int(c)))
-                queue.append(int(c))
-    return edges
-
-
-def _pair_scale(xa: np.ndarray, xb: np.ndarray, R: np.ndarray, t: np.ndarray, wand: Wand) -> float:
-    """(F, M, 2) normalised obs in a and b, unit-baseline pose -> metres per unit from the wand length."""
-    cams = [CameraModel("a", (1, 1), np.eye(3)), CameraModel("b", (1, 1), np.eye(3), R=R, t=t)]
-    F, M = xa.shape[:2]
-    tri = triangulate(np.stack([xa.reshape(-1, 2), xb.reshape(-1, 2)]), cams, normalized=True, min_angle_deg=0.0)
-    X = tri.points.reshape(F, M, 3)
-    lengths = np.linalg.norm(X[:, -1] - X[:, 0], axis=1)
-    lengths = lengths[np.isfinite(lengths)]
-    if not len(lengths):
-        raise CalibrationError("wand: no frame triangulates for a camera pair; check the labelling")
-    return wand.length / float(np.median(lengths))
-
-
-def initial_poses(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
-                  threshold_px: float = 1.0, avoid: Sequence[tuple[int, int]] = ()
-                  ) -> tuple[list[CameraModel], list[tuple[int, int]]]:
-    """(C, F, M, 2) labelled pixels + cameras (intrinsics used) -> cameras posed in camera 0's frame
-    (metric, from the wand), and the spanning-tree edges used (never one of the camera pairs in avoid)."""
-    C, F, M, _ = labelled.shape
-    xn = normalized_observations(labelled.reshape(C, F * M, 2), cameras).reshape(C, F, M, 2)
-    W = _without(covisibility(labelled), avoid)
-    edges = spanning_tree(W, [cam.name for cam in cameras])
-    R = {0: np.eye(3)}
-    t = {0: np.zeros(3)}
-    for p, c in edges:
-        both = np.all(np.isfinite(xn[p]), axis=(1, 2)) & np.all(np.isfinite(xn[c]), axis=(1, 2))
-        f = 0.5 * (cameras[p].K[0, 0] + cameras[c].K[0, 0])
-        rel = relative_pose(xn[p, both].reshape(-1, 2), xn[c, both].reshape(-1, 2), threshold=threshold_px / f)
-        s = _pair_scale(xn[p, both], xn[c, both], rel.R, rel.t, wand)
-        R[c] = rel.R @ R[p]
-        t[c] = rel.R @ t[p] + s * rel.t
-        log.info("wand: %s -> %s over %d frames, %d inliers, scale %.4f m", cameras[p].name, cameras[c].name,
-                 int(both.sum()), rel.n_inliers, s)
-    posed = [CameraModel(cam.name, cam.size, cam.K.copy(), cam.dist.copy(), R[c], t[c]) for c, cam in enumerate(cameras)]
-    return posed, edges
 
 
 def _present(x: np.ndarray) -> np.ndarray:
@@ -518,7 +444,8 @@ def wand_stats(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand)
 def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: Wand,
                    refine_intrinsics: bool = False, f_scale_px: float = 1.0, min_samples: int = 20,
                    max_nfev: int = 100, start_gate_px: float = 3.0, start_length_tol: float = 0.05,
-                   gate_px: float = 1.0, max_reject_fraction: float = 0.2, max_restarts: int = 2) -> WandCalibration:
+                   gate_px: float = 1.0, max_reject_fraction: float = 0.2, max_restarts: int = 2,
+                   progress: Progress | None = None) -> WandCalibration:
     """(C, F, M, 2) labelled wand pixels (label_wand_blobs) + cameras with intrinsics -> WandCalibration.
 
     No initial extrinsics are needed: essential matrices over the spanning tree give them. Camera-frames
@@ -528,7 +455,8 @@ def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: W
     disagrees with most other cameras' (pairwise epipolar error above start_gate_px), or that loses more
     than max_reject_fraction of its frames so, or whose RMS after adjustment stays above gate_px and five
     times the median camera's, was posed wrong from its tree edge: the start is rebuilt from a spanning
-    tree without that edge (at most max_restarts times).
+    tree without that edge (at most max_restarts times). progress(what, done, total), if given, follows
+    the start's edges and the bundle adjustments' evaluations.
     """
     labelled = np.asarray(labelled, float)
     C = len(cameras)
@@ -550,14 +478,14 @@ def calibrate_wand(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: W
         start = triangulate(lab.reshape(C, F * M, 2), start_cams, min_angle_deg=0.0)
         ba = bundle_adjust(start_cams, lab, start.points.reshape(F, M, 3), fixed_cameras=(0,),
                            refine_intrinsics=refine_intrinsics, pairs=pairs, distances=dists, f_scale_px=f_scale_px,
-                           max_nfev=max_nfev)
+                           max_nfev=max_nfev, progress=progress)
         log.info("wand: start rms %.3f px -> %.4f px after bundle adjustment", start.rms(), ba.rms)
         return ba
 
     W = covisibility(labelled)
     avoid: list[tuple[int, int]] = []
     for attempt in range(max_restarts + 1):
-        posed, edges = initial_poses(labelled, cameras, wand, avoid=avoid)
+        posed, edges = initial_poses(labelled, cameras, wand, avoid=avoid, progress=progress)
         # the start poses are good to a few px: set aside gross misfits (impostor triples) before BA, then
         # the finer ones the refined cameras reveal, and adjust again without them
         suspect = _misposed(labelled, posed, start_gate_px)
