@@ -1,6 +1,7 @@
 """The simulated hardware as mocap-rig plugins, registered through entry points (pyproject.toml):
 
     mocap_rig.boards    sim  -> open_board("?ppm=20&seed=1&link=pty|usb")   a mock board started for the link
+                               open_board("?board=emulated")              the firmware image on an emulated RP2040
     mocap_rig.cameras   sim  -> open_camera("sim://cam0")                   a camera of the running SimRig
     mocap_rig.rigs      sim  -> open_rig("sim:cameras=8,rate=240", ...)     a whole simulated rig
     mocap_rig.commands  sim  -> hw_mocks.cli.add_parser                     `mocap-rig sim board|intrinsics`
@@ -15,22 +16,31 @@ from urllib.parse import parse_qs, urlsplit
 
 from firmware_proto import protocol as P
 from host_sdk.board import TriggerBoard
-from host_sdk.board.errors import BadURL
+from host_sdk.board.errors import BadURL, BoardDisconnected
 from host_sdk.board.transports import SerialTransport, Transport, USBTransport
 from host_sdk.cameras.base import Camera, CameraError, open_camera
 from host_sdk.capture.rig import OpenRig
 
 from .board import MockTriggerBoard
+from .emulated_board import EmulatedBoard, EmulatorError
 from .rig import SimRig, current_rig
 
 _BOARD_OPTIONS = (("ppm", float), ("jitter_us", float), ("seed", int), ("board_id", str), ("channels", int))
 
 
 class SimTransport:
-    """A mock board started for this link; closing the link stops the board."""
+    """A mock board (or the emulated one) started for this link; closing the link stops the board."""
+
+    board: MockTriggerBoard | EmulatedBoard
 
     def __init__(self, query: str = ""):
         opts = {k: v[-1] for k, v in parse_qs(query, strict_parsing=False).items()}
+        kind = opts.pop("board", "mock")
+        if kind == "emulated":
+            self._open_emulated(opts)
+            return
+        if kind != "mock":
+            raise BadURL(f"sim:// board must be mock or emulated, not {kind!r}")
         link = opts.pop("link", "pty")
         kwargs: dict[str, Any] = {}
         for key, cast in _BOARD_OPTIONS:
@@ -56,6 +66,23 @@ class SimTransport:
             self.board.close()
             raise
         self.description = f"sim://?link={link} ({self._inner.description})"
+
+    def _open_emulated(self, opts: dict[str, str]) -> None:
+        if opts:
+            raise BadURL(f"sim://?board=emulated takes no other options, not {sorted(opts)}")
+        try:
+            self.board = EmulatedBoard()
+        except EmulatorError as exc:
+            raise BoardDisconnected(f"cannot start the emulated board: {exc}") from exc
+        try:
+            self._inner = SerialTransport(self.board.wait_serving())
+        except EmulatorError as exc:
+            self.board.close()
+            raise BoardDisconnected(f"emulated board: {exc}") from exc
+        except BaseException:
+            self.board.close()
+            raise
+        self.description = f"sim://?board=emulated ({self._inner.description})"
 
     def read(self, timeout: float) -> bytes:
         return self._inner.read(timeout)

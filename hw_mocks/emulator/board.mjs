@@ -1,0 +1,310 @@
+// The trigger board image on an emulated RP2040 (rp2040js), for hw_mocks/emulated_board.py.
+//
+//   node board.mjs --image IMAGE.uf2 --bootrom bootrom-b1.bin [--edges EDGES.txt] [--fast]
+//
+// stdin carries the host's bytes to the board's USB CDC port and stdout the board's bytes back;
+// stderr carries one JSON object a line about the run (enumerated, stats). With --edges, every
+// level change of GP2..GP22 (strobe lines, SYNC, timecode panel) and GP25 (LED) is appended to
+// EDGES as "cycle gpio level" (level 1, 0, or z when no longer driven), cycles counted from reset
+// at the system clock. The emulator keeps its board time no faster than the wall clock unless
+// --fast (it runs slower than real time on a small machine).
+//
+// rp2040js steps the PIO on a timer of its own, apart from the CPU; here the CPU, both PIO blocks
+// and the clock advance together one system clock cycle at a time, as on the chip. Three more
+// things the chip does that the emulator leaves out are done here, each said where it is done.
+import { createHash } from 'node:crypto';
+import { closeSync, openSync, readFileSync, writeSync } from 'node:fs';
+import { GPIOPinState, RP2040, USBCDC } from 'rp2040js';
+
+const BOOTROM_SHA256 = '90b31e108faedfa6bbcfcc33ba05dac61e645108cfbbdc385f8dafc71fde44ae';
+const FLASH_BASE = 0x10000000;
+const SYS_HZ = 125_000_000; // the clock MicroPython's rp2 port sets on an RP2040
+const CYCLE_NS = 1e9 / SYS_HZ;
+const BATCH_CYCLES = 125_000; // 1 ms of board time between looks at the host's bytes
+const RECORDED_PINS = [...Array.from({ length: 21 }, (_, i) => i + 2), 25];
+
+function args(argv) {
+  const out = { fast: false };
+  for (let i = 0; i < argv.length; i++) {
+    const a = argv[i];
+    if (a === '--fast') out.fast = true;
+    else if (a.startsWith('--')) out[a.slice(2)] = argv[++i];
+  }
+  if (!out.image || !out.bootrom) {
+    throw new Error('usage: node board.mjs --image IMAGE.uf2 --bootrom BOOTROM.bin [--edges FILE] [--fast]');
+  }
+  return out;
+}
+
+function status(obj) {
+  process.stderr.write(JSON.stringify(obj) + '\n');
+}
+
+function loadUF2(mcu, data) {
+  if (data.length === 0 || data.length % 512) {
+    throw new Error(`UF2 image is ${data.length} bytes, not whole 512-byte blocks`);
+  }
+  const view = new DataView(data.buffer, data.byteOffset, data.byteLength);
+  for (let off = 0; off < data.length; off += 512) {
+    if (view.getUint32(off, true) !== 0x0a324655 || view.getUint32(off + 508, true) !== 0x0ab16f30) {
+      throw new Error(`UF2 block at byte ${off} has a bad magic number`);
+    }
+    const addr = view.getUint32(off + 12, true);
+    const size = view.getUint32(off + 16, true);
+    mcu.flash.set(data.subarray(off + 32, off + 32 + size), addr - FLASH_BASE);
+  }
+}
+
+function loadBootrom(mcu, data) {
+  const sha = createHash('sha256').update(data).digest('hex');
+  if (sha !== BOOTROM_SHA256) {
+    throw new Error(`boot ROM SHA-256 is ${sha}, not the RP2040 B1 ROM's ${BOOTROM_SHA256}`);
+  }
+  mcu.loadBootrom(new Uint32Array(data.buffer.slice(data.byteOffset, data.byteOffset + data.length)));
+}
+
+// rp2040js logs to stdout, which carries the board's bytes here: its warnings and errors
+// (peripherals it does not model, such as the PLLs and the flash's QSPI pads) go to stderr, each
+// message once.
+const logged = new Set();
+function logOnce(level, component, message) {
+  const key = `${component}: ${message}`.replace(/0x[0-9a-f-]+/gi, 'N');
+  if (!logged.has(key)) {
+    logged.add(key);
+    status({ event: 'log', level, component, message });
+  }
+}
+const logger = {
+  debug() {},
+  info() {},
+  warn: (component, message) => logOnce('warn', component, message),
+  error: (component, message) => logOnce('error', component, message),
+};
+
+const opts = args(process.argv.slice(2));
+const mcu = new RP2040();
+mcu.logger = logger;
+const { core, clock } = mcu;
+loadBootrom(mcu, readFileSync(opts.bootrom));
+loadUF2(mcu, readFileSync(opts.image));
+
+let cycle = 0; // system clock cycles since reset: the CPU's next instruction starts here
+let cpuActing = false; // inside a CPU instruction (its pin writes happen at `cycle`)
+function edgeCycle() {
+  return cpuActing ? cycle : pioNow;
+}
+
+// Edges, written out once a batch.
+const edgesFd = opts.edges ? openSync(opts.edges, 'w') : null;
+let edgeLines = [];
+function flushEdges() {
+  if (edgesFd !== null && edgeLines.length) {
+    writeSync(edgesFd, edgeLines.join(''));
+    edgeLines = [];
+  }
+}
+
+// The pad: on the chip a GPIO's input reads the level on its pad, so a pin the CPU or a PIO
+// drives reads back what it drives (the firmware's state machines wait on SYNC, an output of
+// the CPU's). rp2040js takes a pin's input only from outside, so each driven level is fed back
+// to the pin's input here; an undriven pin reads its pull.
+for (const pin of mcu.gpio) {
+  pin.addListener((state) => {
+    if (state === GPIOPinState.High || state === GPIOPinState.Low) {
+      pin.setInputValue(state === GPIOPinState.High);
+    } else {
+      pin.setInputValue(state === GPIOPinState.InputPullUp);
+    }
+    wake();
+  });
+}
+for (const n of RECORDED_PINS) {
+  mcu.gpio[n].addListener((state) => {
+    const level = state === GPIOPinState.High ? '1' : state === GPIOPinState.Low ? '0' : 'z';
+    edgeLines.push(`${edgeCycle()} ${n} ${level}\n`);
+  });
+}
+
+// BOOTSEL: on a Pico the button pulls the flash's chip select (QSPI_SS) low when pressed, and a
+// pull-up holds it high when released; rp2040js gives the QSPI pins no level, which reads as
+// pressed (and the firmware leaves for the REPL). The button is released here, and the pad's
+// input enabled as the chip resets it (rp2040js resets it disabled).
+mcu.qspi[1].padValue |= 0x40;
+mcu.qspi[1].setInputValue(true);
+
+// The PIO: stepped with the CPU on one clock, never on rp2040js's own timer. Each enabled state
+// machine has the cycle of its next step (`due`); rp2040js steps every machine each call,
+// enabled or not, and runs an instruction's delay [n] in no time, where the chip stalls n cycles:
+// here only enabled machines step, an instruction with a delay takes 1 + n cycles, a machine
+// that cannot go on (a wait or blocking pull/push not met, `jmp` to itself) waits for something
+// that can change that (a pin input, an IRQ flag, a PIO register access), and a `jmp x--` / `jmp
+// y--` to itself runs all its turns in one step, as many cycles later (what the strobe delay,
+// high and low loops are). Clock dividers other than 1 are not modelled (rp2040js ignores them;
+// the firmware runs every state machine at 1).
+const NEVER = Number.MAX_SAFE_INTEGER;
+let active = []; // { pio, sm, due }
+let pioNow = 0; // the cycle being stepped (edges stamped with it)
+
+function refreshActive() {
+  const next = [];
+  for (const pio of mcu.pio) {
+    for (const sm of pio.machines) {
+      if (!sm.enabled) continue;
+      const old = active.find((e) => e.sm === sm);
+      next.push(old ?? { pio, sm, due: cycle });
+    }
+  }
+  active = next;
+}
+function wake() {
+  // Something a stalled machine may wait on changed: each tries again next cycle.
+  for (const e of active) {
+    if (e.due === NEVER) e.due = edgeCycle() + 1;
+  }
+}
+function selfLoopTurns(sm, op) {
+  // Cycles a `jmp x--`/`jmp y--` to its own address (no delay or side-set) still runs, or 0.
+  if (op >> 13 !== 0 || (op & 0x1f) !== sm.pc || (op >> 8) & 0x1f || sm.execValid) return 0;
+  const cond = (op >> 5) & 7;
+  if (cond === 2) {
+    const turns = sm.x + 1;
+    sm.x = 0xffffffff;
+    return turns;
+  }
+  if (cond === 4) {
+    const turns = sm.y + 1;
+    sm.y = 0xffffffff;
+    return turns;
+  }
+  return 0;
+}
+function stepMachine(e) {
+  const { sm, pio } = e;
+  const op = pio.instructions[sm.pc];
+  const turns = selfLoopTurns(sm, op);
+  if (turns) {
+    sm.nextPC();
+    e.due = pioNow + turns;
+    return;
+  }
+  const pc = sm.pc;
+  sm.step();
+  pio.checkChangedPins();
+  const delay = ((op >> 8) & 0x1f) & ((1 << (5 - sm.sidesetCount)) - 1);
+  if (sm.waiting || (op >> 13 === 0 && (op & 0xe0) === 0 && (op & 0x1f) === pc && sm.pc === pc && !delay)) {
+    e.due = NEVER; // stalled, or `jmp` to itself for ever
+  } else {
+    e.due = pioNow + 1 + delay;
+  }
+}
+// PIO cycles up to (not including) `until`; stops early when a PIO interrupt wakes the CPU
+// from WFE/WFI if `untilCpuWakes`. Returns the first cycle not yet stepped.
+function advancePio(from, until, untilCpuWakes) {
+  for (;;) {
+    let next = NEVER;
+    for (const e of active) if (e.due < next) next = e.due;
+    if (next >= until) return until;
+    pioNow = Math.max(next, from);
+    for (const e of active) if (e.due <= pioNow) stepMachine(e);
+    if (untilCpuWakes && !core.waiting) return pioNow + 1;
+  }
+}
+for (const pio of mcu.pio) {
+  pio.run = () => {};
+  const { readUint32, writeUint32, irqUpdated } = pio;
+  pio.readUint32 = function (offset) {
+    const value = readUint32.call(this, offset);
+    wake(); // a read of the RX FIFO can unblock a push
+    return value;
+  };
+  pio.writeUint32 = function (offset, value) {
+    writeUint32.call(this, offset, value);
+    this.checkChangedPins(); // an instruction the CPU made a machine execute may set pins
+    refreshActive(); // CTRL enables and disables machines
+    wake();
+  };
+  pio.irqUpdated = function () {
+    irqUpdated.call(this);
+    wake();
+  };
+}
+
+// USB: rp2040js's CDC host answers every OUT request of the board at once, with an empty packet
+// when it has nothing to send, and drops bytes past its 512-byte FIFO. A host NAKs until it has
+// data and never drops it: OUT requests wait here for the host's bytes.
+const cdc = new USBCDC(mcu.usbCtrl);
+const hostBytes = [];
+let pendingRead = null; // [endpoint, size] of an OUT request the board is waiting on
+function deliver() {
+  if (!pendingRead || !hostBytes.length) return;
+  const [endpoint, size] = pendingRead;
+  const out = [];
+  while (out.length < size && hostBytes.length) {
+    const chunk = hostBytes[0];
+    const take = Math.min(size - out.length, chunk.length);
+    for (let i = 0; i < take; i++) out.push(chunk[i]);
+    if (take === chunk.length) hostBytes.shift();
+    else hostBytes[0] = chunk.subarray(take);
+  }
+  pendingRead = null;
+  mcu.usbCtrl.endpointReadDone(endpoint, Uint8Array.from(out));
+}
+mcu.usbCtrl.onEndpointRead = (endpoint, size) => {
+  if (endpoint === cdc.outEndpoint) {
+    pendingRead = [endpoint, size];
+    deliver();
+  }
+};
+cdc.onDeviceConnected = () => status({ event: 'enumerated', cycle });
+cdc.onSerialData = (buffer) => process.stdout.write(Buffer.from(buffer));
+
+process.stdin.on('data', (chunk) => {
+  hostBytes.push(chunk);
+  deliver();
+});
+
+// Run.
+const started = process.hrtime.bigint();
+let stopped = false;
+function runBatch() {
+  const target = cycle + BATCH_CYCLES;
+  while (cycle < target) {
+    if (core.waiting) {
+      // WFE/WFI: nothing for the CPU until an alarm (timer, USB) or a PIO interrupt.
+      const n = Math.max(1, Math.ceil(clock.nanosToNextAlarm / CYCLE_NS));
+      const reached = active.length ? advancePio(cycle, cycle + n, true) : cycle + n;
+      clock.tick((reached - cycle) * CYCLE_NS);
+      cycle = reached;
+    } else {
+      cpuActing = true;
+      const n = core.executeInstruction();
+      cpuActing = false;
+      if (active.length) advancePio(cycle, cycle + n, false);
+      cycle += n;
+      clock.tick(n * CYCLE_NS);
+    }
+  }
+  flushEdges();
+  if (stopped) return;
+  const wallNs = Number(process.hrtime.bigint() - started);
+  const ahead = cycle * CYCLE_NS - wallNs;
+  if (!opts.fast && ahead > 1e6) setTimeout(runBatch, ahead / 1e6);
+  else setImmediate(runBatch);
+}
+
+function finish(reason) {
+  if (stopped) return;
+  stopped = true;
+  flushEdges();
+  if (edgesFd !== null) closeSync(edgesFd);
+  const wall = Number(process.hrtime.bigint() - started) / 1e9;
+  status({ event: 'stopped', reason, cycle, board_s: cycle / SYS_HZ, wall_s: wall });
+  process.exit(0);
+}
+process.stdin.on('end', () => finish('stdin closed'));
+process.on('SIGTERM', () => finish('SIGTERM'));
+process.on('SIGINT', () => finish('SIGINT'));
+
+status({ event: 'started', sys_hz: SYS_HZ });
+core.PC = FLASH_BASE; // boot stage 2 at the start of flash, as the boot ROM would jump to it
+runBatch();
