@@ -25,6 +25,7 @@ import select
 import shutil
 import subprocess
 import tempfile
+import termios
 import threading
 from dataclasses import dataclass
 
@@ -96,7 +97,7 @@ class EmulatedBoard:
     """One emulated RP2040 running the board image; `open_pty()` gives its serial port."""
 
     def __init__(self, image: str | os.PathLike | None = None, fast: bool = False,
-                 record_edges: bool = True) -> None:
+                 record_edges: bool = True, trace_usb: bool = False) -> None:
         problem = harness_problem() if image is None else None
         if problem:
             raise EmulatorError(problem)
@@ -108,11 +109,15 @@ class EmulatedBoard:
             cmd += ["--edges", str(self.edges_path)]
         if fast:
             cmd.append("--fast")
+        if trace_usb:
+            cmd.append("--trace-usb")  # events "host-bytes": the cycle each OUT packet arrived
         self.events: list[dict] = []
         self.enumerated = threading.Event()  # the board's USB device is configured
         self.serving = threading.Event()  # the firmware announced itself (INFO, req 0)
         self._closed = False
         self._announce = P.Decoder()
+        self._discard = threading.Event()  # wait_serving asks the pump to drop what the host has not read
+        self._discarded = threading.Event()
         self._pty = PtyLink()
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                       stderr=subprocess.PIPE, bufsize=0)
@@ -132,6 +137,11 @@ class EmulatedBoard:
         """
         if not self.serving.wait(timeout):
             raise EmulatorError(self._why_not("the firmware did not announce itself within %g s" % timeout))
+        # A host that opens a CDC port after the board wrote to it does not see those bytes (the
+        # kernel drops them while the port is closed); the pty would keep them. So they go.
+        self._discard.set()
+        if not self._discarded.wait(5):
+            raise EmulatorError(self._why_not("the link to the emulator stalled"))
         return self._pty.path
 
     def _why_not(self, what: str) -> str:
@@ -198,6 +208,10 @@ class EmulatedBoard:
         to_board = bytearray()
         try:
             while not self._closed:
+                if self._discard.is_set() and not self._discarded.is_set():
+                    self._pty.flush()
+                    termios.tcflush(self._pty.slave, termios.TCIFLUSH)
+                    self._discarded.set()
                 rfds = [out_fd, self._pty.master]
                 wfds = [in_fd] if to_board else []
                 if self._pty.wants_write():

@@ -1,9 +1,11 @@
 // The trigger board image on an emulated RP2040 (rp2040js), for hw_mocks/emulated_board.py.
 //
 //   node board.mjs --image IMAGE.uf2 --bootrom bootrom-b1.bin [--edges EDGES.txt] [--fast]
+//                  [--trace-usb]
 //
 // stdin carries the host's bytes to the board's USB CDC port and stdout the board's bytes back;
-// stderr carries one JSON object a line about the run (enumerated, stats). With --edges, every
+// stderr carries one JSON object a line about the run (enumerated, stats; with --trace-usb the
+// cycle at which each OUT packet of host bytes reached the board). With --edges, every
 // level change of GP2..GP22 (strobe lines, SYNC, timecode panel) and GP25 (LED) is appended to
 // EDGES as "cycle gpio level" (level 1, 0, or z when no longer driven), cycles counted from reset
 // at the system clock. The emulator keeps its board time no faster than the wall clock unless
@@ -24,10 +26,11 @@ const BATCH_CYCLES = 125_000; // 1 ms of board time between looks at the host's 
 const RECORDED_PINS = [...Array.from({ length: 21 }, (_, i) => i + 2), 25];
 
 function args(argv) {
-  const out = { fast: false };
+  const out = { fast: false, traceUsb: false };
   for (let i = 0; i < argv.length; i++) {
     const a = argv[i];
     if (a === '--fast') out.fast = true;
+    else if (a === '--trace-usb') out.traceUsb = true;
     else if (a.startsWith('--')) out[a.slice(2)] = argv[++i];
   }
   if (!out.image || !out.bootrom) {
@@ -247,6 +250,7 @@ function deliver() {
     else hostBytes[0] = chunk.subarray(take);
   }
   pendingRead = null;
+  if (opts.traceUsb) status({ event: 'host-bytes', cycle, bytes: out.length });
   mcu.usbCtrl.endpointReadDone(endpoint, Uint8Array.from(out));
 }
 mcu.usbCtrl.onEndpointRead = (endpoint, size) => {

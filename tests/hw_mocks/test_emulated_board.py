@@ -1,0 +1,176 @@
+"""The committed firmware image on an emulated RP2040: the host SDK against it, and its pins.
+
+The image (firmware_proto/firmware/image/) is MicroPython with the firmware frozen in, run by
+rp2040js (hw_mocks/emulator). The host opens the board's port the moment its USB enumerates,
+as a host does at plug-in; strobe timing is then read off the emulated pins (cycle counts) and
+held against the configured timing and the timestamps the firmware reported for those edges.
+
+Needs Node and `npm ci` in hw_mocks/emulator: .ci/run installs both, so under CI a missing
+harness fails these tests; elsewhere they are skipped, saying what to install.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+from firmware_proto import pio_timing
+from firmware_proto import protocol as P
+from host_sdk.board import BadURL, BoardNack, TriggerBoard
+from host_sdk.board.transports import SerialTransport
+from hw_mocks.emulated_board import STROBE_BASE_PIN, SYS_HZ, SYNC_PIN, EmulatedBoard, harness_problem
+
+PROBLEM = harness_problem()
+if PROBLEM and not os.environ.get("CI"):
+    pytestmark = pytest.mark.skip(reason=PROBLEM)
+
+# What the firmware promises for its timestamps (firmware/README.md, "Timestamps"): the edge to
+# 1 µs plus the hard-IRQ latency; the real-board tests allow the same 50 µs.
+LATENCY_BOUND_US = 50
+# A run's 8 lines with delays that are not whole cycles (8 ns at 125 MHz): rounded by the PIO.
+DELAYS_S = [0.0, 1e-6, 2.5e-6, 0.1e-6, 0.0, 7e-6, 3.004e-6, 0.013e-6]
+US_PER_CYCLE = 1e6 / SYS_HZ
+
+
+@pytest.fixture(scope="module")
+def emu():
+    if PROBLEM:
+        pytest.fail(PROBLEM)
+    board = EmulatedBoard(trace_usb=True)
+    yield board
+    board.close()
+
+
+@pytest.fixture(scope="module")
+def board(emu):
+    """The host opens the port once USB is up and repeats HELLO until the firmware answers."""
+    assert emu.enumerated.wait(120), "the emulated board's USB never enumerated"
+    early = not emu.serving.is_set()
+    b = TriggerBoard(SerialTransport(emu.open_pty()), timeout=1.0, retries=120)
+    b.hello_sent_during_boot = early
+    yield b
+    b.close()
+
+
+def run_edges(emu, first_cycle):
+    """Cycles of each strobe line's rising and falling edges since first_cycle: two lists of 8."""
+    edges = emu.edges()
+    rising, falling = [], []
+    for c in range(P.MAX_CHANNELS):
+        r, f = edges.rising(STROBE_BASE_PIN + c), edges.falling(STROBE_BASE_PIN + c)
+        rising.append(r[r >= first_cycle])
+        falling.append(f[f >= first_cycle])
+    return rising, falling
+
+
+def sync_rise(emu):
+    """Cycle of SYNC's last rising edge: the start of the latest run."""
+    rises = emu.edges().rising(SYNC_PIN)
+    assert len(rises), "SYNC never rose: no run started"
+    return int(rises[-1])
+
+
+def test_hello_at_boot_is_answered_and_the_board_serves(emu, board):
+    assert board.hello_sent_during_boot, "the host's first HELLO went out only after the firmware was up"
+    assert board.info.protocol == (P.PROTOCOL_MAJOR, P.PROTOCOL_MINOR)
+    assert board.info.clock_hz == SYS_HZ and board.info.channels == P.MAX_CHANNELS
+    assert board.info.board_id.startswith("mocap-rig-")
+    # Still the firmware, not the REPL: nothing but protocol frames came back.
+    st = board.status()
+    assert st.state == "IDLE" and board.stats.bad_frames == 0
+
+
+def test_ping_is_answered_on_the_board_s_clock(board):
+    pongs = [board.ping() for _ in range(5)]
+    assert all(p.rtt_us > 0 and p.board_rx_us <= p.board_tx_us for p in pongs)
+    rx = [p.board_rx_us for p in pongs]
+    assert rx == sorted(rx) and len(set(rx)) == len(rx)
+
+
+def test_configure_the_pio_cannot_run_is_refused_with_the_reason(board):
+    with pytest.raises(BoardNack) as err:
+        board.configure(rate_hz=1000, pulse_s=0.002)
+    assert err.value.code == P.ERR_BAD_VALUE and "pulse" in err.value.reason
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "firmware: STOP puts the core in IDLE at once but the lines stop only when the main loop "
+    "reaches strober.stop(); the edges made in between (about 6 ms at 500 Hz here) are dropped "
+    "as 'raced a STOP', so cameras get frames the host never hears of"))
+def test_continuous_run_stops_and_every_edge_was_reported(emu, board):
+    board.configure(rate_hz=500, channels=[0])
+    board.start()
+    got = []
+    while len(got) < 20:
+        got += board.read_strobes(timeout=5.0)
+    board.stop()
+    got += list(board.strobes(timeout=5.0))
+    assert [s.seq for s in got] == list(range(len(got)))
+    assert board.status().strobes == len(got)
+    rising, _ = run_edges(emu, sync_rise(emu))
+    assert all(len(r) == 0 for r in rising[1:]), "a disabled line moved"
+    last_reported = got[-1].t_board_us / US_PER_CYCLE
+    unreported = rising[0][rising[0] > last_reported + 0.5 * 250_000]
+    assert len(rising[0]) == len(got), (
+        f"{len(unreported)} edges on CH0 after the last reported strobe were never reported; "
+        f"the lines stopped {(emu.edges().falling(SYNC_PIN)[-1] - last_reported) * US_PER_CYCLE / 1e3:.1f} "
+        "ms after it")
+
+
+def test_thousand_strobes_at_1khz_none_lost_and_the_pins_keep_time(emu, board):
+    cfg = board.configure(rate_hz=1000, count=1000, delays_s=DELAYS_S)
+    board.start()
+    strobes = list(board.strobes(timeout=5.0))
+    st = board.status()
+    assert [s.seq for s in strobes] == list(range(1000))
+    assert board.stats.strobes_missing == 0
+    assert st.state == "IDLE" and st.strobes == 1000 and st.events_lost == 0 and st.overruns == 0
+
+    plan = pio_timing.plan(SYS_HZ, cfg["period_ns"], cfg["pulse_ns"], cfg["delays_ns"])
+    rising, falling = run_edges(emu, sync_rise(emu))
+    for c in range(P.MAX_CHANNELS):
+        assert len(rising[c]) == len(falling[c]) == 1000, f"CH{c} made {len(rising[c])} pulses, not 1000"
+        # Period and pulse: whole cycles, exactly the plan's (its rounding is the only error).
+        assert set(np.diff(rising[c]).tolist()) == {plan.period_cycles}, f"CH{c} period"
+        assert set((falling[c] - rising[c]).tolist()) == {plan.high_cycles}, f"CH{c} pulse"
+        # Skew: each line's edges come its rounded delay after the delay-0 instant.
+        skew = rising[c] - rising[0]
+        assert set(skew.tolist()) == {plan.delay_counts[c] - plan.delay_counts[0]}, f"CH{c} skew"
+    assert abs(plan.period_error_ps) <= 4000  # half a cycle
+
+    # Timestamps: each STROBES time is the delay-0 instant of that edge plus the IRQ latency.
+    ref = plan.reference_line(cfg["channel_mask"])
+    delay0_us = (rising[ref] - plan.delay_counts[ref]) * US_PER_CYCLE
+    reported = np.array([s.t_board_us for s in strobes], dtype=float)
+    lag = reported - delay0_us
+    assert lag.min() >= -1, f"a timestamp precedes its edge by {-lag.min():.2f} µs"
+    assert lag.max() <= LATENCY_BOUND_US, f"a timestamp lags its edge by {lag.max():.2f} µs"
+    # Intervals between timestamps: the pins' exact period, off by the latency's jitter alone.
+    interval_error = np.diff(reported) - np.diff(rising[ref]) * US_PER_CYCLE
+    assert np.abs(interval_error).max() <= lag.max() - lag.min() + 1
+
+
+def test_garbage_on_the_link_then_ping_is_answered(board):
+    before = board.status().bad_frames
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        board.transport.write(rng.integers(0, 256, 300, dtype=np.uint8).tobytes() + b"\x00")
+    pong = board.ping()
+    assert pong.rtt_us > 0
+    assert board.status().bad_frames > before
+
+
+def test_sim_url_opens_the_emulated_board():
+    if PROBLEM:
+        pytest.fail(PROBLEM)
+    with TriggerBoard.open("sim://?board=emulated") as board:
+        assert board.transport.description.startswith("sim://?board=emulated")
+        assert board.info.clock_hz == SYS_HZ
+        assert board.ping().rtt_us > 0
+
+
+def test_emulated_sim_url_takes_no_mock_options():
+    with pytest.raises(BadURL, match="no other options"):
+        TriggerBoard.open("sim://?board=emulated&ppm=20")
+    with pytest.raises(BadURL, match="mock or emulated"):
+        TriggerBoard.open("sim://?board=fpga")
