@@ -25,9 +25,12 @@ BLOCK = 512
 PAYLOAD = 256
 _HEADER = struct.Struct("<8I")
 
-# The firmware files the image freezes (manifest.py), as paths from the repository root.
+# The firmware files the image freezes (manifest.py reads this list), as paths from the
+# repository root: the package firmware_proto's modules the board imports, and the board files
+# as top-level modules.
 FROZEN_SOURCES = (
     "firmware_proto/__init__.py",
+    "firmware_proto/errors.py",
     "firmware_proto/protocol.py",
     "firmware_proto/core.py",
     "firmware_proto/pio_timing.py",

@@ -46,6 +46,7 @@ STROBE_BASE_PIN = 2  # firmware/pio.py: CH0 = GP2 ... CH7 = GP9
 SYNC_PIN = 10
 LED_PIN = 25
 READ_CHUNK = 4096
+CONSOLE_TAIL = 2048  # bytes of the board's output kept for error messages
 # Wall-clock seconds to wait for the firmware to come up: about 1.3 s of board time (MicroPython's
 # boot and the firmware's 1 s Ctrl-C grace), which the emulator takes several times longer to run.
 BOOT_TIMEOUT_S = 120.0
@@ -116,6 +117,7 @@ class EmulatedBoard:
         self.serving = threading.Event()  # the firmware announced itself (INFO, req 0)
         self._closed = False
         self._announce = P.Decoder()
+        self._console = bytearray()  # the board's last bytes: a REPL banner or traceback, if it fell there
         self._discard = threading.Event()  # wait_serving asks the pump to drop what the host has not read
         self._discarded = threading.Event()
         self._pty = PtyLink()
@@ -144,9 +146,17 @@ class EmulatedBoard:
             raise EmulatorError(self._why_not("the link to the emulator stalled"))
         return self._pty.path
 
+    def console_tail(self) -> str:
+        """The board's last output as text: where the firmware stopped, if it dropped to the REPL
+        (MicroPython's banner, a traceback) rather than serving the protocol."""
+        return bytes(self._console).decode("ascii", errors="replace")
+
     def _why_not(self, what: str) -> str:
         if self._proc.poll() is not None:
             return f"{what}: the emulator exited with status {self._proc.returncode} ({self.events[-3:]})"
+        tail = self.console_tail()
+        if "MicroPython" in tail or "Traceback" in tail or ">>>" in tail:
+            return f"{what}: the firmware left for the REPL; its last output: {tail[-600:]!r}"
         return f"{what}; the emulator is still running ({len(self.events)} status lines)"
 
     def edges(self) -> Edges:
@@ -222,6 +232,7 @@ class EmulatedBoard:
                     if not data:
                         return  # the emulator exited
                     self._pty.send(data)
+                    self._console = (self._console + data)[-CONSOLE_TAIL:]
                     if not self.serving.is_set():
                         self._look_for_announce(data)
                 if self._pty.master in r:

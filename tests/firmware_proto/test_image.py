@@ -1,5 +1,6 @@
 """The committed board image: what it froze is the firmware in the tree, and its UF2 is sound."""
 
+import ast
 import hashlib
 
 import pytest
@@ -41,6 +42,37 @@ def test_frozen_sources_are_the_tree_s(uf2, record):
     assert len(flash) > 256 and b"MicroPython v1.27.0" in flash
     for module in (b"pio_timing.py", b"transport.py", b"mocap_rig_image.py"):
         assert module in flash
+
+
+def _imported_modules(path):
+    """Top-level and firmware_proto module names a source file imports."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module)
+            if node.module == "firmware_proto":
+                names.update("firmware_proto." + a.name for a in node.names)
+    return names
+
+
+def test_everything_the_firmware_imports_from_the_tree_is_frozen():
+    """A module of ours that a frozen file imports but the image lacks fails at boot."""
+    frozen = set(I.FROZEN_SOURCES)
+    firmware_dir = I.ROOT / "firmware_proto" / "firmware"
+    missing = set()
+    for name in I.FROZEN_SOURCES:
+        for mod in _imported_modules(I.ROOT / name):
+            if mod.startswith("firmware_proto."):
+                path = "firmware_proto/%s.py" % mod.split(".", 1)[1].replace(".", "/")
+            elif (firmware_dir / (mod + ".py")).exists():
+                path = "firmware_proto/firmware/%s.py" % mod
+            else:
+                continue  # MicroPython's own (machine, rp2, ...)
+            if path not in frozen:
+                missing.add((name, path))
+    assert not missing, f"imported but not frozen (add to firmware_proto.image.FROZEN_SOURCES): {sorted(missing)}"
 
 
 def test_uf2_round_trips_and_places_each_block():

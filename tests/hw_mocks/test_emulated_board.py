@@ -16,7 +16,7 @@ import pytest
 
 from firmware_proto import pio_timing
 from firmware_proto import protocol as P
-from host_sdk.board import BadURL, BoardNack, TriggerBoard
+from host_sdk.board import BadURL, BoardNack, BoardTimeout, TriggerBoard
 from host_sdk.board.transports import SerialTransport
 from hw_mocks.emulated_board import STROBE_BASE_PIN, SYS_HZ, SYNC_PIN, EmulatedBoard, harness_problem
 
@@ -46,7 +46,10 @@ def board(emu):
     """The host opens the port once USB is up and repeats HELLO until the firmware answers."""
     assert emu.enumerated.wait(120), "the emulated board's USB never enumerated"
     early = not emu.serving.is_set()
-    b = TriggerBoard(SerialTransport(emu.open_pty()), timeout=1.0, retries=120)
+    try:
+        b = TriggerBoard(SerialTransport(emu.open_pty()), timeout=1.0, retries=120)
+    except BoardTimeout as exc:
+        pytest.fail(f"{exc}; the board's last output: {emu.console_tail()[-600:]!r}")
     b.hello_sent_during_boot = early
     yield b
     b.close()
