@@ -143,10 +143,15 @@ mcu.qspi[1].setInputValue(true);
 // that can change that (a pin input, an IRQ flag, a PIO register access), and a `jmp x--` / `jmp
 // y--` to itself runs all its turns in one step, as many cycles later (what the strobe delay,
 // high and low loops are). Clock dividers other than 1 are not modelled (rp2040js ignores them;
-// the firmware runs every state machine at 1).
+// the firmware runs every state machine at 1), nor are joined FIFOs' 8-word depth.
 const NEVER = Number.MAX_SAFE_INTEGER;
 let active = []; // { pio, sm, due }
+let nextDue = NEVER; // the smallest due of active: the CPU loop looks at this alone
 let pioNow = 0; // the cycle being stepped (edges stamped with it)
+function recomputeNextDue() {
+  nextDue = NEVER;
+  for (const e of active) if (e.due < nextDue) nextDue = e.due;
+}
 
 function refreshActive() {
   const next = [];
@@ -158,11 +163,16 @@ function refreshActive() {
     }
   }
   active = next;
+  recomputeNextDue();
 }
 function wake() {
   // Something a stalled machine may wait on changed: each tries again next cycle.
+  const due = edgeCycle() + 1;
   for (const e of active) {
-    if (e.due === NEVER) e.due = edgeCycle() + 1;
+    if (e.due === NEVER) {
+      e.due = due;
+      if (due < nextDue) nextDue = due;
+    }
   }
 }
 function selfLoopTurns(sm, op) {
@@ -203,14 +213,20 @@ function stepMachine(e) {
 // PIO cycles up to (not including) `until`; stops early when a PIO interrupt wakes the CPU
 // from WFE/WFI if `untilCpuWakes`. Returns the first cycle not yet stepped.
 function advancePio(from, until, untilCpuWakes) {
-  for (;;) {
-    let next = NEVER;
-    for (const e of active) if (e.due < next) next = e.due;
-    if (next >= until) return until;
-    pioNow = Math.max(next, from);
+  while (nextDue < until) {
+    pioNow = Math.max(nextDue, from);
     for (const e of active) if (e.due <= pioNow) stepMachine(e);
+    recomputeNextDue();
     if (untilCpuWakes && !core.waiting) return pioNow + 1;
   }
+  return until;
+}
+const SM0_SHIFTCTRL = 0x0d0;
+const SM_STRIDE = 0x18;
+const FJOIN_BITS = 0xc0000000;
+function shiftCtrlMachine(pio, offset) {
+  const rel = offset - SM0_SHIFTCTRL;
+  return rel >= 0 && rel % SM_STRIDE === 0 && rel / SM_STRIDE < 4 ? pio.machines[rel / SM_STRIDE] : null;
 }
 for (const pio of mcu.pio) {
   pio.run = () => {};
@@ -221,7 +237,16 @@ for (const pio of mcu.pio) {
     return value;
   };
   pio.writeUint32 = function (offset, value) {
+    const sm = shiftCtrlMachine(this, offset);
+    const joins = sm ? sm.shiftCtrl & FJOIN_BITS : 0;
     writeUint32.call(this, offset, value);
+    if (sm && (sm.shiftCtrl & FJOIN_BITS) !== joins) {
+      // A change of FJOIN_TX/RX clears both FIFOs (pico-sdk's pio_sm_clear_fifos, which
+      // sm.init() calls, relies on it); rp2040js keeps them, so a word a count run pushed
+      // at its end would greet the next run.
+      sm.rxFIFO.reset();
+      sm.txFIFO.reset();
+    }
     this.checkChangedPins(); // an instruction the CPU made a machine execute may set pins
     refreshActive(); // CTRL enables and disables machines
     wake();
@@ -276,14 +301,14 @@ function runBatch() {
     if (core.waiting) {
       // WFE/WFI: nothing for the CPU until an alarm (timer, USB) or a PIO interrupt.
       const n = Math.max(1, Math.ceil(clock.nanosToNextAlarm / CYCLE_NS));
-      const reached = active.length ? advancePio(cycle, cycle + n, true) : cycle + n;
+      const reached = advancePio(cycle, cycle + n, true);
       clock.tick((reached - cycle) * CYCLE_NS);
       cycle = reached;
     } else {
       cpuActing = true;
       const n = core.executeInstruction();
       cpuActing = false;
-      if (active.length) advancePio(cycle, cycle + n, false);
+      if (nextDue < cycle + n) advancePio(cycle, cycle + n, false);
       cycle += n;
       clock.tick(n * CYCLE_NS);
     }

@@ -16,6 +16,7 @@ import pytest
 
 from firmware_proto import pio_timing
 from firmware_proto import protocol as P
+from firmware_proto import timecode as TC
 from host_sdk.board import BadURL, BoardNack, BoardTimeout, TriggerBoard
 from host_sdk.board.transports import SerialTransport
 from hw_mocks.emulated_board import STROBE_BASE_PIN, SYS_HZ, SYNC_PIN, EmulatedBoard, harness_problem
@@ -30,6 +31,7 @@ LATENCY_BOUND_US = 50
 # A run's 8 lines with delays that are not whole cycles (8 ns at 125 MHz): rounded by the PIO.
 DELAYS_S = [0.0, 1e-6, 2.5e-6, 0.1e-6, 0.0, 7e-6, 3.004e-6, 0.013e-6]
 US_PER_CYCLE = 1e6 / SYS_HZ
+HOST_TIMEOUT_S = 60.0  # wall-clock seconds for an answer or the next strobe
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +53,9 @@ def board(emu):
     except BoardTimeout as exc:
         pytest.fail(f"{exc}; the board's last output: {emu.console_tail()[-600:]!r}")
     b.hello_sent_during_boot = early
+    # The emulator runs the board at a few percent of real time on a loaded machine: every
+    # request from here on gets long enough to be answered, and none is sent twice.
+    b.timeout, b.retries = HOST_TIMEOUT_S, 0
     yield b
     b.close()
 
@@ -105,9 +110,9 @@ def test_continuous_run_stops_and_every_edge_was_reported(emu, board):
     board.start()
     got = []
     while len(got) < 20:
-        got += board.read_strobes(timeout=5.0)
+        got += board.read_strobes(timeout=HOST_TIMEOUT_S)
     board.stop()
-    got += list(board.strobes(timeout=5.0))
+    got += list(board.strobes(timeout=HOST_TIMEOUT_S))
     assert [s.seq for s in got] == list(range(len(got)))
     assert board.status().strobes == len(got)
     rising, _ = run_edges(emu, sync_rise(emu))
@@ -123,7 +128,7 @@ def test_continuous_run_stops_and_every_edge_was_reported(emu, board):
 def test_thousand_strobes_at_1khz_none_lost_and_the_pins_keep_time(emu, board):
     cfg = board.configure(rate_hz=1000, count=1000, delays_s=DELAYS_S)
     board.start()
-    strobes = list(board.strobes(timeout=5.0))
+    strobes = list(board.strobes(timeout=HOST_TIMEOUT_S))
     st = board.status()
     assert [s.seq for s in strobes] == list(range(1000))
     assert board.stats.strobes_missing == 0
@@ -153,6 +158,61 @@ def test_thousand_strobes_at_1khz_none_lost_and_the_pins_keep_time(emu, board):
     assert np.abs(interval_error).max() <= lag.max() - lag.min() + 1
 
 
+PANEL_FIRST_PIN = 11  # main.py: leds.TimecodePanel(11): phase LEDs GP11..18, SER 20, SRCLK 21, RCLK 22
+
+
+def panel_from_edges(edges, first_cycle):
+    """What the timecode panel showed, replayed from its pins' edges since the run began.
+
+    -> (latches, phases): latches [(cycle, 16-bit word)] at each RCLK rise, the word the
+    74HCT595 chain took at its SRCLK rises (SER, MSB first); phases [(cycle, 8-bit pattern)]
+    of the phase LEDs at each change.
+    """
+    ser, srclk, rclk = PANEL_FIRST_PIN + 9, PANEL_FIRST_PIN + 10, PANEL_FIRST_PIN + 11
+    level, shift = {}, 0
+    latches, phases = [], []
+    for cyc, gpio, lev in zip(edges.cycle.tolist(), edges.gpio.tolist(), edges.level.tolist()):
+        rose = lev == 1 and level.get(gpio) == 0
+        level[gpio] = lev
+        if gpio == srclk and rose:  # shifting starts before the run: word 0 is in place at edge 0
+            shift = ((shift << 1) | (level.get(ser) == 1)) & 0xFFFF
+        if cyc < first_cycle:
+            continue
+        if gpio == rclk and rose:
+            latches.append((cyc, shift))
+        elif PANEL_FIRST_PIN <= gpio < PANEL_FIRST_PIN + TC.PHASE_BITS:
+            pattern = sum(1 << i for i in range(TC.PHASE_BITS) if level.get(PANEL_FIRST_PIN + i) == 1)
+            if phases and phases[-1][0] == cyc:
+                phases[-1] = (cyc, pattern)  # one step sets all eight pins in the same cycle
+            else:
+                phases.append((cyc, pattern))
+    return latches, phases
+
+
+def test_timecode_panel_shows_each_strobe_s_code_and_phase(emu, board):
+    """The panel's two state machines, fed by DMA rings, against firmware_proto.timecode."""
+    n = 12
+    cfg = board.configure(rate_hz=500, count=n, channels=range(6), timecode=True)
+    board.start()
+    assert len(list(board.strobes(timeout=HOST_TIMEOUT_S))) == n
+    board.ping()  # the panel blanks a period after the last strobe; the ping outlasts that
+    start = sync_rise(emu)
+    rising, _ = run_edges(emu, start)
+    ref = rising[0]  # CH0: the reference line (all delays 0)
+    latches, phases = panel_from_edges(emu.edges(), start)
+    # Code: word k latched at edge k, within a few cycles of it; then the panel blanks.
+    assert [w for _, w in latches[:n]] == [TC.code_word(k) for k in range(n)]
+    assert all(0 <= c - r <= 8 for (c, _), r in zip(latches, ref))
+    assert latches[n:] and latches[n][1] == 0, "the code LEDs were not blanked after the run"
+    # Phase: in every period steps 1 .. 255 in order, phase_step_cycles apart.
+    step = TC.phase_step_cycles(cfg["period_ns"], SYS_HZ)
+    expected = [TC.phase_pattern(i) for i in range(1, TC.PHASE_STEPS)]
+    for k in range(n - 1):
+        inside = [(c, p) for c, p in phases if ref[k] + 8 < c < ref[k + 1]]
+        assert [p for _, p in inside] == expected, f"period {k}: phase patterns out of order"
+        assert set(np.diff([c for c, _ in inside]).tolist()) == {step}, f"period {k}: uneven steps"
+
+
 def test_garbage_on_the_link_then_ping_is_answered(board):
     before = board.status().bad_frames
     rng = np.random.default_rng(5)
@@ -166,7 +226,7 @@ def test_garbage_on_the_link_then_ping_is_answered(board):
 def test_sim_url_opens_the_emulated_board():
     if PROBLEM:
         pytest.fail(PROBLEM)
-    with TriggerBoard.open("sim://?board=emulated") as board:
+    with TriggerBoard.open("sim://?board=emulated", timeout=HOST_TIMEOUT_S) as board:
         assert board.transport.description.startswith("sim://?board=emulated")
         assert board.info.clock_hz == SYS_HZ
         assert board.ping().rtt_us > 0
