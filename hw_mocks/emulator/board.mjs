@@ -11,9 +11,11 @@
 // at the system clock. The emulator keeps its board time no faster than the wall clock unless
 // --fast (it runs slower than real time on a small machine).
 //
-// rp2040js steps the PIO on a timer of its own, apart from the CPU; here the CPU, both PIO blocks
-// and the clock advance together one system clock cycle at a time, as on the chip. Three more
-// things the chip does that the emulator leaves out are done here, each said where it is done.
+// Where rp2040js departs from the chip, this program does what the chip does, each said where
+// it is done: the PIO on the CPU's clock, the pads' read-back, BOOTSEL released, FIFOs cleared
+// by a join change, a USB host that NAKs. The boot ROM is the RP2040 B1's (bootrom-b1.bin, built
+// from raspberrypi/pico-bootrom at 00a4a19114195e20fb817bdfbca1165e157eef37, BSD-3-Clause, as
+// rp2040js's demo carries it); its SHA-256 is checked at start.
 import { createHash } from 'node:crypto';
 import { closeSync, openSync, readFileSync, writeSync } from 'node:fs';
 import { GPIOPinState, RP2040, USBCDC } from 'rp2040js';
