@@ -29,12 +29,17 @@ class WrapExtender:
     """Extends a wrapping counter (e.g. ``time.ticks_us()``, 2**30) to 64 bits.
 
     Must be fed at least once per half wrap period, which the firmware's main
-    loop does many times over.
+    loop does many times over.  The one unwrapping rule of the project: the host
+    unwraps device stamps and counters with it too (``sync.clock.unwrap`` is its
+    array form).  signed: a late sample from before the first wrap goes to the
+    epoch before the first reading (a negative value); unsigned, it stays in the
+    first epoch, as a 64-bit board time must.
     """
 
-    def __init__(self, bits):
+    def __init__(self, bits, signed=False):
         self.modulus = 1 << bits
         self.half = self.modulus >> 1
+        self.signed = signed
         self.high = 0
         self.last = None
 
@@ -44,8 +49,8 @@ class WrapExtender:
             self.high += self.modulus
         elif self.last is not None and raw > self.last and raw - self.last > self.half:
             # A late sample from before the last wrap: place it in the old epoch,
-            # unless no wrap has been seen, where that epoch would be negative.
-            if self.high >= self.modulus:
+            # unless no wrap has been seen and that epoch would be negative.
+            if self.high >= self.modulus or self.signed:
                 return self.high - self.modulus + raw
             return raw
         self.last = raw

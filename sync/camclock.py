@@ -428,9 +428,12 @@ def track_camera(t_dev_u: np.ndarray, arrival: np.ndarray, cam_seq_u: np.ndarray
 def _track_epoch(out: CameraTrack, active: np.ndarray, t, arrival, cam_seq_u, table: StrobeTable,
                  params: SyncParams, min_latency_us, arr_order, dev_order, processed, second, nseg: int, tol: float,
                  W: int, min_lat: float) -> int:
-    """Segments of one device clock epoch; updates `out`, `processed`, `second`; returns the segment count."""
-    P = table.period_us
-    gate = params.gate_us(P)
+    """Segments of one device clock epoch; updates `out`, `processed`, `second`; returns the segment count.
+
+    Blocks are taken in arrival order among the frames not yet processed: one that does
+    not lock is given up (its frames stay unlocked); one that locks starts a segment,
+    tracked over every unprocessed frame of the epoch until the lock is lost.
+    """
     arr_order = arr_order[active[arr_order]]
     dev_order = dev_order[active[dev_order]]
     queue = arr_order
@@ -451,78 +454,97 @@ def _track_epoch(out: CameraTrack, active: np.ndarray, t, arrival, cam_seq_u, ta
             if len(out.failures) < 4:
                 out.failures.append(why)
             continue
-        # Track every unprocessed frame in device order, starting from the block's fit.
         seg = nseg
         nseg += 1
-        c, r = acq.c, acq.r
-        hx = [t[blk][acq.fit_mask]]
-        hy = [table.time_of(acq.seq[acq.fit_mask])]
-        cand = dev_order[~processed[dev_order]]
-        carry = 0
-        all_x, all_y = [], []
-        s0, n_fit = 0, len(hx[0])
-        while s0 < len(cand):
-            step = int(min(params.block, max(32, n_fit)))   # short steps while the fit is young
-            idx = cand[s0:s0 + step]
-            b = c + r * t[idx]
-            sq, rs, rep = table.nearest(b)
-            ok = (np.abs(rs) <= tol) & (arrival[idx] - (b - rs) >= min_lat)
-            runs = _run_fails(ok | second[idx], carry)
-            lost = np.flatnonzero(runs >= params.lost_after)
-            if len(lost):
-                p = int(lost[0])
-                idx, b, sq, rs, rep, ok = idx[:p + 1], b[:p + 1], sq[:p + 1], rs[:p + 1], rep[:p + 1], ok[:p + 1]
-            carry = int(runs[len(idx) - 1])
-            s0 += len(idx)
-            processed[idx] = True
-            second[idx] = False
-            out.seq[idx] = sq
-            out.residual_us[idx] = rs
-            out.t_board_rel[idx] = b
-            out.matched[idx] = ok
-            out.reported[idx] = rep & ok
-            out.segment[idx] = seg
-            # stamps far off the prediction, or far behind their arrival (jumped stamps), stay out of the fit
-            fit_ok = ok & (np.abs(rs) <= gate) & (arrival[idx] - (b - rs) <= params.late_us)
-            if fit_ok.any():
-                xs, ys = t[idx[fit_ok]], b[fit_ok] - rs[fit_ok]
-                hx.append(xs)
-                hy.append(ys)
-                all_x.append(xs)
-                all_y.append(ys)
-                xw = np.concatenate(hx)[-W:]
-                yw = np.concatenate(hy)[-W:]
-                hx, hy = [xw], [yw]
-                n_fit = len(xw)
-                c, r = line_fit(xw, yw, r, min_span=50 * P)
-            if len(lost):
-                # the run of misses that ended the lock gets one more try, against the next lock
-                run_idx = cand[max(0, s0 - params.lost_after):s0]
-                processed[run_idx] = False
-                second[run_idx] = True
-                out.seq[run_idx], out.segment[run_idx] = -1, -1
-                out.residual_us[run_idx] = out.t_board_rel[run_idx] = np.nan
-                log.info("camera lock lost after %d misses at device t=%.0f µs", params.lost_after, t[idx[-1]])
-                break
+        fit_x, fit_y, c, r = _track_segment(out, seg, acq, t[blk], t, arrival, table, params, dev_order,
+                                            processed, second, tol, W, min_lat)
         out.margins_us.append(acq.margin_us)
-        if all_x:
-            x = np.concatenate(all_x)
-            y = np.concatenate(all_y)
-            cg, rg = line_fit(x, y, r)
-            e = y - (cg + rg * x)
-            sig = 1.4826 * float(np.median(np.abs(e))) + 1e-3
-            keep = np.abs(e) <= 6 * sig            # corrupt stamps that happened to land near a strobe
-            if keep.sum() >= 3 and not keep.all():
-                x, y = x[keep], y[keep]
-                cg, rg = line_fit(x, y, rg)
-            rms = float(np.sqrt(np.mean((y - (cg + rg * x)) ** 2)))
-            out.seg_fits.append((cg, rg, rms, len(x), float(np.ptp(x))))
-        else:
-            out.seg_fits.append((c, r, math.nan, 0, 0.0))
+        out.seg_fits.append(_segment_fit(fit_x, fit_y, c, r))
         out.seg_free_run.append(_arrival_rate_ppm(out, seg, t, arrival, params))
         queue = arr_order[~processed[arr_order] & ~second[arr_order]]
         qpos = 0
     return nseg
+
+
+def _track_segment(out: CameraTrack, seg: int, acq: Acquisition, t_blk, t, arrival, table: StrobeTable,
+                   params: SyncParams, dev_order, processed, second, tol: float, W: int, min_lat: float):
+    """Track every unprocessed frame in device order from a block's lock, refitting as it goes.
+
+    Fills `out` for the frames it reaches; stops at ``lost_after`` misses in a row, whose run
+    gets one more try against the next lock (`second`).  Returns the (x, y) pairs it fitted
+    and the tracking fit's last (c, r).
+    """
+    P = table.period_us
+    gate = params.gate_us(P)
+    c, r = acq.c, acq.r
+    hx = [t_blk[acq.fit_mask]]
+    hy = [table.time_of(acq.seq[acq.fit_mask])]
+    cand = dev_order[~processed[dev_order]]
+    carry = 0
+    all_x, all_y = [], []
+    s0, n_fit = 0, len(hx[0])
+    while s0 < len(cand):
+        step = int(min(params.block, max(32, n_fit)))   # short steps while the fit is young
+        idx = cand[s0:s0 + step]
+        b = c + r * t[idx]
+        sq, rs, rep = table.nearest(b)
+        ok = (np.abs(rs) <= tol) & (arrival[idx] - (b - rs) >= min_lat)
+        runs = _run_fails(ok | second[idx], carry)
+        lost = np.flatnonzero(runs >= params.lost_after)
+        if len(lost):
+            p = int(lost[0])
+            idx, b, sq, rs, rep, ok = idx[:p + 1], b[:p + 1], sq[:p + 1], rs[:p + 1], rep[:p + 1], ok[:p + 1]
+        carry = int(runs[len(idx) - 1])
+        s0 += len(idx)
+        processed[idx] = True
+        second[idx] = False
+        out.seq[idx] = sq
+        out.residual_us[idx] = rs
+        out.t_board_rel[idx] = b
+        out.matched[idx] = ok
+        out.reported[idx] = rep & ok
+        out.segment[idx] = seg
+        # stamps far off the prediction, or far behind their arrival (jumped stamps), stay out of the fit
+        fit_ok = ok & (np.abs(rs) <= gate) & (arrival[idx] - (b - rs) <= params.late_us)
+        if fit_ok.any():
+            xs, ys = t[idx[fit_ok]], b[fit_ok] - rs[fit_ok]
+            hx.append(xs)
+            hy.append(ys)
+            all_x.append(xs)
+            all_y.append(ys)
+            xw = np.concatenate(hx)[-W:]
+            yw = np.concatenate(hy)[-W:]
+            hx, hy = [xw], [yw]
+            n_fit = len(xw)
+            c, r = line_fit(xw, yw, r, min_span=50 * P)
+        if len(lost):
+            # the run of misses that ended the lock gets one more try, against the next lock
+            run_idx = cand[max(0, s0 - params.lost_after):s0]
+            processed[run_idx] = False
+            second[run_idx] = True
+            out.seq[run_idx], out.segment[run_idx] = -1, -1
+            out.residual_us[run_idx] = out.t_board_rel[run_idx] = np.nan
+            log.info("camera lock lost after %d misses at device t=%.0f µs", params.lost_after, t[idx[-1]])
+            break
+    return all_x, all_y, c, r
+
+
+def _segment_fit(all_x: list, all_y: list, c: float, r: float) -> tuple:
+    """(c, r, rms, n, span_us) of a segment's pairs, corrupt stamps that landed near a strobe left out;
+    c, r: the tracking fit, kept when there are no pairs."""
+    if not all_x:
+        return c, r, math.nan, 0, 0.0
+    x = np.concatenate(all_x)
+    y = np.concatenate(all_y)
+    cg, rg = line_fit(x, y, r)
+    e = y - (cg + rg * x)
+    sig = 1.4826 * float(np.median(np.abs(e))) + 1e-3
+    keep = np.abs(e) <= 6 * sig
+    if keep.sum() >= 3 and not keep.all():
+        x, y = x[keep], y[keep]
+        cg, rg = line_fit(x, y, rg)
+    rms = float(np.sqrt(np.mean((y - (cg + rg * x)) ** 2)))
+    return cg, rg, rms, len(x), float(np.ptp(x))
 
 
 def _arrival_rate_ppm(tr: CameraTrack, seg: int, t: np.ndarray, arrival: np.ndarray, params: SyncParams):

@@ -1,4 +1,4 @@
-"""Board ↔ host clock model from ping exchanges, and counter unwrapping.
+"""Board ↔ host clock model from ping exchanges, and counter unwrapping (array form).
 
 A ping gives four stamps: the host sends at ``host_send_ns`` (t1), the board
 receives at ``board_rx_us`` (t2) and answers at ``board_tx_us`` (t3), the host
@@ -74,8 +74,8 @@ def unwrap(values, bits: int, *, reference=None) -> np.ndarray:
     """Unwrap a counter that wraps at ``2**bits`` into a monotone-capable int64 array.
 
     The array form of ``firmware_proto.core.WrapExtender`` (the one streaming form, which the
-    board, the board client and the online associator use): each step is taken as the
-    difference within half a wrap.
+    board, the board client and the online associator use, the last with signed=True) fed
+    the readings in order: each step is the one nearest the previous reading's.
 
     values: (N,) integer readings (a device µs timestamp, a frame counter), in an
         order where consecutive readings differ by less than half the wrap

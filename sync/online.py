@@ -73,6 +73,7 @@ class OnlineAssociator:
         self._out: list = []
         self._held: list = []      # frames waiting reorder_us, as a heap by arrival
         self._wm = -math.inf
+        self._fed = -math.inf      # the newest time the input itself shows (strobes, arrivals), not the wall clock
         self._nf = 0
         self._finished = False
         self._finishing = False
@@ -84,7 +85,9 @@ class OnlineAssociator:
         """One strobe (board seq, board µs), in seq order."""
         self._check_open()
         self.table.add(seq, t_board_us)
-        self._wm = max(self._wm, float(int(t_board_us) - self.table.ref_us))
+        t = float(int(t_board_us) - self.table.ref_us)
+        self._wm = max(self._wm, t)
+        self._fed = max(self._fed, t)
         self._pump()
         return self._take()
 
@@ -93,6 +96,7 @@ class OnlineAssociator:
         for s in strobes:
             self.table.add(s[0], s[1])
             self._wm = max(self._wm, float(int(s[1]) - self.table.ref_us))
+            self._fed = max(self._fed, float(int(s[1]) - self.table.ref_us))
         self._pump()
         return self._take()
 
@@ -118,6 +122,7 @@ class OnlineAssociator:
         # x holds the unwrapped stamp until released
         rec = FrameRecord(fid, cam.ut(t_device), arr, int(t_host_ns), cam.us(seq))
         self._wm = max(self._wm, arr)
+        self._fed = max(self._fed, arr)
         cam.wm = max(cam.wm, arr)
         heapq.heappush(self._held, (arr, self._nf, cam.cid, rec))
         self._pump()
@@ -599,11 +604,12 @@ class OnlineAssociator:
                 if s > self.table.last_seq:
                     if not cam.pending or s > max(cam.pending):
                         break
-                    # Past the newest strobe: its report may lag the frames (a slow link, a loaded
-                    # host running behind), which is no proof it never came, so the frames wait
-                    # as long as strobes are remembered for late frames.
+                    # Past the newest strobe: its report may lag the frames (a slow link), which is
+                    # no proof it never came, so the frames wait as long as strobes are remembered
+                    # for late frames, by the input's own time: a loop running behind the wall
+                    # clock has strobes and frames still to feed.
                     ts = self.table.time_at(s)
-                    if not self._finishing and self._wm < ts + wait + p.strobe_memory_s * 1e6:
+                    if not self._finishing and self._fed < ts + wait + p.strobe_memory_s * 1e6:
                         break
                     for rec in cam.pending.pop(s, []):
                         self._emit(cam, rec, UNEXPECTED)

@@ -36,6 +36,12 @@ class CameraEvent(NamedTuple):
     value: object = None
 
 
+def _unwrapper(bits: int | None):
+    """Raw reading -> unwrapped int, in arrival order: the board's own counter extension, signed
+    (a camera's late first frames may fall before the first reading's wrap); None or 0 bits: no wrap."""
+    return WrapExtender(bits, signed=True).extend if bits else int
+
+
 class FrameRecord:
     """One frame inside the online associator.
 
@@ -53,18 +59,13 @@ class FrameRecord:
         self.seq, self.res, self.ts, self.seg = -1, math.nan, math.nan, -1
 
 
-def _extender(bits: int | None):
-    """raw reading -> unwrapped int: the board's own counter extension (None or 0 bits: no wrap)."""
-    return WrapExtender(bits).extend if bits else int
-
-
 class CameraState:
     """What the online associator knows of one camera: its lock, fit, pending strobes and counts."""
 
     def __init__(self, cid, params: SyncParams):
         self.cid = cid
-        self.ut = _extender(params.device_bits)
-        self.us = _extender(params.seq_bits)
+        self.ut = _unwrapper(params.device_bits)     # raw device stamp -> unwrapped
+        self.us = _unwrapper(params.seq_bits)        # raw frame counter -> unwrapped
         self.dev_ref = None
         self.locked = False
         self.free = False            # the current lock drifts against the strobes

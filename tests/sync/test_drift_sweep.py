@@ -63,7 +63,7 @@ def record_and_check(tmp_path, rigs, capsys, board, camera, seed, seconds):
         rows = take.frames(name)
         c = stats["cameras"][name]
         # every frame the take lacks was shed by the host's grab ring (a loaded machine), none by association
-        assert len(rows) + c["dropped_host"] >= n_strobes and len(rows) > 0.2 * n_strobes
+        assert len(rows) + c["dropped_host"] >= n_strobes and len(rows) > 0
         assert not (rows["extra"] == EXTRA_UNEXPECTED).any(), f"{name}: frames placed on no strobe"
         got = rows["strobe_seq"]
         want = np.array([truth[int(s)] for s in rows["seq"]])

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from synth import ping_stamps
 from firmware_proto.core import WrapExtender
+from synth import ping_stamps
 from sync.clock import BoardClock, ClockFit, fit_board_clock, unwrap
 from sync.errors import SyncError
 
@@ -54,6 +54,26 @@ def test_unwrap_property(bits, start, steps):
     if true.min() >= 0:
         un = WrapExtender(bits)
         assert [un.extend(int(v)) for v in (true % m)] == list(true)
+
+
+@settings(max_examples=100, deadline=None)
+@given(bits=st.integers(4, 32), start=st.integers(0, 2**40), data=st.data())
+def test_unwrap_is_the_array_form_of_the_firmwares_wrap_extender(bits, start, data):
+    # Readings in arrival order: time moves on by under a quarter wrap, a late one is under a
+    # quarter wrap old (the frames of a camera, reordered in transport): both forms agree, and
+    # are right, the first wrap included (signed: a late reading may fall before the first).
+    q = max(1, 2**bits // 4 - 1)
+    steps = data.draw(st.lists(st.tuples(st.integers(0, q), st.integers(0, q)), max_size=200))
+    true, t = [start % 2**bits], start % 2**bits
+    for step, lag in steps:
+        t += step
+        true.append(t)
+        if lag:
+            true.append(t - lag)
+    true = np.array(true, dtype=np.int64)
+    ext = WrapExtender(bits, signed=True)
+    assert [ext.extend(v) for v in (true % 2**bits).tolist()] == true.tolist()
+    assert np.array_equal(unwrap(true % 2**bits, bits), true)
 
 
 def test_unwrap_with_reference_spans_long_gaps():
