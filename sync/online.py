@@ -43,9 +43,8 @@ import math
 
 import numpy as np
 
-from .associate import DUPLICATE, LATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED, CameraSummary, frame_confidence
-from .camclock import (CameraClockFit, StrobeTable, SyncParams, acquire, lattice_rate, line_fit, rate_verdict,
-                       unlocked_status)
+from .associate import DUPLICATE, LATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED, frame_confidence
+from .camclock import StrobeTable, SyncParams, acquire, lattice_rate, line_fit, rate_verdict, unlocked_status
 from .clock import MAX_BOARD_DRIFT_PPM, ClockDriftError, as_clock, envelope_line, measured_drift_ppm
 from .errors import SyncError
 from .online_state import Assignment, CameraEvent, CameraState, Dropped, FrameRecord
@@ -185,42 +184,9 @@ class OnlineAssociator:
     # ------------------------------------------------------------------ output
     def summary(self) -> dict:
         """camera id -> CameraSummary (counts so far; final after finish())."""
-        out = {}
-        P = self.table.period_us if len(self.table) >= 2 else math.nan
-        for cid, cam in self._cams.items():
-            n = cam.n
-            if n["frames"] == 0:
-                status, reason = "no_frames", "no frames from this camera"
-            elif self.board_verdict is not None:
-                status, reason = "clock_drift", self.board_verdict
-            elif cam.free:
-                status, reason = "free_running", "arrivals drift %.0f ppm against the strobes" % cam.drift_ppm_env
-            elif n["assigned"] == 0:
-                rate = self._clock_rate(cam)
-                status = unlocked_status(rate, self.params)
-                reason = rate_verdict(rate, self.params.max_rate_ppm, measured_drift_ppm(self.clock)) if status == "clock_drift" \
-                    else (cam.failures[0] if cam.failures else "no frame matches a strobe") + \
-                    (" (%d blocks)" % cam.n_failures if cam.n_failures > 1 else "")
-            else:
-                status, reason = "locked", ""
-            fit = None
-            if cam.ever_locked and len(cam.hist) >= 2:
-                x = np.array([h[0] for h in cam.hist])
-                y = np.array([h[1] for h in cam.hist])
-                c, r = line_fit(x, y, cam.r)
-                rms = float(np.sqrt(np.mean((y - (c + r * x)) ** 2)))
-                fit = CameraClockFit(int(cam.dev_ref), int(self.table.ref_us), c, r - 1,
-                                     self.params.device_ticks_per_us, rms, len(x), float(np.ptp(x)) / 1e6)
-            out[cid] = CameraSummary(
-                cid, status, n_frames=n["frames"], n_assigned=n["assigned"],
-                n_dropped=len(cam.dropped_log) + len(cam.dropped_set),
-                n_duplicate=n["dup"], n_late=n["late"], n_unexpected=n["unexpected"],
-                n_seq_mismatch=n["mismatch"], slips=list(cam.slips), counter_offset=cam.numbering.k0,
-                first_seq=cam.first_seq, dropped=np.array(cam.dropped_log + sorted(cam.dropped_set), dtype=np.int64),
-                clock=fit, frame_rate_hz=cam.rate_hz,
-                anchor_margin_us=float(min(cam.margins)) if cam.margins else math.nan,
-                arrival_drift_ppm=cam.drift_ppm_env, reason=reason)
-        return out
+        board_ppm = measured_drift_ppm(self.clock)
+        return {cid: cam.summary(self.table, self.params, self._clock_rate(cam), board_ppm, self.board_verdict)
+                for cid, cam in self._cams.items()}
 
     # ------------------------------------------------------------------ internals
     def _board_us(self, t_host_ns: int) -> float | None:
@@ -240,7 +206,8 @@ class OnlineAssociator:
         else its median frame interval."""
         if math.isfinite(cam.clock_rate):
             return cam.clock_rate
-        return 1e6 / (cam.rate_hz * self.table.period_us) - 1
+        P = self.table.period_us if len(self.table) >= 2 else math.nan
+        return 1e6 / (cam.rate_hz * P) - 1
 
     def _tell_board_drift(self) -> None:
         for cam in self._cams.values():

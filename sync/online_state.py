@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import collections
 import math
+
+import numpy as np
 from typing import NamedTuple
 
 from firmware_proto.core import WrapExtender
 
-from .camclock import SyncParams
+from .associate import CameraSummary
+from .camclock import CameraClockFit, SyncParams, line_fit, rate_verdict, unlocked_status
 from .numbering import Numbering
 
 __all__ = ["Assignment", "Dropped", "CameraEvent", "FrameRecord", "CameraState"]
@@ -104,3 +107,40 @@ class CameraState:
         self.ever_locked = False
         self.slips: list = []
         self.n = collections.Counter()
+
+    def summary(self, table, params: SyncParams, clock_rate: float, board_ppm: float,
+                board_verdict: str | None) -> CameraSummary:
+        """This camera's CameraSummary; clock_rate: its device clock against the board's − 1,
+        board_ppm: the board's against the host (NaN: not measured), board_verdict: why the
+        board's clock stopped association, if it did."""
+        n = self.n
+        if n["frames"] == 0:
+            status, reason = "no_frames", "no frames from this camera"
+        elif board_verdict is not None:
+            status, reason = "clock_drift", board_verdict
+        elif self.free:
+            status, reason = "free_running", "arrivals drift %.0f ppm against the strobes" % self.drift_ppm_env
+        elif n["assigned"] == 0:
+            status = unlocked_status(clock_rate, params)
+            reason = rate_verdict(clock_rate, params.max_rate_ppm, board_ppm) if status == "clock_drift" \
+                else (self.failures[0] if self.failures else "no frame matches a strobe") + \
+                (" (%d blocks)" % self.n_failures if self.n_failures > 1 else "")
+        else:
+            status, reason = "locked", ""
+        fit = None
+        if self.ever_locked and len(self.hist) >= 2:
+            x = np.array([h[0] for h in self.hist])
+            y = np.array([h[1] for h in self.hist])
+            c, r = line_fit(x, y, self.r)
+            rms = float(np.sqrt(np.mean((y - (c + r * x)) ** 2)))
+            fit = CameraClockFit(int(self.dev_ref), int(table.ref_us), c, r - 1, params.device_ticks_per_us, rms,
+                                 len(x), float(np.ptp(x)) / 1e6)
+        return CameraSummary(
+            self.cid, status, n_frames=n["frames"], n_assigned=n["assigned"],
+            n_dropped=len(self.dropped_log) + len(self.dropped_set),
+            n_duplicate=n["dup"], n_late=n["late"], n_unexpected=n["unexpected"],
+            n_seq_mismatch=n["mismatch"], slips=list(self.slips), counter_offset=self.numbering.k0,
+            first_seq=self.first_seq, dropped=np.array(self.dropped_log + sorted(self.dropped_set), dtype=np.int64),
+            clock=fit, frame_rate_hz=self.rate_hz,
+            anchor_margin_us=float(min(self.margins)) if self.margins else math.nan,
+            arrival_drift_ppm=self.drift_ppm_env, reason=reason)
