@@ -69,8 +69,9 @@ class CameraSummary:
     """What happened to one camera over the take.
 
     status: "locked", "free_running" (does not lock to the strobes, or drifts
-        against them), "other_rate" (runs at a rate that is not the strobe rate) or
-        "no_frames".
+        against them), "other_rate" (runs at a rate that is not the strobe rate),
+        "clock_drift" (a clock runs too far off to follow: reason names it, with the
+        figure) or "no_frames".
     slips: [(strobe_seq, K)]: from that strobe on, the camera counter runs K ahead
         of where it ran before (K < 0: behind).
     counter_offset: camera counter − strobe seq at the start (None without a lock).

@@ -6,11 +6,13 @@ strobe period (times the device/board rate ratio), with holes where frames were
 lost.  The fit has three steps:
 
 1. **Lattice lock** (``acquire``) on a small block of frames (the first
-   ``acquire_frames`` by host arrival): intervals must be whole multiples of the
-   strobe period within ``max_rate_ppm``; the period is refined by least squares
-   on the integer lattice indices, and at least ``min_lock_fraction`` of the
-   frames must sit on the lattice.  A free-running camera, or one at another
-   rate, fails here.
+   ``acquire_frames`` by host arrival): intervals must be whole multiples of one
+   device step, estimated from the intervals themselves (so a device clock far
+   off the board's locks as well as a true one); the step is refined by least
+   squares on the integer lattice indices, at least ``min_lock_fraction`` of the
+   frames must sit on the lattice, and the step must be within ``max_rate_ppm``
+   of the strobe period.  A free-running camera, one at another rate, or one whose
+   clock runs further off (``rate_verdict``: the board's or the camera's) fails here.
 2. **Anchor**: the lattice fixes frames relative to each other; which strobe the
    block starts at comes from causality — a frame cannot reach the host before it
    was exposed, nor sooner than ``min_latency_us`` after.  The anchor is the

@@ -11,7 +11,9 @@ the events it decided:
   still follow: it then arrives as an Assignment for that strobe and the drop is
   withdrawn from the summary);
 - ``CameraEvent(camera, kind, strobe_seq, value)`` for "locked", "lost",
-  "free_running", "other_rate" and "slip" (value K).
+  "free_running", "other_rate", "clock_drift" (value: the verdict naming the board's
+  or the camera's clock and its figure; the frames then go out UNEXPECTED, kept but
+  unplaced) and "slip" (value K).
 
 A strobe is decided for a camera ``late_us + reorder_us`` after its board time,
 as seen through that camera's own newest arrival (the stamp its frames carry),
