@@ -239,7 +239,9 @@ def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresh
         v.verdict = "SOFTWARE"
         r.append("software-synced only (free-running camera, e.g. uvc://): its exposures are not triggered")
         return v
-    if v.status != "locked":
+    if v.status == "clock_drift":
+        r.append(s.reason)   # names the clock that drifts (the board's or the camera's), with its figure
+    elif v.status != "locked":
         what = {"free_running": "free-running: its frames do not follow the trigger",
                 "other_rate": f"runs at another rate ({s.frame_rate_hz:.1f} Hz) than the strobes" if s else "",
                 "no_frames": "delivered no frames"}.get(v.status, v.status)

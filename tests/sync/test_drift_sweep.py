@@ -10,6 +10,7 @@ names the clock that drifts and its figure, and the frames are kept unplaced.
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -24,7 +25,9 @@ SEEDS = (0, 1, 2)
 SWEEP = [(b, c, s) for b in BOARD_PPM for c in CAMERA_PPM for s in SEEDS]
 # The default suite's slice: the corners, where board and cameras drift furthest apart.
 SHORT = [(1000, -500, 0), (-1000, 500, 1)]
-LONG_S = 12.0   # past the 10 s after which the free-running check judges a lock
+# Past the 10 s after which the free-running check judges a lock; MOCAP_RIG_SWEEP_S shortens
+# a run of the whole sweep on a busy machine.
+LONG_S = float(os.environ.get("MOCAP_RIG_SWEEP_S", "12"))
 SHORT_S = 3.0
 
 
@@ -169,3 +172,15 @@ def test_a_board_clock_beyond_following_is_named_and_the_frames_kept(tmp_path, r
         rows = take.frames(name)
         assert len(rows) == c["delivered"]   # every frame kept; once the board's drift is known, unplaced
         assert (rows["extra"] == EXTRA_UNEXPECTED).sum() > 0.3 * len(rows)
+
+
+def test_sync_test_names_a_camera_clock_beyond_following(rigs, capsys):
+    rc = main(["sync-test", "--rig", "sim", "--cameras", "2", "--rate", "240", "--seconds", "2", "--json",
+               "--fault", "camera-drift:ppm=-2500"])
+    report = json.loads(capsys.readouterr().out)
+    assert rc == 1
+    for v in report["cameras"]:
+        assert v["status"] == "clock_drift" and v["verdict"] == "FAIL"
+        said = v["reasons"][0]
+        assert said.startswith("camera clock runs -"), said
+        assert abs(float(said.split("runs ")[1].split(" ppm")[0]) + 2500) < 30, said
