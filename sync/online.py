@@ -11,7 +11,9 @@ the events it decided:
   still follow: it then arrives as an Assignment for that strobe and the drop is
   withdrawn from the summary);
 - ``CameraEvent(camera, kind, strobe_seq, value)`` for "locked", "lost",
-  "free_running", "other_rate" and "slip" (value K).
+  "free_running", "other_rate", "clock_drift" (value: the verdict naming the board's
+  or the camera's clock and its figure; the frames then go out UNEXPECTED, kept but
+  unplaced) and "slip" (value K).
 
 A strobe is decided for a camera ``late_us + reorder_us`` after its board time,
 as seen through that camera's own newest arrival (the stamp its frames carry),
@@ -43,9 +45,8 @@ import math
 
 import numpy as np
 
-from .associate import DUPLICATE, LATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED, CameraSummary, frame_confidence
-from .camclock import (CameraClockFit, StrobeTable, SyncParams, acquire, lattice_rate, line_fit, rate_verdict,
-                       unlocked_status)
+from .associate import DUPLICATE, LATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED, frame_confidence
+from .camclock import StrobeTable, SyncParams, acquire, lattice_rate, line_fit, rate_verdict, unlocked_status
 from .clock import MAX_BOARD_DRIFT_PPM, ClockDriftError, as_clock, envelope_line, measured_drift_ppm
 from .errors import SyncError
 from .online_state import Assignment, CameraEvent, CameraState, Dropped, FrameRecord
@@ -73,6 +74,7 @@ class OnlineAssociator:
         self._out: list = []
         self._held: list = []      # frames waiting reorder_us, as a heap by arrival
         self._wm = -math.inf
+        self._fed = -math.inf      # the newest time the input itself shows (strobes, arrivals), not the wall clock
         self._nf = 0
         self._finished = False
         self._finishing = False
@@ -84,7 +86,9 @@ class OnlineAssociator:
         """One strobe (board seq, board µs), in seq order."""
         self._check_open()
         self.table.add(seq, t_board_us)
-        self._wm = max(self._wm, float(int(t_board_us) - self.table.ref_us))
+        t = float(int(t_board_us) - self.table.ref_us)
+        self._wm = max(self._wm, t)
+        self._fed = max(self._fed, t)
         self._pump()
         return self._take()
 
@@ -93,6 +97,7 @@ class OnlineAssociator:
         for s in strobes:
             self.table.add(s[0], s[1])
             self._wm = max(self._wm, float(int(s[1]) - self.table.ref_us))
+            self._fed = max(self._fed, float(int(s[1]) - self.table.ref_us))
         self._pump()
         return self._take()
 
@@ -118,6 +123,7 @@ class OnlineAssociator:
         # x holds the unwrapped stamp until released
         rec = FrameRecord(fid, cam.ut(t_device), arr, int(t_host_ns), cam.us(seq))
         self._wm = max(self._wm, arr)
+        self._fed = max(self._fed, arr)
         cam.wm = max(cam.wm, arr)
         heapq.heappush(self._held, (arr, self._nf, cam.cid, rec))
         self._pump()
@@ -180,42 +186,9 @@ class OnlineAssociator:
     # ------------------------------------------------------------------ output
     def summary(self) -> dict:
         """camera id -> CameraSummary (counts so far; final after finish())."""
-        out = {}
-        P = self.table.period_us if len(self.table) >= 2 else math.nan
-        for cid, cam in self._cams.items():
-            n = cam.n
-            if n["frames"] == 0:
-                status, reason = "no_frames", "no frames from this camera"
-            elif self.board_verdict is not None:
-                status, reason = "clock_drift", self.board_verdict
-            elif cam.free:
-                status, reason = "free_running", "arrivals drift %.0f ppm against the strobes" % cam.drift_ppm_env
-            elif n["assigned"] == 0:
-                rate = self._clock_rate(cam)
-                status = unlocked_status(rate, self.params)
-                reason = rate_verdict(rate, self.params.max_rate_ppm, measured_drift_ppm(self.clock)) if status == "clock_drift" \
-                    else (cam.failures[0] if cam.failures else "no frame matches a strobe") + \
-                    (" (%d blocks)" % cam.n_failures if cam.n_failures > 1 else "")
-            else:
-                status, reason = "locked", ""
-            fit = None
-            if cam.ever_locked and len(cam.hist) >= 2:
-                x = np.array([h[0] for h in cam.hist])
-                y = np.array([h[1] for h in cam.hist])
-                c, r = line_fit(x, y, cam.r)
-                rms = float(np.sqrt(np.mean((y - (c + r * x)) ** 2)))
-                fit = CameraClockFit(int(cam.dev_ref), int(self.table.ref_us), c, r - 1,
-                                     self.params.device_ticks_per_us, rms, len(x), float(np.ptp(x)) / 1e6)
-            out[cid] = CameraSummary(
-                cid, status, n_frames=n["frames"], n_assigned=n["assigned"],
-                n_dropped=len(cam.dropped_log) + len(cam.dropped_set),
-                n_duplicate=n["dup"], n_late=n["late"], n_unexpected=n["unexpected"],
-                n_seq_mismatch=n["mismatch"], slips=list(cam.slips), counter_offset=cam.numbering.k0,
-                first_seq=cam.first_seq, dropped=np.array(cam.dropped_log + sorted(cam.dropped_set), dtype=np.int64),
-                clock=fit, frame_rate_hz=cam.rate_hz,
-                anchor_margin_us=float(min(cam.margins)) if cam.margins else math.nan,
-                arrival_drift_ppm=cam.drift_ppm_env, reason=reason)
-        return out
+        board_ppm = measured_drift_ppm(self.clock)
+        return {cid: cam.summary(self.table, self.params, self._clock_rate(cam), board_ppm, self.board_verdict)
+                for cid, cam in self._cams.items()}
 
     # ------------------------------------------------------------------ internals
     def _board_us(self, t_host_ns: int) -> float | None:
@@ -235,7 +208,8 @@ class OnlineAssociator:
         else its median frame interval."""
         if math.isfinite(cam.clock_rate):
             return cam.clock_rate
-        return 1e6 / (cam.rate_hz * self.table.period_us) - 1
+        P = self.table.period_us if len(self.table) >= 2 else math.nan
+        return 1e6 / (cam.rate_hz * P) - 1
 
     def _tell_board_drift(self) -> None:
         for cam in self._cams.values():
@@ -599,11 +573,12 @@ class OnlineAssociator:
                 if s > self.table.last_seq:
                     if not cam.pending or s > max(cam.pending):
                         break
-                    # Past the newest strobe: its report may lag the frames (a slow link, a loaded
-                    # host running behind), which is no proof it never came, so the frames wait
-                    # as long as strobes are remembered for late frames.
+                    # Past the newest strobe: its report may lag the frames (a slow link), which is
+                    # no proof it never came, so the frames wait as long as strobes are remembered
+                    # for late frames, by the input's own time: a loop running behind the wall
+                    # clock has strobes and frames still to feed.
                     ts = self.table.time_at(s)
-                    if not self._finishing and self._wm < ts + wait + p.strobe_memory_s * 1e6:
+                    if not self._finishing and self._fed < ts + wait + p.strobe_memory_s * 1e6:
                         break
                     for rec in cam.pending.pop(s, []):
                         self._emit(cam, rec, UNEXPECTED)

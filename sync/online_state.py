@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import collections
 import math
+
+import numpy as np
 from typing import NamedTuple
 
 from firmware_proto.core import WrapExtender
 
-from .camclock import SyncParams
+from .associate import CameraSummary
+from .camclock import CameraClockFit, SyncParams, line_fit, rate_verdict, unlocked_status
 from .numbering import Numbering
 
 __all__ = ["Assignment", "Dropped", "CameraEvent", "FrameRecord", "CameraState"]
@@ -36,6 +39,12 @@ class CameraEvent(NamedTuple):
     value: object = None
 
 
+def _unwrapper(bits: int | None):
+    """Raw reading -> unwrapped int, in arrival order: the board's own counter extension, signed
+    (a camera's late first frames may fall before the first reading's wrap); None or 0 bits: no wrap."""
+    return WrapExtender(bits, signed=True).extend if bits else int
+
+
 class FrameRecord:
     """One frame inside the online associator.
 
@@ -53,18 +62,13 @@ class FrameRecord:
         self.seq, self.res, self.ts, self.seg = -1, math.nan, math.nan, -1
 
 
-def _extender(bits: int | None):
-    """raw reading -> unwrapped int: the board's own counter extension (None or 0 bits: no wrap)."""
-    return WrapExtender(bits).extend if bits else int
-
-
 class CameraState:
     """What the online associator knows of one camera: its lock, fit, pending strobes and counts."""
 
     def __init__(self, cid, params: SyncParams):
         self.cid = cid
-        self.ut = _extender(params.device_bits)
-        self.us = _extender(params.seq_bits)
+        self.ut = _unwrapper(params.device_bits)     # raw device stamp -> unwrapped
+        self.us = _unwrapper(params.seq_bits)        # raw frame counter -> unwrapped
         self.dev_ref = None
         self.locked = False
         self.free = False            # the current lock drifts against the strobes
@@ -103,3 +107,40 @@ class CameraState:
         self.ever_locked = False
         self.slips: list = []
         self.n = collections.Counter()
+
+    def summary(self, table, params: SyncParams, clock_rate: float, board_ppm: float,
+                board_verdict: str | None) -> CameraSummary:
+        """This camera's CameraSummary; clock_rate: its device clock against the board's − 1,
+        board_ppm: the board's against the host (NaN: not measured), board_verdict: why the
+        board's clock stopped association, if it did."""
+        n = self.n
+        if n["frames"] == 0:
+            status, reason = "no_frames", "no frames from this camera"
+        elif board_verdict is not None:
+            status, reason = "clock_drift", board_verdict
+        elif self.free:
+            status, reason = "free_running", "arrivals drift %.0f ppm against the strobes" % self.drift_ppm_env
+        elif n["assigned"] == 0:
+            status = unlocked_status(clock_rate, params)
+            reason = rate_verdict(clock_rate, params.max_rate_ppm, board_ppm) if status == "clock_drift" \
+                else (self.failures[0] if self.failures else "no frame matches a strobe") + \
+                (" (%d blocks)" % self.n_failures if self.n_failures > 1 else "")
+        else:
+            status, reason = "locked", ""
+        fit = None
+        if self.ever_locked and len(self.hist) >= 2:
+            x = np.array([h[0] for h in self.hist])
+            y = np.array([h[1] for h in self.hist])
+            c, r = line_fit(x, y, self.r)
+            rms = float(np.sqrt(np.mean((y - (c + r * x)) ** 2)))
+            fit = CameraClockFit(int(self.dev_ref), int(table.ref_us), c, r - 1, params.device_ticks_per_us, rms,
+                                 len(x), float(np.ptp(x)) / 1e6)
+        return CameraSummary(
+            self.cid, status, n_frames=n["frames"], n_assigned=n["assigned"],
+            n_dropped=len(self.dropped_log) + len(self.dropped_set),
+            n_duplicate=n["dup"], n_late=n["late"], n_unexpected=n["unexpected"],
+            n_seq_mismatch=n["mismatch"], slips=list(self.slips), counter_offset=self.numbering.k0,
+            first_seq=self.first_seq, dropped=np.array(self.dropped_log + sorted(self.dropped_set), dtype=np.int64),
+            clock=fit, frame_rate_hz=self.rate_hz,
+            anchor_margin_us=float(min(self.margins)) if self.margins else math.nan,
+            arrival_drift_ppm=self.drift_ppm_env, reason=reason)
