@@ -214,10 +214,12 @@ def write_c3d(path: str | Path, markers: Markers3D, analog: AnalogChannels | Non
     per_frame = 0
     if analog is not None:
         S, A = analog.values.shape
-        if F == 0 or S % F:
-            raise C3dError(f"{path}: {S} analog samples do not divide into {F} marker frames; "
-                           "trim the analog channels to the markers' frames, or leave them out")
-        per_frame = (S // F) * A
+        ratio = analog.rate_hz / markers.rate_hz
+        if not (F and ratio >= 1 and abs(ratio - round(ratio)) < 1e-6 and S == F * round(ratio)):
+            raise C3dError(f"{path}: {S} analog samples at {analog.rate_hz:g} Hz do not span the {F} marker frames "
+                           f"at {markers.rate_hz:g} Hz (a whole number of samples per frame); crop the analog "
+                           "channels with the markers, or leave them out")
+        per_frame = round(ratio) * A
         c["parameters"]["ANALOG"]["RATE"]["value"] = np.array([analog.rate_hz])
         c["parameters"]["ANALOG"]["LABELS"]["value"] = list(analog.labels)
         c["parameters"]["ANALOG"]["DESCRIPTIONS"]["value"] = list(analog.labels)

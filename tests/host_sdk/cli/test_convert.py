@@ -71,7 +71,7 @@ def test_bvh_units_inferred_said_and_overridden(walk, tmp_path, capsys):
     assert "inferred" not in capsys.readouterr().err
     a, _ = read_markers(tmp_path / "a.csv")
     b, _ = read_markers(tmp_path / "b.csv")
-    np.testing.assert_allclose(b.xyz, a.xyz * 0.01 / CMU_M, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(b.xyz, a.xyz * 0.01 / CMU_M, rtol=1e-10, atol=1e-12)  # 12 digits in CSV
 
 
 def test_bvh_markers_matches_forward_kinematics(walk):

@@ -134,10 +134,14 @@ def test_analog_channels_pass_through(tmp_path):
 
 def test_analog_that_does_not_fit_the_frames_is_refused(tmp_path):
     m = _markers(F=30)
-    analog = AnalogChannels(["Fx"], np.zeros((301, 1)), RATE * 10)
-    with pytest.raises(C3dError, match="301 analog samples do not divide into 30"):
-        write_c3d(tmp_path / "a.c3d", m, analog)
+    for samples in (301, 600):  # not whole frames; whole frames but twice the markers' span
+        analog = AnalogChannels(["Fx"], np.zeros((samples, 1)), RATE * 10)
+        with pytest.raises(C3dError, match=f"{samples} analog samples at 2400 Hz do not span the 30 marker frames"):
+            write_c3d(tmp_path / "a.c3d", m, analog)
     assert not (tmp_path / "a.c3d").exists()
+    # Markers cropped with frames() keep the whole trial's analog in meta: refused, not misaligned.
+    with pytest.raises(C3dError, match="do not span"):
+        write_c3d(tmp_path / "a.c3d", m.frames(0, 15), AnalogChannels(["Fx"], np.zeros((300, 1)), RATE * 10))
 
 
 # Published values: /work/shared/data/README.md (55 markers in mm, 340 frames at 200 Hz, no
