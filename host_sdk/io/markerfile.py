@@ -4,7 +4,8 @@
 skeleton's motion, not markers: read as markers it gives every joint's (and End Site's) world
 path by forward kinematics, in metres, turned from BVH's Y up to the rig's Z up
 ((x, y, z)_bvh -> (x, -z, y)_world), named as its joints (End Sites ``<joint>_end``). Writing a
-BVH needs a skeleton solve from markers, which this module does not do.
+BVH needs a skeleton solve from markers against a skeleton and a marker set
+(``host_sdk.animation.solve``), which this module does not do.
 """
 
 from __future__ import annotations
@@ -98,8 +99,9 @@ def _writer(path: Path):
     if ext in _WRITERS:
         return _WRITERS[ext]
     if ext == ".bvh":
-        raise MarkerFileError(f"{path}: writing BVH needs a skeleton solve from the markers (host_sdk.animation), "
-                              f"which this build does not have yet; write {', '.join(WRITE_EXTENSIONS)} instead")
+        raise MarkerFileError(f"{path}: writing BVH needs a skeleton solve from the markers, against a skeleton and "
+                              "a marker set that convert does not take (host_sdk.animation.solve, then "
+                              f"Motion.to_bvh and host_sdk.io.bvh_write); write {', '.join(WRITE_EXTENSIONS)} here")
     raise _unknown(path, "writable", WRITE_EXTENSIONS)
 
 
