@@ -370,10 +370,6 @@ def _fit_array(p: np.ndarray, host_ref_ns: int, board_ref_us: int, *, min_drift_
                         bound, n_in, n, span_s, float(np.min(rtt)))
     u, v = x1 - xm, x4 - xm
     drift = _shared_slope(u, upper, v, lower, quantile, 0.0, max(max_drift_ppm, 1.0) * 1e-6)
-    if abs(drift) * 1e6 > max_drift_ppm:
-        raise ClockDriftError("board clock drift %.1f ppm exceeds %.0f ppm; check that host_*_ns are ns and "
-                              "board_*_us are µs, else the board's crystal" % (drift * 1e6, max_drift_ppm),
-                              drift * 1e6)
     ru = np.sort(upper - drift * u)      # θ(xm) + forward delay
     rl = np.sort(drift * v - lower)      # −θ(xm) + return delay
     ku = int(min(n - 1, math.floor(quantile * n)))
@@ -393,6 +389,14 @@ def _fit_array(p: np.ndarray, host_ref_ns: int, board_ref_us: int, *, min_drift_
     sig_a = sig_c + 0.05                  # a floor, for a perfectly sharp delay floor
     sig_d = sig_c / x_sd
     bound = max(hi - a_c, a_c - lo, 0.0)
+    # Refused only when beyond the limit by more than its own error (or the asymmetry bound's
+    # tilt over the window): a few seconds of pings on a loaded host read a board 1000 ppm off
+    # as twice that, while a wrong unit is off by orders of magnitude.
+    sig_eff = max(sig_d, 2 * bound / max(span_s * 1e6, 1.0))
+    if abs(drift) - 3 * sig_eff > max_drift_ppm * 1e-6:
+        raise ClockDriftError("board clock drift %.1f ppm exceeds %.0f ppm; check that host_*_ns are ns and "
+                              "board_*_us are µs, else the board's crystal" % (drift * 1e6, max_drift_ppm),
+                              drift * 1e6)
     return ClockFit(int(host_ref_ns), int(board_ref_us), float(a), float(drift), xm, float(sig_a), float(sig_d),
                     float(bound), n_in, n, span_s, float(np.min(rtt)))
 
