@@ -96,8 +96,8 @@ def run_anipose(obs: np.ndarray, start, limit_s: float = 0.0) -> tuple[float, li
     old = signal.signal(signal.SIGALRM, stop)
     t0 = time.perf_counter()
     try:
-        if limit_s > 0:
-            signal.setitimer(signal.ITIMER_REAL, limit_s)
+        if limit_s > 0:     # then every second: an alarm landing in a callback (jax's gc hook) is swallowed there
+            signal.setitimer(signal.ITIMER_REAL, limit_s, 1.0)
         group.bundle_adjust(p2ds, only_extrinsics=True, verbose=False)
     except TimeLimit:
         return time.perf_counter() - t0, None

@@ -33,7 +33,7 @@ from .calibration import Calibration, CameraResiduals, WandStats, coverage_fract
 from .camera import CameraModel
 from .errors import CalibrationError
 from .triangulate import normalized_observations, triangulate
-from .wand_start import _without, covisibility, initial_poses, spanning_tree, spread_frames
+from .wand_start import without_edges, covisibility, initial_poses, spanning_tree, spread_frames
 
 __all__ = ["Wand", "WandStats", "WandCalibration", "label_wand_blobs", "covisibility", "spanning_tree",
            "initial_poses", "spread_frames", "calibrate_wand", "reject_inconsistent", "pairwise_epipolar_px", "wand_stats", "static_blobs", "label_two_marker_wand"]
@@ -387,7 +387,7 @@ def _restart_avoiding(W: np.ndarray, edges, suspect: np.ndarray, avoid, cameras)
     wrong subtrees' roots, to build the next tree without ([] if no spanning tree would be left)."""
     roots = [(p, c) for p, c in edges if suspect[c] and not suspect[p]] or [(p, c) for p, c in edges if suspect[c]]
     try:
-        spanning_tree(_without(W, [*avoid, *roots]))
+        spanning_tree(without_edges(W, [*avoid, *roots]))
     except CalibrationError:
         log.warning("wand: cameras %s disagree with the others, but no other spanning tree avoids %s",
                     [cameras[c].name for c in np.flatnonzero(suspect)], roots)

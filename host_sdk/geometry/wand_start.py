@@ -25,7 +25,7 @@ from .triangulate import normalized_observations, triangulate
 if TYPE_CHECKING:
     from .wand import Wand
 
-__all__ = ["MAX_START_FRAMES", "covisibility", "spanning_tree", "spread_frames", "initial_poses"]
+__all__ = ["MAX_START_FRAMES", "covisibility", "spanning_tree", "without_edges", "spread_frames", "initial_poses"]
 
 log = logging.getLogger("host_sdk.geometry.wand")   # the wand calibration's log, as before the split
 
@@ -38,7 +38,8 @@ def covisibility(labelled: np.ndarray) -> np.ndarray:
     return W
 
 
-def _without(W: np.ndarray, edges) -> np.ndarray:
+def without_edges(W: np.ndarray, edges) -> np.ndarray:
+    """(C, C) co-visibility counts -> a copy with the camera pairs in edges set to 0 (never chained)."""
     W = W.copy()
     for a, b in edges:
         W[a, b] = W[b, a] = 0
@@ -126,7 +127,7 @@ def initial_poses(labelled: np.ndarray, cameras: Sequence[CameraModel], wand: "W
     progress(what, done, total), if given, is called after each edge."""
     C, F, M, _ = labelled.shape
     xn = normalized_observations(labelled.reshape(C, F * M, 2), cameras).reshape(C, F, M, 2)
-    W = _without(covisibility(labelled), avoid)
+    W = without_edges(covisibility(labelled), avoid)
     edges = spanning_tree(W, [cam.name for cam in cameras])
     R = {0: np.eye(3)}
     t = {0: np.zeros(3)}

@@ -23,7 +23,7 @@ from host_sdk.geometry.camera import CameraModel
 
 from .motion import SceneError
 from .occlusion import point_segment_distance, segment_distance
-from .wand import WAND_SPACING_M, _smooth
+from .wand import WAND_SPACING_M, smooth_signal
 
 __all__ = ["WandSweep", "observe", "coverage_per_camera"]
 
@@ -64,11 +64,11 @@ class WandSweep:
         self.present = present
         rng = np.random.default_rng(seed)
         self._phase = rng.uniform(0, 1, 2)
-        self._around = _smooth(rng, 3, 0.05, 0.2)        # the hand's angle round the body
-        self._updown = _smooth(rng, 3, 0.15, 0.35)       # floor to overhead, a few seconds each way
+        self._around = smooth_signal(rng, 3, 0.05, 0.2)        # the hand's angle round the body
+        self._updown = smooth_signal(rng, 3, 0.15, 0.35)       # floor to overhead, a few seconds each way
         self._yaw_rate = rng.choice([-1, 1]) * rng.uniform(0.5, 1.0)
-        self._yaw = _smooth(rng, 2, 0.05, 0.2)
-        self._pitch = _smooth(rng, 2, 0.05, 0.3)
+        self._yaw = smooth_signal(rng, 2, 0.05, 0.2)
+        self._pitch = smooth_signal(rng, 2, 0.05, 0.3)
         self._mid = (self.spacing[0] + self.spacing[-1]) / 2
         # pauses: (start, length) on the take's clock; the sweep's clock stands still inside them
         starts, t = [], rng.exponential(pause_every_s)

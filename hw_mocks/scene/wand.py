@@ -17,13 +17,13 @@ import numpy as np
 
 from .motion import SceneError
 
-__all__ = ["WAND_SPACING_M", "LFRAME_ARMS_M", "Wand", "LFrame"]
+__all__ = ["WAND_SPACING_M", "LFRAME_ARMS_M", "Wand", "LFrame", "smooth_signal"]
 
 WAND_SPACING_M = (0.0, 0.20, 0.50)
 LFRAME_ARMS_M = (0.40, 0.30)
 
 
-def _smooth(rng: np.random.Generator, n_terms: int, f_lo: float, f_hi: float):
+def smooth_signal(rng: np.random.Generator, n_terms: int, f_lo: float, f_hi: float):
     """A zero-mean smooth random signal of unit-ish amplitude: t (...,) -> (...,)."""
     f = rng.uniform(f_lo, f_hi, n_terms)
     ph = rng.uniform(0, 2 * np.pi, n_terms)
@@ -54,10 +54,10 @@ class Wand:
         self.present = present
         rng = np.random.default_rng(seed)
         # speed scales the frequencies: 1.0 moves the centre at roughly 0.5-1 m/s.
-        self._xyz = [_smooth(rng, 3, 0.05 * speed, 0.25 * speed) for _ in range(3)]
+        self._xyz = [smooth_signal(rng, 3, 0.05 * speed, 0.25 * speed) for _ in range(3)]
         self._yaw_rate = rng.choice([-1, 1]) * rng.uniform(0.5, 1.0) * speed  # rad/s
-        self._yaw = _smooth(rng, 2, 0.05 * speed, 0.2 * speed)
-        self._pitch = _smooth(rng, 2, 0.05 * speed, 0.3 * speed)
+        self._yaw = smooth_signal(rng, 2, 0.05 * speed, 0.2 * speed)
+        self._pitch = smooth_signal(rng, 2, 0.05 * speed, 0.3 * speed)
         self._mid = (self.spacing[0] + self.spacing[-1]) / 2
 
     def pose_at(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
