@@ -74,8 +74,7 @@ def unwrap(values, bits: int, *, reference=None) -> np.ndarray:
     """Unwrap a counter that wraps at ``2**bits`` into a monotone-capable int64 array.
 
     The array form of ``firmware_proto.core.WrapExtender`` (the one streaming form, which the
-    board, the board client and the online associator use, the last with signed=True) fed
-    the readings in order: each step is the one nearest the previous reading's.
+    board, the board client and the online associator use) fed the readings in order: each step is the one nearest the previous reading's.
 
     values: (N,) integer readings (a device µs timestamp, a frame counter), in an
         order where consecutive readings differ by less than half the wrap

@@ -40,9 +40,8 @@ class CameraEvent(NamedTuple):
 
 
 def _unwrapper(bits: int | None):
-    """Raw reading -> unwrapped int, in arrival order: the board's own counter extension, signed
-    (a camera's late first frames may fall before the first reading's wrap); None or 0 bits: no wrap."""
-    return WrapExtender(bits, signed=True).extend if bits else int
+    """Raw reading -> unwrapped int, in arrival order: the board's own counter extension; None or 0 bits: no wrap."""
+    return WrapExtender(bits).extend if bits else int
 
 
 class FrameRecord:

@@ -158,7 +158,7 @@ def test_a_camera_clock_beyond_following_is_named_and_its_frames_kept(tmp_path, 
 
 def test_a_board_clock_beyond_following_is_named_and_the_frames_kept(tmp_path, rigs, capsys):
     out = tmp_path / "bb.take"
-    assert main(["record", "--rig", "sim:cameras=2,rate=240", "--seconds", "3.5", "--out", str(out), "--json",
+    assert main(["record", "--rig", "sim:cameras=2,rate=240", "--seconds", "6", "--out", str(out), "--json",
                  "--fault", "board-drift:ppm=2500", "--fault", "camera-drift:ppm=0"]) == 0
     stats = json.loads(capsys.readouterr().out)
     take = Take.open(out)

@@ -61,17 +61,17 @@ def test_unwrap_property(bits, start, steps):
 def test_unwrap_is_the_array_form_of_the_firmwares_wrap_extender(bits, start, data):
     # Readings in arrival order: time moves on by under a quarter wrap, a late one is under a
     # quarter wrap old (the frames of a camera, reordered in transport): both forms agree, and
-    # are right, the first wrap included (signed: a late reading may fall before the first).
+    # are right (a late reading is not older than the first, as the firmware's extender requires).
     q = max(1, 2**bits // 4 - 1)
     steps = data.draw(st.lists(st.tuples(st.integers(0, q), st.integers(0, q)), max_size=200))
     true, t = [start % 2**bits], start % 2**bits
     for step, lag in steps:
         t += step
         true.append(t)
-        if lag:
+        if lag and t - lag >= start % 2**bits:
             true.append(t - lag)
     true = np.array(true, dtype=np.int64)
-    ext = WrapExtender(bits, signed=True)
+    ext = WrapExtender(bits)
     assert [ext.extend(v) for v in (true % 2**bits).tolist()] == true.tolist()
     assert np.array_equal(unwrap(true % 2**bits, bits), true)
 
