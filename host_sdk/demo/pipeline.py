@@ -36,6 +36,12 @@ WAND_LENGTH_M = 0.5
 WAND_MIDDLE_M = 0.2
 LFRAME_ARMS_M = (0.4, 0.3)
 LFRAME_MARKER_HEIGHT_M = 0.012
+# How long a frameset waits for a late simulated camera, s (plus twice the take's length): the
+# renderer shares a small machine with everything else, and a frame called missing is lost to the demo.
+SIM_DEADLINE_S = 30.0
+# A measured sample further than this from its marker's truth is a gross error (a wrong match or
+# merged blobs), counted apart, not averaged into the RMS (as the reconstruction's tests count ghosts).
+GROSS_MM = 10.0
 
 
 class DemoError(MocapRigError):
@@ -131,9 +137,11 @@ def run_demo(opts: DemoOptions, progress: Progress = _quiet) -> DemoResult:
         labelled = [lab for lab in markers.labels if not lab.startswith("*")]
         res.floor_error_mm = 1e3 * floor_errors(actor_path, true_cams, truth, labelled)
         e = res.error_mm[np.isfinite(res.error_mm) & ~markers.filled[:, :res.error_mm.shape[1]]]
-        res.figures.update(marker_rms_mm=float(np.sqrt(np.mean(e ** 2))),
+        gross = e > GROSS_MM
+        res.figures.update(marker_rms_mm=float(np.sqrt(np.mean(e[~gross] ** 2))),
                            marker_rms_floor_mm=float(np.sqrt(np.mean(res.floor_error_mm ** 2))),
-                           marker_samples=int(e.size))
+                           marker_samples=int(e.size), marker_gross_errors=int(gross.sum()),
+                           marker_rms_all_mm=float(np.sqrt(np.mean(e ** 2))))
     else:
         res.figures.update(marker_rms_mm=None, marker_rms_floor_mm=None)
 
@@ -146,6 +154,7 @@ def run_demo(opts: DemoOptions, progress: Progress = _quiet) -> DemoResult:
     feet = cleaned.report["feet"]
     res.figures["foot_slide_mm_before"] = float(np.mean([f["slide_before"]["mean_mm"] for f in feet.values()]))
     res.figures["foot_slide_mm_after"] = float(np.mean([f["slide_after"]["mean_mm"] for f in feet.values()]))
+    res.figures["foot_plants"] = int(sum(f["plants"]["heel"] + f["plants"]["toe"] for f in feet.values()))
     res.figures["foot_slide_mm_max_after"] = float(max(f["slide_after"]["max_mm"] for f in feet.values()))
     res.files.update(timed("export", _export, out, markers, cleaned.motion))
     res.files.update(wand_take=str(wand_path), actor_take=str(actor_path))
@@ -159,7 +168,8 @@ def _sync_test(opts: DemoOptions, progress):
     from sync.timecode import TimecodeDecoder
 
     with open_rig("sim", rate_hz=opts.sync_rate_hz, cameras=opts.cameras, seed=opts.seed, panel=True) as rig:
-        deadline = 10.0 + opts.sync_seconds if rig.lags_real_time else 2.0 + opts.sync_seconds
+        # a simulated rig's frames are never lost, only late on a busy host: wait for them
+        deadline = SIM_DEADLINE_S + 2 * opts.sync_seconds
         cap = capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, seconds=opts.sync_seconds, deadline_s=deadline,
                       progress=progress)
     decoder = TimecodeDecoder(cap.period_ns)
@@ -188,7 +198,7 @@ def _record(spec: str, opts: DemoOptions, path: Path, rate_hz: float, seconds: f
         writer = TakeWriter(path, rig=rig.description, cameras=rig.camera_names)
         detector = RigDetector(track=TrackParams(model=KalmanModel(dt=1.0 / rig.rate_hz)))
         # the renderer may fall behind real time: wait for its frames rather than call them missing
-        deadline = 10.0 + seconds if rig.lags_real_time else None
+        deadline = SIM_DEADLINE_S + 2 * seconds if rig.lags_real_time else None
         seqs = []
         with Capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, count=count, take=writer, detector=detector,
                      deadline_s=deadline) as cap:

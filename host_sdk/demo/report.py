@@ -16,7 +16,7 @@ import numpy as np
 
 from host_sdk.plots import pyplot, save_figure
 
-from .pipeline import DemoResult
+from .pipeline import GROSS_MM, DemoResult
 
 __all__ = ["write_report", "summary_lines", "PLOTS"]
 
@@ -40,7 +40,9 @@ def summary_lines(res: DemoResult) -> list[str]:
             ("labelled", f"{_fmt(100 * f['labelled_fraction'], '.2f')} % of points, {f.get('ghosts')} ghosts, "
                          f"{f.get('gaps_filled')} gaps filled over {f.get('frames')} frames"),
             ("marker RMS vs truth", f"{_fmt(f.get('marker_rms_mm'), '.4f')} mm (floor "
-                                    f"{_fmt(f.get('marker_rms_floor_mm'), '.4f')} mm)"),
+                                    f"{_fmt(f.get('marker_rms_floor_mm'), '.4f')} mm); {f.get('marker_gross_errors')} of "
+                                    f"{f.get('marker_samples')} samples off by > 10 mm, RMS with them "
+                                    f"{_fmt(f.get('marker_rms_all_mm'), '.3f')} mm"),
             ("skeleton solve", f"{_fmt(f.get('solve_rms_mm'), '.2f')} mm marker RMS"),
             ("foot slide", f"{_fmt(f.get('foot_slide_mm_before'), '.2f')} mm -> "
                            f"{_fmt(f.get('foot_slide_mm_after'), '.4f')} mm mean during plants")]
@@ -56,6 +58,7 @@ def _plot_error(res: DemoResult, path: Path) -> None:
     fig, (ax_h, ax_m) = plt.subplots(1, 2, figsize=(11, 4))
     if res.error_mm is not None:
         e = res.error_mm[np.isfinite(res.error_mm)]
+        e = e[e <= GROSS_MM]
         hi = float(np.percentile(np.r_[e, res.floor_error_mm], 99.5)) if e.size else 1.0
         bins = np.linspace(0, hi, 60)
         ax_h.hist(e, bins=bins, alpha=0.6, label=f"chain (RMS {res.figures['marker_rms_mm']:.3f} mm)")
@@ -145,7 +148,9 @@ def write_report(res: DemoResult, out: str | Path) -> Path:
                 ("3D error against the simulation's truth", '<img src="error.png" alt="3D marker error">'),
                 ("Foot slide before and after cleanup", '<img src="footslide.png" alt="foot slide">'),
                 ("Cameras and capture volume", '<img src="cameras.png" alt="cameras and volume">')]
-    body = "".join(f"<h2>{t}</h2>{c}" for t, c in sections)
+    # each image marks itself when the browser has decoded it (data-loaded 1) or failed (0)
+    mark = ' onload="this.dataset.loaded=1" onerror="this.dataset.loaded=0"'
+    body = "".join(f"<h2>{t}</h2>{c.replace('<img ', '<img' + mark + ' ')}" for t, c in sections)
     page = (f"<!doctype html><html><head><meta charset='utf-8'><title>mocap-rig demo</title>"
             "<style>body{font-family:sans-serif;max-width:1000px;margin:auto}td,th{padding:2px 8px;text-align:left}"
             "img{max-width:100%}</style></head><body><h1>mocap-rig demo</h1>"

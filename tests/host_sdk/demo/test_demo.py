@@ -1,0 +1,125 @@
+"""`mocap-rig demo` end to end on the simulated rig, its figures against the simulation's truth,
+its files read back by independent readers, and its report page in a real browser.
+
+The default suite runs a short demo (4 cameras, a short wand wave, a one-and-a-half-second walk
+at 120 Hz); the demo's own defaults run behind --run-long.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from host_sdk.cli.main import main
+from host_sdk.demo.report import PLOTS
+
+FIGURES = ("sync_verdict", "calibration_rms_px", "wand_length_sd_mm", "marker_rms_mm", "marker_rms_floor_mm",
+           "foot_slide_mm_before", "foot_slide_mm_after", "files")
+
+
+def _demo(out: Path, capsys, *extra: str) -> dict:
+    code = main(["demo", "--out", str(out), "--json", *extra])
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    return json.loads(printed)
+
+
+@pytest.fixture(scope="module")
+def short_demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    proc = subprocess.run(["mocap-rig", "demo", "--out", str(out), "--cameras", "4", "--seconds", "1.5",
+                           "--wand-seconds", "10", "--json"], capture_output=True, text=True, timeout=1800)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out, json.loads(proc.stdout)
+
+
+def test_the_json_has_every_figure_the_issue_names(short_demo):
+    _, d = short_demo
+    assert all(k in d for k in FIGURES)
+    assert d["sync_verdict"] == "PASS"
+
+
+def test_calibration_matches_the_simulated_rig(short_demo):
+    _, d = short_demo
+    assert d["calibration_rms_px"] < 0.1                  # the renderer's centroids are good to ~0.05 px
+    assert abs(d["wand_length_mm"] - 500.0) < 0.5         # the simulated wand is 500 mm
+    assert d["camera_position_error_mm"] < 5.0            # against the true camera centres
+
+
+def test_markers_are_near_the_truth_and_its_floor(short_demo):
+    _, d = short_demo
+    assert d["labelled_fraction"] > 0.9 and d["marker_samples"] > 0.9 * 39 * d["frames"] * d["labelled_fraction"]
+    assert 0 < d["marker_rms_floor_mm"] <= d["marker_rms_mm"]
+    assert d["marker_rms_mm"] <= 1.1 * d["marker_rms_floor_mm"]
+
+
+def test_footskate_cleanup_holds_planted_feet(short_demo):
+    _, d = short_demo
+    assert d["foot_plants"] >= 2
+    assert d["foot_slide_mm_before"] > 0
+    assert d["foot_slide_mm_after"] < 0.1 * d["foot_slide_mm_before"]
+
+
+def test_exported_files_open_in_independent_readers(short_demo):
+    import bvhio
+    import ezc3d
+
+    out, d = short_demo
+    c3d = ezc3d.c3d(d["files"]["c3d"])
+    labels = c3d["parameters"]["POINT"]["LABELS"]["value"]
+    assert "LTOE" in labels and "RFHD" in labels
+    assert c3d["data"]["points"].shape[2] == d["frames"]
+    trc = Path(d["files"]["trc"]).read_text().splitlines()
+    assert trc[0].startswith("PathFileType") and "LTOE" in trc[3]
+    root = bvhio.readAsHierarchy(d["files"]["bvh"])
+    names = [j.Name for j, _, _ in root.layout()]
+    assert "l_foot_toe" in names and len(root.Keyframes) == d["frames"]
+
+
+def test_report_page_names_every_plot_and_each_is_a_png(short_demo):
+    out, _ = short_demo
+    page = (out / "report.html").read_text()
+    for name in PLOTS:
+        assert f'src="{name}"' in page
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_report_renders_in_headless_chromium(short_demo):
+    out, _ = short_demo
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    if browser is None:
+        pytest.skip("Debian's chromium is not installed (.ci/run installs it): the page cannot be opened in a browser")
+    proc = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--allow-file-access-from-files",
+                           "--virtual-time-budget=10000", "--dump-dom", (out / "report.html").as_uri()],
+                          capture_output=True, text=True, timeout=180)
+    dom = proc.stdout
+    imgs = re.findall(r"<img[^>]*>", dom)
+    assert len(imgs) == len(PLOTS), proc.stderr[-2000:]
+    # each <img> marks itself once the browser has decoded it (onload), or failed (onerror)
+    assert all('data-loaded="1"' in tag for tag in imgs), imgs
+
+
+def test_bad_options_are_one_line_errors(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--cameras", "1"]) == 1
+    assert main(["demo", "--out", str(tmp_path), "--motion", str(tmp_path / "none.bvh")]) == 1
+    err = capsys.readouterr().err
+    assert "--cameras must be 2..64" in err and "no such file" in err and "Traceback" not in err
+
+
+@pytest.mark.long
+def test_the_demo_defaults(tmp_path, capsys):
+    d = _demo(tmp_path / "demo", capsys)
+    assert d["sync_verdict"] == "PASS"
+    assert d["marker_rms_mm"] <= 1.1 * d["marker_rms_floor_mm"]
+    assert d["foot_slide_mm_after"] < 0.1 * d["foot_slide_mm_before"]
+
+
+def test_gross_errors_are_rare(short_demo):
+    _, d = short_demo
+    assert d["marker_gross_errors"] <= 1e-3 * d["marker_samples"]
