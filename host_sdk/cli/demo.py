@@ -69,8 +69,10 @@ def run(args) -> int:
             current["stack"].close()
     report = write_report(result, opts.out)
     result.files["report"] = str(report)
+    doc = {**result.figures, "files": result.files, "stage_s": result.stage_s}
+    (opts.out / "summary.json").write_text(json.dumps(doc, indent=2), encoding="utf-8")
     if args.json:
-        print(json.dumps({**result.figures, "files": result.files, "stage_s": result.stage_s}, indent=2))
+        print(json.dumps(doc, indent=2))
     else:
         print("\n".join(summary_lines(result)))
     return 0 if result.figures.get("sync_verdict") == "PASS" else 1

@@ -140,7 +140,8 @@ def run_demo(opts: DemoOptions, progress: Progress = _quiet) -> DemoResult:
         gross = e > GROSS_MM
         res.figures.update(marker_rms_mm=float(np.sqrt(np.mean(e[~gross] ** 2))),
                            marker_rms_floor_mm=float(np.sqrt(np.mean(res.floor_error_mm ** 2))),
-                           marker_samples=int(e.size), marker_gross_errors=int(gross.sum()),
+                           marker_samples=int(e.size), floor_samples=int(res.floor_error_mm.size),
+                           marker_gross_errors=int(gross.sum()),
                            marker_rms_all_mm=float(np.sqrt(np.mean(e ** 2))))
     else:
         res.figures.update(marker_rms_mm=None, marker_rms_floor_mm=None)
