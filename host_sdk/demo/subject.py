@@ -18,7 +18,8 @@ from host_sdk.recon.markerset import MarkerSet
 
 __all__ = ["subject_from_markerset"]
 
-# Knees bend one way and elbows too; the other axes stay free (the solver's pull holds them).
+# Euler order of every joint; no limits are set: the solver's pull towards the previous frame holds
+# what the markers leave free.
 _ORDER = "ZYX"
 
 
