@@ -10,7 +10,7 @@ from host_sdk.animation.footskate import cleanup_footskate
 from host_sdk.animation.motion import Motion
 from host_sdk.animation.splice import channel_names, read_keys, splice
 from host_sdk.errors import UsageError
-from host_sdk.io.atomic import check_writable
+from host_sdk.io.atomic import check_output
 from host_sdk.io.bvh import Bvh, read_bvh
 from host_sdk.io.bvh_write import write_bvh
 from host_sdk.io.units import UnitsError, infer_bvh_units, parse_units
@@ -31,6 +31,7 @@ def add_cleanup_parser(sub) -> None:
                                           "root adjustment, smooth blending)")
     f.add_argument("input", metavar="IN.bvh")
     f.add_argument("--out", required=True, metavar="OUT.bvh", help="the cleaned clip (never the input)")
+    f.add_argument("--force", action="store_true", help="replace --out if it exists")
     f.add_argument("--units", help=UNITS_HELP)
     f.add_argument("--json", action="store_true", help="print one JSON object: per foot the plants, the slide "
                                                        "during them before and after, the largest angle change "
@@ -38,13 +39,9 @@ def add_cleanup_parser(sub) -> None:
     f.set_defaults(func=run_footskate)
 
 
-def output_path(out: str, inputs: list[str]) -> Path:
-    """--out checked before any work: writable, and none of the inputs."""
-    path = check_writable(out, "--out")
-    for i in inputs:
-        if Path(i).exists() and path.exists() and path.resolve() == Path(i).resolve():
-            raise UsageError(f"--out {out} is the input file {i}; give another name (the input is never overwritten)")
-    return path
+def output_path(out: str, inputs: list[str], force: bool = False) -> Path:
+    """--out checked before any work: writable, none of the inputs, not an existing file unless --force."""
+    return check_output(out, "--out", inputs, force)
 
 
 def load_clip(path: str, units: str | None) -> tuple[Bvh, float, str]:
@@ -61,7 +58,7 @@ def load_clip(path: str, units: str | None) -> tuple[Bvh, float, str]:
 
 
 def run_footskate(args) -> int:
-    out = output_path(args.out, [args.input])
+    out = output_path(args.out, [args.input], args.force)
     bvh, unit_m, units = load_clip(args.input, args.units)
     motion = Motion.from_bvh(bvh, unit_m)
     result = cleanup_footskate(motion)
@@ -89,6 +86,7 @@ def add_splice_parser(sub) -> None:
                         "line per key: seconds, then degrees per channel (an empty cell is no key there); '#' starts "
                         "a comment. Keyed channels follow a shape-preserving cubic between keys")
     p.add_argument("--out", required=True, metavar="OUT.bvh", help="the spliced clip (never one of the inputs)")
+    p.add_argument("--force", action="store_true", help="replace --out if it exists")
     p.add_argument("--units", help=UNITS_HELP)
     p.add_argument("--json", action="store_true", help="print one JSON object: segments, joins, blend length, "
                                                        "how closely the target is followed")
@@ -96,7 +94,7 @@ def add_splice_parser(sub) -> None:
 
 
 def run_splice(args) -> int:
-    out = output_path(args.out, [*args.clips, args.target])
+    out = output_path(args.out, [*args.clips, args.target], args.force)
     keys = read_keys(args.target)
     first, unit_m, units = load_clip(args.clips[0], args.units)
     base = Motion.from_bvh(first, unit_m)

@@ -17,7 +17,7 @@ from host_sdk.geometry.errors import CalibrationError
 from . import calibrate_dlt, calibrate_extrinsics
 from .common import add_subcommands, emit
 
-__all__ = ["add_parser", "expand_images", "gates_from_args", "check_number", "check_outputs"]
+__all__ = ["add_parser", "add_force_arg", "expand_images", "gates_from_args", "check_number", "check_outputs"]
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +33,10 @@ def add_parser(sub) -> None:
     calibrate_extrinsics.add_commands(csub)
     calibrate_dlt.add_commands(csub)
     add_subcommands(csub, "calibrate")  # a package's own calibrate subcommands
+
+
+def add_force_arg(p) -> None:
+    p.add_argument("--force", action="store_true", help="replace --out / --report if they exist (never an input)")
 
 
 def add_gate_args(p, min_coverage: float | None = None) -> None:
@@ -60,14 +64,15 @@ def check_number(option: str, value: float, low: float | None = None, high: floa
     return value
 
 
-def check_outputs(out: str | None = None, report: str | None = None) -> None:
-    """Check --out and --report before any work: their folders exist, and the report is a PNG."""
-    from host_sdk.io.atomic import check_writable
+def check_outputs(out: str | None = None, report: str | None = None, inputs=(), force: bool = False) -> None:
+    """Check --out and --report before any work (io.atomic.check_output): writable, none of the inputs,
+    not an existing file unless --force, not each other; and the report is a PNG."""
+    from host_sdk.io.atomic import check_output
 
     if out:
-        check_writable(out, "--out")
+        check_output(out, "--out", inputs, force)
     if report:
-        check_writable(report, "--report")
+        check_output(report, "--report", [*inputs, out], force)
         if Path(report).suffix.lower() != ".png":
             raise UsageError(f"--report {report}: the quality report is a PNG image; give a name ending in .png")
 
@@ -98,6 +103,7 @@ def _add_intrinsics(csub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", metavar="TOML", help="write the calibration file")
     p.add_argument("--report", metavar="PNG", help="write a PNG quality report")
+    add_force_arg(p)
     add_gate_args(p)
     p.set_defaults(func=run_intrinsics)
 
@@ -148,8 +154,9 @@ def run_intrinsics(args) -> int:
     from host_sdk.geometry.intrinsics import calibrate_intrinsics, parse_pattern
 
     gates = gates_from_args(args)
-    check_outputs(args.out, args.report)
     pattern = parse_pattern(args.pattern)
+    images = [] if args.live else expand_images(args.images)
+    check_outputs(args.out, args.report, images, args.force)
     flags = cv2.CALIB_FIX_K3 if args.fix_k3 else 0
     if args.live:
         if args.images:
@@ -161,7 +168,7 @@ def run_intrinsics(args) -> int:
         check_number("--min-shift", args.min_shift, 0)
         result = _collect_live(args.live, pattern, args.name, args.views, args.seconds, args.min_shift).calibrate(flags)
     else:
-        result = calibrate_intrinsics(expand_images(args.images), pattern, camera=args.name, flags=flags)
+        result = calibrate_intrinsics(images, pattern, camera=args.name, flags=flags)
     cal = result.to_calibration()
     warnings = cal.quality_warnings(gates)
     if args.out:

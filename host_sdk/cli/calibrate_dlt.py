@@ -34,7 +34,7 @@ MAX_EXTENT_M = 100.0   # a DLT target larger than this is a file in millimetres 
 
 def add_commands(csub) -> None:
     """Add `dlt` to the `calibrate` group's subparsers."""
-    from .calibrate import add_gate_args
+    from .calibrate import add_force_arg, add_gate_args
 
     p = csub.add_parser("dlt", help="cameras from surveyed 3D points and their pixels (DLT, >= 6 points each)",
                         description="Solve each camera from known 3D points and their image positions by the "
@@ -46,6 +46,7 @@ def add_commands(csub) -> None:
     p.add_argument("--name", default="cam0", help="camera name for rows without a camera column (default cam0)")
     p.add_argument("--out", metavar="TOML", help="write the calibration file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_force_arg(p)
     add_gate_args(p)
     p.set_defaults(func=run_dlt)
 
@@ -112,7 +113,7 @@ def run_dlt(args) -> int:
     given = gates_from_args(args)
     gates = replace(QualityGates.for_method("dlt"), max_rms_px=given.max_rms_px, min_coverage=given.min_coverage)
     size = _size(args.size)
-    check_outputs(args.out)
+    check_outputs(args.out, None, [args.points], args.force)
     points = read_points(args.points, args.units, args.name)
     results = {}
     with progress_bar("dlt", total=len(points)) as progress:

@@ -14,6 +14,7 @@ frame: origin at the corner, +X along the long arm, Z up. The `calibrate` group 
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 
@@ -32,7 +33,7 @@ WAND_MIN_COVERAGE = 0.15  # of each camera's image (8 x 6 grid), see add_command
 
 def add_commands(csub) -> None:
     """Add `wand` and `ground` to the `calibrate` group's subparsers."""
-    from .calibrate import add_gate_args
+    from .calibrate import add_force_arg, add_gate_args
 
     p = csub.add_parser("wand", help="camera poses from a take of the 3-marker wand waved through the volume",
                         description="Solve every camera's pose from a wand take. The wand's markers sit at 0, "
@@ -49,6 +50,7 @@ def add_commands(csub) -> None:
     p.add_argument("--out", metavar="TOML", help="write the calibration file")
     p.add_argument("--report", metavar="PNG", help="write the quality report (RMS, samples, coverage, wand lengths)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_force_arg(p)
     # The wand fills the capture volume, which is smaller than each camera's view; the lens's edges
     # were measured on boards (`calibrate intrinsics`, gate 50 %). Below this the wand stayed in a
     # corner of the view and the pose rests on a narrow cone of rays.
@@ -63,8 +65,10 @@ def add_commands(csub) -> None:
     p.add_argument("--short-arm", type=float, default=300.0, metavar="MM", help="corner to +Y marker, mm (default 300)")
     p.add_argument("--marker-height", type=float, default=12.0, metavar="MM",
                    help="marker centres above the floor, mm (default 12)")
-    p.add_argument("--out", metavar="TOML", help="where to write the result (default: over --calibration)")
+    p.add_argument("--out", metavar="TOML",
+                   help="where to write the result (default: beside --calibration, as NAME.ground.toml)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_force_arg(p)
     p.set_defaults(func=run_ground)
 
 
@@ -93,7 +97,7 @@ def run_wand(args) -> int:
 
     gates = gates_from_args(args)
     wand = _wand_from_args(args)
-    check_outputs(args.out, args.report)
+    check_outputs(args.out, args.report, [args.take, args.intrinsics], args.force)
     take = _open_take(args.take)
     if len(take.cameras) < 2:
         raise UsageError(f"{args.take}: the take has {len(take.cameras)} camera ({', '.join(take.cameras)}); a wand "
@@ -177,8 +181,9 @@ def run_ground(args) -> int:
     check_number("--short-arm", args.short_arm, 0, low_open=True)
     check_number("--marker-height", args.marker_height, 0)
     geometry = LFrameGeometry(args.long_arm / 1e3, args.short_arm / 1e3, args.marker_height / 1e3)
-    out = args.out or args.calibration
-    check_outputs(out)
+    # Beside the wand calibration, never over it: it is an input, and the one to go back to.
+    out = args.out or str(Path(args.calibration).with_suffix(".ground.toml"))
+    check_outputs(out, None, [args.take, args.calibration], args.force)
     cal = load_calibration(args.calibration, max_age_days=None)
     take = _open_take(args.take)
     cameras = _cameras_for(take, cal, args.calibration)

@@ -23,6 +23,9 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    from host_sdk.io.atomic import check_output
+
+    check_output(args.output, "OUT", [args.input], args.force)
     done = convert(args.input, args.output, units=args.units, force=args.force)
     for note in done.notes:
         print(f"mocap-rig: {note}", file=sys.stderr)

@@ -28,6 +28,7 @@ def add_parser(sub) -> None:
                    help="marker set: a built-in name (plug-in-gait-39) or a .toml file (default plug-in-gait-39)")
     p.add_argument("--out", required=True, metavar="FILE",
                    help="write the labelled markers: .c3d, .trc, .csv, or .npz (every Markers3D array)")
+    p.add_argument("--force", action="store_true", help="replace --out if it exists")
     p.add_argument("--max-gap", type=int, default=10, metavar="FRAMES",
                    help="longest gap a spline fills (default 10; rigid clusters fill longer ones)")
     p.add_argument("--cutoff", type=float, metavar="HZ", help="zero-phase low-pass cut-off (default: no smoothing)")
@@ -39,7 +40,7 @@ def run_process(args) -> int:
     from pathlib import Path
 
     from host_sdk.errors import UsageError
-    from host_sdk.io.atomic import check_writable
+    from host_sdk.io.atomic import check_output
     from host_sdk.io.calibfile import load_calibration
     from host_sdk.io.markerfile import WRITE_EXTENSIONS, write_markers
     from host_sdk.io.take import Take
@@ -53,7 +54,7 @@ def run_process(args) -> int:
     if ext not in (*WRITE_EXTENSIONS, ".npz"):
         raise UsageError(f"--out {args.out}: the labelled markers are written as {', '.join(WRITE_EXTENSIONS)} "
                          "or .npz; give a name with one of those extensions")
-    check_writable(args.out, "--out")
+    check_output(args.out, "--out", [args.take, args.calibration, args.markerset], args.force)
     markerset = load_markerset(args.markerset)
     calibration = load_calibration(args.calibration)
     take = Take.open(args.take)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from host_sdk.capture.rig import open_rig
+from host_sdk.errors import UsageError
 from host_sdk.sync_capture import capture
 from sync.report import Thresholds, analyze
 from sync.timecode import TimecodeDecoder
@@ -28,6 +29,7 @@ def add_parser(sub) -> None:
                    help="limit on the p99 of frame arrival after its strobe, ms")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="PNG", help="write a PNG of skew and residual per camera over time")
+    p.add_argument("--force", action="store_true", help="replace --plot if it exists")
     p.set_defaults(func=run)
 
 
@@ -38,6 +40,12 @@ def _open_rig(args):
 
 def run(args) -> int:
     check_positive("--seconds", args.seconds, "number of seconds")
+    if args.plot:  # before the run, not after it: a bad path must not cost the results
+        from host_sdk.io.atomic import check_output
+
+        check_output(args.plot, "--plot", [args.rig], args.force)
+        if not args.plot.lower().endswith(".png"):
+            raise UsageError(f"--plot {args.plot}: the plot is a PNG image; give a name ending in .png")
     with _open_rig(args) as rig:
         bar = None
         if sys.stderr.isatty() and not args.json:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from host_sdk.errors import UsageError
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "check_writable", "fsync_dir"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "check_output", "check_writable", "fsync_dir", "same_file"]
 
 log = logging.getLogger(__name__)
 
@@ -29,10 +29,38 @@ def check_writable(path: str | Path, what: str = "output file") -> Path:
     parent = path.parent
     if path.is_dir():
         raise UsageError(f"{what} {path} is a folder; give a file name")
+    if parent.exists() and not parent.is_dir():
+        raise UsageError(f"{what} {path}: {parent} is a file, not a folder; give a path inside a folder")
     if not parent.is_dir():
         raise UsageError(f"{what} {path}: folder {parent} does not exist; create it first")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise UsageError(f"{what} {path}: folder {parent} is not writable; choose another place")
+    return path
+
+
+def same_file(a: str | Path, b: str | Path) -> bool:
+    """a and b name one file: the same inode (hard links, symlinks) or, if either is missing, one resolved path."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return Path(a).resolve() == Path(b).resolve()
+
+
+def check_output(path: str | Path, what: str = "--out", inputs=(), force: bool = False) -> Path:
+    """The one check every writing command makes before any work: path is writable (check_writable),
+    is none of the command's inputs (never, even with force), and does not exist unless force.
+
+    inputs: the paths the command reads (files only; expand folders first). Raises UsageError.
+    """
+    path = check_writable(path, what)
+    for src in inputs:
+        if src is not None and same_file(path, src):
+            raise UsageError(f"{what} {path} is the input file {src}; give the output another name "
+                             "(an input is never overwritten)")
+    if (path.exists() or path.is_symlink()) and not force:
+        raise UsageError(f"{what} {path} already exists; pass --force to replace it, or choose another name")
+    if path.exists() and not path.is_file():
+        raise UsageError(f"{what} {path} is not a regular file; give a file name")
     return path
 
 

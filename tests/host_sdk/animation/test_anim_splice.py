@@ -131,8 +131,11 @@ def test_cli_splice(tmp_path, cmu, capsys):
     walker = write_bvh(procedural_walk_bvh(2.0, 120.0), tmp_path / "walker.bvh")
     assert main(["splice", str(CMU_CLIP), str(walker), "--target", str(keys), "--out", str(out),
                  "--units", "cmu"]) == 1
+    assert "already exists; pass --force" in capsys.readouterr().err
+    assert main(["splice", str(CMU_CLIP), str(walker), "--target", str(keys), "--out", str(out),
+                 "--units", "cmu", "--force"]) == 1
     assert "differ" in capsys.readouterr().err
-    assert main(["splice", str(CMU_CLIP), "--target", str(keys), "--out", str(keys)]) == 1
+    assert main(["splice", str(CMU_CLIP), "--target", str(keys), "--out", str(keys), "--force"]) == 1
     assert "never overwritten" in capsys.readouterr().err
 
 

@@ -4,14 +4,11 @@ import cv2
 import numpy as np
 import pytest
 
-from host_sdk.cli.main import main
+from cli_errors import assert_one_line_error
 
 
 def _one_line_error(capsys, argv, match):
-    assert main(argv) == 1
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("mocap-rig: error:") and "\n" not in err and "Traceback" not in err, err
-    assert match in err, err
+    assert_one_line_error(capsys, argv, match)
 
 
 @pytest.fixture
