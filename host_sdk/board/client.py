@@ -26,7 +26,7 @@ from firmware_proto import protocol as P
 from firmware_proto.core import WrapExtender
 from sync.types import Strobe
 
-from .errors import (BoardConfigError, BoardDisconnected, BoardError, BoardNack, BoardTimeout,
+from .errors import (BoardBusy, BoardConfigError, BoardDisconnected, BoardError, BoardNack, BoardTimeout,
                      BoardVersionError, StrobeOverflow)
 from .transports import Transport, open_transport
 
@@ -130,6 +130,7 @@ class TriggerBoard:
         self._run_count: int | None = None
         self._error: BoardError | None = None
         self._closing = False
+        self._started = False  # this client started a run it has not stopped: close() stops it
         self.config: dict | None = None
         self.info: BoardInfo | None = None
         self._reader = threading.Thread(target=self._read_loop, name=f"board-reader {transport.description}", daemon=True)
@@ -193,7 +194,12 @@ class TriggerBoard:
         fields = dict(period_ns=period_ns, pulse_ns=pulse_ns, channel_mask=mask,
                       mode=P.MODE_COUNT if count else P.MODE_CONTINUOUS, count=count or 0,
                       timecode=1 if timecode else 0, delays_ns=delays)
-        self._request("CONFIGURE", **fields)
+        try:
+            self._request("CONFIGURE", **fields)
+        except BoardNack as exc:
+            if exc.code == P.ERR_BAD_STATE and not self._started:
+                raise BoardBusy(exc, self.transport.description) from None
+            raise
         self.config = fields
         return fields
 
@@ -201,6 +207,7 @@ class TriggerBoard:
         """Start strobing now, or at a board time (µs)."""
         # The run's sequence state is reset by the reader thread when START's ACK arrives:
         # strobes of the last run that precede the ACK still count to the last run.
+        self._started = True  # set first: a START whose ACK is lost may still have taken effect
         try:
             self._request("START", retry=False, at_us=at_board_us or 0)
         except BoardTimeout:
@@ -211,6 +218,7 @@ class TriggerBoard:
     def stop(self) -> None:
         """Stop strobing. Every strobe of the run has arrived when this returns."""
         self._request("STOP")
+        self._started = False
         with self._lock:
             self._push(_END_OF_RUN)
 
@@ -451,6 +459,14 @@ class TriggerBoard:
         """Stop the reader and release the link. Strobes already buffered stay readable."""
         if self._closing:
             return
+        if self._started and self._error is None:
+            # Every way out (an exception, Ctrl-C, SIGTERM) passes here: never leave the board strobing.
+            try:
+                self._request("STOP", retry=False)
+                self._started = False
+            except BoardError as exc:
+                log.warning("%s: could not stop the board on closing (%s); it stops on its own watchdog",
+                            self.transport.description, exc)
         self._closing = True
         self.transport.close()
         if self._reader.is_alive() and threading.current_thread() is not self._reader:

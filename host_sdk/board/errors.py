@@ -36,6 +36,15 @@ class BoardNack(BoardError):
         self.reason = reason
 
 
+class BoardBusy(BoardNack):
+    """The board is still strobing from an earlier run, e.g. of a client killed before it could stop it."""
+
+    def __init__(self, nack: BoardNack, url: str):
+        BoardNack.__init__(self, nack.request, nack.code, nack.code_name, nack.reason)
+        self.args = (f"{url} is still strobing from an earlier run (its client went away without stopping it); "
+                     f"stop it with `mocap-rig board stop --board {url}`, or pass --stop-first",)
+
+
 class StrobeOverflow(BoardError):
     """The host's strobe buffer filled up because strobes were not read fast enough."""
 

@@ -12,23 +12,26 @@ from __future__ import annotations
 import signal
 import threading
 
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
 
 class DeferredInterrupt:
-    """Re-entrant; a no-op off the main thread, or when someone else handles SIGINT."""
+    """Re-entrant; a no-op off the main thread, or for a signal someone else handles."""
 
     def __init__(self) -> None:
         self._depth = 0
         self._pending = False
-        self._installed = False
+        self._installed: list = []
 
     def _note(self, signum, frame) -> None:
         self._pending = True
 
     def __enter__(self) -> "DeferredInterrupt":
-        if self._depth == 0 and threading.current_thread() is threading.main_thread() \
-                and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-            signal.signal(signal.SIGINT, self._note)
-            self._installed = True
+        if self._depth == 0 and threading.current_thread() is threading.main_thread():
+            # SIGTERM too, where the CLI made it raise KeyboardInterrupt as SIGINT does
+            self._installed = [s for s in _SIGNALS if signal.getsignal(s) is signal.default_int_handler]
+            for s in self._installed:
+                signal.signal(s, self._note)
         self._depth += 1
         return self
 
@@ -36,8 +39,9 @@ class DeferredInterrupt:
         self._depth -= 1
         if self._depth or not self._installed:
             return
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        self._installed = False
+        for s in self._installed:
+            signal.signal(s, signal.default_int_handler)
+        self._installed = []
         if self._pending:
             self._pending = False
             if exc_type is None:

@@ -21,7 +21,8 @@ def add_parser(sub) -> None:
     bsub.required = True
     for name, func, help_ in (("info", run_info, "firmware and protocol version, board id, channels"),
                               ("status", run_status, "state and counters"),
-                              ("ping", run_ping, "round trip and clock offset")):
+                              ("ping", run_ping, "round trip and clock offset"),
+                              ("stop", run_stop, "stop a board left strobing (e.g. by a client that was killed)")):
         q = bsub.add_parser(name, help=help_)
         add_board_arg(q)
         q.add_argument("--json", action="store_true", help="print JSON")
@@ -33,6 +34,7 @@ def add_parser(sub) -> None:
     s.add_argument("--rate", type=float, required=True, help="strobe rate, Hz")
     s.add_argument("--count", type=int, required=True, help="number of strobes")
     s.add_argument("--pulse-us", type=float, default=None, help="pulse width, µs (default min(100, period/2))")
+    s.add_argument("--stop-first", action="store_true", help="stop a run left going on the board before starting")
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=run_strobe)
 
@@ -54,6 +56,16 @@ def run_status(args) -> int:
         st = board.status()
     d = asdict(st)
     emit(d, args.json, [f"{k:12s} {v}" for k, v in d.items()])
+    return 0
+
+
+def run_stop(args) -> int:
+    with TriggerBoard.open(args.board) as board:
+        was = board.status().state
+        board.stop()
+        st = board.status()
+    emit({"was": was, "state": st.state, "strobes": st.strobes}, args.json,
+         [f"board was {was}, now {st.state}" + (f" after {st.strobes} strobes" if was != "IDLE" else "")])
     return 0
 
 
@@ -97,6 +109,10 @@ def run_strobe(args) -> int:
     error = None
     timeout = max(1.0, 5.0 / args.rate)
     with TriggerBoard.open(args.board) as board:
+        if args.stop_first:
+            board.stop()
+            for _ in board.strobes():  # the old run's last strobes, up to the STOP: not this run's
+                pass
         cfg = board.configure(rate_hz=args.rate, count=args.count,
                               pulse_s=args.pulse_us * 1e-6 if args.pulse_us is not None else None)
         bar = _progress(args.count, sys.stderr.isatty() and not args.json)

@@ -18,7 +18,9 @@ import argparse
 import errno
 import logging
 import os
+import signal
 import sys
+import threading
 import traceback
 
 from host_sdk.errors import MocapRigError
@@ -55,12 +57,23 @@ def is_user_error(exc: BaseException) -> bool:
     return isinstance(exc, OSError) and exc.errno in _USER_ERRNOS
 
 
+def _terminate_like_interrupt() -> None:
+    """SIGTERM (a service manager, `timeout`, CI) ends a command as Ctrl-C does: the board is
+    stopped and a take is closed with its END record, instead of the process dying mid-write."""
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
+
+
 def main(argv: list[str] | None = None) -> int:
+    _terminate_like_interrupt()
     try:
-        parser = build_parser()
+        parser = build_parser()  # imports every command's module: Ctrl-C often lands here
     except MocapRigError as exc:
         print(f"mocap-rig: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("mocap-rig: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * args.verbose
     logging.basicConfig(level=max(level, logging.DEBUG), format="%(levelname)s %(name)s: %(message)s")
