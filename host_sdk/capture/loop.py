@@ -204,8 +204,13 @@ class Capture:
                     log.error("capture failed: %s; the take ends without an END record", error)
                     try:
                         self.take.write_event({"kind": "capture_error", "error": error})
+                    except OSError as exc:  # e.g. the full disk that ended the capture: the take stays readable
+                        log.error("cannot note the failure in the take: %s", exc)
                     finally:
-                        self.take.abort()
+                        try:
+                            self.take.abort()
+                        except OSError as exc:
+                            log.error("closing the take: %s", exc)
 
     # ------------------------------------------------------------------ the loop
     def framesets(self, seconds: float | None = None) -> Iterator[FrameSet]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import importlib
 import logging
 import math
@@ -11,12 +12,14 @@ import sys
 from host_sdk.capture import Capture, CaptureError
 from host_sdk.capture.rig import open_rig
 from host_sdk.errors import UsageError
-from host_sdk.io.atomic import check_writable
+from host_sdk.io.atomic import check_output
 from host_sdk.io.take import TakeWriter
 
 from .common import check_positive, emit
 
 log = logging.getLogger(__name__)
+
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 
 DEFAULT_DETECTOR = "tracked"  # host_sdk.vision.RigDetector: windows around each camera's 2D tracks
 
@@ -76,9 +79,13 @@ def check_options(args) -> None:
         raise UsageError(f"--sync-every must be at least 1 record, got {args.sync_every}")
     if not (math.isfinite(args.sync_ms) and args.sync_ms >= 0):
         raise UsageError(f"--sync-ms must be a finite number of milliseconds >= 0, got {args.sync_ms}")
+    check_output(args.out, "--out", [args.rig], force=True)  # writable and not the rig file; existence next
+    if os.path.isfile(args.out) and not os.path.islink(args.out) and os.path.getsize(args.out) == 0:
+        # an empty file (a start killed before it wrote the header) holds nothing to lose
+        log.info("--out %s is empty: recording over it", args.out)
+        os.unlink(args.out)
     if os.path.lexists(args.out):
         raise UsageError(f"--out {args.out} already exists; a take is never overwritten: choose another path")
-    check_writable(args.out, "--out")
 
 
 def run(args) -> int:
@@ -103,6 +110,7 @@ def run(args) -> int:
 
             bar = tqdm(total=count, unit="frameset", file=sys.stderr, leave=False)
         interrupted = False
+        disk_error: OSError | None = None
         deadline = args.deadline
         if deadline is None and rig.lags_real_time:
             # Mock cameras that render a scene may fall behind real time on a small machine; their
@@ -124,17 +132,40 @@ def run(args) -> int:
             writer.abort()
             print(f"mocap-rig: error: {exc}", file=sys.stderr)
             return 1
+        except OSError as exc:
+            if exc.errno not in DISK_FULL:
+                raise
+            disk_error = exc  # the summary below still says what was captured, then what survived
+            try:
+                writer.abort()
+            except OSError:
+                pass
         finally:
             if bar is not None:
                 bar.close()
     stats = cap.stats()
     stats["take"] = args.out
     emit(stats, args.json, _lines(stats, interrupted))
+    if disk_error is not None:
+        print(f"mocap-rig: error: {args.out}: {disk_error.strerror} while recording; {_survived(args.out)} "
+              "(readable, without an END record): free some space and record again", file=sys.stderr)
+        return 1
     failed = [(n, c) for n, c in stats["cameras"].items() if c["detect_errors"] and c["detect_errors"] >= c["delivered"]]
     for n, c in failed:
         print(f"mocap-rig: error: --detect failed on every frame of {n} ({c['detect_error']}); "
               "the take has no detections for it: fix the detector", file=sys.stderr)
     return 130 if interrupted else (1 if stats["board_error"] or failed else 0)
+
+
+def _survived(path: str) -> str:
+    """What a take cut short by a full disk holds, read back."""
+    from host_sdk.io.take import Take
+
+    try:
+        take = Take.open(path)
+    except Exception as exc:  # the message must come out whatever state the file is in
+        return f"the take cannot be read back ({exc})"
+    return f"the take keeps {len(take)} framesets"
 
 
 def _log_event(ev: dict) -> None:

@@ -82,9 +82,14 @@ class RecordWriter:
         self.bytes = 0
         self._unsynced = 0
         self._last_sync = time.monotonic()
-        self._write(_FILE_HEAD.pack(magic, version, 0))
-        self.bytes = _FILE_HEAD.size
-        self.sync()
+        try:
+            self._write(_FILE_HEAD.pack(magic, version, 0))
+            self.bytes = _FILE_HEAD.size
+            self.sync()
+        except OSError as exc:
+            self.discard()  # a full disk at the start: leave no empty file to block the retry
+            raise RecordError(f"cannot start {self.path}: {exc.strerror}; free some space (or choose another "
+                              "disk) and try again") from None
         fsync_dir(os.path.dirname(os.path.abspath(self.path)))  # the new directory entry must survive a power cut too
 
     def append(self, kind: int, payload: bytes) -> None:
@@ -128,6 +133,16 @@ class RecordWriter:
         finally:
             os.close(self._fd)
             self._fd = None
+
+    def discard(self) -> None:
+        """Close and remove the file: for a stream that failed before holding any record of its own."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+        try:
+            os.unlink(self.path)
+        except FileNotFoundError:
+            pass
 
     @property
     def closed(self) -> bool:

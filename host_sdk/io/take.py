@@ -90,7 +90,12 @@ class TakeWriter:
         except RecordError as exc:
             raise TakeError(str(exc)) from None
         self.path = self._w.path
-        self._w.append(RIG, _json({"rig": rig, "cameras": self.cameras}))
+        try:
+            self._w.append(RIG, _json({"rig": rig, "cameras": self.cameras}))
+        except OSError as exc:
+            self._w.discard()  # nothing captured yet: a headless stub would only block the retry
+            raise TakeError(f"cannot start {self.path}: {exc.strerror}; free some space (or choose another disk) "
+                            "and try again") from None
 
     @property
     def records(self) -> int:

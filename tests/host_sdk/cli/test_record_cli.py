@@ -86,13 +86,14 @@ def test_record_from_a_rig_file_names_cameras_as_the_file_does(tmp_path, capsys)
      "simulated rig give --rig sim"),
     (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/x.take", "--detect", "no_such_mod:f"],
      "--detect: cannot import no_such_mod"),
-    (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/exists.take"], "already exists"),
+    (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/kept.take"], "already exists"),
     (["take", "info", "{d}/bad.toml"], "not a mocap-rig take"),
     (["sync-test", "--rig", "{d}/bad.toml"], "bad.toml: version: is 7"),
 ])
 def test_bad_input_is_one_line(tmp_path, capsys, argv, message):
     (tmp_path / "bad.toml").write_text('version = 7\n[board]\nurl = "sim://"\n')
     (tmp_path / "exists.take").write_bytes(b"")
+    (tmp_path / "kept.take").write_bytes(b"MRTAKE")  # not empty: never recorded over
     RigFile("sim://", [CameraEntry("left", "sim://cam0")], rate_hz=240.0).save(tmp_path / "simcams.toml")
     assert main([a.format(d=tmp_path) for a in argv]) == 1
     err = capsys.readouterr().err
@@ -143,7 +144,8 @@ def test_record_with_detection_and_raw_frames(tmp_path, capsys):
     assert sum(len(d.xy) for fs in fss for d in fs.detections.values()) > 120
 
 
-def test_ctrl_c_stops_the_recording_and_flushes_the_take(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])  # SIGTERM ends a take as Ctrl-C does
+def test_ctrl_c_stops_the_recording_and_flushes_the_take(tmp_path, sig):
     out, log = tmp_path / "c.take", tmp_path / "c.log"
     with open(log, "w") as err:
         proc = subprocess.Popen([*CLI, "-v", "record", "--rig", "sim:cameras=2,rate=240", "--seconds", "60",
@@ -153,7 +155,7 @@ def test_ctrl_c_stops_the_recording_and_flushes_the_take(tmp_path):
         while "records synced" not in log.read_text() or Take.open(out).records < 300:
             assert time.monotonic() < deadline and proc.poll() is None, log.read_text()[-2000:]
             time.sleep(0.05)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         stdout, _ = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
