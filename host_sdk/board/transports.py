@@ -52,8 +52,12 @@ class SerialTransport:
         self._serial_mod = serial
         self.description = f"serial://{port}"
         try:
-            self._ser = serial.serial_for_url(port, baudrate=baudrate, timeout=0.05, write_timeout=2.0)
+            # exclusive: a second client on the port would steal the first one's replies and strobes
+            self._ser = serial.serial_for_url(port, baudrate=baudrate, timeout=0.05, write_timeout=2.0, exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
+            if "exclusively lock" in str(exc):
+                from .holders import port_in_use_message
+                raise BoardDisconnected(port_in_use_message(port)) from None
             raise BoardDisconnected(f"cannot open serial port {port}: {exc}; check the cable and the path") from exc
 
     def read(self, timeout: float) -> bytes:
