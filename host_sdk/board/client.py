@@ -28,6 +28,7 @@ from sync.types import Strobe
 
 from .errors import (BoardBusy, BoardConfigError, BoardDisconnected, BoardError, BoardNack, BoardTimeout,
                      BoardVersionError, StrobeOverflow)
+from .limits import check_strobe_timing
 from .transports import Transport, open_transport
 
 log = logging.getLogger(__name__)
@@ -177,8 +178,9 @@ class TriggerBoard:
         """Set the strobe timing. Give rate_hz or period_s; count=None strobes until stop()."""
         if (rate_hz is None) == (period_s is None):
             raise BoardConfigError("give exactly one of rate_hz or period_s")
-        if rate_hz is not None and not rate_hz > 0:
-            raise BoardConfigError(f"rate_hz must be positive, got {rate_hz}")
+        rate = rate_hz if rate_hz is not None else (1.0 / period_s if period_s else 0.0)
+        # the pulse is left to the board's own check, whose NACK says why; rate and count must fit the wire
+        check_strobe_timing(rate, count, rate_name="rate_hz" if rate_hz is not None else "1 / period_s")
         period_ns = round(1e9 / rate_hz) if rate_hz is not None else round(period_s * 1e9)
         pulse_ns = round(pulse_s * 1e9) if pulse_s is not None else min(100_000, period_ns // 2)
         n_ch = self.info.channels if self.info else P.MAX_CHANNELS
@@ -189,8 +191,6 @@ class TriggerBoard:
                 raise BoardConfigError(f"channel {c} is not among the board's {n_ch} channels (0..{n_ch - 1})")
             mask |= 1 << c
         delays = [round(d * 1e9) for d in (delays_s or ())]
-        if count is not None and count < 1:
-            raise BoardConfigError(f"count must be at least 1, got {count}")
         fields = dict(period_ns=period_ns, pulse_ns=pulse_ns, channel_mask=mask,
                       mode=P.MODE_COUNT if count else P.MODE_CONTINUOUS, count=count or 0,
                       timecode=1 if timecode else 0, delays_ns=delays)

@@ -101,10 +101,10 @@ def _progress(total: int, enabled: bool):
 
 
 def run_strobe(args) -> int:
-    if args.count < 1:
-        raise UsageError(f"--count must be at least 1, got {args.count}")
-    if not args.rate > 0:
-        raise UsageError(f"--rate must be positive, got {args.rate}")
+    from host_sdk.board.limits import check_strobe_timing
+
+    check_strobe_timing(args.rate, args.count, None if args.pulse_us is None else args.pulse_us * 1e-6,
+                        rate_name="--rate", count_name="--count", pulse_name="--pulse-us", pulse_scale=1e6)
     received = []
     error = None
     timeout = max(1.0, 5.0 / args.rate)

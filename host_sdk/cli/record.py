@@ -9,6 +9,7 @@ import math
 import os
 import sys
 
+from host_sdk.board.limits import check_strobe_timing
 from host_sdk.capture import Capture, CaptureError
 from host_sdk.capture.rig import open_rig
 from host_sdk.errors import UsageError
@@ -92,6 +93,8 @@ def run(args) -> int:
     check_options(args)
     if args.detect and args.detect != DEFAULT_DETECTOR:
         load_detector(args.detect, 1.0)  # a bad MODULE:FUNCTION fails before the rig starts
+    if args.rate is not None:  # before the rig is built at that rate
+        check_strobe_timing(args.rate, rate_name="--rate")
     # With images to store or detect in, a simulated rig's cameras film the LED panel.
     rig = open_rig(args.rig, rate_hz=args.rate, cameras=args.cameras, faults=args.fault, seed=args.seed,
                    panel=bool(args.raw or args.detect))
@@ -102,6 +105,8 @@ def run(args) -> int:
             log.info("take %s: %d records synced (%d bytes)", args.out, state.records, state.bytes)
 
         count = max(1, round(rig.rate_hz * args.seconds))  # before the take exists: nothing to leave behind
+        check_strobe_timing(rig.rate_hz, count, rate_name="--rate" if args.rate is not None else f"{args.rig}: rate",
+                            count_name=f"--seconds {args.seconds:g} at {rig.rate_hz:g} Hz: strobes")
         writer = TakeWriter(args.out, rig=rig.description, cameras=rig.camera_names, sync_every=args.sync_every,
                             sync_ms=args.sync_ms, on_sync=synced)
         bar = None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from host_sdk.board.limits import check_strobe_timing
 from host_sdk.capture.rig import open_rig
 from host_sdk.errors import UsageError
 from host_sdk.sync_capture import capture
@@ -46,7 +47,12 @@ def run(args) -> int:
         check_output(args.plot, "--plot", [args.rig], args.force)
         if not args.plot.lower().endswith(".png"):
             raise UsageError(f"--plot {args.plot}: the plot is a PNG image; give a name ending in .png")
+    if args.rate is not None:  # before the rig is built at that rate
+        check_strobe_timing(args.rate, rate_name="--rate")
     with _open_rig(args) as rig:
+        check_strobe_timing(rig.rate_hz, max(1, round(rig.rate_hz * args.seconds)),
+                            rate_name="--rate" if args.rate is not None else f"{args.rig}: rate",
+                            count_name=f"--seconds {args.seconds:g} at {rig.rate_hz:g} Hz: strobes")
         bar = None
         if sys.stderr.isatty() and not args.json:
             from tqdm import tqdm

@@ -54,7 +54,7 @@ def test_devices_json():
 @pytest.mark.parametrize("args, needle", [
     (["board", "info", "--board", "bogus://x"], "unknown board URL"),
     (["board", "info", "--board", "/dev/nonexistent-tty"], "cannot open serial port"),
-    (["board", "strobe", "--board", "sim://", "--rate", "-5", "--count", "10"], "--rate must be positive"),
+    (["board", "strobe", "--board", "sim://", "--rate", "-5", "--count", "10"], "--rate -5: below the board's"),
     (["board", "strobe", "--board", "sim://", "--rate", "1000", "--count", "10", "--pulse-us", "5000"], "pulse"),
 ])
 def test_user_errors_are_one_line_without_traceback(args, needle):
