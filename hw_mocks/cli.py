@@ -25,6 +25,7 @@ def add_parser(sub) -> None:
     i.add_argument("--rig", default="sim", help="sim:cameras=N[,seed=S] (the rig whose cameras to describe)")
     i.add_argument("--cameras", type=int, default=None, help="number of cameras (overrides the spec)")
     i.add_argument("--out", required=True, help="calibration file (TOML) to write")
+    i.add_argument("--force", action="store_true", help="replace --out if it exists")
     i.set_defaults(func=run_intrinsics)
 
 
@@ -49,9 +50,12 @@ def run_intrinsics(args) -> int:
     """The lens and sensor of each simulated camera, for `calibrate wand --intrinsics`."""
     from host_sdk.geometry.calibration import Calibration
     from host_sdk.geometry.camera import CameraModel
+    from host_sdk.io.atomic import check_output
     from host_sdk.io.calibfile import save_calibration
 
     from .rig import camera_layout
+
+    check_output(args.out, "--out", force=args.force)
 
     if args.cameras is not None and args.cameras < 1:
         raise UsageError(f"--cameras must be at least 1, got {args.cameras}")
