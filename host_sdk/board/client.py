@@ -26,8 +26,9 @@ from firmware_proto import protocol as P
 from firmware_proto.core import WrapExtender
 from sync.types import Strobe
 
-from .errors import (BoardConfigError, BoardDisconnected, BoardError, BoardNack, BoardTimeout,
+from .errors import (BoardBusy, BoardConfigError, BoardDisconnected, BoardError, BoardNack, BoardTimeout,
                      BoardVersionError, StrobeOverflow)
+from .limits import check_strobe_timing
 from .transports import Transport, open_transport
 
 log = logging.getLogger(__name__)
@@ -130,6 +131,7 @@ class TriggerBoard:
         self._run_count: int | None = None
         self._error: BoardError | None = None
         self._closing = False
+        self._started = False  # this client started a run it has not stopped: close() stops it
         self.config: dict | None = None
         self.info: BoardInfo | None = None
         self._reader = threading.Thread(target=self._read_loop, name=f"board-reader {transport.description}", daemon=True)
@@ -176,8 +178,9 @@ class TriggerBoard:
         """Set the strobe timing. Give rate_hz or period_s; count=None strobes until stop()."""
         if (rate_hz is None) == (period_s is None):
             raise BoardConfigError("give exactly one of rate_hz or period_s")
-        if rate_hz is not None and not rate_hz > 0:
-            raise BoardConfigError(f"rate_hz must be positive, got {rate_hz}")
+        rate = rate_hz if rate_hz is not None else (1.0 / period_s if period_s else 0.0)
+        # the pulse is left to the board's own check, whose NACK says why; rate and count must fit the wire
+        check_strobe_timing(rate, count, rate_name="rate_hz" if rate_hz is not None else "1 / period_s")
         period_ns = round(1e9 / rate_hz) if rate_hz is not None else round(period_s * 1e9)
         pulse_ns = round(pulse_s * 1e9) if pulse_s is not None else min(100_000, period_ns // 2)
         n_ch = self.info.channels if self.info else P.MAX_CHANNELS
@@ -188,12 +191,15 @@ class TriggerBoard:
                 raise BoardConfigError(f"channel {c} is not among the board's {n_ch} channels (0..{n_ch - 1})")
             mask |= 1 << c
         delays = [round(d * 1e9) for d in (delays_s or ())]
-        if count is not None and count < 1:
-            raise BoardConfigError(f"count must be at least 1, got {count}")
         fields = dict(period_ns=period_ns, pulse_ns=pulse_ns, channel_mask=mask,
                       mode=P.MODE_COUNT if count else P.MODE_CONTINUOUS, count=count or 0,
                       timecode=1 if timecode else 0, delays_ns=delays)
-        self._request("CONFIGURE", **fields)
+        try:
+            self._request("CONFIGURE", **fields)
+        except BoardNack as exc:
+            if exc.code == P.ERR_BAD_STATE and not self._started:
+                raise BoardBusy(exc, self.transport.description) from None
+            raise
         self.config = fields
         return fields
 
@@ -201,6 +207,7 @@ class TriggerBoard:
         """Start strobing now, or at a board time (µs)."""
         # The run's sequence state is reset by the reader thread when START's ACK arrives:
         # strobes of the last run that precede the ACK still count to the last run.
+        self._started = True  # set first: a START whose ACK is lost may still have taken effect
         try:
             self._request("START", retry=False, at_us=at_board_us or 0)
         except BoardTimeout:
@@ -211,6 +218,7 @@ class TriggerBoard:
     def stop(self) -> None:
         """Stop strobing. Every strobe of the run has arrived when this returns."""
         self._request("STOP")
+        self._started = False
         with self._lock:
             self._push(_END_OF_RUN)
 
@@ -451,6 +459,14 @@ class TriggerBoard:
         """Stop the reader and release the link. Strobes already buffered stay readable."""
         if self._closing:
             return
+        if self._started and self._error is None:
+            # Every way out (an exception, Ctrl-C, SIGTERM) passes here: never leave the board strobing.
+            try:
+                self._request("STOP", retry=False)
+                self._started = False
+            except BoardError as exc:
+                log.warning("%s: could not stop the board on closing (%s); it stops on its own watchdog",
+                            self.transport.description, exc)
         self._closing = True
         self.transport.close()
         if self._reader.is_alive() and threading.current_thread() is not self._reader:

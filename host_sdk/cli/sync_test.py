@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import sys
 
+from host_sdk.board.limits import check_strobe_timing
 from host_sdk.capture.rig import open_rig
+from host_sdk.errors import UsageError
 from host_sdk.sync_capture import capture
 from sync.report import Thresholds, analyze
 from sync.timecode import TimecodeDecoder
@@ -28,6 +30,7 @@ def add_parser(sub) -> None:
                    help="limit on the p99 of frame arrival after its strobe, ms")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--plot", metavar="PNG", help="write a PNG of skew and residual per camera over time")
+    p.add_argument("--force", action="store_true", help="replace --plot if it exists")
     p.set_defaults(func=run)
 
 
@@ -38,7 +41,18 @@ def _open_rig(args):
 
 def run(args) -> int:
     check_positive("--seconds", args.seconds, "number of seconds")
+    if args.plot:  # before the run, not after it: a bad path must not cost the results
+        from host_sdk.io.atomic import check_output
+
+        check_output(args.plot, "--plot", [args.rig], args.force)
+        if not args.plot.lower().endswith(".png"):
+            raise UsageError(f"--plot {args.plot}: the plot is a PNG image; give a name ending in .png")
+    if args.rate is not None:  # before the rig is built at that rate
+        check_strobe_timing(args.rate, rate_name="--rate")
     with _open_rig(args) as rig:
+        check_strobe_timing(rig.rate_hz, max(1, round(rig.rate_hz * args.seconds)),
+                            rate_name="--rate" if args.rate is not None else f"{args.rig}: rate",
+                            count_name=f"--seconds {args.seconds:g} at {rig.rate_hz:g} Hz: strobes")
         bar = None
         if sys.stderr.isatty() and not args.json:
             from tqdm import tqdm
