@@ -40,6 +40,10 @@ class CameraInfo:
     # cameras, which sync-test reports as software-synced only.
     hardware_sync: bool
     model: str = ""
+    # True when frames may reach the host later than real time (a simulated scene rendered on
+    # the host): a capture then waits for them (its deadline grows with the take) rather than
+    # calling them missing.
+    lags_real_time: bool = False
 
 
 class Camera(Protocol):

@@ -32,9 +32,27 @@ from sync.types import Frame, FrameSet, Strobe
 
 from .framesets import Emitted, FrameSetAssembler
 from .grabber import Detector, Grabber
+from .health import TimingMonitor
 from .interrupt import DeferredInterrupt
 
 log = logging.getLogger(__name__)
+
+
+# Cameras that lag real time (a rendered simulated scene) are waited for on their own clock: a
+# frameset's deadline runs on the host stamp of the newest frame such a camera has handed over,
+# not on the wall clock, so a slow renderer makes a take slow, never incomplete. One that hands
+# over nothing for STALL_S is stalled, and the wall clock rules again. The associator keeps
+# strobes for the longest lag expected: LAG_MARGIN_S plus a few times the take's length (a
+# renderer at a quarter of real time), a minute's worth when open-ended.
+STALL_S = 10.0
+LAG_MARGIN_S = 10.0
+LAG_FACTOR = 4.0
+OPEN_ENDED_S = 60.0
+
+
+def lag_bound_s(duration_s: float | None) -> float:
+    """How far behind real time a lagging camera may run in a take of duration_s (None: open-ended)."""
+    return LAG_MARGIN_S + LAG_FACTOR * (OPEN_ENDED_S if duration_s is None else duration_s)
 
 
 class CaptureError(MocapRigError, RuntimeError):
@@ -46,10 +64,15 @@ class Capture:
 
     rate_hz: strobe rate. count: strobes to run (None: until stop() or seconds).
     take: a TakeWriter that gets strobes, framesets, extra frames, events and the final
-        counters (closed by close()). detector: frame -> Detections, run on the grab threads.
+        counters (closed by close()). detector: frame -> Detections, run on the grab threads; one
+        with a ``for_rate(rate_hz)`` method (host_sdk.vision.RigDetector) is told the strobe rate.
     deadline_s: longest a frameset waits for its cameras after its strobe reached the host
-        (None: long enough for the associator to lock at this rate). A frame that comes later
-        is kept as LATE, never counted as the device's drop.
+        (None: long enough for the associator to lock at this rate). For a camera whose info
+        says it ``lags_real_time`` (a rendered simulated scene) the deadline runs on the stamps
+        of the frames it has handed over, not the wall clock: a slow renderer makes the take
+        slow, never incomplete. A frame that comes later is kept as LATE, never counted as the device's drop. When a
+        camera's frames mostly miss their framesets, a warning says so with the figures and
+        ``stats()`` reports ``timing: "late"`` (host_sdk.capture.health).
     ring_size: frames per camera between its grab thread and this loop.
     on_event(dict): camera events as they happen (disconnected, lost, slip, ...).
     timecode: the board drives its LED timecode panel during the run (sync-test reads it).
@@ -98,13 +121,24 @@ class Capture:
         if deadline_s is None:
             deadline_s = max(0.5, 1.5 * self.params.acquire_frames / self.rate_hz + lag_s + 0.2)
         self.deadline_s = deadline_s
+        self.lagging = [c.info.name for c in self.cameras if getattr(c.info, "lags_real_time", False)]
         # Strobes stay in the associator's memory well past the deadline, so that a frame later
         # than its frameset is still recognised (LATE, its strobe's), not unmatched.
-        if self.params.strobe_memory_s < 2 * deadline_s:
-            self.params = dataclasses.replace(self.params, strobe_memory_s=2 * deadline_s)
+        memory_s = 2 * deadline_s
+        if self.lagging:
+            memory_s += lag_bound_s(None if count is None else count / self.rate_hz)
+        if self.params.strobe_memory_s < memory_s:
+            self.params = dataclasses.replace(self.params, strobe_memory_s=memory_s)
+        self._stream_ns: dict[str, int | None] = {n: None for n in self.lagging}  # newest frame's host stamp
+        self._progress_ns: dict[str, int] = {n: 0 for n in self.lagging}  # wall time it was handed over
+        self._start_ns = 0
+        self._last_strobe_ns = 0  # host time the newest strobe came
         self.clock = BoardClock()
         self.assoc = OnlineAssociator(self.clock, self.params, cameras=self.names)
         self.asm = FrameSetAssembler(self.names, self.assoc, deadline_ns=round(deadline_s * 1e9), on_frame=on_frame)
+        self.timing = TimingMonitor(self.names, self.rate_hz, deadline_s)
+        if detector is not None and callable(getattr(detector, "for_rate", None)):
+            detector.for_rate(self.rate_hz)  # a tracking detector steps one strobe period per frame
         self._wake = threading.Event()
         self.grabbers = [Grabber(c, self._wake, ring_size=ring_size, detector=detector, crop=crop)
                          for c in self.cameras]
@@ -154,6 +188,7 @@ class Capture:
             self.close(error=f"cannot start: {exc}")
             raise CaptureError(f"cannot start the capture: {exc}") from exc
         self._next_ping = time.monotonic() + self.ping_interval_s
+        self._start_ns = time.monotonic_ns()
 
     def stop(self) -> None:
         """Stop the board; framesets() then hands out what is still in flight and ends."""
@@ -233,10 +268,25 @@ class Capture:
             self._wake.clear()
         yield from self._drain(settle_s=self.deadline_s)
 
+    def _catching_up(self) -> bool:
+        """A camera that lags real time, still handing frames over, has not reached the last strobe."""
+        return bool(self.lagging) and self._deadline_clock(time.monotonic_ns()) < self._last_strobe_ns
+
+    def _deadline_clock(self, now_ns: int) -> int:
+        """The time framesets' deadlines are judged at: the wall clock, or behind it the newest
+        frame of a camera that lags real time and is still handing frames over."""
+        t = now_ns
+        for name in self.lagging:
+            if name in self.asm.gone or now_ns - (self._progress_ns[name] or self._start_ns) > STALL_S * 1e9:
+                continue
+            stream = self._stream_ns[name]
+            t = min(t, self._start_ns if stream is None else stream)
+        return t
+
     def _drain(self, settle_s: float) -> Iterator[FrameSet]:
         """After the board stopped: wait for frames in flight, then decide and emit the rest."""
         until = time.monotonic() + settle_s
-        while time.monotonic() < until and self.asm.waiting:
+        while self.asm.waiting and (time.monotonic() < until or self._catching_up()):
             # No more strobes: a camera not locked yet only locks at finish(), so no deadline then.
             yield from self._step(ping=False, deadlines=not self.asm.acquiring())
             self._wake.wait(0.005)
@@ -260,7 +310,7 @@ class Capture:
             self._collect()
             now_ns = time.monotonic_ns()
             self.asm.advance(now_ns)
-            out = self._out(self.asm.poll(now_ns, deadlines=deadlines))
+            out = self._out(self.asm.poll(self._deadline_clock(now_ns), deadlines=deadlines))
             self._flush_side()
             if self.take is not None:
                 self.take.tick()  # sync_ms holds while no frameset goes out, too
@@ -281,9 +331,18 @@ class Capture:
         if strobes and self.on_strobes is not None:
             self.on_strobes([s for s, _ in strobes])
         batch = [(host_ns, 0, s) for s, host_ns in strobes]
+        if strobes:
+            self._last_strobe_ns = strobes[-1][1]
         ended = [g.gone for g in self.grabbers]  # before draining: then its last frames are in this batch
+        now_ns = time.monotonic_ns()
         for g in self.grabbers:
-            batch.extend((item.frame.t_host_ns, 1, (g.camera_name, item)) for item in g.drain())
+            items = g.drain()
+            if items:
+                self.timing.frames_drained(g.camera_name, items[0].frame.t_host_ns, now_ns)
+                if g.camera_name in self._stream_ns:
+                    self._stream_ns[g.camera_name] = max(f.frame.t_host_ns for f in items)
+                    self._progress_ns[g.camera_name] = now_ns
+            batch.extend((item.frame.t_host_ns, 1, (g.camera_name, item)) for item in items)
         batch.sort(key=lambda b: (b[0], b[1]))
         for host_ns, kind, what in batch:
             if kind == 0:
@@ -303,7 +362,9 @@ class Capture:
         The assembler has let go of them: one the caller never takes (Ctrl-C or a break
         while the generator sits at an earlier one of the batch) would otherwise be lost.
         """
+        late = {n: self.asm.counts[n].late for n in self.names} if emitted else {}
         for e in emitted:
+            self.timing.frameset_out(e.frameset.strobe.seq, e.reasons, late)
             self.framesets_out += 1
             self.complete_out += not e.frameset.missing
             if self.take is not None:
@@ -372,6 +433,8 @@ class Capture:
                 "missing_unsynced": c.missing_unsynced,
                 "detect_errors": g.detect_errors, "detect_error": g.detect_error,
             }
+        for name, t in self.timing.stats().items():
+            cams[name].update(t)
         summary = self.assoc.summary()
         for name, s in summary.items():
             if name in cams:
@@ -380,6 +443,7 @@ class Capture:
         return {"rate_hz": self.rate_hz, "strobes": self.strobes_received, "framesets": self.framesets_out,
                 "complete_framesets": self.complete_out, "board_error": self.board_error,
                 "interrupted": self.interrupted, "deadline_s": self.deadline_s,
+                "timing": "ok" if all(c["timing"] == "ok" for c in cams.values()) else "late",
                 "board_link": {"strobes_missing": self.board.stats.strobes_missing,
                                "strobes_dropped": self.board.stats.strobes_dropped},
                 "cameras": cams}

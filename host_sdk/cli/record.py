@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import errno
 import importlib
 import logging
@@ -16,7 +17,7 @@ from host_sdk.errors import UsageError
 from host_sdk.io.atomic import check_output
 from host_sdk.io.take import TakeWriter
 
-from .common import check_positive, emit
+from .common import RIG_EPILOG, check_positive, emit
 
 log = logging.getLogger(__name__)
 
@@ -26,7 +27,8 @@ DEFAULT_DETECTOR = "tracked"  # host_sdk.vision.RigDetector: windows around each
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("record", help="record a take: strobes, frame metadata, detections, optionally raw frames")
+    p = sub.add_parser("record", help="record a take: strobes, frame metadata, detections, optionally raw frames",
+                       epilog=RIG_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rig", required=True, help="a rig file (TOML), or sim / sim:cameras=N,rate=HZ")
     p.add_argument("--seconds", type=float, required=True, help="length of the take, s")
     p.add_argument("--out", required=True, metavar="TAKE", help="take file to write (must not exist)")
@@ -116,14 +118,9 @@ def run(args) -> int:
             bar = tqdm(total=count, unit="frameset", file=sys.stderr, leave=False)
         interrupted = False
         disk_error: OSError | None = None
-        deadline = args.deadline
-        if deadline is None and rig.lags_real_time:
-            # Mock cameras that render a scene may fall behind real time on a small machine; their
-            # frames keep their modelled timestamps and arrive late, so wait for them rather than
-            # record them missing (the take then takes longer than --seconds to write).
-            deadline = 10.0 + args.seconds
+        # deadline None: Capture's own (a rendered simulated scene's cameras get one that waits for them)
         cap = Capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, count=count, take=writer, detector=detector,
-                      raw=args.raw, on_event=_log_event, deadline_s=deadline)
+                      raw=args.raw, on_event=_log_event, deadline_s=args.deadline)
         try:
             with cap:
                 for _ in cap.framesets():

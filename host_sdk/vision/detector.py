@@ -34,6 +34,7 @@ keeps one CameraDetector per ``frame.camera``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 
@@ -198,19 +199,45 @@ class CameraDetector:
         return det
 
 
+# The default tracking, stepped at the rate of the capture the detector runs in (for_rate).
+_RATE_TRACK = TrackParams()
+
+
 class RigDetector:
     """``RigDetector(params, track, full_every, band_frames)(frame) -> Detections`` for every camera of a rig.
 
     Keeps one CameraDetector per ``frame.camera`` (made on its first frame), so one object can be
-    handed to the capture loop for all grab threads; ``cameras`` maps names to them.
+    handed to the capture loop for all grab threads; ``cameras`` maps names to them. With the
+    default ``track``, the Kalman model steps one strobe period per frame of the capture it is
+    given to (``Capture`` calls ``for_rate``); a ``track`` given is kept as it is.
     """
 
-    def __init__(self, params: BlobParams = BlobParams(), track: TrackParams | None = TrackParams(),
+    def __init__(self, params: BlobParams = BlobParams(), track: TrackParams | None = _RATE_TRACK,
                  full_every: int = 30, band_frames: int = 4):
         CameraDetector("", params, track, full_every, band_frames)  # settings errors now, not on the first frame
         self._settings = (params, track, full_every, band_frames)
+        self._follow_rate = track is _RATE_TRACK
         self.cameras: dict[str, CameraDetector] = {}
         self._lock = threading.Lock()
+
+    def for_rate(self, rate_hz: float) -> None:
+        """The frame rate it will see: the default tracker steps 1/rate_hz (a given ``track`` is kept)."""
+        if not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise VisionError(f"RigDetector.for_rate: rate_hz must be a positive frame rate, got {rate_hz}")
+        if not self._follow_rate:
+            return
+        params, track, full_every, band_frames = self._settings
+        track = dataclasses.replace(track, model=dataclasses.replace(track.model, dt=1.0 / rate_hz))
+        with self._lock:
+            if self.cameras:
+                log.warning("RigDetector.for_rate(%g) after it has seen frames: its cameras' trackers keep their "
+                            "step; give each capture a new RigDetector", rate_hz)
+            self._settings = (params, track, full_every, band_frames)
+
+    @property
+    def track(self) -> TrackParams | None:
+        """The tracking settings its cameras' detectors are made with."""
+        return self._settings[1]
 
     def __call__(self, frame: Frame) -> Detections:
         if not isinstance(frame, Frame):
