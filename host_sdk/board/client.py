@@ -126,6 +126,7 @@ class TriggerBoard:
         self._n_buffered = 0
         self._pending_gap = 0
         self._callback: Callable[[Strobe], None] | None = None
+        self._listeners: tuple[Callable[[Strobe], None], ...] = ()  # replaced whole: read without the lock
         self._seq = WrapExtender(32)
         self._next_seq: int | None = None
         self._run_count: int | None = None
@@ -241,8 +242,30 @@ class TriggerBoard:
     # ---------------------------------------------------------------- strobes
 
     def on_strobe(self, callback: Callable[[Strobe], None] | None) -> None:
-        """Deliver strobes to callback (on the reader thread) instead of the buffer."""
+        """Deliver strobes to callback (on the reader thread) instead of the buffer.
+
+        One consumer: the capture loop takes it. To watch the strobes beside it (a camera
+        backend that triggers on them, a monitor), use add_strobe_listener.
+        """
         self._callback = callback
+
+    def add_strobe_listener(self, listener: Callable[[Strobe], None]) -> Callable[[], None]:
+        """Call listener(strobe) for every strobe, on the board's reader thread, beside the consumer.
+
+        Any number of listeners; each must return quickly (it holds up the reader). A listener
+        that raises is logged and kept. Returns a function that removes it (as does
+        remove_strobe_listener).
+        """
+        if not callable(listener):
+            raise TypeError(f"add_strobe_listener needs a callable, got {type(listener).__name__}")
+        with self._lock:
+            self._listeners = (*self._listeners, listener)
+        return lambda: self.remove_strobe_listener(listener)
+
+    def remove_strobe_listener(self, listener: Callable[[Strobe], None]) -> None:
+        """Stop calling listener; one never added (or already removed) is no error."""
+        with self._lock:
+            self._listeners = tuple(x for x in self._listeners if x is not listener)
 
     def read_strobes(self, max_n: int | None = None, timeout: float = 0.0) -> list[Strobe]:
         """Strobes received so far (up to max_n), waiting up to timeout for the first.
@@ -414,12 +437,19 @@ class TriggerBoard:
                 self.stats.strobes_received += 1
                 strobes.append(Strobe(seq, t))
             callback = self._callback
+            listeners = self._listeners
             if callback is None:
                 for s in strobes:
                     self._push(s)
                 if self._run_count is not None and self._next_seq is not None and self._next_seq >= self._run_count:
                     self._push(_END_OF_RUN)
                     self._run_count = None
+        for fn in listeners:  # before the consumer: a camera triggered by a strobe exposes first
+            for s in strobes:
+                try:
+                    fn(s)
+                except Exception:
+                    log.exception("strobe listener %r failed on %s", fn, s)
         if callback is not None:
             for s in strobes:
                 try:

@@ -4,7 +4,8 @@
         cap = Capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, ...)
 
 A rig file's board is opened with TriggerBoard.open(url) and its cameras with
-open_camera(url), named as the file names them. A spec ``NAME[:options]`` whose NAME is a
+open_camera(url), named as the file names them; a camera with an ``attach_board(board)``
+method is handed the board (to listen to its strobes: TriggerBoard.add_strobe_listener). A spec ``NAME[:options]`` whose NAME is a
 ``mocap_rig.rigs`` entry point (host_sdk.plugins) goes to that plugin: ``sim`` is the
 simulated rig's, found the way a third-party rig would be.
 """
@@ -128,6 +129,9 @@ def open_rig_file(rf: RigFile, *, rate_hz: float | None = None) -> OpenRig:
     try:
         for entry in rf.cameras:
             cam = open_camera(entry.url)
+            attach = getattr(cam, "attach_board", None)
+            if callable(attach):  # a backend the board triggers in software (host_sdk.cameras.buffered)
+                attach(board)
             cams.append(_Renamed(cam, entry.name) if cam.info.name != entry.name else cam)
             if entry.exposure_us is not None:
                 cam.configure(exposure_us=entry.exposure_us, external_trigger=True)
