@@ -14,6 +14,20 @@ from host_sdk.plugins import COMMANDS, Registry
 DEFAULT_BOARD = "sim://"
 
 
+RIG_EPILOG = """\
+--rig takes a rig file (TOML: its board, cameras and calibration; see README "Rig files") or a
+rig spec NAME[:KEY=VALUE,...]. The simulated rig's keys, sim:KEY=VALUE,...:
+  cameras=N        mock cameras (default 4)
+  rate=HZ          strobe rate (default 240)
+  seed=S           the layout's and noise's seed (sim intrinsics must be given the same)
+  exposure_us=US   exposure of every camera (default 500)
+  scene=NAME       what the cameras film: walk (a body with 39 markers), wand (a calibration
+                   wand), sweep (a studio wand take) or FILE.bvh; without a scene they see
+                   only the LED timecode panel: nothing to detect markers in or calibrate from
+e.g. --rig sim:scene=wand,cameras=8,rate=10
+"""
+
+
 def add_board_arg(p) -> None:
     p.add_argument("--board", default=os.environ.get("MOCAP_RIG_BOARD", DEFAULT_BOARD),
                    help="board URL: serial:///dev/ttyACM0, usb://VID:PID[/SERIAL] or sim:// "

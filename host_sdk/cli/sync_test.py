@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 import sys
 
 from host_sdk.board.limits import check_strobe_timing
@@ -11,11 +13,12 @@ from host_sdk.sync_capture import capture
 from sync.report import Thresholds, analyze
 from sync.timecode import TimecodeDecoder
 
-from .common import check_positive, emit
+from .common import RIG_EPILOG, check_positive, emit
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("sync-test", help="measure per camera whether and how well the rig is in sync")
+    p = sub.add_parser("sync-test", help="measure per camera whether and how well the rig is in sync",
+                       epilog=RIG_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rig", required=True, help="a rig file (TOML), or sim / sim:cameras=N,rate=HZ (a simulated rig)")
     p.add_argument("--cameras", type=int, default=None, help="number of simulated cameras (default 4)")
     p.add_argument("--rate", type=float, default=None, help="strobe rate, Hz (default 240)")
