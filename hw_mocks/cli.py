@@ -26,6 +26,9 @@ def add_parser(sub) -> None:
     i.add_argument("--cameras", type=int, default=None, help="number of cameras (overrides the spec)")
     i.add_argument("--out", required=True, help="calibration file (TOML) to write")
     i.add_argument("--force", action="store_true", help="replace --out if it exists")
+    i.add_argument("--poses", action="store_true",
+                   help="write the cameras' true poses too: the calibration `calibrate wand` and `calibrate ground` "
+                        "should find, for trying reconstruction without calibrating first")
     i.set_defaults(func=run_intrinsics)
 
 
@@ -60,7 +63,10 @@ def run_intrinsics(args) -> int:
     if args.cameras is not None and args.cameras < 1:
         raise UsageError(f"--cameras must be at least 1, got {args.cameras}")
     cams = camera_layout(args.rig, cameras=args.cameras)
-    cal = Calibration({c.name: CameraModel(c.name, c.size, c.K, c.dist) for c in cams}, method="factory")
+    poses = getattr(args, "poses", False)
+    cal = Calibration({c.name: c if poses else CameraModel(c.name, c.size, c.K, c.dist) for c in cams},
+                      method="simulated truth" if poses else "factory")
     save_calibration(cal, args.out)
-    print(f"wrote the factory intrinsics of {len(cams)} simulated cameras to {args.out}", file=sys.stderr)
+    what = "true poses and intrinsics" if poses else "factory intrinsics"
+    print(f"wrote the {what} of {len(cams)} simulated cameras to {args.out}", file=sys.stderr)
     return 0
