@@ -110,7 +110,8 @@ def open_sim_camera(url: str, rig: SimRig | None = None, **kw) -> Camera:
     rig = rig or current_rig()
     if rig is None:
         raise CameraError(f"{url}: no simulated rig is running in this process, and a rig file cannot start one; "
-                          "for the simulated rig give --rig sim (or sim:cameras=N,rate=HZ) instead of a rig file")
+                          "open the simulated rig whole instead, board and cameras together: "
+                          "host_sdk.capture.rig.open_rig(\"sim:cameras=N,rate=HZ\") (on the command line, --rig sim)")
     return rig.camera(name)
 
 

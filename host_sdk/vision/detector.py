@@ -163,7 +163,8 @@ class CameraDetector:
             image, seq = frame.image, frame.seq
             if image is None:
                 raise VisionError(f"frame {frame.seq} of camera {frame.camera!r} has no image to detect markers in; "
-                                  "keep images in the capture loop when detection runs")
+                                  "the detector needs frames with their images (a camera or capture that keeps metadata only, "
+                                  "e.g. a grab ring that shed its payload, cannot be detected in)")
         else:
             image, seq = frame, self.frames
         image = check_image(image)

@@ -82,8 +82,8 @@ def test_record_from_a_rig_file_names_cameras_as_the_file_does(tmp_path, capsys)
      "--cameras must be at least 1"),
     (["sim", "intrinsics", "--cameras", "0", "--out", "{d}/x.take"], "--cameras must be at least 1"),
     (["record", "--rig", "{d}/simcams.toml", "--seconds", "1", "--out", "{d}/x.take"],
-     "sim://cam0: no simulated rig is running in this process, and a rig file cannot start one; for the "
-     "simulated rig give --rig sim"),
+     "sim://cam0: no simulated rig is running in this process, and a rig file cannot start one; open the "
+     "simulated rig whole instead"),
     (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/x.take", "--detect", "no_such_mod:f"],
      "--detect: cannot import no_such_mod"),
     (["record", "--rig", "sim", "--seconds", "1", "--out", "{d}/kept.take"], "already exists"),
