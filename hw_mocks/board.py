@@ -71,8 +71,14 @@ class PtyLink:
             self._make_symlink(symlink)
 
     def _make_symlink(self, link: str) -> None:
+        if os.path.islink(link) and os.path.exists(link):
+            # its pty is still open: another board serves this link; taking it would orphan that board's clients
+            self.close()
+            raise FileExistsError(f"cannot link the mock board at {link}: it already leads to {os.readlink(link)}, "
+                                  "a pty still open (another board serves it); stop that board, or remove the link "
+                                  "if nothing serves it")
         if os.path.islink(link):
-            log.info("replacing symlink %s -> %s", link, os.readlink(link))
+            log.info("replacing stale symlink %s -> %s", link, os.readlink(link))
             os.unlink(link)
         elif os.path.exists(link):
             self.close()
