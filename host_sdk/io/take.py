@@ -293,7 +293,10 @@ class Take:
                             raise ValueError(f"camera index {rows['camera'].max()} of {len(cameras)} cameras")
                         frame_rows.append(rows)
                     elif k == EVENT:
-                        events.append(_json_dict(p))
+                        ev = _json_dict(p)
+                        if not isinstance(ev.get("kind"), str):
+                            raise ValueError("an event needs a 'kind' string")
+                        events.append(ev)
                     elif k == END:
                         stats = _json_dict(p)
                     else:
@@ -443,7 +446,7 @@ def _malformed(path: str, rec):
         yield
     except TakeError:
         raise
-    except (ValueError, KeyError, IndexError, TypeError, struct.error) as exc:
+    except (ValueError, KeyError, IndexError, TypeError, struct.error, RecursionError) as exc:  # deep JSON
         what = _KIND_NAMES.get(rec.kind, f"kind {rec.kind}")
         raise TakeError(f"{path}: the {what} record at byte {rec.offset} is malformed ({type(exc).__name__}: {exc}); "
                         "the file is damaged or not a take this mocap-rig wrote") from None
