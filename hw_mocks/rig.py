@@ -28,6 +28,7 @@ Fault specs (``--fault`` on the CLI):
 from __future__ import annotations
 
 import logging
+import math
 import random
 import threading
 import time
@@ -98,7 +99,23 @@ def parse_fault(text: str) -> Fault:
     missing = set(schema) - set(params)
     if missing:
         raise RigSpecError(f"fault {kind} needs {', '.join(sorted(missing))} (e.g. {kind}:{','.join(f'{k}=1' for k in schema)})")
+    for key, value in params.items():
+        low, high, rule = _FAULT_RANGES.get((kind, key), _FAULT_RANGES.get((None, key), (None, None, "")))
+        if not (math.isfinite(value) and (low is None or value > low or (rule.startswith("at least") and value == low))
+                and (high is None or value <= high)):
+            raise RigSpecError(f"fault {text!r}: {key}={value:g} must be {rule}")
     return Fault(kind, params)
+
+
+# (low, high, the rule in words); a rule "at least" includes low, "above" excludes it
+_FAULT_RANGES = {
+    (None, "cam"): (0, None, "at least 0 (a camera index)"),
+    ("drop", "rate"): (0, 1, "at least 0 and at most 1 (a fraction of frames)"),
+    ("freerun", "hz"): (0, 2000, "above 0 and at most 2000 Hz"),
+    ("delay", "us"): (0, None, "at least 0 µs"),
+    ("host-latency", "ms"): (0, None, "at least 0 ms"),
+    (None, "ppm"): (-1e5, 1e5, "above -100000 and at most 100000 ppm"),
+}
 
 
 def parse_rig_spec(spec: str) -> dict:
