@@ -26,8 +26,9 @@ from host_sdk.cli.main import EXIT_BUG, build_parser, main
 from hw_mocks.board import MockTriggerBoard
 
 CASE_TIMEOUT_S = 30
-# Servers that run until stopped, by design: not a hang.
-SERVERS = {("sim", "board")}
+# Servers that run until stopped, and `demo`, whose valid runs take minutes (its option errors are
+# tested in tests/host_sdk/demo): by design, not a hang.
+SERVERS = {("sim", "board"), ("demo",)}
 COUNTS: collections.Counter = collections.Counter()
 
 
