@@ -44,6 +44,38 @@ def _rho(code: int, z: float) -> float:
     return z
 
 
+@numba.njit(cache=True, inline="always")
+def _observe(P, c, R, t, K, dist, u_obs, v_obs, D, jp):
+    """One observation of point P by camera c: the residual (px), D = d uv / d x_cam (2, 3) and
+    jp = d uv / d P = D @ R (2, 3) filled in place; also xn, yn, r2, xd, yd for the camera's own
+    derivatives. bundle.project_with_jacobian's model for one point."""
+    k1, k2, p1, p2, k3 = dist[c, 0], dist[c, 1], dist[c, 2], dist[c, 3], dist[c, 4]
+    fx, s, fy, cx, cy = K[c, 0, 0], K[c, 0, 1], K[c, 1, 1], K[c, 0, 2], K[c, 1, 2]
+    x0 = R[c, 0, 0] * P[0] + R[c, 0, 1] * P[1] + R[c, 0, 2] * P[2] + t[c, 0]
+    x1 = R[c, 1, 0] * P[0] + R[c, 1, 1] * P[1] + R[c, 1, 2] * P[2] + t[c, 1]
+    x2 = R[c, 2, 0] * P[0] + R[c, 2, 1] * P[1] + R[c, 2, 2] * P[2] + t[c, 2]
+    iz = 1.0 / x2
+    xn, yn = x0 * iz, x1 * iz
+    r2 = xn * xn + yn * yn
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = xn * radial + 2 * p1 * xn * yn + p2 * (r2 + 2 * xn * xn)
+    yd = yn * radial + p1 * (r2 + 2 * yn * yn) + 2 * p2 * xn * yn
+    ru = fx * xd + s * yd + cx - u_obs
+    rv = fy * yd + cy - v_obs
+    dr = 2 * (k1 + r2 * (2 * k2 + 3 * k3 * r2))
+    dxx = radial + dr * xn * xn + 2 * p1 * yn + 6 * p2 * xn
+    dxy = dr * xn * yn + 2 * p1 * xn + 2 * p2 * yn
+    dyy = radial + dr * yn * yn + 6 * p1 * yn + 2 * p2 * xn
+    a11, a12 = fx * dxx + s * dxy, fx * dxy + s * dyy
+    a21, a22 = fy * dxy, fy * dyy
+    D[0, 0], D[0, 1], D[0, 2] = a11 * iz, a12 * iz, -(a11 * xn + a12 * yn) * iz
+    D[1, 0], D[1, 1], D[1, 2] = a21 * iz, a22 * iz, -(a21 * xn + a22 * yn) * iz
+    for row in range(2):
+        for j in range(3):
+            jp[row, j] = D[row, 0] * R[c, 0, j] + D[row, 1] * R[c, 1, j] + D[row, 2] * R[c, 2, j]
+    return ru, rv, xn, yn, r2, xd, yd
+
+
 @numba.njit(cache=True)
 def point_steps(X, groups, R, t, K, dist, obs, seen, pairs, dists, weight, code, f_scale):  # pragma: no cover
     """X (G, M, 3) points; groups (n,) the groups to step; per camera R (C, 3, 3), t (C, 3), K (C, 3, 3),
@@ -57,51 +89,26 @@ def point_steps(X, groups, R, t, K, dist, obs, seen, pairs, dists, weight, code,
     fs2 = f_scale * f_scale
     A = np.empty((n3, n3))
     b = np.empty(n3)
-    ju = np.empty(3)
-    jv = np.empty(3)
+    D = np.empty((2, 3))
+    jp = np.empty((2, 3))
     for i in range(len(groups)):
         g = groups[i]
         A[:] = 0.0
         b[:] = 0.0
         cost = 0.0
         for c in range(C):
-            k1, k2, p1, p2, k3 = dist[c, 0], dist[c, 1], dist[c, 2], dist[c, 3], dist[c, 4]
-            fx, s, fy, cx, cy = K[c, 0, 0], K[c, 0, 1], K[c, 1, 1], K[c, 0, 2], K[c, 1, 2]
             for m in range(M):
                 if not seen[c, g, m]:
                     continue
-                P = X[g, m]
-                x0 = R[c, 0, 0] * P[0] + R[c, 0, 1] * P[1] + R[c, 0, 2] * P[2] + t[c, 0]
-                x1 = R[c, 1, 0] * P[0] + R[c, 1, 1] * P[1] + R[c, 1, 2] * P[2] + t[c, 1]
-                x2 = R[c, 2, 0] * P[0] + R[c, 2, 1] * P[1] + R[c, 2, 2] * P[2] + t[c, 2]
-                iz = 1.0 / x2
-                xn, yn = x0 * iz, x1 * iz
-                r2 = xn * xn + yn * yn
-                radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-                xd = xn * radial + 2 * p1 * xn * yn + p2 * (r2 + 2 * xn * xn)
-                yd = yn * radial + p1 * (r2 + 2 * yn * yn) + 2 * p2 * xn * yn
-                ru = fx * xd + s * yd + cx - obs[c, g, m, 0]
-                rv = fy * yd + cy - obs[c, g, m, 1]
-                dr = 2 * (k1 + r2 * (2 * k2 + 3 * k3 * r2))
-                dxx = radial + dr * xn * xn + 2 * p1 * yn + 6 * p2 * xn
-                dxy = dr * xn * yn + 2 * p1 * xn + 2 * p2 * yn
-                dyy = radial + dr * yn * yn + 6 * p1 * yn + 2 * p2 * xn
-                a11, a12 = fx * dxx + s * dxy, fx * dxy + s * dyy
-                a21, a22 = fy * dxy, fy * dyy
-                # d uv / d xc (2 x 3), then d uv / d X = D @ R
-                d00, d01, d02 = a11 * iz, a12 * iz, -(a11 * xn + a12 * yn) * iz
-                d10, d11, d12 = a21 * iz, a22 * iz, -(a21 * xn + a22 * yn) * iz
-                for j in range(3):
-                    ju[j] = d00 * R[c, 0, j] + d01 * R[c, 1, j] + d02 * R[c, 2, j]
-                    jv[j] = d10 * R[c, 0, j] + d11 * R[c, 1, j] + d12 * R[c, 2, j]
+                ru, rv, _, _, _, _, _ = _observe(X[g, m], c, R, t, K, dist, obs[c, g, m, 0], obs[c, g, m, 1], D, jp)
                 zu, zv = ru * ru / fs2, rv * rv / fs2
                 wu, wv = _weight(code, zu), _weight(code, zv)
                 cost += fs2 * (_rho(code, zu) + _rho(code, zv))
                 o = 3 * m
                 for j in range(3):
-                    b[o + j] += wu * ru * ju[j] + wv * rv * jv[j]
+                    b[o + j] += wu * ru * jp[0, j] + wv * rv * jp[1, j]
                     for k in range(3):
-                        A[o + j, o + k] += wu * ju[j] * ju[k] + wv * jv[j] * jv[k]
+                        A[o + j, o + k] += wu * jp[0, j] * jp[0, k] + wv * jp[1, j] * jp[1, k]
         for p in range(pairs.shape[0]):
             a, e = pairs[p, 0], pairs[p, 1]
             d = X[g, a] - X[g, e]
@@ -162,34 +169,12 @@ def schur_blocks(X, R, dR, t, K, dist, aspect, cam_cols, n, obs, seen, pairs, di
         gp[:] = 0.0
         n_used = 0
         for c in range(C):
-            k1, k2, p1, p2, k3 = dist[c, 0], dist[c, 1], dist[c, 2], dist[c, 3], dist[c, 4]
-            fx, s, fy, cx, cy = K[c, 0, 0], K[c, 0, 1], K[c, 1, 1], K[c, 0, 2], K[c, 1, 2]
+            fx, s, fy = K[c, 0, 0], K[c, 0, 1], K[c, 1, 1]
             for m in range(M):
                 if not seen[c, g, m]:
                     continue
                 P = X[g, m]
-                x0 = R[c, 0, 0] * P[0] + R[c, 0, 1] * P[1] + R[c, 0, 2] * P[2] + t[c, 0]
-                x1 = R[c, 1, 0] * P[0] + R[c, 1, 1] * P[1] + R[c, 1, 2] * P[2] + t[c, 1]
-                x2 = R[c, 2, 0] * P[0] + R[c, 2, 1] * P[1] + R[c, 2, 2] * P[2] + t[c, 2]
-                iz = 1.0 / x2
-                xn, yn = x0 * iz, x1 * iz
-                r2 = xn * xn + yn * yn
-                radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-                xd = xn * radial + 2 * p1 * xn * yn + p2 * (r2 + 2 * xn * xn)
-                yd = yn * radial + p1 * (r2 + 2 * yn * yn) + 2 * p2 * xn * yn
-                ru = fx * xd + s * yd + cx - obs[c, g, m, 0]
-                rv = fy * yd + cy - obs[c, g, m, 1]
-                dr = 2 * (k1 + r2 * (2 * k2 + 3 * k3 * r2))
-                dxx = radial + dr * xn * xn + 2 * p1 * yn + 6 * p2 * xn
-                dxy = dr * xn * yn + 2 * p1 * xn + 2 * p2 * yn
-                dyy = radial + dr * yn * yn + 6 * p1 * yn + 2 * p2 * xn
-                a11, a12 = fx * dxx + s * dxy, fx * dxy + s * dyy
-                a21, a22 = fy * dxy, fy * dyy
-                D[0, 0], D[0, 1], D[0, 2] = a11 * iz, a12 * iz, -(a11 * xn + a12 * yn) * iz
-                D[1, 0], D[1, 1], D[1, 2] = a21 * iz, a22 * iz, -(a21 * xn + a22 * yn) * iz
-                for row in range(2):
-                    for j in range(3):
-                        jp[row, j] = D[row, 0] * R[c, 0, j] + D[row, 1] * R[c, 1, j] + D[row, 2] * R[c, 2, j]
+                ru, rv, xn, yn, r2, xd, yd = _observe(P, c, R, t, K, dist, obs[c, g, m, 0], obs[c, g, m, 1], D, jp)
                 wu, wv = _weight(code, ru * ru / fs2), _weight(code, rv * rv / fs2)
                 o = 3 * m
                 for j in range(3):
