@@ -34,6 +34,19 @@ def _in_view(X, K, dist, R, t, size, max_r2, c, margin):
 
 
 @numba.njit(**JIT)
+def _nearest_free(uv, start, free, c, u, v, g2):
+    """The free detection of camera c nearest (u, v) within squared gate g2: (index or -1, squared distance)."""
+    best, found = g2, -1
+    for d in range(start[c], start[c + 1]):
+        if not free[d]:
+            continue
+        e = (uv[d, 0] - u) ** 2 + (uv[d, 1] - v) ** 2
+        if e < best:
+            best, found = e, d
+    return found, best
+
+
+@numba.njit(**JIT)
 def nearest_kernel(pred, uv, start, free, gate_px):
     """(C, T, 2) predicted pixels -> (C, T) index of the nearest free detection of that camera
     within gate_px (-1 none) and (C, T) its distance px; each detection goes to its nearest
@@ -47,14 +60,7 @@ def nearest_kernel(pred, uv, start, free, gate_px):
             u, v = pred[c, k, 0], pred[c, k, 1]
             if not (math.isfinite(u) and math.isfinite(v)):
                 continue
-            best = g2
-            for d in range(start[c], start[c + 1]):
-                if not free[d]:
-                    continue
-                e = (uv[d, 0] - u) ** 2 + (uv[d, 1] - v) ** 2
-                if e < best:
-                    best = e
-                    idx[c, k] = d
+            idx[c, k], best = _nearest_free(uv, start, free, c, u, v, g2)
             if idx[c, k] >= 0:
                 dist[c, k] = math.sqrt(best)
         # a detection claimed by two predictions stays with the nearer one
@@ -163,14 +169,7 @@ def new_points_kernel(uv, xn, start, free, K, dist, R, t, size, max_r2, epipolar
             u, v = project_one(X[0], X[1], X[2], K, dist, R, t, c)
             if not (math.isfinite(u) and math.isfinite(v)):
                 continue
-            best = g2
-            for d in range(start[c], start[c + 1]):
-                if not free[d]:
-                    continue
-                e = (uv[d, 0] - u) ** 2 + (uv[d, 1] - v) ** 2
-                if e < best:
-                    best = e
-                    hdet[h, c] = d
+            hdet[h, c], _ = _nearest_free(uv, start, free, c, u, v, g2)
         # all views together, dropping the worst while one is over max_px
         use[:] = False
         nv = 0
