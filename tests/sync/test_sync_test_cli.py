@@ -89,7 +89,8 @@ def test_host_latency_spike_is_reported(capsys):
 
 
 def test_board_drift_is_reported(capsys):
-    out = sync_test(capsys, "--cameras", "2", "--seconds", "4", "--fault", "board-drift:ppm=500")
+    # 10 s, the headline run's length: over 4 s the ping-based estimate now and then strayed 12 ppm
+    out = sync_test(capsys, "--cameras", "2", "--seconds", "10", "--fault", "board-drift:ppm=500")
     assert out["verdict"] == "FAIL"
     assert abs(out["board_drift_ppm"] - 500) < 5
     assert any("board clock drifts" in r for r in out["reasons"])
