@@ -37,13 +37,16 @@ def _lines(d: dict) -> list[str]:
            f"{d['strobes']} strobes{rate} over {d['duration_s']:.3f} s; {d['framesets']} framesets, "
            f"{d['complete_framesets']} complete; raw frames: {'yes' if d['raw_frames'] else 'no'}",
            f"{'camera':10s} {'frames':>7s} {'missing':>7s} {'dropped':>7s} {'host':>5s} {'unplug':>6s} "
-           f"{'timeout':>7s} {'unsync':>6s} {'gaps':>5s} {'longest':>7s} {'late':>5s}"]
+           f"{'timeout':>7s} {'unsync':>6s} {'gaps':>5s} {'longest':>7s} {'late':>5s} {'detected':>8s} {'markers':>8s}"]
     for name, c in d["cameras"].items():
         m = c["missing_by_reason"]
         out.append(f"{name:10s} {c['frames']:7d} {c['missing']:7d} {m['dropped']:7d} {m['host_buffer']:5d} "
                    f"{m['disconnected']:6d} {m['timeout']:7d} {m['unsynced']:6d} {c['gaps']:5d} {c['longest_gap']:7d} "
-                   f"{c['extra_frames']['late']:5d}")
+                   f"{c['extra_frames']['late']:5d} {c['detections']['frames']:8d} {c['detections']['markers']:8d}")
         for e in c["events"]:
             if e["kind"] == "disconnected":
                 out.append(f"  {name} disconnected at strobe {e.get('strobe_seq')}: {e.get('error')}")
+    detected = sum(c["detections"]["frames"] for c in d["cameras"].values())
+    out.append(f"detections: {d['detections']} markers in {detected} frames" if detected else
+               "detections: none (record with --detect to detect markers)")
     return out

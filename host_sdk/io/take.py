@@ -164,6 +164,16 @@ class TakeWriter:
         """Close without an END record (what a crash leaves, but with everything synced)."""
         self._w.close()
 
+    def __enter__(self) -> "TakeWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        """A clean exit writes the END record (close()); an exception leaves the take without one (abort())."""
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
 
 def _pack_detections(cam: int, strobe_seq: int, d: Detections) -> bytes:
     xy = np.asarray(d.xy, "<f8").reshape(-1, 2)
@@ -214,7 +224,7 @@ class Take:
 
     def __init__(self, reader: RecordReader, scan: ScanResult, rig: dict, cameras: list[str], strobes: np.ndarray,
                  framesets_index: list, fs_seq: np.ndarray, fs_miss: np.ndarray, frames: np.ndarray, events: list,
-                 stats: dict | None):
+                 stats: dict | None, detections: np.ndarray | None = None):
         self._reader = reader
         self.path = reader.path
         self._scan = scan
@@ -227,6 +237,8 @@ class Take:
         self._frames = frames
         self.events = events
         self.stats = stats
+        # (C, 2): per camera, the frames detection ran on and the markers it found in them
+        self._detections = detections if detections is not None else np.zeros((len(cameras), 2), np.int64)
 
     @property
     def truncated(self) -> bool:
@@ -263,6 +275,7 @@ class Take:
         frame_rows: list[np.ndarray] = []
         fs_seq: list[int] = []
         fs_miss: list[np.ndarray] = []
+        detections: list[tuple[int, int]] = []  # (camera index, markers) of each detections record
         try:
             for rec in reader.scan(scan, keep_payload=lambda k: k != IMAGE):
                 k, p = rec.kind, rec.payload
@@ -280,6 +293,11 @@ class Take:
                         strobes.append(np.frombuffer(p, "<i8").reshape(-1, 2))
                     elif k in (DETECTIONS, IMAGE):
                         pending.append((rec.offset, k))
+                        if k == DETECTIONS:
+                            cam, _, _, n = _DET_HEAD.unpack_from(p)
+                            if cam >= len(cameras):
+                                raise ValueError(f"camera index {cam} of {len(cameras)} cameras")
+                            detections.append((cam, n))
                     elif k == FRAMESET:
                         rows, seq, miss = _parse_frameset(p, len(cameras))
                         index.append((rec.offset, pending))
@@ -307,8 +325,13 @@ class Take:
             cameras, rig = [], {}
         frames = np.concatenate(frame_rows) if frame_rows else np.empty(0, FRAME_DTYPE)
         st = np.concatenate(strobes) if strobes else np.empty((0, 2), np.int64)
+        det = np.zeros((len(cameras), 2), np.int64)
+        if detections:
+            cam, n = np.array(detections, np.int64).T
+            np.add.at(det, (cam, 0), 1)
+            np.add.at(det, (cam, 1), n)
         take = cls(reader, scan, rig, cameras, st, index, np.array(fs_seq, np.int64),
-                   np.array(fs_miss, np.uint8).reshape(len(fs_miss), len(cameras)), frames, events, stats)
+                   np.array(fs_miss, np.uint8).reshape(len(fs_miss), len(cameras)), frames, events, stats, det)
         if scan.truncated:
             log.warning("%s: %s; dropped the last %d bytes, kept %d records", path, scan.reason,
                         scan.dropped_bytes, scan.records)
@@ -379,7 +402,9 @@ class Take:
 
         missing_by_reason: the reason each missing frame was given when its frameset went out (a
         "dropped" one that came after all counts as "timeout"), and "late": how many of those
-        frames did come, after it (they are in frames(), extra LATE).
+        frames did come, after it (they are in frames(), extra LATE). detections: per camera,
+        the frames detection ran on (``frames``) and the markers found in them (``markers``);
+        at the top, the markers of every camera together (``detections``).
         """
         n_cam = len(self.cameras)
         fsr = self._frames[self._frames["extra"] == 0]
@@ -406,6 +431,7 @@ class Take:
                 "gap_ranges": [[a, b] for a, b in gaps[:20]],
                 "extra_frames": {n: int((mine["extra"] == k).sum()) for k, n in EXTRA_NAMES.items()},
                 "events": [e for e in self.events if e.get("camera") == name],
+                "detections": {"frames": int(self._detections[i, 0]), "markers": int(self._detections[i, 1])},
             }
         t = self.strobes[:, 1] if len(self.strobes) else np.empty(0, np.int64)
         duration = float((t[-1] - t[0]) / 1e6) if len(t) >= 2 else 0.0
@@ -421,6 +447,7 @@ class Take:
             "duration_s": duration,
             "rate_hz": rate,
             "cameras": cams,
+            "detections": int(self._detections[:, 1].sum()),
             "raw_frames": any(k == IMAGE for _, att in self._fs_index for _, k in att),
             "truncated": self.truncated,
             "dropped_bytes": self.dropped_bytes,
