@@ -22,8 +22,14 @@ def add_parser(sub) -> None:
     b.set_defaults(func=run_board)
     i = simsub.add_parser("intrinsics", help="write the simulated cameras' factory intrinsics (no poses) to a "
                                              "calibration file, as an OAK camera's own calibration is read off it")
-    i.add_argument("--rig", default="sim", help="sim:cameras=N[,seed=S] (the rig whose cameras to describe)")
+    i.add_argument("--take", metavar="TAKE",
+                   help="describe the simulated rig this take was recorded on (its cameras and seed): the "
+                        "intrinsics then fit the take by construction")
+    i.add_argument("--rig", default=None, help="sim:cameras=N[,seed=S] (the rig whose cameras to describe; "
+                                               "default sim, or the take's)")
     i.add_argument("--cameras", type=int, default=None, help="number of cameras (overrides the spec)")
+    i.add_argument("--seed", type=int, default=None,
+                   help="the rig's seed (overrides the spec; give the one `record --seed` was given)")
     i.add_argument("--out", required=True, help="calibration file (TOML) to write")
     i.add_argument("--force", action="store_true", help="replace --out if it exists")
     i.add_argument("--poses", action="store_true",
@@ -58,15 +64,48 @@ def run_intrinsics(args) -> int:
 
     from .rig import camera_layout
 
-    check_output(args.out, "--out", force=args.force)
+    check_output(args.out, "--out", [args.take] if args.take else (), force=args.force)
 
     if args.cameras is not None and args.cameras < 1:
         raise UsageError(f"--cameras must be at least 1, got {args.cameras}")
-    cams = camera_layout(args.rig, cameras=args.cameras)
+    spec, cameras, seed = _rig_of(args)
+    cams = camera_layout(spec, cameras=cameras, seed=seed)
     poses = getattr(args, "poses", False)
     cal = Calibration({c.name: c if poses else CameraModel(c.name, c.size, c.K, c.dist) for c in cams},
                       method="simulated truth" if poses else "factory")
     save_calibration(cal, args.out)
     what = "true poses and intrinsics" if poses else "factory intrinsics"
-    print(f"wrote the {what} of {len(cams)} simulated cameras to {args.out}", file=sys.stderr)
+    print(f"wrote the {what} of {len(cams)} simulated cameras (seed {seed}) to {args.out}", file=sys.stderr)
     return 0
+
+
+def _rig_of(args) -> tuple[str, int | None, int]:
+    """(spec, cameras, seed) of the rig to describe: --rig, --cameras and --seed, or the take's rig.
+
+    A simulated rig's lenses and poses follow its seed: intrinsics of one seed do not fit a take
+    recorded with another, so an option that disagrees with the take is an error, not a choice.
+    """
+    from .rig import DEFAULT_SEED, parse_rig_spec
+
+    spec = args.rig or "sim"
+    given_seed = args.seed if args.seed is not None else parse_rig_spec(spec).get("seed")
+    if not args.take:
+        return spec, args.cameras, DEFAULT_SEED if given_seed is None else given_seed
+    from host_sdk.io.take import Take
+
+    take = Take.open(args.take)
+    rig = take.rig
+    if "sim" not in rig or not isinstance(rig.get("seed"), int):
+        raise UsageError(f"--take {args.take} was not recorded on the simulated rig (its rig is "
+                         f"{rig.get('name') or rig.get('path') or 'unnamed'}); calibrate its cameras with "
+                         "`mocap-rig calibrate intrinsics` instead")
+    seed, count = rig["seed"], len(take.cameras)
+    if given_seed is not None and given_seed != seed:
+        raise UsageError(f"--take {args.take} was recorded with seed {seed}, but seed {given_seed} was given: the "
+                         "simulated cameras of another seed have other lenses and poses; drop --seed (or give "
+                         f"--seed {seed})")
+    wanted = args.cameras if args.cameras is not None else parse_rig_spec(spec).get("cameras")
+    if wanted is not None and wanted != count:
+        raise UsageError(f"--take {args.take} has {count} cameras, but {wanted} were asked for; drop --cameras "
+                         "(the take's rig is described whole)")
+    return spec, count, seed

@@ -27,6 +27,7 @@ Fault specs (``--fault`` on the CLI):
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import random
@@ -47,6 +48,7 @@ if TYPE_CHECKING:  # the scene machinery loads only for rigs that film a scene
 log = logging.getLogger(__name__)
 
 _current: "SimRig | None" = None
+_RIG_NUMBERS = itertools.count(1)
 _current_lock = threading.Lock()
 
 
@@ -151,17 +153,17 @@ def _check_cameras(cameras: int) -> None:
         raise RigSpecError(f"a sim rig has 1..64 cameras, not {cameras}")
 
 
-def camera_layout(spec: str = "sim", cameras: int | None = None) -> list:
+def camera_layout(spec: str = "sim", cameras: int | None = None, seed: int | None = None) -> list:
     """The CameraModels a SimRig of this spec films its scene through, with SimRig's defaults.
 
-    cameras, when given, overrides the spec's count (as --cameras does).
+    cameras and seed, when given, override the spec's (as --cameras and --seed do).
     """
     from hw_mocks.scene import ring_layout
 
     opts = parse_rig_spec(spec)
     n = opts.get("cameras", DEFAULT_CAMERAS) if cameras is None else cameras
     _check_cameras(n)
-    return ring_layout(n, seed=opts.get("seed", DEFAULT_SEED))
+    return ring_layout(n, seed=opts.get("seed", DEFAULT_SEED) if seed is None else seed)
 
 
 class SimRig:
@@ -191,7 +193,9 @@ class SimRig:
             if f.camera is not None and not 0 <= f.camera < cameras:
                 raise RigSpecError(f"fault {f.kind} names camera {f.camera}; this rig has cameras 0..{cameras - 1}")
         ppm = sum(f.params["ppm"] for f in self.faults if f.kind == "board-drift")
-        self.board = MockTriggerBoard(ppm=ppm, jitter_us=board_jitter_us, seed=seed, board_id="sim-rig")
+        # An id of its own: its cameras name it, and a capture with another board is refused.
+        self.board = MockTriggerBoard(ppm=ppm, jitter_us=board_jitter_us, seed=seed,
+                                      board_id=f"sim-rig-{next(_RIG_NUMBERS)}")
         self.board_url = "serial://" + self.board.open_pty()
         self.epoch_host_ns = time.monotonic_ns()
         rng = random.Random(f"rig-{seed}")
