@@ -108,7 +108,7 @@ class MockCamera:
         self.info = CameraInfo(sim.name, f"sim://{sim.name}", sim.width, sim.height,
                                # Wired and configured for the trigger; free-running is a fault
                                # that sync-test must find, not a declared mode.
-                               hardware_sync=True, model="mocap-rig mock camera")
+                               hardware_sync=True, model="mocap-rig mock camera", board_id=board.board_id)
         self._period_ns = period_ns
         self.render = render  # what draws its images (the rig reads a scene renderer's truth through it)
         self._epoch = epoch_host_ns if epoch_host_ns is not None else time.monotonic_ns()

@@ -44,6 +44,10 @@ class CameraInfo:
     # the host): a capture then waits for them (its deadline grows with the take) rather than
     # calling them missing.
     lags_real_time: bool = False
+    # The id (BoardInfo.board_id) of the trigger board whose strobe line exposes this camera, when
+    # the camera knows it (a simulated rig's cameras do): a capture with another board refuses
+    # to start, as every frameset would come out with the camera missing.
+    board_id: str = ""
 
 
 class Camera(Protocol):
@@ -71,7 +75,7 @@ class Camera(Protocol):
 
 
 def register_scheme(scheme: str, factory: Callable[..., Camera]) -> None:
-    """Add a camera kind for this process: factory(url, **kw) -> Camera.
+    """Add a camera kind for this process: ``factory(url, **kw) -> Camera``.
 
     A package adds one for good through the ``mocap_rig.cameras`` entry point group
     (host_sdk.plugins); its module loads only when a URL of its scheme is opened, so that

@@ -2,7 +2,7 @@
 
 from .framesets import CameraCounts, Emitted, FrameSetAssembler
 from .grabber import Detector, Grabbed, Grabber
-from .loop import Capture, CaptureError
+from .loop import Capture, CaptureError, strobe_count
 
 __all__ = ["Capture", "CaptureError", "CameraCounts", "Detector", "Emitted", "FrameSetAssembler", "Grabbed",
-           "Grabber"]
+           "Grabber", "strobe_count"]

@@ -50,6 +50,17 @@ LAG_FACTOR = 4.0
 OPEN_ENDED_S = 60.0
 
 
+def strobe_count(seconds: float, rate_hz: float) -> int:
+    """Strobes in a take of seconds at rate_hz: round(seconds x rate_hz), at least 1.
+
+    The one rule for "S seconds of capture" (``Capture.framesets(seconds=)``, ``record --seconds``):
+    5 s at 120 Hz is 600 framesets, not the 601 that strobes from t=0 to t=5 s would give.
+    """
+    if not (seconds > 0 and rate_hz > 0):
+        raise ValueError(f"seconds and rate_hz must be positive, got {seconds} s at {rate_hz} Hz")
+    return max(1, round(seconds * rate_hz))
+
+
 def lag_bound_s(duration_s: float | None) -> float:
     """How far behind real time a lagging camera may run in a take of duration_s (None: open-ended)."""
     return LAG_MARGIN_S + LAG_FACTOR * (OPEN_ENDED_S if duration_s is None else duration_s)
@@ -59,30 +70,48 @@ class CaptureError(MocapRigError, RuntimeError):
     """The capture loop cannot start or go on (the board failed); the message says what to do."""
 
 
+def _check_wiring(board: TriggerBoard, cameras: list[Camera]) -> None:
+    """CaptureError when a camera declares (CameraInfo.board_id) another board than this one."""
+    info = getattr(board, "info", None)
+    ours = getattr(info, "board_id", None)
+    if not ours:
+        return
+    other = {c.info.name: c.info.board_id for c in cameras if getattr(c.info, "board_id", "") not in ("", ours)}
+    if other:
+        theirs = ", ".join(sorted(set(other.values())))
+        raise CaptureError(f"camera(s) {', '.join(other)} are exposed by the strobes of trigger board {theirs}, not "
+                           f"of this capture's board {ours}: every frameset would miss them. Open the board and its "
+                           "cameras together: host_sdk.capture.rig.open_rig(spec or rig file), then "
+                           "Capture(rig.board, rig.cameras, ...)")
+
+
 class Capture:
     """A running capture. Use as a context manager; framesets() drives it.
 
-    rate_hz: strobe rate. count: strobes to run (None: until stop() or seconds).
-    take: a TakeWriter that gets strobes, framesets, extra frames, events and the final
-        counters (closed by close()). detector: frame -> Detections, run on the grab threads; one
-        with a ``for_rate(rate_hz)`` method (host_sdk.vision.RigDetector) is told the strobe rate.
-    deadline_s: longest a frameset waits for its cameras after its strobe reached the host
+    :rate_hz: strobe rate.
+    :count: strobes to run (None: until stop(), or as many as ``framesets(seconds=)`` asks for).
+        The board starts strobing when framesets() is first called.
+    :take: a TakeWriter that gets strobes, framesets, extra frames, events and the final
+        counters (closed by close()).
+    :detector: frame -> Detections, run on the grab threads; one with a ``for_rate(rate_hz)``
+        method (host_sdk.vision.RigDetector) is told the strobe rate.
+    :deadline_s: longest a frameset waits for its cameras after its strobe reached the host
         (None: long enough for the associator to lock at this rate). For a camera whose info
         says it ``lags_real_time`` (a rendered simulated scene) the deadline runs on the stamps
         of the frames it has handed over, not the wall clock: a slow renderer makes the take
-        slow, never incomplete. A frame that comes later is kept as LATE, never counted as the device's drop. When a
-        camera's frames mostly miss their framesets, a warning says so with the figures and
-        ``stats()`` reports ``timing: "late"`` (host_sdk.capture.health).
-    ring_size: frames per camera between its grab thread and this loop.
-    on_event(dict): camera events as they happen (disconnected, lost, slip, ...).
-    timecode: the board drives its LED timecode panel during the run (sync-test reads it).
-    crop: (x, y, width, height): hand on only this region of each image (after detection).
-    Observers, called on the caller's thread: on_strobes(list of Strobe) as the board's strobes
-    come in; on_pong(Pong) for every ping of the clock model; on_frame(camera, frame,
-    sync.online.Assignment) for every frame as the online associator decides it (what
-    sync-test judges: the decisions this loop placed frames by).
-    reconstructor: frameset -> Markers3D (host_sdk.recon.Reconstructor), run on each frameset as
-        it goes out; its result rides on the frameset as ``fs.markers``. A failure there is
+        slow, never incomplete. A frame that comes later is kept as LATE, never counted as the
+        device's drop. When a camera's frames mostly miss their framesets, a warning says so
+        with the figures and ``stats()`` reports ``timing: "late"`` (host_sdk.capture.health).
+    :ring_size: frames per camera between its grab thread and this loop.
+    :on_event(dict): camera events as they happen (disconnected, lost, slip, ...).
+    :timecode: the board drives its LED timecode panel during the run (sync-test reads it).
+    :crop: (x, y, width, height): hand on only this region of each image (after detection).
+    :observers: called on the caller's thread: on_strobes(list of Strobe) as the board's
+        strobes come in; on_pong(Pong) for every ping of the clock model; on_frame(camera,
+        frame, sync.online.Assignment) for every frame as the online associator decides it
+        (what sync-test judges: the decisions this loop placed frames by).
+    :reconstructor: frameset -> Markers3D (host_sdk.recon.Reconstructor), run on each frameset
+        as it goes out; its result rides on the frameset as ``fs.markers``. A failure there is
         logged and leaves ``markers`` None: it never ends the capture or the take.
     """
 
@@ -105,6 +134,7 @@ class Capture:
         self.names = [c.info.name for c in self.cameras]
         if len(set(self.names)) != len(self.names):
             raise ValueError(f"camera names must be unique, got {self.names}")
+        _check_wiring(board, self.cameras)
         self.rate_hz = float(rate_hz)
         self.count = count
         self.take = take
@@ -150,6 +180,7 @@ class Capture:
         self.board_error: str | None = None
         self.interrupted = False
         self._started = False
+        self._board_started = False
         self._board_done = False
         self._drained = False
         self._closed = False
@@ -168,7 +199,7 @@ class Capture:
                    else f"{exc_type.__name__}: {exc}")
 
     def start(self) -> None:
-        """Arm the cameras and start the board."""
+        """Arm the cameras; the board starts strobing when framesets() is first called."""
         if self._started:
             return
         self._started = True
@@ -182,9 +213,18 @@ class Capture:
                 c.start()
             for g in self.grabbers:
                 g.start()
+        except (BoardError, CameraError) as exc:
+            self.close(error=f"cannot start: {exc}")
+            raise CaptureError(f"cannot start the capture: {exc}") from exc
+
+    def _start_board(self) -> None:
+        if self._board_started:
+            return
+        self._board_started = True
+        try:
             self.board.configure(rate_hz=self.rate_hz, count=self.count, timecode=self.timecode)
             self.board.start()
-        except (BoardError, CameraError) as exc:
+        except BoardError as exc:
             self.close(error=f"cannot start: {exc}")
             raise CaptureError(f"cannot start the capture: {exc}") from exc
         self._next_ping = time.monotonic() + self.ping_interval_s
@@ -195,6 +235,8 @@ class Capture:
         if self._board_done:
             return
         self._board_done = True
+        if not self._board_started:
+            return
         try:
             self.board.stop()
         except BoardError as exc:
@@ -249,17 +291,19 @@ class Capture:
 
     # ------------------------------------------------------------------ the loop
     def framesets(self, seconds: float | None = None) -> Iterator[FrameSet]:
-        """FrameSets in strobe order until count strobes are out, seconds have passed, or stop().
+        """FrameSets in strobe order until count strobes are out, or stop().
 
-        The take (if any) is written as they go out; when this ends, everything is out.
+        seconds: run ``strobe_count(seconds, rate_hz)`` strobes (fewer when count is smaller);
+        it has effect only on the call that starts the board. The take (if any) is written as
+        they go out; when this ends, everything is out.
         """
         if not self._started:
             self.start()
-        t_end = None if seconds is None else time.monotonic() + seconds
+        if seconds is not None and not self._board_started:
+            n = strobe_count(seconds, self.rate_hz)
+            self.count = n if self.count is None else min(self.count, n)
+        self._start_board()
         while not self._board_done:
-            if t_end is not None and time.monotonic() >= t_end:
-                self.stop()
-                break
             if self.count is not None and self.strobes_received >= self.count:
                 self._board_done = True
                 break

@@ -11,7 +11,7 @@ import os
 import sys
 
 from host_sdk.board.limits import check_strobe_timing
-from host_sdk.capture import Capture, CaptureError
+from host_sdk.capture import Capture, CaptureError, strobe_count
 from host_sdk.capture.rig import open_rig
 from host_sdk.errors import UsageError
 from host_sdk.io.atomic import check_output
@@ -106,7 +106,7 @@ def run(args) -> int:
         def synced(state) -> None:
             log.info("take %s: %d records synced (%d bytes)", args.out, state.records, state.bytes)
 
-        count = max(1, round(rig.rate_hz * args.seconds))  # before the take exists: nothing to leave behind
+        count = strobe_count(args.seconds, rig.rate_hz)  # before the take exists: nothing to leave behind
         check_strobe_timing(rig.rate_hz, count, rate_name="--rate" if args.rate is not None else f"{args.rig}: rate",
                             count_name=f"--seconds {args.seconds:g} at {rig.rate_hz:g} Hz: strobes")
         writer = TakeWriter(args.out, rig=rig.description, cameras=rig.camera_names, sync_every=args.sync_every,
