@@ -111,7 +111,9 @@ def open_sim_camera(url: str, rig: SimRig | None = None, **kw) -> Camera:
     if rig is None:
         raise CameraError(f"{url}: no simulated rig is running in this process, and a rig file cannot start one; "
                           "open the simulated rig whole instead, board and cameras together: "
-                          "host_sdk.capture.rig.open_rig(\"sim:cameras=N,rate=HZ\") (on the command line, --rig sim)")
+                          "host_sdk.capture.rig.open_rig(\"sim:cameras=N,rate=HZ\") (on the command line, --rig sim). "
+                          "Its cameras film no calibration board: their intrinsics come from "
+                          "`mocap-rig sim intrinsics --rig SPEC --out FILE`")
     return rig.camera(name)
 
 

@@ -93,7 +93,9 @@ def _add_intrinsics(csub) -> None:
     p.add_argument("images", nargs="*", metavar="IMAGES",
                    help="image files, folders of images, or quoted glob patterns")
     p.add_argument("--pattern", required=True, help="chessboard:9x6:0.025 or charuco:7x5:0.04:0.03:4X4_50")
-    p.add_argument("--live", metavar="URL", help="take the views from a camera instead (uvc://0, oak://MXID, sim://NAME)")
+    p.add_argument("--live", metavar="URL",
+                   help="take the views from a camera this command opens instead (uvc://0, oak://MXID, a plugin's "
+                        "scheme); the simulated rig's cameras film no board: `mocap-rig sim intrinsics` writes theirs")
     p.add_argument("--views", type=int, default=20, help="with --live: stop after this many distinct views (default 20)")
     p.add_argument("--seconds", type=float, default=60.0, help="with --live: give up after this long (default 60)")
     p.add_argument("--min-shift", type=float, default=20.0, metavar="PX",

@@ -104,7 +104,7 @@ def run_wand(args) -> int:
                          "calibration needs at least 2 cameras that see the wand together")
     cameras = _cameras_for(take, load_calibration(args.intrinsics, max_age_days=None), args.intrinsics)
     with progress_bar("wand") as progress:
-        labelled = label_wand_blobs(blobs_from_take(take), wand, cameras, progress=progress)
+        labelled = label_wand_blobs(blobs_from_take(take, progress=progress), wand, cameras, progress=progress)
         result = calibrate_wand(labelled, cameras, wand, refine_intrinsics=args.refine_intrinsics, progress=progress)
     cal = result.to_calibration()
     warnings = cal.quality_warnings(gates)
@@ -191,7 +191,8 @@ def run_ground(args) -> int:
         raise UsageError(f"{args.calibration} holds no camera poses (every camera at the origin: intrinsics only, "
                          f"method {cal.method!r}); run `calibrate wand` first and give its output as --calibration")
     with progress_bar("ground") as progress:
-        world, S, markers = ground_from_blobs(blobs_from_take(take), cameras, geometry, progress=progress)
+        world, S, markers = ground_from_blobs(blobs_from_take(take, progress=progress), cameras, geometry,
+                                              progress=progress)
     moved = dict(cal.cameras)
     moved.update({c.name: c for c in world})
     save_calibration(replace(cal, cameras=moved), out)

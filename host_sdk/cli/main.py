@@ -37,8 +37,24 @@ USER_OS_ERRORS = (FileNotFoundError, FileExistsError, PermissionError, IsADirect
 _USER_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.ENAMETOOLONG}
 
 
+# The calibration chain, on the simulated rig (with hardware: --rig studio.toml, and
+# `calibrate intrinsics` on board images instead of `sim intrinsics`).
+EPILOG = """\
+calibrate a rig, then capture (on the simulated rig; with hardware, give your rig file as --rig):
+  mocap-rig record --rig sim:scene=wand,cameras=8,rate=10 --seconds 30 --detect --out wand.take
+  mocap-rig sim intrinsics --take wand.take --out intrinsics.toml
+  mocap-rig calibrate wand --take wand.take --intrinsics intrinsics.toml --wand-length 500 \\
+      --wand-middle 200 --out calibration.toml
+  mocap-rig calibrate ground --take wand.take --calibration calibration.toml --out world.toml
+  mocap-rig record --rig sim:scene=walk,cameras=8,rate=10 --seconds 10 --detect --out walk.take
+  mocap-rig process walk.take --calibration world.toml --out walk.c3d
+
+`mocap-rig COMMAND --help` for each command; `mocap-rig demo` runs the whole chain."""
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mocap-rig", description="Synchronized optical motion capture rig")
+    parser = argparse.ArgumentParser(prog="mocap-rig", description="Synchronized optical motion capture rig",
+                                     epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv for debug)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True

@@ -8,6 +8,7 @@ gives one that draws a tqdm bar on stderr when stderr is a terminal, and does no
 
 from __future__ import annotations
 
+import os
 import sys
 from contextlib import contextmanager
 from typing import Callable, Iterator, TextIO
@@ -30,7 +31,13 @@ def progress_bar(title: str, total: int | None = None, stream: TextIO | None = N
         return
     from tqdm import tqdm
 
-    bar = tqdm(total=total, desc=title, file=stream, leave=False, dynamic_ncols=True)
+    # A terminal that reports no size (some pseudo-terminals do) would get an empty bar from
+    # tqdm's dynamic width: give it a fixed one.
+    try:
+        sized = os.get_terminal_size(stream.fileno()).columns > 0
+    except (AttributeError, OSError, ValueError):
+        sized = False
+    bar = tqdm(total=total, desc=title, file=stream, leave=False, dynamic_ncols=sized, ncols=None if sized else 80)
 
     def update(what: str, done: int, total: int) -> None:
         if bar.total != total:
