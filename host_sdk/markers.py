@@ -26,17 +26,17 @@ class MarkersError(MocapRigError, ValueError):
 class Markers3D:
     """Labelled marker trajectories over F frames and M markers.
 
-    labels: M names, unique (an unlabelled trajectory is named ``*N``).
-    xyz: (F, M, 3) float64 metres in the world frame, NaN where the marker was not seen.
-    rate_hz: frame rate.
-    first_frame: frame number of row 0 (the strobe number for a take), so that row i is frame
+    :labels: M names, unique (an unlabelled trajectory is named ``*N``).
+    :xyz: (F, M, 3) float64 metres in the world frame, NaN where the marker was not seen.
+    :rate_hz: frame rate.
+    :first_frame: frame number of row 0 (the strobe number for a take), so that row i is frame
         ``first_frame + i``.
-    residual: (F, M) float64 metres, the reconstruction residual of each sample (NaN where
+    :residual: (F, M) float64 metres, the reconstruction residual of each sample (NaN where
         missing or not measured). Default all NaN.
-    cameras: (F, M) uint64 bit mask of the cameras that contributed (bit c for camera c of the
+    :cameras: (F, M) uint64 bit mask of the cameras that contributed (bit c for camera c of the
         calibration); 0 where missing or filled. Default 0.
-    filled: (F, M) bool, True where a gap filler made the sample rather than a measurement.
-    t_s: (F,) float64 seconds, each frame's mid-exposure time on the host clock, or None.
+    :filled: (F, M) bool, True where a gap filler made the sample rather than a measurement.
+    :t_s: (F,) float64 seconds, each frame's mid-exposure time on the host clock, or None.
     """
 
     labels: list[str]

@@ -19,11 +19,11 @@ class Strobe(NamedTuple):
 class Frame(NamedTuple):
     """One image as a camera delivered it, before association with a strobe.
 
-    seq: the camera's own frame counter (as the device reports it).
-    t_device_us: the device's timestamp of the exposure in µs on the device's clock, raw
+    :seq: the camera's own frame counter (as the device reports it).
+    :t_device_us: the device's timestamp of the exposure in µs on the device's clock, raw
         (it may wrap; sync.clock unwraps it).
-    t_host_ns: host time.monotonic_ns() when the frame reached the host.
-    image: (H, W) uint8, or None when only metadata is kept.
+    :t_host_ns: host time.monotonic_ns() when the frame reached the host.
+    :image: (H, W) uint8, or None when only metadata is kept.
     """
 
     camera: str
@@ -70,11 +70,11 @@ EXTRA_NAMES = {EXTRA_LATE: "late", EXTRA_DUPLICATE: "duplicate", EXTRA_UNEXPECTE
 class FrameSet(NamedTuple):
     """Everything the rig saw at one strobe: what the capture loop hands on.
 
-    frames: camera name -> Frame (image or not) for the cameras that delivered this strobe.
-    detections: camera name -> Detections, where detection ran.
-    missing: names of the rig's cameras with no frame for this strobe (dropped, unplugged, late);
+    :frames: camera name -> Frame (image or not) for the cameras that delivered this strobe.
+    :detections: camera name -> Detections, where detection ran.
+    :missing: names of the rig's cameras with no frame for this strobe (dropped, unplugged, late);
         why each one is missing is a MISSING_* code, which the capture hands on beside it.
-    markers: the frameset's labelled 3D markers (a one-frame host_sdk.markers.Markers3D) when the
+    :markers: the frameset's labelled 3D markers (a one-frame host_sdk.markers.Markers3D) when the
         capture runs a reconstructor, else None.
     """
 

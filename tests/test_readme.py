@@ -85,3 +85,13 @@ def test_every_block_is_run_and_a_broken_import_fails():
         broken = src[:at] + src[at:].replace(" import ", " import NoSuchName, ", 1)
         with pytest.raises(ImportError):
             exec(compile(broken, "README.md", "exec"), {})
+
+
+def test_the_readme_links_only_to_files_in_the_repository():
+    links = re.findall(r"\]\(([^)\s]+)\)", (ROOT / "README.md").read_text(encoding="utf-8"))
+    assert links  # the premise: it links the firmware's README and the protocol
+    for link in links:
+        target = link.split("#")[0]
+        assert "://" not in link and not link.startswith("/"), f"README links outside the repository: {link}"
+        path = (ROOT / target).resolve()
+        assert path.is_relative_to(ROOT) and path.exists(), f"README links {link}, which is not in the repository"

@@ -227,7 +227,7 @@ def open_usb(rest: str, **kw) -> Transport:
 
 
 def register_scheme(scheme: str, factory: Callable[..., Transport]) -> None:
-    """Add a link kind for this process: factory(rest_of_url, **kw) -> Transport.
+    """Add a link kind for this process: ``factory(rest_of_url, **kw) -> Transport``.
 
     A package adds one for good through the ``mocap_rig.boards`` entry point group (host_sdk.plugins).
     """

@@ -76,9 +76,9 @@ class _Slot:
 class FrameSetAssembler:
     """Strobes and frames in, framesets out. Single-threaded: the capture loop drives it.
 
-    cameras: the rig's camera names (the order of FrameSet.missing).
-    deadline_ns: how long after a strobe reached the host its frameset may wait.
-    on_frame(camera, frame, assignment): every frame as the associator decides it (placed, late,
+    :cameras: the rig's camera names (the order of FrameSet.missing).
+    :deadline_ns: how long after a strobe reached the host its frameset may wait.
+    :on_frame(camera, frame, assignment): every frame as the associator decides it (placed, late,
         duplicate or unexpected alike; a frame never decided comes at finish as UNEXPECTED, strobe -1).
     """
 
