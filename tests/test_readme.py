@@ -52,6 +52,8 @@ def check(src: str, ns: dict) -> None:
         # The newcomer's capture: every frameset complete, no deadline given by hand.
         assert stats["framesets"] == stats["complete_framesets"] > 0, stats
         assert stats["timing"] == "ok"
+        if "framesets(seconds=5)" in src and "rate=120" in src:
+            assert stats["framesets"] == 600  # round(5 s x 120 Hz): one frameset per strobe
     if "points" in ns and "markers" in ns:
         X, Y = ns["markers"].xyz[0], ns["points"]
         seen = np.isfinite(X).all(axis=1)

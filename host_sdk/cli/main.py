@@ -46,7 +46,7 @@ calibrate a rig, then capture (on the simulated rig; with hardware, give your ri
   mocap-rig calibrate wand --take wand.take --intrinsics intrinsics.toml --wand-length 500 \\
       --wand-middle 200 --out calibration.toml
   mocap-rig calibrate ground --take wand.take --calibration calibration.toml --out world.toml
-  mocap-rig record --rig sim:scene=walk,cameras=8,rate=10 --seconds 10 --detect --out walk.take
+  mocap-rig record --rig sim:scene=walk,cameras=8,rate=60 --seconds 5 --detect --out walk.take
   mocap-rig process walk.take --calibration world.toml --out walk.c3d
 
 `mocap-rig COMMAND --help` for each command; `mocap-rig demo` runs the whole chain."""
