@@ -35,12 +35,14 @@ from scipy.ndimage import gaussian_filter1d
 from .errors import AnimationError
 from .motion import Motion
 from .skeleton import Skeleton
-from .twobone import rotation_between, two_bone
+from .twobone import rotation_between, two_bone, within_reach_on_sphere
 
 __all__ = ["Foot", "Plant", "PlantThresholds", "FootskateResult", "find_feet", "detect_plants",
            "cleanup_footskate", "rotation_change_deg"]
 
 log = logging.getLogger(__name__)
+
+_REACH_MARGIN = 1e-4  # m short of a straight knee: the furthest an IK'd ankle is sent from its hip
 
 
 @dataclass(frozen=True)
@@ -307,6 +309,7 @@ def cleanup_footskate(motion: Motion, thresholds: PlantThresholds = PlantThresho
         legs.append((foot, leg, per_point))
     # Ankle targets as offsets from the original ankle: the heel's, else the toe's carried rigidly.
     targets = []
+    held_toe = []  # per leg (F,) bool: the toe held, the heel free
     for foot, leg, pp in legs:
         (wh, dh), (wt, dtoe) = pp["heel"], pp["toe"]
         ankle = pos[:, foot.ankle] + dh + (1 - wh)[:, None] * dtoe
@@ -323,10 +326,15 @@ def cleanup_footskate(motion: Motion, thresholds: PlantThresholds = PlantThresho
                 heel_held[p.start:p.stop] = True
         ankle += np.where(heel_held, 0.0, wt)[:, None] * (on_sphere - ankle)
         planted = np.zeros(F, bool)
+        toe_only = np.zeros(F, bool)
         for p in plants:
             if p.foot == foot.name:
                 planted[p.start:p.stop] = True
+                if p.point == "toe":
+                    toe_only[p.start:p.stop] = True
+        toe_only &= ~heel_held
         targets.append((ankle - pos[:, foot.ankle], planted))
+        held_toe.append(toe_only)
     shift = _carry(targets, F, n_blend)
     # Where legs are held, also move the root so that each keeps the extension (hip to ankle) it
     # had: a nearly straight knee cannot give a millimetre of length without turning far, or at
@@ -339,18 +347,24 @@ def cleanup_footskate(motion: Motion, thresholds: PlantThresholds = PlantThresho
     if np.any(shift):
         log.info("footskate: root moved by up to %.1f mm", 1e3 * np.linalg.norm(shift, axis=1).max())
     rotations = motion.rotations.copy()
-    for (foot, _, pp), (d_ankle, planted) in zip(legs, targets):
+    for (foot, _, pp), (d_ankle, planted), toe_only in zip(legs, targets, held_toe):
         hip, knee, ankle = pos[:, foot.hip] + shift, pos[:, foot.knee] + shift, pos[:, foot.ankle] + shift
         # A planted foot reaches for its constraint; a free one rides with the root, unchanged.
         offset = np.where(planted[:, None], d_ankle, shift)
         target = pos[:, foot.ankle] + offset
+        # Where the root cannot give a held toe's leg its length (the other leg's plant begins or
+        # ends at the same moment and fixes the root), the foot turns about the toe instead.
+        wt, dtoe = pp["toe"]
+        bones = np.linalg.norm(sk.offsets[foot.knee]) + np.linalg.norm(sk.offsets[foot.ankle])
+        turned = within_reach_on_sphere(target, pos[:, foot.toe] + dtoe, np.linalg.norm(sk.offsets[foot.toe]),
+                                        hip, bones - _REACH_MARGIN)
+        target = np.where(toe_only[:, None], turned, target)
         hinge = _hinge(world, pos[:, foot.knee] - pos[:, foot.hip], pos[:, foot.ankle] - pos[:, foot.knee],
                        world[:, foot.hip])
-        swing, bend = two_bone(hip, knee, ankle, target, hinge)
+        swing, bend = two_bone(hip, knee, ankle, target, hinge, margin=_REACH_MARGIN)
         w_hip = swing @ world[:, foot.hip]
         w_knee = swing @ bend @ world[:, foot.knee]
         # The foot keeps its world orientation, turned about the ankle where its toe is held.
-        wt, dtoe = pp["toe"]
         toe_now = np.einsum("fab,b->fa", world[:, foot.ankle], sk.offsets[foot.toe])
         toe_want = pos[:, foot.toe] + np.where(planted[:, None], dtoe, shift) - target
         w_ankle = rotation_between(toe_now, toe_want, np.where(planted, wt, 0.0)) @ world[:, foot.ankle]

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["rotation_between", "axis_angle", "two_bone"]
+__all__ = ["rotation_between", "axis_angle", "two_bone", "within_reach_on_sphere"]
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -65,3 +65,31 @@ def two_bone(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, target: np.nd
     new_ankle = knee + np.einsum("fab,fb->fa", bend, shin)
     swing = rotation_between(new_ankle - hip, target - hip)
     return swing, bend
+
+
+def within_reach_on_sphere(point: np.ndarray, centre: np.ndarray, radius: np.ndarray | float,
+                           hip: np.ndarray, reach: np.ndarray | float) -> np.ndarray:
+    """The point of the sphere (centre, radius) nearest point that lies within reach of hip.
+
+    point, centre, hip (F, 3) m, point on the sphere; radius, reach m (scalars or (F,)).
+    A toe held with its heel free lets the ankle go anywhere one foot-length from the toe:
+    where the ankle is out of the leg's reach, the foot turns about the toe (the heel rises)
+    just far enough. Points already within reach come back unchanged; where the sphere lies
+    wholly beyond reach, its point nearest the hip.
+    -> (F, 3) m
+    """
+    radius = np.broadcast_to(np.asarray(radius, float), point.shape[:-1])
+    reach = np.broadcast_to(np.asarray(reach, float), point.shape[:-1])
+    to_hip = hip - centre
+    D = np.linalg.norm(to_hip, axis=-1)
+    u = _unit(to_hip)
+    away = point - centre
+    w = away - np.sum(away * u, axis=-1, keepdims=True) * u
+    # No way round (the point straight behind the toe, seen from the hip): any perpendicular.
+    w = np.where(np.linalg.norm(w, axis=-1, keepdims=True) > 1e-12, w, np.cross(u, [0.0, 0.0, 1.0]))
+    w = _unit(w)
+    # The cap's rim: |c + r(cos θ u + sin θ w) − hip| = reach, by the law of cosines.
+    cos = np.clip((radius ** 2 + D ** 2 - reach ** 2) / np.maximum(2 * radius * D, 1e-12), -1.0, 1.0)
+    rim = centre + radius[..., None] * (cos[..., None] * u + np.sqrt(1 - cos ** 2)[..., None] * w)
+    out = np.linalg.norm(point - hip, axis=-1) > reach
+    return np.where(out[..., None], rim, point)

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 
 from host_sdk.animation.footskate import PlantThresholds, cleanup_footskate, detect_plants
 from host_sdk.animation.motion import Motion
-from host_sdk.animation.twobone import two_bone
+from host_sdk.animation.twobone import two_bone, within_reach_on_sphere
 from host_sdk.cli.main import main
 from host_sdk.io.bvh import read_bvh
 from hw_mocks.scene.motion import CMU_UNIT_M, procedural_walk_bvh
@@ -46,11 +47,23 @@ def test_cmu_walk_feet_stay_put(cmu):
     _check(report)
 
 
+def _mirrored(m: Motion) -> Motion:
+    """The clip reflected across its X = 0 plane: the left leg does what the right one did."""
+    S = np.diag([-1.0, 1.0, 1.0])
+    sk = replace(m.skeleton, offsets=m.skeleton.offsets @ S, end_sites=m.skeleton.end_sites @ S)
+    return Motion(sk, m.root @ S, S @ m.rotations @ S, m.frame_time)
+
+
 @pytest.mark.parametrize("make", [
     lambda m: m.resampled(1 / 90),                           # another frame rate
     lambda m: m.resampled(m.frame_time, 0.8),                # the walk slowed down
     lambda m: Motion(m.skeleton.scaled(1.25), 1.25 * m.root, m.rotations, m.frame_time),  # a taller performer
-], ids=["90Hz", "slower", "taller"])
+    lambda m: m.resampled(1 / 30, 0.8),
+    lambda m: m.resampled(1 / 60, 1.3),                      # a 1-frame hand-over between the feet
+    lambda m: m.resampled(1 / 120, 1.3),
+    lambda m: m.resampled(1 / 30, 1.3),
+    _mirrored,
+], ids=["90Hz", "slower", "taller", "0.8x-30Hz", "1.3x-60Hz", "1.3x-120Hz", "1.3x-30Hz", "mirrored"])
 def test_clips_it_was_not_tuned_on(cmu, make):
     clip = make(cmu)
     report = cleanup_footskate(clip).report
@@ -83,6 +96,28 @@ def test_two_bone_reaches_every_reachable_target():
     assert ok.mean() > 0.9
     np.testing.assert_allclose(new_ankle[ok], target[ok], atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(new_knee - hip, axis=1), 0.42)  # bones keep their lengths
+
+
+def test_within_reach_on_sphere_turns_the_foot_just_far_enough():
+    rng = np.random.default_rng(2)
+    F = 400
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)
+    toe = rng.normal(size=(F, 3))
+    ankle = toe + 0.15 * unit(rng.normal(size=(F, 3)))
+    hip = toe + rng.uniform(0.5, 0.9, (F, 1)) * unit(rng.normal(size=(F, 3)))
+    reach = 0.8
+    got = within_reach_on_sphere(ankle, toe, 0.15, hip, reach)
+    np.testing.assert_allclose(np.linalg.norm(got - toe, axis=1), 0.15, atol=1e-12)  # still one foot away
+    inside = np.linalg.norm(ankle - hip, axis=1) <= reach
+    np.testing.assert_array_equal(got[inside], ankle[inside])
+    fixable = ~inside & (np.linalg.norm(hip - toe, axis=1) < reach + 0.15)
+    assert fixable.sum() > 20
+    np.testing.assert_allclose(np.linalg.norm(got[fixable] - hip[fixable], axis=1), reach, atol=1e-9)
+    # Just far enough: no point of the sphere within reach lies nearer the original than the answer.
+    for f in np.flatnonzero(fixable)[:20]:
+        cand = toe[f] + 0.15 * unit(rng.normal(size=(20000, 3)))
+        ok = np.linalg.norm(cand - hip[f], axis=1) <= reach
+        assert np.linalg.norm(cand[ok] - ankle[f], axis=1).min() >= np.linalg.norm(got[f] - ankle[f]) - 1e-9
 
 
 def test_plant_detection_hysteresis_on_a_known_signal():
