@@ -24,6 +24,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
+from host_sdk.io.bvh import WORLD_TO_BVH
 from host_sdk.markers import Markers3D
 
 from .errors import AnimationError
@@ -34,7 +35,7 @@ __all__ = ["MarkerSet", "Z_UP_TO_Y_UP", "solve", "scale_to_static", "model_marke
 
 log = logging.getLogger(__name__)
 
-Z_UP_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # (x, y, z) Z-up -> (x, z, -y) Y-up
+Z_UP_TO_Y_UP = WORLD_TO_BVH  # markers arrive Z up, a BVH skeleton is Y up: (x, y, z) -> (x, z, -y)
 _E = np.eye(3)
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
 

@@ -25,9 +25,16 @@ from scipy.spatial.transform import Rotation
 
 from firmware_proto.errors import MocapRigError
 
-__all__ = ["Bvh", "BvhError", "BvhJoint", "read_bvh", "parse_bvh"]
+from .textfile import read_text
+
+__all__ = ["Bvh", "BvhError", "BvhJoint", "read_bvh", "parse_bvh", "BVH_TO_WORLD", "WORLD_TO_BVH"]
 
 log = logging.getLogger(__name__)
+
+# BVH's Y up -> the rig's Z up, a +90 degree turn about X: (x, y, z)_bvh -> (x, -z, y)_world;
+# WORLD_TO_BVH turns back. The one definition of the turn (the scene, marker files and the solve use it).
+BVH_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+WORLD_TO_BVH = BVH_TO_WORLD.T
 
 _ROT = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POS = {"Xposition": 0, "Yposition": 1, "Zposition": 2}
@@ -129,16 +136,7 @@ class Bvh:
 def read_bvh(path: str | Path) -> Bvh:
     """Reads a .bvh file; raises BvhError naming the line when the file is malformed."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise BvhError(f"cannot read BVH file {path}: {e.strerror}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        line = raw[:e.start].count(b"\n") + 1
-        raise BvhError(f"{path} line {line}: byte {e.start} (0x{raw[e.start]:02x}) is not UTF-8 text; "
-                       "is this a BVH file? BVH is plain text") from None
+    text = read_text(path, "BVH", BvhError)
     bvh = parse_bvh(text, str(path))
     log.debug("read %s: %d joints, %d frames at %.6f s", path, len(bvh.joints), bvh.n_frames, bvh.frame_time)
     return bvh

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import MocapRigError
 from ..markers import Markers3D
-from .bvh import Bvh, read_bvh
+from .bvh import BVH_TO_WORLD, Bvh, read_bvh
 from .c3d import read_c3d, write_c3d
 from .csv import read_csv, write_csv
 from .trc import read_trc, write_trc
@@ -32,9 +32,6 @@ log = logging.getLogger(__name__)
 
 READ_EXTENSIONS = (".c3d", ".trc", ".csv", ".bvh")
 WRITE_EXTENSIONS = (".c3d", ".trc", ".csv")
-
-# Y up (BVH) -> Z up (the rig's world), a +90 degree turn about X.
-BVH_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
 class MarkerFileError(MocapRigError, ValueError):

@@ -1,4 +1,4 @@
-"""Reading the text marker formats (TRC, CSV): one place for what a missing or binary file says."""
+"""Reading the text formats (TRC, CSV, BVH): one place for what a missing or binary file says."""
 
 from __future__ import annotations
 

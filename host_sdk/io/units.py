@@ -22,18 +22,21 @@ import numpy as np
 from ..errors import MocapRigError
 from .bvh import Bvh
 
-__all__ = ["UNITS", "UnitsError", "parse_units", "rest_span", "infer_bvh_units"]
+__all__ = ["CMU_UNIT_M", "UNITS", "UnitsError", "parse_units", "rest_span", "infer_bvh_units"]
 
 log = logging.getLogger(__name__)
 
-# Metres per file unit. "cmu": the ASF length unit of CMU's BVH conversions (cgspeed keep the
-# ASF's ":units length 0.45", i.e. 1/0.45 inch), the commonest BVH source there is.
+# The ASF length unit of CMU's BVH conversions (cgspeed keep the ASF's ":units length 0.45",
+# i.e. 1/0.45 inch), the commonest BVH source there is; metres per file unit.
+CMU_UNIT_M = 0.0254 / 0.45
+
+# Metres per file unit.
 UNITS: dict[str, float] = {
     "m": 1.0,
     "cm": 0.01,
     "mm": 0.001,
     "in": 0.0254,
-    "cmu": 0.0254 / 0.45,
+    "cmu": CMU_UNIT_M,
 }
 
 # The joints' rest span of a standing adult, metres (see the module docstring).

@@ -6,7 +6,7 @@ volume centred on x = y = 0. A BVH file's Y-up frame maps by a +90° turn about 
 with their left side towards +X.
 
 CMU's BVH conversions (cgspeed) keep the ASF length unit, 1/0.45 inch (``:units length 0.45``),
-so ``CMU_UNIT_M = 0.0254 / 0.45`` m per file unit: subject 131's hips stand 0.95 m high.
+so ``CMU_UNIT_M`` (``host_sdk.io.units``) is 0.0254 / 0.45 m per file unit: subject 131's hips stand 0.95 m high.
 The take is moved so that its mean root position is over the volume centre and its lowest
 joint or end site over the whole take touches the floor.
 
@@ -24,14 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from firmware_proto.errors import MocapRigError
-from host_sdk.io.bvh import Bvh, BvhJoint, read_bvh
+from host_sdk.io.bvh import BVH_TO_WORLD, Bvh, BvhJoint, read_bvh
+from host_sdk.io.units import CMU_UNIT_M
 
 __all__ = ["CMU_UNIT_M", "BVH_TO_WORLD", "SkeletonMotion", "SceneError", "procedural_walk_bvh"]
 
 log = logging.getLogger(__name__)
 
-CMU_UNIT_M = 0.0254 / 0.45
-BVH_TO_WORLD = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # Y up -> Z up
 
 
 class SceneError(MocapRigError, ValueError):

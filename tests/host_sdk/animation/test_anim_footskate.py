@@ -14,7 +14,8 @@ from host_sdk.animation.motion import Motion
 from host_sdk.animation.twobone import two_bone, within_reach_on_sphere
 from host_sdk.cli.main import main
 from host_sdk.io.bvh import read_bvh
-from hw_mocks.scene.motion import CMU_UNIT_M, procedural_walk_bvh
+from host_sdk.io.units import CMU_UNIT_M
+from hw_mocks.scene.motion import procedural_walk_bvh
 
 CMU_CLIP = Path(__file__).resolve().parents[4] / "shared" / "data" / "bvh" / "cmu_131_01_walk.bvh"
 

@@ -12,7 +12,8 @@ from host_sdk.io.bvh import read_bvh
 from host_sdk.io.bvh_write import write_bvh
 from host_sdk.markers import Markers3D
 from hw_mocks.scene.markerset import BodyMarkers
-from hw_mocks.scene.motion import CMU_UNIT_M, SkeletonMotion
+from host_sdk.io.units import CMU_UNIT_M
+from hw_mocks.scene.motion import SkeletonMotion
 
 
 CMU_CLIP = Path(__file__).resolve().parents[4] / "shared" / "data" / "bvh" / "cmu_131_01_walk.bvh"

@@ -13,7 +13,8 @@ from host_sdk.animation.splice import Keys, blend_weight, channel_names, join, p
 from host_sdk.cli.main import main
 from host_sdk.io.bvh import read_bvh
 from host_sdk.io.bvh_write import write_bvh
-from hw_mocks.scene.motion import CMU_UNIT_M, procedural_walk_bvh
+from host_sdk.io.units import CMU_UNIT_M
+from hw_mocks.scene.motion import procedural_walk_bvh
 
 CMU_CLIP = Path(__file__).resolve().parents[4] / "shared" / "data" / "bvh" / "cmu_131_01_walk.bvh"
 LEGS = ["LeftHip.Xrotation", "LeftKnee.Xrotation", "RightHip.Xrotation", "RightKnee.Xrotation"]

@@ -7,7 +7,8 @@ import pytest
 from host_sdk.animation.motion import Motion
 from host_sdk.io.bvh import BvhError, parse_bvh, read_bvh
 from host_sdk.io.bvh_write import format_bvh, write_bvh
-from hw_mocks.scene.motion import CMU_UNIT_M, procedural_walk_bvh
+from host_sdk.io.units import CMU_UNIT_M
+from hw_mocks.scene.motion import procedural_walk_bvh
 
 
 def _cmu(shared_data):
