@@ -1,6 +1,7 @@
 """`mocap-rig process`: a take recorded with --detect to labelled 3D markers.
 
-    mocap-rig process walk.take --calibration world.toml [--markerset SET] --out walk.c3d [--json]
+    mocap-rig process walk.take --calibration world.toml [--markerset SET] --out walk.c3d
+                      [--outlier-px PX] [--cutoff HZ] [--max-gap FRAMES] [--json]
 
 Correspondence, triangulation, 3D tracks, labels from the marker set, gap filling and optional
 smoothing (host_sdk.recon). The output's extension picks its format: .c3d, .trc or .csv
@@ -15,6 +16,11 @@ import sys
 from .common import check_positive, emit
 
 __all__ = ["add_parser", "run_process"]
+
+# The leave-one-out threshold's sane range: below a sharp centroid's own error (about 0.05 px)
+# every view looks like an outlier; above the gate a view must pass to join a point (2.5 px)
+# nothing more is ever dropped.
+OUTLIER_PX = (0.05, 2.5)
 
 
 def add_parser(sub) -> None:
@@ -31,7 +37,12 @@ def add_parser(sub) -> None:
     p.add_argument("--force", action="store_true", help="replace --out if it exists")
     p.add_argument("--max-gap", type=int, default=10, metavar="FRAMES",
                    help="longest gap a spline fills (default 10; rigid clusters fill longer ones)")
-    p.add_argument("--cutoff", type=float, metavar="HZ", help="zero-phase low-pass cut-off (default: no smoothing)")
+    p.add_argument("--outlier-px", type=float, default=0.25, metavar="PX",
+                   help="triangulation drops a camera (leave one out) while its residual exceeds this many pixels "
+                        f"(default 0.25, {OUTLIER_PX[0]} to {OUTLIER_PX[1]}); raise it for noisier cameras or a "
+                        "calibration with a larger RMS")
+    p.add_argument("--cutoff", "--cutoff-hz", dest="cutoff", type=float, metavar="HZ",
+                   help="zero-phase low-pass cut-off, below half the frame rate (default: no smoothing)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run_process)
 
@@ -44,10 +55,15 @@ def run_process(args) -> int:
     from host_sdk.io.calibfile import load_calibration
     from host_sdk.io.markerfile import WRITE_EXTENSIONS, write_markers
     from host_sdk.io.take import Take
+    from host_sdk.recon.correspondence import CorrespondParams
     from host_sdk.recon.markerset import load_markerset
     from host_sdk.recon.offline import process_take, save_markers_npz
 
     check_positive("--cutoff", args.cutoff, "frequency in Hz")
+    lo, hi = OUTLIER_PX
+    if not (lo <= args.outlier_px <= hi):  # NaN fails too
+        raise UsageError(f"--outlier-px must be {lo} to {hi} pixels, got {args.outlier_px}: below that every view "
+                         "looks like an outlier, above it no view is ever dropped")
     if args.max_gap < 0:
         raise UsageError(f"--max-gap must be a number of frames >= 0, got {args.max_gap}")
     ext = Path(args.out).suffix.lower()
@@ -65,7 +81,8 @@ def run_process(args) -> int:
         bar = tqdm(total=len(take), unit="frameset", file=sys.stderr, leave=False)
     try:
         markers, summary = process_take(take, calibration, markerset, max_spline=args.max_gap,
-                                        cutoff_hz=args.cutoff, progress=bar.update if bar else None)
+                                        cutoff_hz=args.cutoff, correspond_params=CorrespondParams(max_px=args.outlier_px),
+                                        progress=bar.update if bar else None)
     finally:
         if bar is not None:
             bar.close()

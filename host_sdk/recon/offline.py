@@ -24,6 +24,7 @@ from host_sdk.markers import Markers3D
 
 from .errors import ReconError
 from .gapfill import GapReport, fill_gaps, smooth
+from .correspondence import CorrespondParams
 from .markerset import MarkerSet
 from .reconstruct import FrameResult, Reconstructor, check_cameras
 
@@ -108,6 +109,7 @@ def assemble(results: list[FrameResult], labels: list[str], rate_hz: float, min_
 
 def process_take(take, calibration: Calibration, markerset: MarkerSet | str | None = "plug-in-gait-39", *,
                  rate_hz: float | None = None, max_spline: int = 10, cutoff_hz: float | None = None,
+                 correspond_params: CorrespondParams = CorrespondParams(),
                  progress: Callable[[int], None] | None = None) -> tuple[Markers3D, ProcessSummary]:
     """A Take (host_sdk.io.take) + its calibration -> (labelled Markers3D, ProcessSummary).
 
@@ -116,7 +118,7 @@ def process_take(take, calibration: Calibration, markerset: MarkerSet | str | No
     """
     check_cameras(list(take.cameras), list(calibration.cameras), f"take {take.path}")
     rate = rate_hz or _take_rate(take)
-    recon = Reconstructor(calibration, markerset, rate_hz=rate)
+    recon = Reconstructor(calibration, markerset, rate_hz=rate, correspond_params=correspond_params)
     results = process_framesets(take.framesets(images=False), recon, progress)
     if not results:
         raise ReconError(f"take {take.path} has no 2D detections: record it with --detect "

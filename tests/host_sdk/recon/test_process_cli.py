@@ -101,3 +101,29 @@ def test_bad_input_gets_one_line_saying_what_to_do(files, walk, tmp_path, capsys
     assert rc == 1 and "no such file" in err and "plug-in-gait-39" in err
     rc, _, err = run(capsys, "process", take, "--calibration", cal, "--out", str(tmp_path / "o.bvh"))
     assert rc == 1 and ".c3d" in err and ".npz" in err
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "0.01", "3"])
+def test_outlier_px_out_of_range_is_one_line(value, tmp_path, capsys):
+    rc, _, err = run(capsys, "process", str(tmp_path / "t.take"), "--calibration", str(tmp_path / "c.toml"),
+                     "--out", str(tmp_path / "o.npz"), "--outlier-px", value)
+    assert rc == 1 and err.count("\n") == 1 and "Traceback" not in err
+    assert f"--outlier-px must be 0.05 to 2.5 pixels, got {float(value)}" in err
+
+
+def test_outlier_px_reaches_the_triangulation(files, capsys):
+    """A looser leave-one-out threshold keeps views the default drops: more cameras per point and
+    a larger mean residual, from the same take; --cutoff-hz is --cutoff."""
+    d, take, cal = files
+    seen = {}
+    for px in ("0.25", "2.5"):
+        out = d / f"loo-{px}.npz"
+        rc, so, _ = run(capsys, "process", take, "--calibration", cal, "--out", str(out), "--outlier-px", px,
+                        "--cutoff-hz", "30", "--json")
+        assert rc == 0
+        m = load_markers_npz(out)
+        measured = ~m.filled & m.visible()
+        views = np.vectorize(lambda b: bin(int(b)).count("1"))(m.cameras[measured])
+        seen[px] = (views.sum(), json.loads(so)["mean_residual_mm"])
+    assert seen["2.5"][0] > seen["0.25"][0]
+    assert seen["2.5"][1] > seen["0.25"][1]
