@@ -259,9 +259,8 @@ def _reconstruct(path: Path, cal, progress):
 
 def _solve(markers):
     from host_sdk.animation.solve import Z_UP_TO_Y_UP, solve
+    from host_sdk.animation.subject import subject_from_markerset
     from host_sdk.recon.markerset import load_markerset
-
-    from .subject import subject_from_markerset
 
     skeleton, mset = subject_from_markerset(load_markerset("plug-in-gait-39"))
     motion, rms = solve(skeleton, mset, markers, Z_UP_TO_Y_UP)

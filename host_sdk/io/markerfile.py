@@ -5,7 +5,7 @@ skeleton's motion, not markers: read as markers it gives every joint's (and End 
 path by forward kinematics, in metres, turned from BVH's Y up to the rig's Z up
 ((x, y, z)_bvh -> (x, -z, y)_world), named as its joints (End Sites ``<joint>_end``). Writing a
 BVH needs a skeleton solve from markers against a skeleton and a marker set
-(``host_sdk.animation.solve``), which this module does not do.
+(``host_sdk.animation.from_markers``, which ``mocap-rig convert`` runs), not done here.
 """
 
 from __future__ import annotations
@@ -96,9 +96,9 @@ def _writer(path: Path):
     if ext in _WRITERS:
         return _WRITERS[ext]
     if ext == ".bvh":
-        raise MarkerFileError(f"{path}: writing BVH needs a skeleton solve from the markers, against a skeleton and "
-                              "a marker set that convert does not take (host_sdk.animation.solve, then "
-                              f"Motion.to_bvh and host_sdk.io.bvh_write); write {', '.join(WRITE_EXTENSIONS)} here")
+        raise MarkerFileError(f"{path}: writing BVH needs a skeleton solve from the markers against a skeleton and "
+                              "a marker set (host_sdk.animation.from_markers, or mocap-rig convert IN OUT.bvh "
+                              f"--markerset SET); write {', '.join(WRITE_EXTENSIONS)} here")
     raise _unknown(path, "writable", WRITE_EXTENSIONS)
 
 

@@ -108,7 +108,12 @@ def test_never_overwrites_the_input_nor_an_output_without_force(qualisys, tmp_pa
 
 
 @pytest.mark.parametrize("args, message", [
-    (["{q}", "{t}/x.bvh"], "writing BVH needs a skeleton solve"),
+    (["{q}", "{t}/x.bvh"], "writing a BVH solves a skeleton to the markers: give --markerset SET"),
+    (["{w}", "{t}/x.bvh", "--markerset", "plug-in-gait-39"], "is a BVH already"),
+    (["{q}", "{t}/x.trc", "--markerset", "plug-in-gait-39"], "are for writing a BVH"),
+    (["{q}", "{t}/x.bvh", "--markerset", "plug-in-gait-39", "--skeleton", "{t}/x.fbx"], "give a .bvh"),
+    (["{q}", "{t}/x.bvh", "--markerset", "plug-in-gait-39", "--skeleton", "{w}"], "with --skeleton, give a .toml"),
+    (["{q}", "{t}/x.bvh", "--markerset", "plug-in-gait-39"], "lack "),
     (["{q}", "{t}/x.fbx"], "unknown marker file type '.fbx'"),
     (["{t}/x.fbx", "{t}/x.c3d"], "unknown marker file type '.fbx'"),
     (["{t}/absent.c3d", "{t}/x.trc"], "no such file"),
@@ -159,3 +164,73 @@ def test_bvh_byte_flips_are_bvh_errors_or_reads(walk, tmp_path):
             assert "\n" not in str(e)
         else:
             assert np.isfinite(m.xyz).all()
+
+
+def test_markers_made_from_a_bvh_convert_back_to_its_joints(walk, tmp_path, capsys):
+    """Plug-in-Gait markers on half a second of CMU 131_01 (hw_mocks' scene: the clip's joints
+    known) -> C3D -> `convert OUT.bvh --skeleton walk.bvh --markerset SET.toml`: the written
+    BVH's joints lie where the clip's are (RMS within the IK target, 5 mm) and it reproduces
+    the markers."""
+    from host_sdk.animation.motion import Motion
+    from host_sdk.animation.solve import MarkerSet, model_markers
+    from host_sdk.io.bvh import BVH_TO_WORLD, WORLD_TO_BVH
+    from host_sdk.io.markerfile import write_markers
+    from host_sdk.markers import Markers3D
+    from hw_mocks.scene.markerset import BodyMarkers
+    from hw_mocks.scene.motion import SkeletonMotion
+
+    bvh = read_bvh(walk)
+    bvh.frames = bvh.frames[480:540]
+    scene = SkeletonMotion.from_bvh(bvh)
+    body = BodyMarkers(scene)
+    skeleton = Motion.from_bvh(bvh, CMU_M).skeleton
+    write_markers(tmp_path / "walk.c3d", Markers3D(body.labels, body.track, 1 / bvh.frame_time))
+    offsets = body.offsets @ WORLD_TO_BVH.T
+    (tmp_path / "set.toml").write_text("".join(
+        f'[[markers]]\nlabel = "{label}"\nsegment = "{skeleton.names[seg]}"\noffset = {[float(v) for v in o]}\n'
+        for label, seg, o in zip(body.labels, body.bones, offsets)))
+    out = tmp_path / "solved.bvh"
+    assert main(["convert", str(tmp_path / "walk.c3d"), str(out), "--skeleton", str(walk),
+                 "--markerset", str(tmp_path / "set.toml"), "--units", "cmu"]) == 0
+    assert "31 joints, 60 frames at 120 Hz" in capsys.readouterr().out
+    solved = Motion.from_bvh(read_bvh(out), CMU_M)
+    assert solved.skeleton.names == skeleton.names and solved.n_frames == 60
+    pos, _ = solved.forward()
+    truth = scene.positions[:, :skeleton.n_joints] @ WORLD_TO_BVH.T   # the clip's joints, as the scene placed them
+    err = np.linalg.norm(pos - truth, axis=2)
+    assert np.sqrt(np.mean(err ** 2)) <= 0.005
+    ms = MarkerSet(body.labels, np.asarray(body.bones), offsets)
+    back = model_markers(solved, ms) @ BVH_TO_WORLD.T
+    assert np.sqrt(np.mean(np.sum((back - body.track) ** 2, axis=2))) < 0.001
+
+
+def test_markers_to_bvh_through_the_subject_of_a_built_in_marker_set(tmp_path, capsys):
+    """The simulated actor's 39 markers (the procedural walk) -> TRC -> `convert OUT.bvh --markerset
+    plug-in-gait-39`: the subject the set describes is solved, written in cm (said), and the BVH
+    read back puts its markers back on the measured ones."""
+    from host_sdk.animation.from_markers import load_subject
+    from host_sdk.animation.motion import Motion
+    from host_sdk.animation.solve import MarkerSet, model_markers
+    from host_sdk.io.bvh import BVH_TO_WORLD
+    from host_sdk.io.markerfile import write_markers
+    from host_sdk.markers import Markers3D
+    from hw_mocks.scene.markerset import BodyMarkers
+    from hw_mocks.scene.motion import SkeletonMotion, procedural_walk_bvh
+
+    body = BodyMarkers(SkeletonMotion.from_bvh(procedural_walk_bvh(0.5, 120.0), 1.0))
+    write_markers(tmp_path / "walk.trc", Markers3D(body.labels, body.track, 120.0))
+    out = tmp_path / "walk.bvh"
+    assert main(["convert", str(tmp_path / "walk.trc"), str(out), "--markerset", "plug-in-gait-39"]) == 0
+    assert "the BVH is written in cm" in capsys.readouterr().err
+    subject = load_subject("plug-in-gait-39")
+    solved = Motion.from_bvh(read_bvh(out), 0.01)
+    assert sorted(solved.skeleton.names) == sorted(subject.skeleton.names)
+    assert solved.n_frames == body.track.shape[0]
+    # The file lists joints depth first; the subject's toes come last in its own order.
+    order = [solved.skeleton.index(name) for name in subject.skeleton.names]
+    np.testing.assert_allclose(solved.skeleton.offsets[order], subject.skeleton.offsets, atol=1e-6)  # cm in the file
+    ms = subject.markerset
+    back = model_markers(solved, MarkerSet(ms.labels, np.array(order)[ms.segments], ms.offsets)) @ BVH_TO_WORLD.T
+    order = [body.labels.index(label) for label in subject.markerset.labels]
+    err = np.linalg.norm(back - body.track[:, order], axis=2)
+    assert np.sqrt(np.mean(err ** 2)) < 0.005

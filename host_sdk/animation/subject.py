@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from host_sdk.animation.skeleton import Skeleton
-from host_sdk.animation.solve import MarkerSet as SolveMarkerSet
-from host_sdk.animation.solve import Z_UP_TO_Y_UP
 from host_sdk.recon.markerset import MarkerSet
+
+from .skeleton import Skeleton
+from .solve import MarkerSet as SolveMarkerSet
+from .solve import Z_UP_TO_Y_UP
 
 __all__ = ["subject_from_markerset"]
 
