@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from host_sdk.io.bvh import WORLD_TO_BVH, read_bvh
-from host_sdk.io.units import infer_bvh_units, parse_units
+from host_sdk.io.units import bvh_units, parse_units
 from host_sdk.markers import Markers3D
 
 from .errors import AnimationError
@@ -60,11 +60,8 @@ def load_subject(markerset: str | Path, skeleton: str | Path | None = None, unit
     ext = path.suffix.lower()
     if ext == ".bvh":
         bvh = read_bvh(path)
-        if units is None:
-            unit_m, msg = infer_bvh_units(bvh)
-            notes.append(f"{path}: {msg}")
-        else:
-            unit_m = parse_units(units)
+        unit_m, inferred = bvh_units(bvh, units)
+        notes += [f"{path}: {inferred}"] if inferred else []
         sk = Skeleton.from_bvh(bvh, unit_m)
     elif ext == ".toml":
         sk = load_skeleton_toml(path)

@@ -13,7 +13,7 @@ from host_sdk.errors import UsageError
 from host_sdk.io.atomic import check_output
 from host_sdk.io.bvh import Bvh, read_bvh
 from host_sdk.io.bvh_write import write_bvh
-from host_sdk.io.units import UnitsError, infer_bvh_units, parse_units
+from host_sdk.io.units import UnitsError, bvh_units
 
 from .common import emit
 
@@ -48,9 +48,9 @@ def load_clip(path: str, units: str | None) -> tuple[Bvh, float, str]:
     """-> (bvh, metres per unit, where the unit came from)."""
     bvh = read_bvh(path)
     try:
-        if units is not None:
-            return bvh, parse_units(units), f"--units {units}"
-        scale, msg = infer_bvh_units(bvh)
+        scale, msg = bvh_units(bvh, units)
+        if msg is None:
+            return bvh, scale, f"--units {units}"
     except UnitsError as e:
         raise UsageError(f"{path}: {e}") from None
     print(f"mocap-rig: {path}: {msg}", file=sys.stderr)

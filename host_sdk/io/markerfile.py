@@ -23,7 +23,7 @@ from .bvh import BVH_TO_WORLD, Bvh, read_bvh
 from .c3d import read_c3d, write_c3d
 from .csv import read_csv, write_csv
 from .trc import read_trc, write_trc
-from .units import infer_bvh_units, parse_units
+from .units import bvh_units
 
 __all__ = ["MarkerFileError", "READ_EXTENSIONS", "WRITE_EXTENSIONS", "Converted", "bvh_markers",
            "convert", "read_markers", "write_markers"]
@@ -75,12 +75,8 @@ def read_markers(path: str | Path, units: str | None = None) -> tuple[Markers3D,
         return read_csv(path, units), notes
     if ext == ".bvh":
         bvh = read_bvh(path)
-        if units is None:
-            scale, msg = infer_bvh_units(bvh)
-            notes.append(f"{path}: {msg}")
-        else:
-            scale = parse_units(units)
-        return bvh_markers(bvh, scale), notes
+        scale, inferred = bvh_units(bvh, units)
+        return bvh_markers(bvh, scale), [f"{path}: {inferred}"] if inferred else []
     raise _unknown(path, "readable", READ_EXTENSIONS)
 
 

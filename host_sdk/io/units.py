@@ -22,7 +22,7 @@ import numpy as np
 from ..errors import MocapRigError
 from .bvh import Bvh
 
-__all__ = ["CMU_UNIT_M", "UNITS", "UnitsError", "parse_units", "rest_span", "infer_bvh_units"]
+__all__ = ["CMU_UNIT_M", "UNITS", "UnitsError", "parse_units", "rest_span", "infer_bvh_units", "bvh_units"]
 
 log = logging.getLogger(__name__)
 
@@ -118,3 +118,10 @@ def infer_bvh_units(bvh: Bvh) -> tuple[float, str]:
                f"an adult's {lo}–{hi} m; assumed {name} ({height:.2f} m); pass --units if that is wrong")
     log.info(msg)
     return best, msg
+
+
+def bvh_units(bvh: Bvh, units: str | None) -> tuple[float, str | None]:
+    """-> (metres per file unit, None) for the units given, else (the inferred unit, the line saying so)."""
+    if units is not None:
+        return parse_units(units), None
+    return infer_bvh_units(bvh)
