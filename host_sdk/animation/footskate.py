@@ -5,7 +5,9 @@
    below the lower thresholds, leave above the higher ones). Thresholds are in the body's own
    measure — leg lengths above the point's floor level, leg lengths per second — so that one
    set fits any performer, unit and frame rate.
-2. One constraint position per plant: where the point was, on average, during the plant.
+2. One constraint position per plant: near where the point was, on average, during the plant,
+   the plants fitted together so that edges close in time (one foot lifting as the other lands)
+   ask the root for nearly the same offset (``_place``).
 3. Ankle targets: the heel's constraint when the heel is planted; else the ankle moved with the
    toe's offset (the foot translated rigidly, kept one foot-length from the toe), the foot
    turned about the ankle so that the toe meets its constraint whenever the toe is planted.
@@ -15,7 +17,8 @@
    position) and settles to zero away from plants. A leg off the floor rides the root with its
    angles untouched, so it leaves and meets its constraint with no jump and no pop; inside
    plants the root also moves, smoothly, so that each held leg keeps its own extension (a
-   nearly straight knee cannot give length without turning far).
+   nearly straight knee cannot give length without turning far); where it cannot (the other
+   leg's plant edge fixes the root), a held toe's foot turns about the toe instead.
 5. Analytic two-bone IK on each planted leg (``twobone``), the foot keeping its world
    orientation but for the toe's turn.
 
@@ -170,6 +173,55 @@ def _agree(heels: list[Plant], toes: list[Plant], foot_len: float) -> None:
             onto(h, toe.position)
 
 
+def _place(found_by_foot: list[dict[str, list[Plant]]], feet: list[Foot], pos: np.ndarray, n: int) -> None:
+    """Chooses each plant's constraint position so that the root's move stays slow.
+
+    At every plant's edge the root carries that leg's offset (constraint − the point's position
+    there, see ``_carry``); when one foot's plant ends a frame or two before the other's begins,
+    two different offsets a frame apart would make the body jump. So the positions are fitted
+    together (least squares, linear, each axis alike): each near its plant's mean; the offsets
+    of consecutive edges closer than n frames alike, weighted n / frames apart; a heel and a toe
+    plant held together keep their means' relative place.
+    """
+    plants = [p for found in found_by_foot for pt in ("heel", "toe") for p in found[pt]]
+    if not plants:
+        return
+    index = {id(p): k for k, p in enumerate(plants)}
+    rows: list[tuple[dict[int, float], np.ndarray]] = [({k: 1.0}, p.position) for k, p in enumerate(plants)]
+    knots = []  # (frame, plant index, the point's position there)
+    for foot, found in zip(feet, found_by_foot):
+        F = len(pos)
+        planted = np.zeros(F, bool)
+        for p in found["heel"] + found["toe"]:
+            planted[p.start:p.stop] = True
+        for f in _edges(planted):
+            # The heel governs the ankle's offset where it is held, else the toe.
+            for point, j in (("heel", foot.ankle), ("toe", foot.toe)):
+                p = next((p for p in found[point] if p.start <= f < p.stop), None)
+                if p is not None:
+                    knots.append((f, index[id(p)], pos[f, j]))
+                    break
+        for h in found["heel"]:
+            for t in found["toe"]:
+                if min(h.stop, t.stop) > max(h.start, t.start):
+                    rows.append(({index[id(t)]: 10.0, index[id(h)]: -10.0}, 10.0 * (t.position - h.position)))
+    knots.sort(key=lambda k: k[0])
+    for (fa, a, xa), (fb, b, xb) in zip(knots, knots[1:]):
+        gap = max(fb - fa, 0.5)
+        if gap < n and a != b:
+            w = n / gap
+            rows.append(({a: w, b: -w}, w * (xa - xb)))
+    A = np.zeros((len(rows), len(plants)))
+    y = np.zeros((len(rows), 3))
+    for r, (coef, rhs) in enumerate(rows):
+        for k, c in coef.items():
+            A[r, k] = c
+        y[r] = rhs
+    placed = np.linalg.lstsq(A, y, rcond=None)[0]
+    for p, c in zip(plants, placed):
+        p.position = c
+
+
 def _fade(F: int, plants: list[Plant], values: list[np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-frame weight (F,) and blended offset (F, 3): each plant's own offsets inside it, its edge
     offsets fading out over n frames either side (smoothstep, so the blend is C¹)."""
@@ -295,11 +347,13 @@ def cleanup_footskate(motion: Motion, thresholds: PlantThresholds = PlantThresho
     n_blend = max(1, int(round(thresholds.blend / dt)))
     plants: list[Plant] = []
     legs = []
-    for foot in feet:
-        leg = float(np.linalg.norm(sk.offsets[foot.knee]) + np.linalg.norm(sk.offsets[foot.ankle]))
-        found = {point: [Plant(foot.name, point, s, e, pos[s:e, j].mean(axis=0))
-                         for s, e in detect_plants(pos[:, j], up, leg, dt, thresholds)]
-                 for point, j in (("heel", foot.ankle), ("toe", foot.toe))}
+    lengths = [float(np.linalg.norm(sk.offsets[f.knee]) + np.linalg.norm(sk.offsets[f.ankle])) for f in feet]
+    found_by_foot = [{point: [Plant(foot.name, point, s, e, pos[s:e, j].mean(axis=0))
+                              for s, e in detect_plants(pos[:, j], up, leg, dt, thresholds)]
+                      for point, j in (("heel", foot.ankle), ("toe", foot.toe))}
+                     for foot, leg in zip(feet, lengths)]
+    _place(found_by_foot, feet, pos, n_blend)
+    for foot, leg, found in zip(feet, lengths, found_by_foot):
         _agree(found["heel"], found["toe"], float(np.linalg.norm(sk.offsets[foot.toe])))
         per_point = {}
         for point, j in (("heel", foot.ankle), ("toe", foot.toe)):
@@ -379,9 +433,10 @@ def cleanup_footskate(motion: Motion, thresholds: PlantThresholds = PlantThresho
 
 
 def footskate_report(original: Motion, cleaned: Motion, plants: list[Plant], feet: list[Foot]) -> dict:
-    """Per foot: plants, slide during plants before and after (mean, max mm; distance from the
-    plant's constraint position), the largest joint-angle change outside its plants (degrees);
-    for the clip: the largest frame-to-frame joint move before and after (mm)."""
+    """Per foot: plants, slide during plants before and after (mean, max mm; before: distance
+    from where the point was on average during the plant, after: from the plant's constraint), the largest joint-angle change outside its plants (degrees);
+    for the clip: the largest frame-to-frame joint move before and after (mm), and the largest of
+    any joint's after over its own before."""
     sk = original.skeleton
     p0, _ = original.forward()
     p1, _ = cleaned.forward()
@@ -397,7 +452,8 @@ def footskate_report(original: Motion, cleaned: Motion, plants: list[Plant], fee
         for p in mine:
             j = foot.ankle if p.point == "heel" else foot.toe
             planted[p.start:p.stop] = True
-            before.append(np.linalg.norm(p0[p.start:p.stop, j] - p.position, axis=1))
+            held = p0[p.start:p.stop, j]
+            before.append(np.linalg.norm(held - held.mean(axis=0), axis=1))
             after.append(np.linalg.norm(p1[p.start:p.stop, j] - p.position, axis=1))
         in_any |= planted
         joints = [foot.hip, foot.knee, foot.ankle]
@@ -423,5 +479,9 @@ def footskate_report(original: Motion, cleaned: Motion, plants: list[Plant], fee
     step1 = np.linalg.norm(np.diff(p1, axis=0), axis=2)
     out["max_joint_step_before_mm"] = 1e3 * float(step0.max()) if step0.size else 0.0
     out["max_joint_step_after_mm"] = 1e3 * float(step1.max()) if step1.size else 0.0
+    # Per joint, its largest move after over its largest in the clip: a pop shows here even where
+    # the clip's fastest joint (a hand) dwarfs it.
+    own = step0.max(axis=0) if step0.size else np.zeros(0)
+    out["max_joint_step_ratio"] = float((step1.max(axis=0)[own > 0] / own[own > 0]).max()) if (own > 0).any() else 1.0
     out["root_shift_max_mm"] = 1e3 * float(np.linalg.norm(cleaned.root - original.root, axis=1).max())
     return out

@@ -29,13 +29,16 @@ def cmu() -> Motion:
 
 def _check(report: dict) -> None:
     """The issue's bar: slide during plants <= 1 mm mean and <= 3 mm max, angles outside plants
-    changed <= 0.5 deg, no frame-to-frame joint move larger than the clip's own largest."""
+    changed <= 0.5 deg, no frame-to-frame joint move larger than the clip's own largest; and no
+    joint moving much faster than it ever does in the clip (a one-frame hand-over between the
+    feet once threw the root 47 mm in a frame, 3.7 times its own largest step)."""
     for name, foot in report["feet"].items():
         assert foot["slide_after"]["mean_mm"] <= 1.0, name
         assert foot["slide_after"]["max_mm"] <= 3.0, name
         assert foot["max_angle_change_outside_plants_deg"] <= 0.5, name
     assert report["max_angle_change_other_joints_deg"] <= 0.5
     assert report["max_joint_step_after_mm"] <= report["max_joint_step_before_mm"] + 1e-6
+    assert report["max_joint_step_ratio"] <= 2.0
 
 
 def test_cmu_walk_feet_stay_put(cmu):
