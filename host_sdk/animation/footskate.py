@@ -173,53 +173,52 @@ def _agree(heels: list[Plant], toes: list[Plant], foot_len: float) -> None:
             onto(h, toe.position)
 
 
-def _place(found_by_foot: list[dict[str, list[Plant]]], feet: list[Foot], pos: np.ndarray, n: int) -> None:
-    """Chooses each plant's constraint position so that the root's move stays slow.
+def _place(found_by_foot: list[dict[str, list[Plant]]], targets: list[tuple[np.ndarray, np.ndarray]],
+           n: int) -> bool:
+    """Moves the plants' constraint positions so that the root's move stays slow; -> whether any moved.
 
-    At every plant's edge the root carries that leg's offset (constraint − the point's position
-    there, see ``_carry``); when one foot's plant ends a frame or two before the other's begins,
-    two different offsets a frame apart would make the body jump. So the positions are fitted
-    together (least squares, linear, each axis alike): each near its plant's mean; the offsets
-    of consecutive edges closer than n frames alike, weighted n / frames apart; a heel and a toe
-    plant held together keep their means' relative place.
+    At every plant's edge the root carries that leg's ankle offset (``_carry``); when one foot's
+    plant ends a frame or two before the other's begins, two different offsets a frame apart
+    would make the body jump. Each run of a foot's overlapping plants (a heel and a toe held
+    together, already made one foot-length apart) moves as one, by a translation that adds to
+    the offsets at its edges; the translations are fitted together (linear least squares, each
+    axis alike): each small, and consecutive edges closer than n frames given alike offsets,
+    weighted n / frames apart.
+    targets: per leg (ankle offset (F, 3), planted (F,)) as the plants stand.
     """
-    plants = [p for found in found_by_foot for pt in ("heel", "toe") for p in found[pt]]
-    if not plants:
-        return
-    index = {id(p): k for k, p in enumerate(plants)}
-    rows: list[tuple[dict[int, float], np.ndarray]] = [({k: 1.0}, p.position) for k, p in enumerate(plants)]
-    knots = []  # (frame, plant index, the point's position there)
-    for foot, found in zip(feet, found_by_foot):
-        F = len(pos)
-        planted = np.zeros(F, bool)
-        for p in found["heel"] + found["toe"]:
-            planted[p.start:p.stop] = True
+    groups: list[list[Plant]] = []
+    knots = []  # (frame, group, ankle offset there)
+    for found, (offset, planted) in zip(found_by_foot, targets):
+        mine = sorted(found["heel"] + found["toe"], key=lambda p: p.start)
+        first = len(groups)
+        for p in mine:  # runs of overlapping plants
+            if len(groups) > first and p.start < max(q.stop for q in groups[-1]):
+                groups[-1].append(p)
+            else:
+                groups.append([p])
         for f in _edges(planted):
-            # The heel governs the ankle's offset where it is held, else the toe.
-            for point, j in (("heel", foot.ankle), ("toe", foot.toe)):
-                p = next((p for p in found[point] if p.start <= f < p.stop), None)
-                if p is not None:
-                    knots.append((f, index[id(p)], pos[f, j]))
-                    break
-        for h in found["heel"]:
-            for t in found["toe"]:
-                if min(h.stop, t.stop) > max(h.start, t.start):
-                    rows.append(({index[id(t)]: 10.0, index[id(h)]: -10.0}, 10.0 * (t.position - h.position)))
+            g = next(k for k in range(first, len(groups)) if any(q.start <= f < q.stop for q in groups[k]))
+            knots.append((f, g, offset[f]))
     knots.sort(key=lambda k: k[0])
-    for (fa, a, xa), (fb, b, xb) in zip(knots, knots[1:]):
+    rows = [({g: 1.0}, np.zeros(3)) for g in range(len(groups))]
+    for (fa, a, va), (fb, b, vb) in zip(knots, knots[1:]):
         gap = max(fb - fa, 0.5)
         if gap < n and a != b:
             w = n / gap
-            rows.append(({a: w, b: -w}, w * (xa - xb)))
-    A = np.zeros((len(rows), len(plants)))
+            rows.append(({a: w, b: -w}, w * (vb - va)))
+    if len(rows) == len(groups):
+        return False
+    A = np.zeros((len(rows), len(groups)))
     y = np.zeros((len(rows), 3))
     for r, (coef, rhs) in enumerate(rows):
         for k, c in coef.items():
             A[r, k] = c
         y[r] = rhs
-    placed = np.linalg.lstsq(A, y, rcond=None)[0]
-    for p, c in zip(plants, placed):
-        p.position = c
+    moves = np.linalg.lstsq(A, y, rcond=None)[0]
+    for group, move in zip(groups, moves):
+        for p in group:
+            p.position = p.position + move
+    return True
 
 
 def _fade(F: int, plants: list[Plant], values: list[np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -330,6 +329,39 @@ def _edge_window(targets: list[tuple[np.ndarray, np.ndarray]], F: int, n: int) -
     return 3 * u ** 2 - 2 * u ** 3
 
 
+def _ankle_targets(found_by_foot: list[dict[str, list[Plant]]], feet: list[Foot], lengths: list[float],
+                   pos: np.ndarray, sk: Skeleton, n: int) -> tuple[list, list, list]:
+    """Per leg: (foot, leg length, per point (fade weight (F,), offset (F, 3))), (ankle target
+    offset (F, 3), planted (F,)), and (F,) the toe held with the heel free.
+
+    The ankle's target offset is the heel's, else the toe's carried rigidly, the foot turned
+    about the ankle so that a held toe meets its constraint."""
+    F = len(pos)
+    legs, targets, held_toe = [], [], []
+    for foot, leg, found in zip(feet, lengths, found_by_foot):
+        pp = {point: _fade(F, found[point], [p.position - pos[p.start:p.stop, j] for p in found[point]], n)
+              for point, j in (("heel", foot.ankle), ("toe", foot.toe))}
+        legs.append((foot, leg, pp))
+        (wh, dh), (wt, dtoe) = pp["heel"], pp["toe"]
+        ankle = pos[:, foot.ankle] + dh + (1 - wh)[:, None] * dtoe
+        # A held toe keeps the ankle one foot-length away from it, unless the heel is held at that frame
+        # (then the heel's constraint stands and the foot turns to the toe's, which _agree made
+        # one foot-length away).
+        toe = pos[:, foot.toe] + dtoe
+        away = ankle - toe
+        foot_len = np.linalg.norm(sk.offsets[foot.toe])
+        on_sphere = toe + foot_len * away / np.maximum(np.linalg.norm(away, axis=1), 1e-12)[:, None]
+        heel_held, toe_held = np.zeros(F, bool), np.zeros(F, bool)
+        for p in found["heel"]:
+            heel_held[p.start:p.stop] = True
+        for p in found["toe"]:
+            toe_held[p.start:p.stop] = True
+        ankle += np.where(heel_held, 0.0, wt)[:, None] * (on_sphere - ankle)
+        targets.append((ankle - pos[:, foot.ankle], heel_held | toe_held))
+        held_toe.append(toe_held & ~heel_held)
+    return legs, targets, held_toe
+
+
 def rotation_change_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(..., 3, 3), (..., 3, 3) -> (...,) degrees of the rotation taking a to b."""
     c = (np.einsum("...ij,...ij->...", a, b) - 1) / 2  # trace(a^T b) = 1 + 2 cos
@@ -345,50 +377,17 @@ def cleanup_footskate(motion: Motion, thresholds: PlantThresholds = PlantThresho
     F, dt, up = motion.n_frames, motion.frame_time, sk.up
     pos, world = motion.forward()
     n_blend = max(1, int(round(thresholds.blend / dt)))
-    plants: list[Plant] = []
-    legs = []
     lengths = [float(np.linalg.norm(sk.offsets[f.knee]) + np.linalg.norm(sk.offsets[f.ankle])) for f in feet]
     found_by_foot = [{point: [Plant(foot.name, point, s, e, pos[s:e, j].mean(axis=0))
                               for s, e in detect_plants(pos[:, j], up, leg, dt, thresholds)]
                       for point, j in (("heel", foot.ankle), ("toe", foot.toe))}
                      for foot, leg in zip(feet, lengths)]
-    _place(found_by_foot, feet, pos, n_blend)
-    for foot, leg, found in zip(feet, lengths, found_by_foot):
+    for foot, found in zip(feet, found_by_foot):
         _agree(found["heel"], found["toe"], float(np.linalg.norm(sk.offsets[foot.toe])))
-        per_point = {}
-        for point, j in (("heel", foot.ankle), ("toe", foot.toe)):
-            plants += found[point]
-            per_point[point] = _fade(F, found[point], [p.position - pos[p.start:p.stop, j] for p in found[point]],
-                                     n_blend)
-        legs.append((foot, leg, per_point))
-    # Ankle targets as offsets from the original ankle: the heel's, else the toe's carried rigidly.
-    targets = []
-    held_toe = []  # per leg (F,) bool: the toe held, the heel free
-    for foot, leg, pp in legs:
-        (wh, dh), (wt, dtoe) = pp["heel"], pp["toe"]
-        ankle = pos[:, foot.ankle] + dh + (1 - wh)[:, None] * dtoe
-        # A held toe keeps the ankle one foot-length away from it, unless the heel is held at that frame
-        # (then the heel's constraint stands and the foot turns to the toe's, which _agree made
-        # one foot-length away).
-        toe = pos[:, foot.toe] + dtoe
-        away = ankle - toe
-        foot_len = np.linalg.norm(sk.offsets[foot.toe])
-        on_sphere = toe + foot_len * away / np.maximum(np.linalg.norm(away, axis=1), 1e-12)[:, None]
-        heel_held = np.zeros(F, bool)
-        for p in plants:
-            if p.foot == foot.name and p.point == "heel":
-                heel_held[p.start:p.stop] = True
-        ankle += np.where(heel_held, 0.0, wt)[:, None] * (on_sphere - ankle)
-        planted = np.zeros(F, bool)
-        toe_only = np.zeros(F, bool)
-        for p in plants:
-            if p.foot == foot.name:
-                planted[p.start:p.stop] = True
-                if p.point == "toe":
-                    toe_only[p.start:p.stop] = True
-        toe_only &= ~heel_held
-        targets.append((ankle - pos[:, foot.ankle], planted))
-        held_toe.append(toe_only)
+    plants = [p for found in found_by_foot for pt in ("heel", "toe") for p in found[pt]]
+    legs, targets, held_toe = _ankle_targets(found_by_foot, feet, lengths, pos, sk, n_blend)
+    if _place(found_by_foot, targets, n_blend):
+        legs, targets, held_toe = _ankle_targets(found_by_foot, feet, lengths, pos, sk, n_blend)
     shift = _carry(targets, F, n_blend)
     # Where legs are held, also move the root so that each keeps the extension (hip to ankle) it
     # had: a nearly straight knee cannot give a millimetre of length without turning far, or at

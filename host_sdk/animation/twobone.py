@@ -10,6 +10,9 @@ import numpy as np
 __all__ = ["rotation_between", "axis_angle", "two_bone", "within_reach_on_sphere"]
 
 
+_NEAR_STRAIGHT = np.radians(3.0)  # a knee bent backwards by less than this counts as straight
+
+
 def _unit(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return v / np.where(n > 0, n, 1.0)
@@ -60,8 +63,15 @@ def two_bone(hip: np.ndarray, knee: np.ndarray, ankle: np.ndarray, target: np.nd
     nn = np.linalg.norm(n, axis=-1)
     ok = nn > 1e-6 * l1 * l2
     axis = np.where(ok[..., None], n / np.where(ok, nn, 1.0)[..., None], _unit(hinge))
-    # Turning the shin by +x about thigh x shin closes the interior angle by x.
-    bend = axis_angle(axis, (now - want) * bend_weight)
+    # Turning the shin by +x about thigh x shin closes the interior angle by x. A knee a little
+    # past straight (its bend against the hinge, as noise near full extension makes it) that
+    # must bend bends forwards, through straight, as a knee does: else the knee would flip
+    # sides between frames as the noise does.
+    turn = now - want
+    back = ok & (np.sum(n * hinge, axis=-1) < 0) & (want < now - 1e-6) & (now > np.pi - _NEAR_STRAIGHT)
+    axis = np.where(back[..., None], -axis, axis)
+    turn = np.where(back, 2 * np.pi - now - want, turn)
+    bend = axis_angle(axis, turn * bend_weight)
     new_ankle = knee + np.einsum("fab,fb->fa", bend, shin)
     swing = rotation_between(new_ankle - hip, target - hip)
     return swing, bend
