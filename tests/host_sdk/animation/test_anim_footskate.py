@@ -117,6 +117,21 @@ def test_two_bone_reaches_every_reachable_target():
     np.testing.assert_allclose(np.linalg.norm(new_knee - hip, axis=1), 0.42)  # bones keep their lengths
 
 
+def test_two_bone_bends_a_knee_just_past_straight_forwards():
+    # Thigh down -Y, the knee's hinge +X (flexion turns the shin about +X); the shin 1 degree past
+    # straight. Asked to shorten the leg, the knee must bend forwards, not further backwards.
+    hip, knee = np.zeros((1, 3)), np.array([[0.0, -0.42, 0.0]])
+    a = np.radians(1.0)
+    ankle = knee + 0.40 * np.array([[0.0, -np.cos(a), np.sin(a)]])
+    target = hip + 0.75 * (ankle - hip) / np.linalg.norm(ankle - hip)
+    hinge = np.array([[1.0, 0.0, 0.0]])
+    swing, bend = two_bone(hip, knee, ankle, target, hinge)
+    new_knee = hip + np.einsum("fab,fb->fa", swing, knee - hip)
+    new_ankle = new_knee + np.einsum("fab,fb->fa", swing @ bend, ankle - knee)
+    np.testing.assert_allclose(new_ankle, target, atol=1e-9)
+    assert np.dot(np.cross(new_knee - hip, new_ankle - new_knee)[0], hinge[0]) > 0  # flexed about the hinge
+
+
 def test_within_reach_on_sphere_turns_the_foot_just_far_enough():
     rng = np.random.default_rng(2)
     F = 400
