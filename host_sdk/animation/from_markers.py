@@ -82,6 +82,9 @@ def solve_markers(markers: Markers3D, subject: Subject) -> tuple[Motion, np.ndar
         raise AnimationError(f"skeleton up axis {'XYZ'[up]}: the solve takes a Y-up or Z-up skeleton")
     to_skeleton = WORLD_TO_BVH if up == 1 else None
     motion, rms = solve(subject.skeleton, subject.markerset, markers, to_skeleton)
+    if not np.isfinite(rms).any():
+        raise AnimationError(f"none of the {markers.n_frames} frames shows 3 or more of the marker set's markers: "
+                             "nothing to solve; give markers labelled as the marker set names them")
     log.info("solved %d frames: marker RMS median %.2f mm, worst %.2f mm", motion.n_frames,
              1e3 * np.nanmedian(rms), 1e3 * np.nanmax(rms))
     return motion, rms

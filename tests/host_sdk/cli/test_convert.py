@@ -166,6 +166,20 @@ def test_bvh_byte_flips_are_bvh_errors_or_reads(walk, tmp_path):
             assert np.isfinite(m.xyz).all()
 
 
+@pytest.mark.parametrize("frames, xyz", [(0, 0.0), (5, np.nan)], ids=["no-frames", "no-marker-seen"])
+def test_markers_with_nothing_to_solve_are_one_line(frames, xyz, tmp_path, capsys):
+    from host_sdk.io.markerfile import write_markers
+    from host_sdk.markers import Markers3D
+    from host_sdk.recon.markerset import load_markerset
+
+    labels = list(load_markerset("plug-in-gait-39").labels)
+    write_markers(tmp_path / "m.trc", Markers3D(labels, np.full((frames, len(labels), 3), xyz), 120.0))
+    assert main(["convert", str(tmp_path / "m.trc"), str(tmp_path / "m.bvh"), "--markerset", "plug-in-gait-39"]) == 1
+    err = capsys.readouterr().err
+    assert "nothing to solve" in err and err.count("\n") == 1
+    assert not (tmp_path / "m.bvh").exists()
+
+
 def test_markers_made_from_a_bvh_convert_back_to_its_joints(walk, tmp_path, capsys):
     """Plug-in-Gait markers on half a second of CMU 131_01 (hw_mocks' scene: the clip's joints
     known) -> C3D -> `convert OUT.bvh --skeleton walk.bvh --markerset SET.toml`: the written
