@@ -27,7 +27,7 @@ from .errors import ReconError
 from .labels import kabsch
 from .markerset import MarkerSet
 
-__all__ = ["fill_gaps", "gaps", "smooth", "GapReport"]
+__all__ = ["fill_gaps", "gaps", "smooth", "check_cutoff", "GapReport"]
 
 
 @dataclasses.dataclass
@@ -140,12 +140,18 @@ def fill_gaps(markers: Markers3D, markerset: MarkerSet | None = None, max_spline
     return out, rep
 
 
-def smooth(markers: Markers3D, cutoff_hz: float, order: int = 2) -> Markers3D:
-    """Zero-phase low-pass at cutoff_hz (Butterworth of order, forward and back) over each run of samples."""
-    nyq = 0.5 * markers.rate_hz
+def check_cutoff(cutoff_hz: float, rate_hz: float) -> None:
+    """ReconError unless 0 < cutoff_hz < rate_hz / 2 (checked before a take is processed, too)."""
+    nyq = 0.5 * rate_hz
     if not (np.isfinite(cutoff_hz) and 0 < cutoff_hz < nyq):
         raise ReconError(f"smoothing cut-off {cutoff_hz} Hz must be above 0 and below half the frame rate "
                          f"({nyq:g} Hz)")
+
+
+def smooth(markers: Markers3D, cutoff_hz: float, order: int = 2) -> Markers3D:
+    """Zero-phase low-pass at cutoff_hz (Butterworth of order, forward and back) over each run of samples."""
+    check_cutoff(cutoff_hz, markers.rate_hz)
+    nyq = 0.5 * markers.rate_hz
     b, a = butter(order, cutoff_hz / nyq)
     pad = 3 * max(len(a), len(b))
     xyz = markers.xyz.copy()

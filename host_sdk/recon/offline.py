@@ -23,7 +23,7 @@ from host_sdk.io.atomic import atomic_write_bytes
 from host_sdk.markers import Markers3D
 
 from .errors import ReconError
-from .gapfill import GapReport, fill_gaps, smooth
+from .gapfill import GapReport, check_cutoff, fill_gaps, smooth
 from .correspondence import CorrespondParams
 from .markerset import MarkerSet
 from .reconstruct import FrameResult, Reconstructor, check_cameras
@@ -118,6 +118,8 @@ def process_take(take, calibration: Calibration, markerset: MarkerSet | str | No
     """
     check_cameras(list(take.cameras), list(calibration.cameras), f"take {take.path}")
     rate = rate_hz or _take_rate(take)
+    if cutoff_hz is not None:
+        check_cutoff(cutoff_hz, rate)  # before the work, not after it
     recon = Reconstructor(calibration, markerset, rate_hz=rate, correspond_params=correspond_params)
     results = process_framesets(take.framesets(images=False), recon, progress)
     if not results:

@@ -127,3 +127,15 @@ def test_outlier_px_reaches_the_triangulation(files, capsys):
         seen[px] = (views.sum(), json.loads(so)["mean_residual_mm"])
     assert seen["2.5"][0] > seen["0.25"][0]
     assert seen["2.5"][1] > seen["0.25"][1]
+
+
+def test_a_cutoff_at_or_above_half_the_rate_stops_before_the_work(files, capsys, monkeypatch):
+    d, take, cal = files
+    import host_sdk.recon.offline as offline
+
+    def never(*a, **k):
+        raise AssertionError("the take was processed before the cut-off was checked")
+
+    monkeypatch.setattr(offline, "process_framesets", never)
+    rc, _, err = run(capsys, "process", take, "--calibration", cal, "--out", str(d / "x.npz"), "--cutoff-hz", "5000")
+    assert rc == 1 and err.count("\n") == 1 and "below half the frame rate" in err
