@@ -90,8 +90,11 @@ def run_anipose(obs: np.ndarray, start, limit_s: float = 0.0) -> tuple[float, li
     group = anipose_group(start)
     p2ds = obs.reshape(C, -1, 2)
 
+    armed = [True]
+
     def stop(*_):
-        raise TimeLimit
+        if armed[0]:
+            raise TimeLimit
 
     old = signal.signal(signal.SIGALRM, stop)
     t0 = time.perf_counter()
@@ -102,6 +105,7 @@ def run_anipose(obs: np.ndarray, start, limit_s: float = 0.0) -> tuple[float, li
     except TimeLimit:
         return time.perf_counter() - t0, None
     finally:
+        armed[0] = False  # a repeat alarm landing here (before the timer is off) must not escape
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, old)
     dt = time.perf_counter() - t0
