@@ -1,4 +1,4 @@
-"""Multi-view linear (DLT) triangulation, vectorised over points, with a weak-baseline warning.
+"""Multi-view linear (DLT) triangulation, compiled over points (dlt_kernel), with a weak-baseline warning.
 
 Observations are per camera and per point, NaN where a camera did not see the point. The DLT runs
 on undistorted normalised coordinates (so distortion is handled by OpenCV's inverse model and the
@@ -14,6 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from .camera import CameraModel
+from .dlt_kernel import dlt_points, widest_ray_angles
 from .errors import GeometryError
 
 __all__ = ["Triangulation", "triangulate", "normalized_observations", "ray_angles"]
@@ -59,19 +60,8 @@ def normalized_observations(obs: np.ndarray, cameras: Sequence[CameraModel]) -> 
 
 def ray_angles(xn: np.ndarray, cameras: Sequence[CameraModel]) -> np.ndarray:
     """(C, N, 2) normalised observations -> (N,) largest angle (degrees) between two observing rays."""
-    C, N = xn.shape[:2]
-    rays = np.concatenate([xn, np.ones((C, N, 1))], axis=2)
-    # rays in world orientation: R^T [x, y, 1]
-    rays = np.einsum("cji,cnj->cni", np.stack([cam.R for cam in cameras]), rays)
-    rays /= np.linalg.norm(rays, axis=2, keepdims=True)
-    rays = np.where(np.isfinite(rays), rays, np.nan)
-    best = np.zeros(N)
-    for a in range(C):
-        for b in range(a + 1, C):
-            cosab = np.clip(np.sum(rays[a] * rays[b], axis=1), -1.0, 1.0)
-            ang = np.degrees(np.arccos(cosab))
-            best = np.fmax(best, ang)
-    return best
+    R = np.ascontiguousarray(np.stack([cam.R for cam in cameras]), dtype=float)
+    return widest_ray_angles(np.ascontiguousarray(xn, dtype=float), R)
 
 
 def triangulate(obs: np.ndarray, cameras: Sequence[CameraModel], normalized: bool = False,
@@ -88,21 +78,12 @@ def triangulate(obs: np.ndarray, cameras: Sequence[CameraModel], normalized: boo
     xn = obs if normalized else normalized_observations(obs, cameras)
     C, N = xn.shape[:2]
     seen = np.all(np.isfinite(xn), axis=2)                      # (C, N)
-    Rt = np.stack([np.hstack([cam.R, cam.t[:, None]]) for cam in cameras])    # (C, 3, 4)
-    x = np.where(seen, xn[..., 0], 0.0)[..., None]
-    y = np.where(seen, xn[..., 1], 0.0)[..., None]
-    rows_x = x * Rt[:, None, 2, :] - Rt[:, None, 0, :]          # (C, N, 4)
-    rows_y = y * Rt[:, None, 2, :] - Rt[:, None, 1, :]
-    A = np.concatenate([rows_x, rows_y], axis=0) * np.concatenate([seen, seen])[..., None]
-    A = A.transpose(1, 0, 2)                                    # (N, 2C, 4)
     n_views = seen.sum(axis=0)
-    points = np.full((N, 3), np.nan)
     ok = n_views >= min_views
-    if ok.any():
-        _, _, vt = np.linalg.svd(A[ok], full_matrices=False)
-        Xh = vt[:, -1, :]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            points[ok] = Xh[:, :3] / Xh[:, 3:4]
+    R = np.ascontiguousarray(np.stack([cam.R for cam in cameras]), dtype=float)
+    t = np.ascontiguousarray(np.stack([cam.t for cam in cameras]), dtype=float)
+    xn = np.ascontiguousarray(xn, dtype=float)
+    points = dlt_points(xn, R, t, int(min_views))
     residuals = np.full((C, N), np.nan)
     for c, cam in enumerate(cameras):
         m = seen[c] & ok
@@ -115,7 +96,7 @@ def triangulate(obs: np.ndarray, cameras: Sequence[CameraModel], normalized: boo
             residuals[c, m] = np.linalg.norm(d, axis=1) * cam.K[0, 0]
         else:
             residuals[c, m] = np.linalg.norm(cam.project(points[m]) - obs[c, m], axis=1)
-    angle = ray_angles(xn, cameras)
+    angle = widest_ray_angles(xn, R)
     weak = ok & (angle < min_angle_deg)
     if weak.any():
         log.warning("triangulate: %d of %d points have rays less than %.1f deg apart (baseline too small "

@@ -18,6 +18,8 @@ import math
 import numba
 import numpy as np
 
+from host_sdk.geometry.dlt_kernel import project_one  # the one compiled projection, shared with geometry
+
 __all__ = ["undistort_kernel", "project_kernel", "triangulate_kernel", "JIT"]
 
 JIT = dict(cache=True, nogil=True, error_model="numpy")
@@ -107,22 +109,6 @@ def undistort_kernel(uv, start, K, dist):
     """(D, 2) distorted pixels, camera c's rows start[c]..start[c+1]-1 -> (D, 2) undistorted
     normalised (NaN kept). Newton's method on the forward model, from one fixed-point step."""
     return (_undistort_parallel if len(uv) >= _PARALLEL else _undistort_serial)(uv, start, K, dist)
-
-
-@numba.njit(**JIT)
-def project_one(X0, X1, X2, K, d, R, t, c):
-    """World point -> camera c's distorted pixel; NaN behind it. Branch-free, so that a loop of
-    it over points runs on the vector units."""
-    zc = R[c, 2, 0] * X0 + R[c, 2, 1] * X1 + R[c, 2, 2] * X2 + t[c, 2]
-    iz = 1.0 / zc if zc > 1e-6 else np.nan
-    x = (R[c, 0, 0] * X0 + R[c, 0, 1] * X1 + R[c, 0, 2] * X2 + t[c, 0]) * iz
-    y = (R[c, 1, 0] * X0 + R[c, 1, 1] * X1 + R[c, 1, 2] * X2 + t[c, 1]) * iz
-    k1, k2, p1, p2, k3 = d[c, 0], d[c, 1], d[c, 2], d[c, 3], d[c, 4]
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return K[c, 0, 0] * xd + K[c, 0, 1] * yd + K[c, 0, 2], K[c, 1, 1] * yd + K[c, 1, 2]
 
 
 @numba.njit(**JIT)
