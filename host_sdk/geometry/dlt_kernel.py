@@ -14,7 +14,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["project_one", "dlt_points", "widest_ray_angles"]
+__all__ = ["project_one", "dlt_points", "widest_ray_angles", "widest_angle"]
 
 JIT = dict(cache=True, nogil=True, error_model="numpy")
 _INVERSE_STEPS = 3  # each shrinks the error by (lambda_1 + eps) / lambda_2, far below 1e-6 for any real baseline
@@ -129,12 +129,18 @@ def widest_ray_angles(xn, R):
             inv_n = 1.0 / math.sqrt(x * x + y * y + 1.0)
             for j in range(3):  # R^T [x, y, 1], unit: the ray in world axes
                 rays[c, j] = (R[c, 0, j] * x + R[c, 1, j] * y + R[c, 2, j]) * inv_n
-        best = 1.0
-        for p in range(C):
-            if not seen[p]:
-                continue
-            for q in range(p + 1, C):
-                if seen[q]:
-                    best = min(best, rays[p, 0] * rays[q, 0] + rays[p, 1] * rays[q, 1] + rays[p, 2] * rays[q, 2])
-        out[i] = math.degrees(math.acos(min(1.0, max(-1.0, best))))
+        out[i] = widest_angle(rays, seen)
     return out
+
+
+@numba.njit(**JIT)
+def widest_angle(rays, seen):
+    """(C, 3) unit rays, (C,) bool -> the largest angle (degrees) between two seen rays, 0 with fewer."""
+    best = 1.0
+    for p in range(rays.shape[0]):
+        if not seen[p]:
+            continue
+        for q in range(p + 1, rays.shape[0]):
+            if seen[q]:
+                best = min(best, rays[p, 0] * rays[q, 0] + rays[p, 1] * rays[q, 1] + rays[p, 2] * rays[q, 2])
+    return math.degrees(math.acos(min(1.0, max(-1.0, best))))

@@ -18,7 +18,7 @@ import math
 import numba
 import numpy as np
 
-from host_sdk.geometry.dlt_kernel import project_one  # the one compiled projection, shared with geometry
+from host_sdk.geometry.dlt_kernel import project_one, widest_angle  # shared with geometry's triangulate
 
 __all__ = ["undistort_kernel", "project_kernel", "triangulate_kernel", "JIT"]
 
@@ -293,15 +293,8 @@ def _triangulate_range(lo, hi, uv, xn, K, dist, R, t, min_views, max_px, points,
             s += (cx * cx + cy * cy + cz * cz) / (dn * dn)
             for j in range(3):
                 rays[a, j] = (R[a, 0, j] * dx + R[a, 1, j] * dy + R[a, 2, j]) / dn
-        best_cos = 1.0
-        for a in range(C):
-            if not use[a]:
-                continue
-            for b in range(a + 1, C):
-                if use[b]:
-                    best_cos = min(best_cos, rays[a, 0] * rays[b, 0] + rays[a, 1] * rays[b, 1] + rays[a, 2] * rays[b, 2])
         ray_m[i] = math.sqrt(max(s, 0.0) / n)
-        angle[i] = math.degrees(math.acos(min(1.0, max(-1.0, best_cos))))
+        angle[i] = widest_angle(rays, use)
 
 
 _B = 128  # points per block: the block's scratch (rays (C, 3, B), sums (10, B)) stays in L1
