@@ -5,7 +5,8 @@ triangulation, 3D tracks and labels on pre-rendered framesets of the simulated r
 so that only our work is timed. Each frameset goes through the tracked detector of every camera
 (``RigDetector``; the cameras on a pool of as many threads as the machine has cores, as the grab
 threads run it) and then ``Reconstructor`` on this thread, as ``Capture(detector=...,
-reconstructor=...)`` does. The peer is the physical limit: the strobe period. Printed: the
+reconstructor=...)`` does. The peer is the physical limit: the strobe period, and beside it the floor of
+reading every pixel once (a memory-bandwidth bound) on the same threads. Printed: the
 real-time factor (strobe period x framesets / wall time; >= 1 keeps up), the frameset -> labelled
 Markers3D latency p50 / p99, and each stage's share of the work (CPU time summed over threads).
 
@@ -81,6 +82,13 @@ def main(argv=None) -> int:
     det = RigDetector()
     run(frames[:30], det, Reconstructor(cams, "plug-in-gait-39", rate_hz=args.rate), det)
 
+    # the physical floor of any detector: reading every pixel once (one vectorised max per image, on the
+    # same threads), a memory-bandwidth bound of cameras x pixels x rate bytes/s
+    t_floor = time.perf_counter()
+    for fs in frames:
+        list(pool.map(lambda f: f.image.max(), fs))
+    floor = time.perf_counter() - t_floor
+
     clock = Clock()
     det, recon = RigDetector(), Reconstructor(cams, "plug-in-gait-39", rate_hz=args.rate)
     recon.labeller.update = clock.wrap("labels", recon.labeller.update)
@@ -117,6 +125,9 @@ def main(argv=None) -> int:
           f"({labelled / args.frames:.1f} per frameset)")
     print(f"real-time factor: {args.frames * period / wall:.2f} (wall {wall:.2f} s for {args.frames * period:.2f} s "
           f"of capture; goal >= 1)")
+    px = sum(f.image.size for f in frames[0])
+    print(f"floor, reading every pixel once ({px * args.rate / 1e9:.2f} GB/s at {args.rate:g} Hz): real-time factor "
+          f"{args.frames * period / floor:.2f}; the chain takes {wall / floor:.1f}x the floor")
     print(f"frameset -> labelled Markers3D latency: p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} "
           f"ms, max {lat.max():.2f} ms (goal p99 <= 2 ms; the strobe period is {1e3 * period:.2f} ms)")
     total = sum(t.values())
