@@ -8,7 +8,7 @@ bytes (``take_output``) and with commands for the hardware (``take_commands``).
 Commands are tuples:
 
     ("start", config, at_us)   start strobing with config (dict) at board time at_us (0 = now)
-    ("stop",)                  stop strobing now
+    ("stop",)                  stop strobing now (STOP, or the watchdog)
     ("stop", "count")          a count run made its last edge: stop once that pulse has ended
     ("reset",)                 the host asked for a reset; stop, clear outputs
 
@@ -23,6 +23,9 @@ FW_VERSION = (0, 1, 0)
 # go faster, but the strobe event stream and the cameras cannot.
 MIN_PERIOD_NS = 20000
 MIN_PULSE_NS = 1000
+# The watchdog: a run with no well-formed message from the host for this long is stopped, as
+# by a STOP (PROTOCOL.md section 7). The host keeps it alive with a PING or any request.
+WATCHDOG_US = 2000000
 
 
 class WrapExtender:
@@ -61,7 +64,8 @@ class BoardCore:
     """Protocol handling, strobe bookkeeping and event batching for one board."""
 
     def __init__(self, board_id=b"mocap-rig", channels=P.MAX_CHANNELS, clock_hz=125000000,
-                 max_events=2048, max_output=4096, batch_latency_us=1000, clock=None, validate=None):
+                 max_events=2048, max_output=4096, batch_latency_us=1000, clock=None, validate=None,
+                 watchdog_us=WATCHDOG_US, halt=None):
         self.board_id = board_id if isinstance(board_id, bytes) else board_id.encode()
         self.channels = channels
         self.clock_hz = clock_hz
@@ -72,6 +76,13 @@ class BoardCore:
         # optional validate(config) -> None or a reason: what this hardware cannot run
         # (e.g. PIO cycle limits) is refused at CONFIGURE rather than failing at START.
         self.validate = validate
+        self.watchdog_us = watchdog_us  # 0: no watchdog
+        # optional halt(): stop the strobe lines now and report, through strobe(), every edge
+        # they made up to then. Called when the core ends a run (STOP, the watchdog) before
+        # it flushes the run's events, so that none made before the stop is left out.
+        self.halt = halt
+        self.watchdog_stops = 0  # runs the watchdog ended, since boot
+        self.last_rx_us = 0  # board time of the host's last well-formed message
         self._decoder = P.Decoder()
         self._boot_us = None
         self._now_us = 0
@@ -99,6 +110,7 @@ class BoardCore:
         for item in self._decoder.feed_items(data):
             if isinstance(item, P.Message):
                 self.rx_frames += 1
+                self.last_rx_us = now_us
                 self._handle(item, now_us)
             else:
                 self._on_bad_frame(item)
@@ -138,8 +150,12 @@ class BoardCore:
             self._flush_events()
 
     def tick(self, now_us):
-        """Time passes: send strobe batches that are full or old enough."""
+        """Time passes: the watchdog; send strobe batches that are full or old enough."""
         self._advance(now_us)
+        if (self.state != P.STATE_IDLE and self.watchdog_us
+                and now_us - self.last_rx_us >= self.watchdog_us):
+            self.watchdog_stops += 1
+            self._end_run()
         if self.pending:
             full = len(self.pending) >= P.MAX_STROBE_BATCH
             old = now_us - self.pending[0][1] >= self.batch_latency_us
@@ -224,8 +240,7 @@ class BoardCore:
             self._start(msg, now_us)
         elif op == P.STOP:
             if self.state != P.STATE_IDLE:
-                self._commands.append(("stop",))
-                self.state = P.STATE_IDLE
+                self._end_run()
             self._flush_events(True)  # every event of the run precedes the ACK
             self._ack(msg)
         elif op == P.PING:
@@ -239,6 +254,13 @@ class BoardCore:
             self._ack(msg)
         else:
             self._nack(op, msg.req, P.ERR_UNKNOWN_OPCODE, "%s is not a host request" % msg.name)
+
+    def _end_run(self):
+        """Stop the run now (STOP, the watchdog); its edges made so far are still its own."""
+        if self.halt is not None:
+            self.halt()
+        self._commands.append(("stop",))
+        self.state = P.STATE_IDLE
 
     def status_fields(self):
         uptime = self._now_us - self._boot_us if self._boot_us is not None else 0

@@ -157,12 +157,14 @@ class MockTriggerBoard:
     usb_serial: the USB serial number string; start_us: board clock at creation;
     link_jitter_us: extra USB latency, uniform in [0, link_jitter_us], on each chunk each way
     (order kept), on top of the pty's own.
+    watchdog_us: the core's watchdog (firmware_proto.core.WATCHDOG_US, as on the board; 0 off).
     Inspect ``core`` (the live BoardCore) and ``clock`` (its SimClock); inject ``faults``.
     """
 
     def __init__(self, ppm: float = 0.0, jitter_us: float = 0.0, seed: int | None = None,
                  board_id: str = "sim-0001", channels: int = P.MAX_CHANNELS, usb_serial: str = "SIM0001",
-                 *, start_us: int = DEFAULT_START_US, link_jitter_us: float = 0.0) -> None:
+                 *, start_us: int = DEFAULT_START_US, link_jitter_us: float = 0.0,
+                 watchdog_us: int = fw_core.WATCHDOG_US) -> None:
         if jitter_us < 0:
             raise ValueError(f"jitter_us must be >= 0, got {jitter_us}")
         if not 1 <= channels <= P.MAX_CHANNELS:
@@ -172,6 +174,9 @@ class MockTriggerBoard:
         self.usb_serial = usb_serial
         self.seed = seed
         self.clock = SimClock(ppm=ppm, start_us=start_us)
+        if watchdog_us < 0:
+            raise ValueError(f"watchdog_us must be >= 0, got {watchdog_us}")
+        self.watchdog_us = watchdog_us
         self.core = self._new_core()
         # Separate streams, so that turning a fault on does not change the jitter sequence.
         self._strobes = StrobeGen(jitter_us, random.Random(None if seed is None else f"jitter-{seed}"))
@@ -196,7 +201,8 @@ class MockTriggerBoard:
         self._closed = False
 
     def _new_core(self) -> fw_core.BoardCore:
-        return fw_core.BoardCore(board_id=self.board_id, channels=self.channels, clock=self.clock)
+        return fw_core.BoardCore(board_id=self.board_id, channels=self.channels, clock=self.clock,
+                                 watchdog_us=self.watchdog_us)
 
     # ------------------------------------------------------------ public interface
 

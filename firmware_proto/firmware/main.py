@@ -224,16 +224,24 @@ def serve(link, strober, panel):
     def now():
         return ext.extend(time.ticks_us())
 
+    run = None
+
+    def halt():
+        # The core ends the run (STOP, or its watchdog) and is about to send the run's last
+        # events: the lines stop first, and every edge they made reaches it before that.
+        if run is not None and run.fired:
+            strober.stop()
+            collect_edges(run, core, strober, ext, panel)
+
     core = C.BoardCore(board_id=b"mocap-rig-" + binascii.hexlify(machine.unique_id()),
                        channels=strober.channels, clock_hz=machine.freq(), clock=now,
-                       validate=lambda cfg: check(cfg, strober.channels))
+                       validate=lambda cfg: check(cfg, strober.channels), halt=halt)
     core.announce()
     try:
         led = machine.Pin("LED", machine.Pin.OUT)
     except (TypeError, ValueError):
         led = None
     bootsel = getattr(rp2, "bootsel_button", None)  # absent from older MicroPython
-    run = None
     lit = False
     next_poll = time.ticks_ms()
     while True:

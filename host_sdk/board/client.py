@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator, NamedTuple
 
 from firmware_proto import protocol as P
-from firmware_proto.core import WrapExtender
+from firmware_proto.core import WATCHDOG_US, WrapExtender
 from sync.types import Strobe
 
 from .errors import (BoardBusy, BoardConfigError, BoardDisconnected, BoardError, BoardNack, BoardTimeout,
@@ -32,6 +32,11 @@ from .limits import check_strobe_timing
 from .transports import Transport, open_transport
 
 log = logging.getLogger(__name__)
+
+# The board stops a run on its own when it hears nothing from its host for core.WATCHDOG_US
+# (PROTOCOL.md section 7); while a run this client started goes on, it sends a PING whenever
+# nothing else went to the board for a quarter of that, so a slow consumer never trips it.
+KEEPALIVE_S = WATCHDOG_US / 4e6
 
 
 @dataclass(frozen=True)
@@ -133,6 +138,11 @@ class TriggerBoard:
         self._error: BoardError | None = None
         self._closing = False
         self._started = False  # this client started a run it has not stopped: close() stops it
+        self._write_lock = threading.Lock()  # one frame at a time: the keep-alive writes too
+        self._last_tx = time.monotonic()
+        self._keepalive_reqs: set[int] = set()  # PINGs sent to feed the watchdog; their PONGs are dropped
+        self._keepalive: threading.Thread | None = None
+        self._keepalive_wake = threading.Event()
         self.config: dict | None = None
         self.info: BoardInfo | None = None
         self._reader = threading.Thread(target=self._read_loop, name=f"board-reader {transport.description}", daemon=True)
@@ -209,6 +219,7 @@ class TriggerBoard:
         # The run's sequence state is reset by the reader thread when START's ACK arrives:
         # strobes of the last run that precede the ACK still count to the last run.
         self._started = True  # set first: a START whose ACK is lost may still have taken effect
+        self._start_keepalive()
         try:
             self._request("START", retry=False, at_us=at_board_us or 0)
         except BoardTimeout:
@@ -220,6 +231,7 @@ class TriggerBoard:
         """Stop strobing. Every strobe of the run has arrived when this returns."""
         self._request("STOP")
         self._started = False
+        self._keepalive_wake.set()
         with self._lock:
             self._push(_END_OF_RUN)
 
@@ -332,6 +344,38 @@ class TriggerBoard:
 
     # ---------------------------------------------------------------- plumbing
 
+    def _write(self, frame: bytes) -> None:
+        with self._write_lock:
+            self.transport.write(frame)
+            self._last_tx = time.monotonic()
+
+    def _start_keepalive(self) -> None:
+        if self._keepalive is None or not self._keepalive.is_alive():
+            self._keepalive_wake.clear()
+            self._keepalive = threading.Thread(target=self._keep_alive, daemon=True,
+                                               name=f"board-keepalive {self.transport.description}")
+            self._keepalive.start()
+
+    def _keep_alive(self) -> None:
+        """While this client's run goes on, a PING whenever the board has heard nothing for KEEPALIVE_S.
+
+        Sent without waiting for its PONG: a slow or stalled board must not hold up the next one.
+        """
+        while self._started and not self._closing and self._error is None:
+            idle = time.monotonic() - self._last_tx
+            if idle < KEEPALIVE_S:
+                if self._keepalive_wake.wait(KEEPALIVE_S - idle):
+                    self._keepalive_wake.clear()  # stop() or close(): the loop's test decides
+                continue
+            with self._lock:
+                req = next(self._req_ids)
+                self._keepalive_reqs.add(req)
+            try:
+                self._write(P.encode(P.Message(P.PING, req, host_time=time.monotonic_ns())))
+            except BoardDisconnected as exc:
+                self._fail(exc)
+                return
+
     def _exchange(self, name: str, retry: bool = True, **fields) -> _Waiter:
         spec = P.SPEC_BY_NAME[name]
         attempts = 1 + (self.retries if retry else 0)
@@ -342,12 +386,13 @@ class TriggerBoard:
                     raise self._error
                 req = next(self._req_ids)
                 self._waiters[req] = waiter
+                self._keepalive_reqs.discard(req)  # an id cycled round since a keep-alive PING took it
             frame = P.encode(P.Message(spec.opcode, req, **fields))
             try:
                 # Stamped after encoding, just before the bytes leave: a ping's two legs
                 # then hold the same kind of work, which keeps the offset estimate unbiased.
                 waiter.t_sent_ns = time.monotonic_ns()
-                self.transport.write(frame)
+                self._write(frame)
             except BoardDisconnected as exc:
                 self._fail(exc)
                 raise
@@ -399,6 +444,9 @@ class TriggerBoard:
         if m.req:
             with self._lock:
                 waiter = self._waiters.get(m.req)
+                if waiter is None and m.opcode == P.PONG and m.req in self._keepalive_reqs:
+                    self._keepalive_reqs.discard(m.req)
+                    return
             if waiter is not None:
                 if m.opcode == P.ACK and m.op == P.START:
                     self._new_run()
@@ -498,6 +546,9 @@ class TriggerBoard:
                 log.warning("%s: could not stop the board on closing (%s); it stops on its own watchdog",
                             self.transport.description, exc)
         self._closing = True
+        self._keepalive_wake.set()
+        if self._keepalive is not None and threading.current_thread() is not self._keepalive:
+            self._keepalive.join(timeout=2.0)
         self.transport.close()
         if self._reader.is_alive() and threading.current_thread() is not self._reader:
             self._reader.join(timeout=2.0)

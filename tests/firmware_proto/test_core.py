@@ -548,7 +548,7 @@ def test_once_idle_the_rest_goes_out_at_the_next_tick_however_young(mode):
 
 
 def test_event_queue_is_bounded_and_losses_are_counted_and_visible_as_gaps():
-    s = started(max_events=100, max_output=600)
+    s = started(max_events=100, max_output=600, watchdog_us=0)  # 10 s of strobes and no host traffic
     total = 1000
     t = s.now + 1
     for k in range(total):
@@ -711,3 +711,78 @@ def test_hardware_validation_refuses_at_configure():
     nack, ack = d.feed(core.take_output())
     assert (nack.name, nack.code, nack.reason) == ("NACK", P.ERR_BAD_VALUE, b"pulse too close to the period")
     assert (ack.name, ack.req) == ("ACK", 2) and core.config["pulse_ns"] == 100000
+
+
+# ---------------------------------------------------------------- the watchdog
+
+
+@pytest.mark.parametrize("state", ["armed", "running"])
+def test_watchdog_stops_a_run_whose_host_fell_silent(state):
+    s = session_in(state)
+    last_rx = s.now  # START (and the strobe of "running") came at s.now
+    s.core.tick(last_rx + C.WATCHDOG_US - 1)
+    assert s.core.state == STATE_VALUE[state] and s.core.take_commands() == []
+    s.core.tick(last_rx + C.WATCHDOG_US)
+    assert s.core.state == P.STATE_IDLE and s.core.take_commands() == [("stop",)]
+    assert s.core.watchdog_stops == 1
+    # The run's events went out as at a STOP; a host that comes back finds the board idle.
+    assert strobe_events(s.read()) == ([(0, s.now + 10)] if state == "running" else [])
+    assert s.status().state == P.STATE_IDLE
+
+
+@pytest.mark.parametrize("request_", [("PING", dict(host_time=5)), ("GET_STATUS", {}), ("HELLO", dict(major=1, minor=0))])
+def test_any_request_keeps_the_run_alive(request_):
+    name, fields = request_
+    s = started()
+    t0 = s.now
+    for k in range(1, 10):  # 9 requests, each within the timeout of the last: 4.5 timeouts in all
+        s.now = t0 + k * C.WATCHDOG_US // 2
+        s.strobes(1)
+        s.core.tick(s.now)
+        s.send(name, 10 + k, **fields)
+        assert s.core.state == P.STATE_RUNNING
+    assert s.core.take_commands() == [] and s.core.watchdog_stops == 0
+
+
+def test_garbage_and_bare_delimiters_do_not_feed_the_watchdog():
+    s = started()
+    t0 = s.now
+    s.send_raw(b"\x00\x00" + bytes(range(1, 200)) + b"\x00", now=t0 + C.WATCHDOG_US // 2)
+    s.core.tick(t0 + C.WATCHDOG_US)
+    assert s.core.state == P.STATE_IDLE and s.core.take_commands() == [("stop",)]
+
+
+def test_watchdog_leaves_an_idle_board_and_can_be_turned_off():
+    s = session_in("idle")
+    s.core.tick(s.now + 100 * C.WATCHDOG_US)
+    assert s.core.take_commands() == [] and s.core.watchdog_stops == 0
+    s = started(watchdog_us=0)
+    s.core.tick(s.now + 100 * C.WATCHDOG_US)
+    assert s.core.state == P.STATE_ARMED
+
+
+@pytest.mark.parametrize("how", ["stop", "watchdog"])
+def test_halt_reports_the_edges_made_before_the_lines_stopped(how):
+    """The hardware's halt() runs before the run's last events go: an edge it reports then is
+    sent (before STOP's ACK), not dropped as an edge after the stop."""
+    calls = []
+
+    def halt():
+        calls.append(s.core.state)
+        s.core.strobe(s.now)  # the edge the lines made while the STOP was on its way
+
+    s = started(halt=halt)
+    first = s.strobes(3, t0=s.now + 1)
+    s.read()
+    s.now += 5
+    if how == "stop":
+        out = s.send("STOP", 8)
+        assert_ack(out[-1], P.STOP, 8)
+        out = out[:-1]
+    else:
+        s.core.tick(first[-1] + C.WATCHDOG_US)  # the last message was START, before the strobes
+        s.now = first[-1] + C.WATCHDOG_US
+        out = s.read()
+    assert calls == [P.STATE_RUNNING]
+    assert [seq for seq, _ in strobe_events(out)] == [0, 1, 2, 3]
+    assert s.core.take_commands() == [("stop",)] and s.core.state == P.STATE_IDLE

@@ -422,7 +422,10 @@ class FakeLink:
         pass
 
 
-def test_serve_runs_a_timecode_run_and_polls_the_panel_every_iteration():
+def _serve_script(steps_of):
+    """serve() on a scripted link: steps_of(at) -> the steps, at(us, data, edges) one of them
+    (at time us the host sends data and the strobe ring holds edges more). BOOTSEL, polled
+    while idle, ends serve() once the script is done."""
     clock = FakeTime()
     log = []
     strober, panel = FakeStrober(clock, log), FakePanel(log)
@@ -434,19 +437,59 @@ def test_serve_runs_a_timecode_run_and_polls_the_panel_every_iteration():
             return data
         return step
 
+    link = FakeLink(clock, steps_of(at))
+    rp2 = type("rp2", (FakeRp2,), {"bootsel_button": staticmethod(lambda: not link.steps)})
+    fw = lifted_main(clock, rp2=rp2)
+    read = link.read
+
+    def bounded_read():
+        assert link.reads < 1000, "serve() never went idle"
+        return read()
+
+    link.read = bounded_read
+    fw["serve"](link, strober, panel)
+    return clock, log, P.Decoder().feed(bytes(link.out)), panel, link
+
+
+def test_serve_runs_a_timecode_run_and_polls_the_panel_every_iteration():
     # Line 1 has the smallest delay: the panel follows GP3. START fires at once, at 5 s.
     cfg = P.make("CONFIGURE", 1, period_ns=1_000_000, pulse_ns=100_000, channel_mask=0x07, mode=0,
                  count=0, timecode=1, delays_ns=[20_000, 0, 10_000])
     t0 = 5_000_000
-    link = FakeLink(clock, [at(t0, cfg + P.make("START", 2, at_us=0)), at(t0 + 500),
-                            at(t0 + 1000, edges=[t0 + 3]), at(t0 + 1500, edges=[t0 + 1004]),
-                            at(t0 + 2000, P.make("STOP", 3)), at(t0 + 2500)])
-    # BOOTSEL (polled while idle) ends serve() once the script is done.
-    rp2 = type("rp2", (FakeRp2,), {"bootsel_button": staticmethod(lambda: not link.steps)})
-    fw = lifted_main(clock, rp2=rp2)
-    fw["serve"](link, strober, panel)
+    clock, log, msgs, panel, link = _serve_script(lambda at: [
+        at(t0, cfg + P.make("START", 2, at_us=0)), at(t0 + 500), at(t0 + 1000, edges=[t0 + 3]),
+        at(t0 + 1500, edges=[t0 + 1004]), at(t0 + 2000, P.make("STOP", 3)), at(t0 + 2500)])
     start = ("panel.start", 1_000_000, BASE_PIN + 1, (6, 7), 100_000)
-    assert log == ["prepare", start, "fire", "strober.stop", ("panel.stop", 1100)]
+    # STOP: halt() stops the lines and takes their last edges, then the core's "stop" command.
+    assert log == ["prepare", start, "fire", "strober.stop", "strober.stop", ("panel.stop", 1100)]
     assert panel.seqs == [0, 1] and panel.polls == link.reads
-    names = [m.name for m in P.Decoder().feed(bytes(link.out))]
+    names = [m.name for m in msgs]
     assert names[:3] == ["INFO", "ACK", "ACK"] and "STROBES" in names and names[-1] == "ACK"
+
+
+CFG_1KHZ = P.make("CONFIGURE", 1, period_ns=1_000_000, pulse_ns=100_000, channel_mask=1, mode=0, count=0,
+                  timecode=0, delays_ns=[])
+
+
+def test_serve_reports_the_edges_made_up_to_a_stop_before_its_ack():
+    """An edge made after the loop last took the ring but before STOP stopped the lines exposed
+    the cameras: it is reported, before STOP's ACK."""
+    t0 = 5_000_000
+    clock, log, msgs, _, _ = _serve_script(lambda at: [
+        at(t0, CFG_1KHZ + P.make("START", 2, at_us=0)), at(t0 + 1500, edges=[t0, t0 + 1000]),
+        at(t0 + 2100, P.make("STOP", 3), edges=[t0 + 2000])])
+    stop_ack = next(i for i, m in enumerate(msgs) if m.name == "ACK" and m.req == 3)
+    seqs = [s for m in msgs[:stop_ack] if m.name == "STROBES" for s, _ in P.strobe_list(m)]
+    assert seqs == [0, 1, 2]
+    assert not any(m.name == "STROBES" for m in msgs[stop_ack:])
+
+
+def test_serve_stops_a_run_whose_host_went_silent_after_the_watchdog_timeout():
+    t0 = 5_000_000
+    clock, log, msgs, _, _ = _serve_script(lambda at: [
+        at(t0, CFG_1KHZ + P.make("START", 2, at_us=0)), at(t0 + 1500, edges=[t0, t0 + 1000])])
+    assert log == ["prepare", "fire", "strober.stop", "strober.stop", ("panel.stop", 100)]
+    # The loop steps 100 ms a pass once the script is done: the lines stop on the first pass
+    # at or after the timeout (START, at t0, was the host's last message), and serve() ends there.
+    assert t0 + C.WATCHDOG_US <= clock.us < t0 + C.WATCHDOG_US + 100_000
+    assert [s for m in msgs if m.name == "STROBES" for s, _ in P.strobe_list(m)] == [0, 1]

@@ -18,7 +18,10 @@ from hw_mocks.board import MockTriggerBoard
 
 @pytest.fixture
 def board():
-    with MockTriggerBoard() as b:
+    # The board's watchdog stops a run 2 s after its client went silent (tests/hw_mocks/
+    # test_watchdog.py); the next command here may take longer than that to start on a loaded
+    # host, and these tests are about what a client does before then.
+    with MockTriggerBoard(watchdog_us=600_000_000) as b:
         yield b, b.open_pty()
 
 
