@@ -101,10 +101,6 @@ def test_configure_the_pio_cannot_run_is_refused_with_the_reason(board):
     assert err.value.code == P.ERR_BAD_VALUE and "pulse" in err.value.reason
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "firmware: STOP puts the core in IDLE at once but the lines stop only when the main loop "
-    "reaches strober.stop(); the edges made in between (about 6 ms at 500 Hz here) are dropped "
-    "as 'raced a STOP', so cameras get frames the host never hears of"))
 def test_continuous_run_stops_and_every_edge_was_reported(emu, board):
     board.configure(rate_hz=500, channels=[0])
     board.start()
