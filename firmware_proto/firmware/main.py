@@ -68,6 +68,11 @@ TIMECODE_MIN_VERSION = (1, 22, 0)
 SPIN_US = 2000  # busy-wait this close to a scheduled start, for a start within a few µs
 OUT_BACKLOG = 1024  # take the core's output only while less than this waits for USB
 IDLE_POLL_MS = 250  # BOOTSEL poll interval while idle (reading it stalls flash briefly)
+# Strobes queued for the host while its link is backed up: past this many they are counted as
+# lost (STATUS events_lost, a gap the host sees) instead of queued. The core's default of 2048
+# grows its queue (a list of tuples) to a 12 KB block that the heap, fragmented by the link's
+# buffers, cannot give after a few seconds of a 2 kHz run: a MemoryError ended the firmware.
+EVENT_QUEUE = 512
 
 
 class Run:
@@ -234,7 +239,7 @@ def serve(link, strober, panel):
             collect_edges(run, core, strober, ext, panel)
 
     core = C.BoardCore(board_id=b"mocap-rig-" + binascii.hexlify(machine.unique_id()),
-                       channels=strober.channels, clock_hz=machine.freq(), clock=now,
+                       channels=strober.channels, clock_hz=machine.freq(), clock=now, max_events=EVENT_QUEUE,
                        validate=lambda cfg: check(cfg, strober.channels), halt=halt)
     core.announce()
     try:
@@ -294,8 +299,13 @@ def main():
     try:
         serve(link, strober, panel)
     except Exception as exc:
-        with open("/crash.txt", "w") as f:
-            sys.print_exception(exc, f)
+        try:
+            with open("/crash.txt", "w") as f:
+                sys.print_exception(exc, f)
+        except OSError:
+            # No filesystem to keep it (none mounted, or flash full): the REPL the board drops
+            # to is the one place left, so the host's terminal shows what went wrong.
+            sys.print_exception(exc)
     finally:
         strober.stop()
         panel.stop()

@@ -186,7 +186,10 @@ class TriggerBoard:
                   pulse_s: float | None = None, channels: Iterable[int] | None = None,
                   delays_s: Iterable[float] | None = None, count: int | None = None,
                   timecode: bool = False) -> dict:
-        """Set the strobe timing. Give rate_hz or period_s; count=None strobes until stop()."""
+        """Set the strobe timing. Give rate_hz or period_s; count=None strobes until stop().
+
+        channels None: every channel (all but the two highest with timecode on an 8-channel board).
+        """
         if (rate_hz is None) == (period_s is None):
             raise BoardConfigError("give exactly one of rate_hz or period_s")
         rate = rate_hz if rate_hz is not None else (1.0 / period_s if period_s else 0.0)
@@ -195,7 +198,12 @@ class TriggerBoard:
         period_ns = round(1e9 / rate_hz) if rate_hz is not None else round(period_s * 1e9)
         pulse_ns = round(pulse_s * 1e9) if pulse_s is not None else min(100_000, period_ns // 2)
         n_ch = self.info.channels if self.info else P.MAX_CHANNELS
-        chans = range(n_ch) if channels is None else list(channels)
+        if channels is None:
+            # Every line; with the LED timecode panel, every line but the two whose PIO state
+            # machines the panel runs on (firmware README, "Timecode"): the board NACKs more.
+            chans = range(min(n_ch, P.MAX_CHANNELS - 2) if timecode else n_ch)
+        else:
+            chans = list(channels)
         mask = 0
         for c in chans:
             if not 0 <= c < n_ch:

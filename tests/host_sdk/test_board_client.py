@@ -92,6 +92,15 @@ def test_board_refuses_bad_timing_with_its_reason(board):
     assert "pulse" in err.value.reason
 
 
+def test_timecode_by_default_enables_the_lines_the_panel_leaves(board):
+    """The firmware runs the LED timecode panel on two disabled lines' state machines and NACKs
+    timecode with all 8 lines on; the default channel set leaves them (sync-test relies on it)."""
+    cfg = board.configure(rate_hz=100, timecode=True)
+    n = board.info.channels
+    assert cfg["channel_mask"] == (1 << min(n, P.MAX_CHANNELS - 2)) - 1
+    assert board.configure(rate_hz=100)["channel_mask"] == (1 << n) - 1
+
+
 def test_start_without_configure_is_refused(board):
     board.reset()
     with pytest.raises(BoardNack) as err:

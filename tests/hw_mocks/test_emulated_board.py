@@ -101,6 +101,11 @@ def test_configure_the_pio_cannot_run_is_refused_with_the_reason(board):
     assert err.value.code == P.ERR_BAD_VALUE and "pulse" in err.value.reason
 
 
+def test_timecode_with_the_default_channels_is_accepted(board):
+    # sync-test configures timecode without naming channels: the firmware must take it.
+    assert board.configure(rate_hz=500, timecode=True)["channel_mask"] == 0x3F
+
+
 def test_continuous_run_stops_and_every_edge_was_reported(emu, board):
     board.configure(rate_hz=500, channels=[0])
     board.start()
