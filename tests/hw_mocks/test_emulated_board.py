@@ -10,10 +10,12 @@ harness fails these tests; elsewhere they are skipped, saying what to install.
 """
 
 import os
+import time
 
 import numpy as np
 import pytest
 
+from firmware_proto import core as C
 from firmware_proto import pio_timing
 from firmware_proto import protocol as P
 from firmware_proto import timecode as TC
@@ -222,6 +224,32 @@ def test_garbage_on_the_link_then_ping_is_answered(board):
     pong = board.ping()
     assert pong.rtt_us > 0
     assert board.status().bad_frames > before
+
+
+@pytest.mark.long  # 2 s of board time: a minute or so of the emulator on a loaded machine
+def test_the_firmware_stops_a_run_its_host_left_at_the_watchdog_timeout(emu, board):
+    """The host starts a run with bare frames (no client keep-alive) and then sends nothing: the
+    lines stop (SYNC falls) the watchdog's timeout after the last host bytes reached the board."""
+    board.stop()  # the client's own run (a count run of an earlier test) is over: its keep-alive ends
+    time.sleep(1.0)
+    runs_before = len(emu.edges().rising(SYNC_PIN))
+    board.transport.write(P.make("CONFIGURE", 0x7001, period_ns=5_000_000, pulse_ns=100_000, channel_mask=1,
+                                 mode=P.MODE_CONTINUOUS, count=0, timecode=0, delays_ns=[]))
+    board.transport.write(P.make("START", 0x7002, at_us=0))
+    deadline = time.monotonic() + 20 * HOST_TIMEOUT_S
+    while True:
+        edges = emu.edges()
+        rises, falls = edges.rising(SYNC_PIN), edges.falling(SYNC_PIN)
+        if len(rises) > runs_before and len(falls) and falls[-1] > rises[-1]:
+            break
+        assert time.monotonic() < deadline, "the lines never stopped"
+        time.sleep(1.0)
+    last_host = max(e["cycle"] for e in emu.events if e.get("event") == "host-bytes")
+    stopped_after_us = (falls[-1] - last_host) * US_PER_CYCLE
+    # The timeout, plus at most one pass of the main loop (a few ms even while it strobes).
+    assert C.WATCHDOG_US <= stopped_after_us <= C.WATCHDOG_US + 20_000, stopped_after_us
+    assert board.status().state == "IDLE"
+    list(board.read_strobes(timeout=0))  # this run's strobes: not the next test's
 
 
 def test_sim_url_opens_the_emulated_board():
