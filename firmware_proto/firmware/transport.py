@@ -21,7 +21,6 @@ import sys
 import micropython
 
 READ_MAX = 512  # bytes taken from the host per read() call
-CHUNK = 64  # bytes written per POLLOUT: one full-speed USB packet
 
 
 class CdcTransport:
@@ -36,6 +35,7 @@ class CdcTransport:
         self._tx = select.poll()
         self._tx.register(sys.stdout, select.POLLOUT)
         self._pending = b""
+        self._one = bytearray(1)
 
     def read(self):
         """What the host has sent so far, without waiting (b"" if nothing)."""
@@ -57,26 +57,25 @@ class CdcTransport:
         return len(self._pending)
 
     def flush(self, budget=256):
-        """Send up to budget queued bytes, a USB packet's worth (64 bytes) per POLLOUT.
+        """Send up to budget queued bytes, never waiting for the host.
 
-        POLLOUT says only that one byte is free in the CDC transmit FIFO (256 bytes), and a
-        longer write waits for the rest, up to MICROPY_HW_USB_CDC_TX_TIMEOUT (500 ms) without
-        progress (shared/tinyusb/mp_usbd_cdc.c). One byte per POLLOUT never waits, but each
-        byte then goes out as a USB packet of its own, with its interrupt and its pass through
-        the USB stack: at 2 kHz the STROBES stream (8.5 kB/s) took all the CPU, the edge ring
-        overflowed and the replies queued behind it. A 64-byte write waits for at most one
-        packet's room while the host reads; only a host that holds the port open and reads
-        nothing makes it wait out the timeout, which costs edge timestamps (overruns), never
-        strobes."""
+        POLLOUT says only that one byte is free in the CDC transmit FIFO, and a longer write
+        waits for the rest, up to MICROPY_HW_USB_CDC_TX_TIMEOUT (500 ms) without progress,
+        when the host holds the port open but does not read (shared/tinyusb/mp_usbd_cdc.c).
+        So one byte per POLLOUT: the loop never stalls and the edge ring never overflows.
+        The price: each byte may go out as a USB packet of its own (on the emulated board every
+        one does), and at 2 kHz the STROBES stream (8.5 kB/s) then takes most of the loop.
+        Writing 64 bytes per POLLOUT cut the emulated 2 kHz run's lost strobes from 4114 to 247
+        in 6 s but stalls the loop for a host that holds the port and stops reading
+        (tests/firmware_proto/test_firmware_boot.py), so it is not done."""
         pending = self._pending
+        one = self._one
         sent = 0
-        n = len(pending)
-        view = memoryview(pending)
-        while sent < n and sent < budget and self._tx.poll(0):
-            w = self._out.write(view[sent:sent + CHUNK])
-            if not w:
+        while sent < len(pending) and sent < budget and self._tx.poll(0):
+            one[0] = pending[sent]
+            if not self._out.write(one):
                 break
-            sent += w
+            sent += 1
         if sent:
             self._pending = pending[sent:]
         return sent

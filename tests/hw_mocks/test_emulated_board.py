@@ -252,6 +252,29 @@ def test_the_firmware_stops_a_run_its_host_left_at_the_watchdog_timeout(emu, boa
     list(board.read_strobes(timeout=0))  # this run's strobes: not the next test's
 
 
+@pytest.mark.long  # 3 s of board time at 2 kHz
+def test_a_2khz_run_keeps_the_firmware_serving_and_accounts_for_every_strobe(emu, board):
+    """At 2 kHz the board cannot send every strobe (firmware/README.md, "Timestamps"), but it
+    must not fail: its event queue once outgrew the heap here and MemoryError ended the firmware."""
+    before = board.status()
+    board.configure(rate_hz=2000, channels=[0])
+    board.start()
+    got = []
+    while not got or got[-1].t_board_us - got[0].t_board_us < 3_000_000:
+        got += board.read_strobes(timeout=HOST_TIMEOUT_S)
+    board.stop()
+    got += list(board.strobes(timeout=HOST_TIMEOUT_S))
+    st = board.status()
+    assert st.state == "IDLE" and "MemoryError" not in emu.console_tail()
+    seqs = [s.seq for s in got]
+    assert seqs == sorted(set(seqs)) and seqs[-1] < st.strobes
+    # Every edge of the run is a strobe the host received, one the board's queue dropped, or
+    # an overrun: sequence numbers all accounted for.
+    sent = st.events_sent - before.events_sent
+    lost, overruns = st.events_lost - before.events_lost, st.overruns - before.overruns
+    assert len(got) == sent and st.strobes == sent + lost + overruns
+
+
 def test_sim_url_opens_the_emulated_board():
     if PROBLEM:
         pytest.fail(PROBLEM)
