@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from host_sdk.io.bvh import Bvh, BvhJoint
+from host_sdk.io.inputs import check_input
 from host_sdk.io.units import UnitsError, parse_units
 
 from .errors import AnimationError
@@ -140,6 +141,7 @@ class Skeleton:
 
 def read_toml(path: Path, what: str) -> dict:
     """A TOML file -> dict; AnimationError naming the file (as `what`) when unreadable or not TOML."""
+    check_input(path, what, AnimationError)
     try:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as e:

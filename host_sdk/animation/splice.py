@@ -34,6 +34,7 @@ from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation
 
 from host_sdk.io.bvh import Bvh
+from host_sdk.io.inputs import check_input
 
 from .errors import AnimationError
 from .motion import continuous_euler
@@ -104,6 +105,7 @@ def parse_keys(text: str, source: str = "<keys>") -> Keys:
 
 def read_keys(path: str | Path) -> Keys:
     path = Path(path)
+    check_input(path, "keys", AnimationError)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:

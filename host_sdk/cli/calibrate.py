@@ -153,7 +153,7 @@ def _collect_live(url: str, pattern, name: str, views: int, seconds: float, min_
 def run_intrinsics(args) -> int:
     import cv2
 
-    from host_sdk.geometry.intrinsics import calibrate_intrinsics, parse_pattern
+    from host_sdk.geometry.intrinsics import calibrate_intrinsics, parse_pattern, why_summary
 
     gates = gates_from_args(args)
     pattern = parse_pattern(args.pattern)
@@ -182,7 +182,9 @@ def run_intrinsics(args) -> int:
 
         plot_intrinsics_report(result, args.report, gates)
     K, d = result.camera.K, result.camera.dist
-    lines = [f"{result.camera.name}: {pattern}, {len(result.images_used)} images used, {len(result.rejected)} rejected",
+    rejected = f" ({why_summary(result.rejected)})" if result.rejected else ""
+    lines = [f"{result.camera.name}: {pattern}, {len(result.images_used)} images used, {len(result.rejected)} "
+             f"rejected{rejected}",
              f"  RMS {result.rms_px:.4f} px",
              f"  fx {K[0, 0]:.3f}  fy {K[1, 1]:.3f}  cx {K[0, 2]:.3f}  cy {K[1, 2]:.3f}",
              "  dist k1 k2 p1 p2 k3: " + " ".join(f"{x:.6g}" for x in d)]

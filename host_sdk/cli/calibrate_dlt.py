@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from host_sdk.errors import UsageError
+from host_sdk.io.inputs import check_input
 
 from .common import emit
 from .progress import progress_bar
@@ -67,6 +68,7 @@ def read_points(path: str, units: str = "m", default_camera: str = "cam0") -> di
     UsageError (one line, naming the file and line) for a missing file, missing columns, a value that
     is not a finite number, or coordinates too large for the units given."""
     p = Path(path)
+    check_input(p, "points", UsageError)
     if not p.is_file():
         raise UsageError(f"{path}: no such points file; give the CSV of surveyed points (x, y, z, u, v)")
     try:

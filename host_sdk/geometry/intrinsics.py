@@ -13,6 +13,7 @@ top-left pixel. The board's square size is in metres; it scales only the extrins
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import re
@@ -22,6 +23,8 @@ from typing import Any, Iterable
 
 import cv2
 import numpy as np
+
+from host_sdk.io.inputs import read_input
 
 from .calibration import Calibration, CameraResiduals, coverage_fraction
 from .camera import CameraModel
@@ -121,10 +124,19 @@ def parse_pattern(spec: str) -> Pattern:
 
 
 def load_image(path: str | Path) -> np.ndarray:
-    """An image file -> (H, W) uint8 grey. Unreadable: CalibrationError."""
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    """An image file -> (H, W) uint8 grey. Unreadable, special or too big: CalibrationError saying which."""
+    raw = read_input(path, "image", CalibrationError)
+    if raw[:8] == b"\x89PNG\r\n\x1a\n" and len(raw) >= 24:
+        w, h = int.from_bytes(raw[16:20], "big"), int.from_bytes(raw[20:24], "big")
+        if w * h > MAX_IMAGE_PIXELS:  # decoding would allocate it all before finding the data is not there
+            raise CalibrationError(f"{path}: {UNREADABLE}: its header claims {w}x{h} pixels, over the "
+                                   f"{MAX_IMAGE_PIXELS / 1e6:g} megapixel limit")
+    try:
+        img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_GRAYSCALE)
+    except cv2.error as exc:
+        raise CalibrationError(f"{path}: {UNREADABLE} ({str(exc).strip().splitlines()[-1]})") from None
     if img is None:
-        raise CalibrationError(f"{path}: not an image OpenCV can read")
+        raise CalibrationError(f"{path}: {UNREADABLE}")
     return img
 
 
@@ -225,14 +237,17 @@ class IntrinsicsResult:
 
 
 UNREADABLE = "not an image OpenCV can read"
+DUPLICATE = "the same image as"
+MAX_IMAGE_PIXELS = 100_000_000  # beyond any calibration camera's sensor; a header claiming more is damage
+MIN_IMAGE_SIDE = 32  # px: fewer cannot hold a board of 2x2 inner corners that OpenCV's corner search finds
 
 
-def _why_summary(rejected: dict[str, str]) -> str:
-    """view -> reason  ->  'N unreadable, N without the board, N of another size' (the non-zero parts)."""
-    kinds = {"unreadable": 0, "without the board": 0, "of another size": 0}
+def why_summary(rejected: dict[str, str]) -> str:
+    """view -> reason  ->  'N unreadable, N duplicates, N without the board, N of another size' (non-zero parts)."""
+    kinds = {"unreadable": 0, "duplicates": 0, "without the board": 0, "of another size": 0}
     for why in rejected.values():
-        key = ("unreadable" if why == UNREADABLE else "of another size" if why.startswith("image size")
-               else "without the board")
+        key = ("unreadable" if why.startswith(UNREADABLE) else "duplicates" if why.startswith(DUPLICATE)
+               else "of another size" if why.startswith("image size") else "without the board")
         kinds[key] += 1
     return ", ".join(f"{n} {k}" for k, n in kinds.items() if n) or "none rejected"
 
@@ -247,7 +262,7 @@ def calibrate_from_corners(corners: Iterable[Corners], pattern: Pattern, camera:
     views = [c for c in corners]
     if not views:
         raise CalibrationError(f"pattern {pattern} was found in none of the {len(rejected)} images "
-                               f"({_why_summary(rejected)}); check the pattern's size (inner corners for a "
+                               f"({why_summary(rejected)}); check the pattern's size (inner corners for a "
                                "chessboard) and that the board is in view")
     # the size most views share (the first such on a tie): one odd image does not reject the rest
     sizes = [c.size for c in views]
@@ -260,7 +275,7 @@ def calibrate_from_corners(corners: Iterable[Corners], pattern: Pattern, camera:
             kept.append(c)
     if len(kept) < MIN_VIEWS:
         raise CalibrationError(f"pattern {pattern} found in only {len(kept)} usable {size[0]}x{size[1]} image(s) "
-                               f"of {len(kept) + len(rejected)} ({_why_summary(rejected)}); calibration needs at "
+                               f"of {len(kept) + len(rejected)} ({why_summary(rejected)}); calibration needs at "
                                f"least {MIN_VIEWS} of one size (10 or more, tilted and in the image corners, is better)")
     obj = pattern.object_points()
     obj_pts = [obj[c.ids].astype(np.float32) for c in kept]
@@ -303,15 +318,29 @@ def calibrate_intrinsics(images: Iterable[Any], pattern: Pattern, camera: str = 
     if not images:
         raise CalibrationError("no images given; pass image files or frames showing the calibration board")
     found, rejected = [], {}
+    seen: dict[str, str] = {}  # content digest -> the first view with it
     for label, im in zip(labels, images):
         try:
             img = load_image(im) if isinstance(im, (str, Path)) else im
-        except CalibrationError:
-            rejected[label] = UNREADABLE
-            continue
-        c = find_corners(img, pattern, label)
-        if c is None:
-            rejected[label] = f"pattern {pattern} not found"
+            grey = _grey8(img)
+            digest = hashlib.sha1(np.ascontiguousarray(grey)).hexdigest() + str(grey.shape)
+            if min(grey.shape) < MIN_IMAGE_SIDE:
+                why = f"{UNREADABLE} as a board view: {grey.shape[1]}x{grey.shape[0]} px is too small to show a board"
+            elif digest in seen:
+                why = f"{DUPLICATE} {seen[digest]}"  # one view counted twice would weigh it double in the fit
+            else:
+                seen[digest] = label
+                c = find_corners(grey, pattern, label)
+                why = f"pattern {pattern} not found" if c is None else ""
+        except CalibrationError as exc:
+            msg = str(exc)
+            why = UNREADABLE + (msg.partition(UNREADABLE)[2] if UNREADABLE in msg else f": {msg}")
+        except cv2.error as exc:  # e.g. an image smaller than OpenCV's corner search window
+            why = f"{UNREADABLE} as a board view ({str(exc).strip().splitlines()[-1]})"
+        if why:
+            rejected[label] = why
+            if why.startswith((UNREADABLE, DUPLICATE)):
+                log.warning("%s skipped: %s", label, why)
         else:
             found.append(c)
     return calibrate_from_corners(found, pattern, camera, flags, rejected)

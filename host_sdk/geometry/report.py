@@ -86,7 +86,8 @@ def plot_intrinsics_report(result: "IntrinsicsResult", path: str | Path, gates: 
     ax_bar.legend(fontsize=8)
     K, d = cam.K, cam.dist
     lines = [f"fx {K[0, 0]:.2f}  fy {K[1, 1]:.2f}", f"cx {K[0, 2]:.2f}  cy {K[1, 2]:.2f}",
-             "dist " + " ".join(f"{x:.4g}" for x in d), f"{len(result.rejected)} image(s) rejected", ""]
+             "dist " + " ".join(f"{x:.4g}" for x in d), f"{len(result.rejected)} image(s) rejected"]
+    lines += [f"  {Path(v).name}: {why[:60]}" for v, why in list(result.rejected.items())[:12]] + [""]
     lines += result.to_calibration().quality_warnings(gates) or ["all quality gates passed"]
     ax_txt.axis("off")
     ax_txt.text(0, 1, "\n".join(lines), va="top", ha="left", fontsize=8, family="monospace", wrap=True,

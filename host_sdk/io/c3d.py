@@ -33,6 +33,7 @@ import numpy as np
 from ..errors import MocapRigError
 from ..markers import Markers3D
 from .atomic import atomic_write_bytes
+from .inputs import read_input
 from .units import UnitsError, parse_units
 
 __all__ = ["AnalogChannels", "C3dError", "read_c3d", "write_c3d"]
@@ -77,7 +78,7 @@ def read_c3d(path: str | Path) -> Markers3D:
     import ezc3d  # imported here: its C++ library loads only for the commands that need it
 
     path = Path(path)
-    raw = _read_bytes(path)
+    raw = read_input(path, "C3D", C3dError)
     if len(raw) < 512 or raw[1] != 0x50:
         raise C3dError(f"{path}: not a C3D file (its second byte is {raw[1:2].hex() or 'missing'}, "
                        "a C3D has 50); is this the right file?")
@@ -408,10 +409,3 @@ def _unique(labels: list[str]) -> list[str]:
             s, k = f"{base}~{k}", k + 1
         out.append(s)
     return out
-
-
-def _read_bytes(path: Path) -> bytes:
-    try:
-        return path.read_bytes()
-    except OSError as e:
-        raise C3dError(f"cannot read C3D file {path}: {e.strerror}") from None

@@ -42,6 +42,8 @@ from host_sdk.geometry.calibration import (CALIBRATION_VERSION, Calibration, Cam
 from host_sdk.geometry.camera import CameraModel
 from host_sdk.geometry.errors import CalibrationError
 from host_sdk.io.atomic import atomic_write_text
+from host_sdk.io.fields import Fields
+from host_sdk.io.inputs import check_nesting, read_input
 
 __all__ = ["CalibrationFileError", "KIND", "calibration_to_dict", "calibration_from_dict", "dumps_calibration", "save_calibration",
            "load_calibration"]
@@ -95,48 +97,7 @@ def calibration_to_dict(cal: Calibration) -> dict[str, Any]:
     return doc
 
 
-class _Reader:
-    """Typed access to the parsed document; every error names the file and the key."""
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-
-    def fail(self, key: str, what: str) -> CalibrationFileError:
-        return CalibrationFileError(f"{self.source}: {key}: {what}")
-
-    def get(self, table: dict, key: str, where: str, default: Any = KeyError) -> Any:
-        if key not in table:
-            if default is KeyError:
-                raise self.fail(f"{where}{key}", "missing; every calibration file has it (see host_sdk/io/calibfile.py)")
-            return default
-        return table[key]
-
-    def number(self, table: dict, key: str, where: str, default: Any = KeyError) -> float:
-        v = self.get(table, key, where, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise self.fail(f"{where}{key}", f"expected a number, got {v!r}")
-        return float(v)
-
-    def integer(self, table: dict, key: str, where: str, default: Any = KeyError) -> int:
-        v = self.get(table, key, where, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.fail(f"{where}{key}", f"expected an integer, got {v!r}")
-        return v
-
-    def array(self, table: dict, key: str, where: str, shape: tuple[int, ...]) -> np.ndarray:
-        v = self.get(table, key, where)
-        try:
-            a = np.array(v, dtype=float)
-        except (TypeError, ValueError):
-            raise self.fail(f"{where}{key}", f"expected numbers in shape {shape}, got {v!r}") from None
-        if a.shape != shape:
-            raise self.fail(f"{where}{key}", f"expected shape {shape}, got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise self.fail(f"{where}{key}", f"has a non-finite value: {v!r}")
-        return a
-
-
-def _rotation(rd: _Reader, entry: dict, where: str) -> np.ndarray:
+def _rotation(rd: Fields, entry: dict, where: str) -> np.ndarray:
     has_R, has_rvec = "R" in entry, "rvec" in entry
     if not (has_R or has_rvec):
         raise rd.fail(f"{where}R", "missing (give R as 3x3, or rvec as a Rodrigues vector)")
@@ -157,50 +118,39 @@ def _rotation(rd: _Reader, entry: dict, where: str) -> np.ndarray:
 
 def calibration_from_dict(doc: dict[str, Any], source: str = "<calibration>") -> Calibration:
     """The parsed TOML document -> Calibration. Errors are CalibrationFileError naming source and key."""
-    rd = _Reader(source)
-    version = rd.get(doc, "version", "")
-    if isinstance(version, bool) or not isinstance(version, int):
-        raise rd.fail("version", f"expected an integer, got {version!r}")
+    rd = Fields(source, CalibrationFileError)
+    need = "every calibration file has it (see host_sdk/io/calibfile.py)"
+    version = rd.integer(doc, "version", "", hint=need)
     if version > CALIBRATION_VERSION:
         raise rd.fail("version", f"is {version}, newer than this mocap-rig reads ({CALIBRATION_VERSION}); "
                                  "upgrade mocap-rig")
     if version < 1:
         raise rd.fail("version", f"is {version}; calibration file versions start at 1")
-    kind = doc.get("kind", KIND)
+    kind = rd.get(doc, "kind", "", KIND)
     if kind != KIND:
         raise rd.fail("kind", f"is {kind!r}, not {KIND!r}; is this a calibration file?")
-    date = rd.get(doc, "date", "")
+    date = rd.get(doc, "date", "", hint=need)
     if not isinstance(date, datetime) or date.tzinfo is None:
         raise rd.fail("date", f"expected an ISO 8601 date-time in UTC such as 2026-01-31T12:00:00Z, got {date!r}")
-    method = rd.get(doc, "method", "", "")
-    if not isinstance(method, str):
-        raise rd.fail("method", f"expected a string, got {method!r}")
-    entries = rd.get(doc, "camera", "")
-    if not isinstance(entries, list) or not entries:
-        raise rd.fail("camera", "expected one or more [[camera]] tables")
+    method = rd.string(doc, "method", "", "")
+    entries = rd.tables(doc, "camera", "", hint=need)
     cameras: dict[str, CameraModel] = {}
     residuals: dict[str, CameraResiduals] = {}
     for i, entry in enumerate(entries):
-        where = f"camera[{i}]."
-        name = rd.get(entry, "name", where)
-        if not isinstance(name, str) or not name:
-            raise rd.fail(f"{where}name", f"expected a non-empty string, got {name!r}")
+        name = rd.string(entry, "name", f"camera[{i}].", hint=need, empty=False)
         where = f"camera[{i}] ({name})."
         if name in cameras:
             raise rd.fail(f"{where}name", "appears twice; camera names must be unique")
-        size = rd.get(entry, "size", where)
-        if (not isinstance(size, list) or len(size) != 2 or not all(isinstance(s, int) and not isinstance(s, bool)
-                                                                    and s > 0 for s in size)):
-            raise rd.fail(f"{where}size", f"expected [width, height] in pixels, got {size!r}")
+        size = rd.size(entry, "size", where)
         K = rd.array(entry, "K", where, (3, 3))
         if not (K[0, 0] > 0 and K[1, 1] > 0) or K[2, 2] != 1 or K[1, 0] or K[2, 0] or K[2, 1]:
             raise rd.fail(f"{where}K", "expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with positive fx, fy")
         dist = rd.array(entry, "dist", where, (5,))
-        cameras[name] = CameraModel(name, (size[0], size[1]), K, dist, _rotation(rd, entry, where),
+        cameras[name] = CameraModel(name, size, K, dist, _rotation(rd, entry, where),
                                     rd.array(entry, "t", where, (3,)))
-        res = entry.get("residuals")
-        if res is not None:
+        if "residuals" in entry:
             rw = where + "residuals."
+            res = rd.table(entry, "residuals", where)
             residuals[name] = CameraResiduals(rms_px=rd.number(res, "rms_px", rw),
                                               max_px=rd.number(res, "max_px", rw, math.nan),
                                               samples=rd.integer(res, "samples", rw, 0),
@@ -208,7 +158,7 @@ def calibration_from_dict(doc: dict[str, Any], source: str = "<calibration>") ->
                                               coverage=rd.number(res, "coverage", rw, math.nan))
     wand = None
     if "wand" in doc:
-        wt = doc["wand"]
+        wt = rd.table(doc, "wand", "")
         wand = WandStats(length_mean_m=rd.number(wt, "length_mean_m", "wand."),
                          length_sd_m=rd.number(wt, "length_sd_m", "wand."),
                          samples=rd.integer(wt, "samples", "wand."),
@@ -276,10 +226,8 @@ def load_calibration(path: str | Path, max_age_days: float | None = QualityGates
                      now: datetime | None = None) -> Calibration:
     """Read a calibration file; logs a warning when it is older than max_age_days (None: never)."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise CalibrationFileError(f"{path}: cannot read the calibration file ({exc.strerror or exc})") from None
+    raw = read_input(path, "calibration", CalibrationFileError)
+    check_nesting(raw, str(path), CalibrationFileError, toml=True)
     try:
         doc = tomllib.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:

@@ -31,6 +31,7 @@ import numpy as np
 from firmware_proto.errors import MocapRigError
 
 from .atomic import fsync_dir
+from .inputs import check_input
 
 log = logging.getLogger(__name__)
 
@@ -207,6 +208,7 @@ class RecordReader:
         keep_payload(kind) False skips reading that record's payload into the Record (its
         checksum is still verified), so big image records cost no memory on a scan.
         """
+        check_input(self.path, "take", RecordError)
         try:
             f = open(self.path, "rb")
         except FileNotFoundError:

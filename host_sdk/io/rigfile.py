@@ -33,6 +33,8 @@ from firmware_proto.errors import MocapRigError
 from host_sdk.plugins import BOARDS, CAMERAS, Registry
 
 from .atomic import atomic_write_text
+from .fields import Fields
+from .inputs import check_nesting, read_input
 
 VERSION = 1
 
@@ -91,13 +93,12 @@ class RigFile:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "RigFile":
         path = Path(path)
+        if not path.exists() and not path.is_symlink():
+            raise RigFileError(f"rig file {path} does not exist; give the path of a rig TOML file, or --rig sim")
+        raw = read_input(path, "rig", RigFileError)
+        check_nesting(raw, f"rig file {path}", RigFileError, toml=True)
         try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise RigFileError(f"rig file {path} does not exist; give the path of a rig TOML file, or --rig sim") \
-                from None
-        except OSError as exc:
-            raise RigFileError(f"rig file {path}: cannot read it ({exc.strerror})") from None
+            data = tomllib.loads(raw.decode("utf-8"))
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise RigFileError(f"rig file {path} is not valid TOML: {exc}") from None
         rig = cls.from_dict(data, str(path))
@@ -107,64 +108,36 @@ class RigFile:
     @classmethod
     def from_dict(cls, data: dict, where: str = "rig") -> "RigFile":
         """Check and convert a parsed rig file; errors name `where` and the key."""
-        def fail(key: str, what: str) -> RigFileError:
-            return RigFileError(f"{where}: {key}: {what}")
-
-        if "version" not in data:
-            raise fail("version", f"missing; add `version = {VERSION}` at the top")
-        if data["version"] != VERSION:
-            raise fail("version", f"is {data['version']!r}; this mocap-rig reads version {VERSION} rig files "
-                                  "(install a newer mocap-rig, or rewrite the file as version 1)")
-        board = data.get("board")
-        if not isinstance(board, dict):
-            raise fail("board", "missing; add a [board] table with url = \"serial:///dev/ttyACM0\"")
-        url = _need(board, "url", str, "board.url", fail, 'e.g. url = "serial:///dev/ttyACM0"')
-        _check_url(url, BOARDS, "board.url", fail, allow_path=True)
-        rate = board.get("rate_hz", 240.0)
-        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (math.isfinite(rate) and rate > 0):
-            raise fail("board.rate_hz", f"must be a positive number of Hz, got {rate!r}")
-        cams_raw = data.get("cameras")
-        if not isinstance(cams_raw, list) or not cams_raw:
-            raise fail("cameras", "missing; add one [[cameras]] table per camera with name and url")
+        f = Fields(where, RigFileError)
+        version = f.integer(data, "version", "", hint=f"add `version = {VERSION}` at the top")
+        if version != VERSION:
+            raise f.fail("version", f"is {version!r}; this mocap-rig reads version {VERSION} rig files "
+                                    "(install a newer mocap-rig, or rewrite the file as version 1)")
+        board = f.table(data, "board", "", hint='add a [board] table with url = "serial:///dev/ttyACM0"')
+        url = f.string(board, "url", "board.", hint='e.g. url = "serial:///dev/ttyACM0"')
+        _check_url(url, BOARDS, "board.url", f.fail, allow_path=True)
+        rate = f.number(board, "rate_hz", "board.", 240.0)
+        if not (math.isfinite(rate) and rate > 0):
+            raise f.fail("board.rate_hz", f"must be a positive number of Hz, got {board['rate_hz']!r}")
+        cams_raw = f.tables(data, "cameras", "", hint="add one [[cameras]] table per camera with name and url")
         cams = []
         for i, c in enumerate(cams_raw):
-            key = f"cameras[{i}]"
-            if not isinstance(c, dict):
-                raise fail(key, "must be a table with name and url")
-            name = _need(c, "name", str, f"{key}.name", fail, 'e.g. name = "cam0"')
-            if not name:
-                raise fail(f"{key}.name", "is empty; give every camera a name")
-            curl = _need(c, "url", str, f"{key}.url", fail, 'e.g. url = "oak://MXID"')
-            _check_url(curl, CAMERAS, f"{key}.url", fail)
-            res = c.get("resolution")
-            if res is not None:
-                if not (isinstance(res, list) and len(res) == 2 and all(isinstance(v, int) and v > 0 for v in res)):
-                    raise fail(f"{key}.resolution", f"must be [width, height] in pixels, got {res!r}")
-                res = (res[0], res[1])
-            exp = c.get("exposure_us")
-            if exp is not None and (isinstance(exp, bool) or not isinstance(exp, (int, float)) or not 0 < exp <= 1e6):
-                raise fail(f"{key}.exposure_us", f"must be a number of µs in (0, 1e6], got {exp!r}")
-            cams.append(CameraEntry(name, curl, res, None if exp is None else float(exp)))
+            key = f"cameras[{i}]."
+            name = f.string(c, "name", key, hint='e.g. name = "cam0"', empty=False)
+            curl = f.string(c, "url", key, hint='e.g. url = "oak://MXID"')
+            _check_url(curl, CAMERAS, f"{key}url", f.fail)
+            res = f.size(c, "resolution", key, None)
+            exp = f.number(c, "exposure_us", key, None) if c.get("exposure_us") is not None else None
+            if exp is not None and not 0 < exp <= 1e6:
+                raise f.fail(f"{key}exposure_us", f"must be a number of µs in (0, 1e6], got {c['exposure_us']!r}")
+            cams.append(CameraEntry(name, curl, res, exp))
         names = [c.name for c in cams]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
-            raise fail("cameras", f"camera name {dup[0]!r} appears more than once; names must be unique")
-        calib = data.get("calibration")
-        if calib is not None and not isinstance(calib, str):
-            raise fail("calibration", f"must be a file path string, got {calib!r}")
-        name = data.get("name", "")
-        if not isinstance(name, str):
-            raise fail("name", f"must be a string, got {name!r}")
-        return cls(url, cams, float(rate), name, calib)
-
-
-def _need(table: dict, key: str, typ: type, full_key: str, fail, hint: str):
-    if key not in table:
-        raise fail(full_key, f"missing; {hint}")
-    v = table[key]
-    if not isinstance(v, typ):
-        raise fail(full_key, f"must be a {typ.__name__}, got {v!r}")
-    return v
+            raise f.fail("cameras", f"camera name {dup[0]!r} appears more than once; names must be unique")
+        calib = f.string(data, "calibration", "", None) if data.get("calibration") is not None else None
+        name = f.string(data, "name", "", "")
+        return cls(url, cams, rate, name, calib)
 
 
 def _check_url(url: str, schemes: Registry, key: str, fail, allow_path: bool = False) -> None:

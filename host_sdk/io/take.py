@@ -36,6 +36,8 @@ from sync.types import (EXTRA_DUPLICATE, EXTRA_LATE, EXTRA_NAMES, EXTRA_UNEXPECT
                         MISSING_DROPPED, MISSING_HOST_BUFFER, MISSING_NAMES, MISSING_TIMEOUT, MISSING_UNSYNCED,
                         Detections, Frame, FrameSet, Strobe)
 
+from .fields import Fields
+from .inputs import check_nesting
 from .records import RecordError, RecordReader, RecordWriter, ScanResult, SyncState
 
 log = logging.getLogger(__name__)
@@ -281,10 +283,7 @@ class Take:
                 k, p = rec.kind, rec.payload
                 if k == RIG:
                     with _malformed(path, rec):
-                        d = _json_dict(p)
-                        rig, cameras = d["rig"], [str(c) for c in d["cameras"]]
-                        if not isinstance(rig, dict):
-                            raise ValueError("its rig is not a table")
+                        rig, cameras = _parse_rig(_json_dict(p))
                     continue
                 if cameras is None:
                     raise TakeError(f"{path}: record kind {k} before the rig record; the file is not a take")
@@ -312,8 +311,7 @@ class Take:
                         frame_rows.append(rows)
                     elif k == EVENT:
                         ev = _json_dict(p)
-                        if not isinstance(ev.get("kind"), str):
-                            raise ValueError("an event needs a 'kind' string")
+                        _RECORD_FIELDS.string(ev, "kind", "event.", empty=False)
                         events.append(ev)
                     elif k == END:
                         stats = _json_dict(p)
@@ -480,10 +478,26 @@ def _malformed(path: str, rec):
 
 
 def _json_dict(p: bytes) -> dict:
+    check_nesting(p, "its JSON", ValueError, toml=False, advice="")
     d = json.loads(p)
     if not isinstance(d, dict):
         raise ValueError(f"expected a JSON object, got {type(d).__name__}")
     return d
+
+
+_RECORD_FIELDS = Fields("record", ValueError)  # _malformed names the file and the record around it
+
+
+def _parse_rig(d: dict) -> tuple[dict, list[str]]:
+    """A RIG record's JSON -> (the rig description, the camera names in index order)."""
+    f = _RECORD_FIELDS
+    rig = f.table(d, "rig", "")
+    cameras = f.get(d, "cameras", "")
+    if not (isinstance(cameras, list) and all(isinstance(c, str) and c for c in cameras)):
+        raise f.fail("cameras", f"expected a list of camera names, got {cameras!r}")
+    if rig.get("rate_hz") is not None:
+        f.number(rig, "rate_hz", "rig.")
+    return rig, cameras
 
 
 def _withdraw_late_drops(fs_seq: np.ndarray, fs_miss: np.ndarray, frames: np.ndarray) -> np.ndarray:

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .inputs import read_input
+
 __all__ = ["read_text"]
 
 
 def read_text(path: Path, kind: str, error: type[ValueError]) -> str:
     """path's UTF-8 text, or ``error`` with one line naming the file: unreadable, or not text."""
-    try:
-        raw = path.read_bytes()
-    except OSError as e:
-        raise error(f"cannot read {kind} file {path}: {e.strerror}") from None
+    raw = read_input(path, kind, error)
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as e:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from host_sdk.io.inputs import check_input
+
 from .errors import ReconError
 
 if sys.version_info >= (3, 11):
@@ -130,6 +132,7 @@ def load_markerset(source: str | Path = "plug-in-gait-39") -> MarkerSet:
         where = str(source)
     else:
         p = Path(source)
+        check_input(p, "marker set", ReconError)
         try:
             text = p.read_text()
         except FileNotFoundError:

@@ -20,6 +20,7 @@ import numpy as np
 
 from host_sdk.geometry.calibration import Calibration
 from host_sdk.io.atomic import atomic_write_bytes
+from host_sdk.io.inputs import check_input
 from host_sdk.markers import Markers3D
 
 from .errors import ReconError
@@ -175,6 +176,7 @@ def save_markers_npz(markers: Markers3D, path: str | os.PathLike) -> Path:
 
 def load_markers_npz(path: str | os.PathLike) -> Markers3D:
     """A file save_markers_npz wrote -> Markers3D."""
+    check_input(path, "markers .npz", ReconError)
     try:
         z = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
