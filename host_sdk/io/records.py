@@ -18,7 +18,9 @@ that is not a stream at all.
 from __future__ import annotations
 
 import logging
+import heapq
 import math
+import mmap
 import os
 import struct
 import time
@@ -31,6 +33,7 @@ import numpy as np
 from firmware_proto.errors import MocapRigError
 
 from .atomic import fsync_dir
+from .crcscan import WINDOW, HashWindow
 from .inputs import check_input
 
 log = logging.getLogger(__name__)
@@ -39,6 +42,8 @@ _FILE_HEAD = struct.Struct("<8sHH")
 _REC_HEAD = struct.Struct("<IB")
 _CRC = struct.Struct("<I")
 MAX_PAYLOAD = 256 << 20  # a bigger length is a torn or foreign length field, not a record
+_MIN_RECORD = _REC_HEAD.size + _CRC.size  # a record with an empty payload
+MAX_PENDING = 1 << 22  # long candidate records a resync keeps undecided at once (20 bytes each)
 
 
 class RecordError(MocapRigError, ValueError):
@@ -174,6 +179,8 @@ class ScanResult:
     truncated: bool = False  # a torn tail: something after the last good record that is none
     reason: str = ""         # why the tail is torn
     corrupt: list = field(default_factory=list)  # [(start, end, why)]: damaged bytes skipped between good records
+    resync_bytes: int = 0       # bytes the resyncs hashed: the work a damaged file costs
+    resync_candidates: int = 0  # offsets that looked like a record and were checked
 
     @property
     def dropped_bytes(self) -> int:
@@ -236,22 +243,28 @@ class RecordReader:
                                   f"{self.max_version}: install a newer mocap-rig")
             result.version = version
             pos = result.good_bytes = _FILE_HEAD.size
-            while pos < size:
-                rec, end, why = self._record_at(f, pos, size, keep_payload, chunk)
-                if rec is None:
-                    nxt = self._resync(f, pos + 1, size, chunk)
-                    if nxt is None:
-                        result.truncated, result.reason = True, why
-                        return
-                    log.warning("%s: bytes %d..%d are damaged (%s); skipped to the next good record",
-                                self.path, pos, nxt, why)
-                    result.corrupt.append((pos, nxt, why))
-                    pos = nxt
-                    continue
-                yield rec
-                pos = end
-                result.records += 1
-                result.good_bytes = pos
+            resync = None
+            try:
+                while pos < size:
+                    rec, end, why = self._record_at(f, pos, size, keep_payload, chunk)
+                    if rec is None:
+                        resync = resync or _Resync(f, size, self._kind_ok, result)
+                        nxt = resync.next_record(pos + 1)
+                        if nxt is None:
+                            result.truncated, result.reason = True, why
+                            return
+                        log.warning("%s: bytes %d..%d are damaged (%s); skipped to the next good record",
+                                    self.path, pos, nxt, why)
+                        result.corrupt.append((pos, nxt, why))
+                        pos = nxt
+                        continue
+                    yield rec
+                    pos = end
+                    result.records += 1
+                    result.good_bytes = pos
+            finally:
+                if resync is not None:
+                    resync.close()
 
     def _record_at(self, f: BinaryIO, pos: int, size: int, keep_payload: Callable[[int], bool],
                    chunk: int) -> tuple[Record | None, int, str]:
@@ -285,43 +298,6 @@ class RecordReader:
             return None, 0, f"checksum mismatch in the record at byte {pos}"
         return Record(kind, pos, b"".join(parts) if keep else b""), end, ""
 
-    def _resync(self, f: BinaryIO, start: int, size: int, chunk: int) -> int | None:
-        """The first offset >= start holding a whole, checksum-valid record (None: there is none).
-
-        Byte by byte, with a vectorised first cut: a known kind, a length that fits in the file,
-        and for a long record a plausible header (or the end of the file) right after it, so that
-        random bytes rarely cost a checksum over megabytes.
-        """
-        pos = start
-        hs = _REC_HEAD.size
-        while pos + hs + _CRC.size <= size:
-            f.seek(pos)
-            buf = np.frombuffer(f.read(chunk + hs), np.uint8)
-            n = len(buf) - hs + 1
-            if n <= 0:
-                break
-            length = (buf[0:n].astype(np.int64) | buf[1:n + 1].astype(np.int64) << 8
-                      | buf[2:n + 2].astype(np.int64) << 16 | buf[3:n + 3].astype(np.int64) << 24)
-            offs = pos + np.arange(n)
-            end = offs + hs + length + _CRC.size
-            cand = np.flatnonzero(self._kind_ok[buf[4:n + 4]] & (length <= MAX_PAYLOAD) & (end <= size))
-            for i in cand.tolist():
-                p, e = int(offs[i]), int(end[i])
-                if length[i] > 1 << 16 and e != size and not self._plausible_head(f, e, size):
-                    continue
-                if self._record_at(f, p, size, lambda kind: False, chunk)[0] is not None:
-                    return p
-            pos += n
-        return None
-
-    def _plausible_head(self, f: BinaryIO, pos: int, size: int) -> bool:
-        f.seek(pos)
-        rh = f.read(_REC_HEAD.size)
-        if len(rh) < _REC_HEAD.size:
-            return True  # a torn header at the end of the file
-        length, kind = _REC_HEAD.unpack(rh)
-        return bool(self._kind_ok[kind]) and length <= MAX_PAYLOAD
-
     def read_at(self, offset: int, f: BinaryIO | None = None) -> Record:
         """The record at offset (from a scan), checksum verified; f: this file, already open."""
         if f is None:
@@ -338,3 +314,148 @@ class RecordReader:
                 return Record(kind, offset, payload)
         raise RecordError(f"{self.path}: the record at byte {offset} changed since it was scanned "
                           "(is something writing the file?); open the take again")
+
+
+class _Resync:
+    """The resyncs of one scan: the first offset >= start holding a whole record with a valid checksum.
+
+    Every candidate offset (a known kind, a length that fits in the file, and for a long record
+    a plausible header or the file's end right after it) is checked once per scan, however often
+    the scan resyncs, by comparing two position-normalised CRC values (io.crcscan), so a stretch
+    of crafted bytes costs time linear in its length: never a checksum over megabytes per offset.
+    A candidate whose record ends beyond the bytes hashed so far waits (pending) until they reach it.
+    """
+
+    def __init__(self, f: BinaryIO, size: int, kind_ok: np.ndarray, result: ScanResult):
+        self._mm = mmap.mmap(f.fileno(), size, access=mmap.ACCESS_READ)
+        self.data = np.frombuffer(self._mm, np.uint8)
+        self.size, self.kind_ok, self.result = size, kind_ok, result
+        self.x = -1  # hashed up to here; -1: nothing yet
+
+    def close(self) -> None:
+        self.data = None
+        try:
+            self._mm.close()
+        except BufferError:  # a view still alive somewhere: the map goes with it
+            pass
+
+    def _reset(self, start: int) -> None:
+        self.hw = HashWindow()
+        self.x = self.cand_upto = start  # hashed up to x; candidates enumerated below cand_upto
+        self.valid: list[int] = []       # heap of checked-good offsets
+        self.pend = _Pending()
+
+    def next_record(self, start: int) -> int | None:
+        if start > self.x:
+            self._reset(start)  # the scan read on past everything known: start afresh there
+        while True:
+            while self.valid and self.valid[0] < start:
+                heapq.heappop(self.valid)
+            first = self.valid[0] if self.valid else None
+            undecided = self.pend.first_at_or_after(start)
+            if first is not None and (undecided is None or first < undecided):
+                return first  # no undecided candidate before it
+            if first is None and undecided is None and self.cand_upto > self.size - _MIN_RECORD:
+                return None
+            if self.pend.waiting > MAX_PENDING:
+                log.warning("resync gave up: %d candidate records undecided at once; the rest of the file is "
+                            "treated as a torn tail", self.pend.waiting)
+                return None
+            self._step()
+
+    def _step(self) -> None:
+        x, size, data = self.x, self.size, self.data
+        n = min(WINDOW, size - x)
+        self.hw.feed(data[x:x + n])
+        hz, hi = self.hw.hz, self.hw.hi  # at positions x .. x + n
+        self.result.resync_bytes += n
+        # candidates p whose checksummed bytes start (a = p + 4) in this window
+        p = np.arange(self.cand_upto, min(x + n - 3, size - _MIN_RECORD + 1), dtype=np.int64)
+        self.cand_upto = max(self.cand_upto, x + n - 3)
+        length = _u32(data, p)
+        end = p + _MIN_RECORD + length
+        ok = self.kind_ok[data[p + 4]] & (length <= MAX_PAYLOAD) & (end <= size)
+        p, end, length = p[ok], end[ok], length[ok]
+        near = end <= x + n
+        found = [p[near][hz[end[near] - x] == hi[p[near] + 4 - x]]]
+        far = ~near & ((length <= 1 << 16) | self._plausible_heads(end))
+        self.result.resync_candidates += int(near.sum() + far.sum())
+        self.pend.add(p[far], end[far], hi[p[far] + 4 - x])
+        due_p, due_e, due_h = self.pend.pop_due(x + n)
+        found.append(due_p[hz[due_e - x] == due_h])
+        for q in np.concatenate(found).tolist():
+            heapq.heappush(self.valid, q)
+        self.x = x + n
+
+    def _plausible_heads(self, pos: np.ndarray) -> np.ndarray:
+        """A record header could start at each pos: a known kind and a sane length, or the file's end
+        (random bytes after a long record's claimed end rarely pass, which keeps a scan through them cheap)."""
+        out = pos + _REC_HEAD.size > self.size  # a torn header at the end of the file
+        inside = np.flatnonzero(~out)
+        q = pos[inside]
+        out[inside] = self.kind_ok[self.data[q + 4]] & (_u32(self.data, q) <= MAX_PAYLOAD)
+        return out
+
+
+class _Pending:
+    """Candidate records waiting for the hash to reach their end: found by end (runs sorted by it,
+    merged as they grow, so each costs O(log n)) and by offset (they arrive in offset order)."""
+
+    def __init__(self) -> None:
+        self.runs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (end, index, hash), sorted by end
+        self.offsets = np.empty(1024, np.int64)
+        self.open = np.empty(1024, bool)
+        self.count = 0    # candidates ever added
+        self.head = 0     # every candidate before it is decided or before the last start
+        self.waiting = 0  # undecided candidates
+
+    def add(self, p: np.ndarray, end: np.ndarray, h: np.ndarray) -> None:
+        if not len(p):
+            return
+        n = self.count + len(p)
+        if n > len(self.offsets):
+            grow = max(n, 2 * len(self.offsets))
+            self.offsets = np.concatenate([self.offsets, np.empty(grow - len(self.offsets), np.int64)])
+            self.open = np.concatenate([self.open, np.empty(grow - len(self.open), bool)])
+        idx = np.arange(self.count, n)
+        self.offsets[idx], self.open[idx] = p, True
+        self.count, self.waiting = n, self.waiting + len(p)
+        order = np.argsort(end, kind="stable")
+        self.runs.append((end[order], idx[order], h[order]))
+        while len(self.runs) >= 2 and len(self.runs[-2][0]) <= 2 * len(self.runs[-1][0]):
+            (e1, i1, h1), (e2, i2, h2) = self.runs.pop(), self.runs.pop()
+            e, i, hh = np.concatenate([e2, e1]), np.concatenate([i2, i1]), np.concatenate([h2, h1])
+            order = np.argsort(e, kind="stable")
+            self.runs.append((e[order], i[order], hh[order]))
+
+    def pop_due(self, limit: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(offsets, ends, hashes) of the candidates ending at or before limit, taken out."""
+        out_i, out_e, out_h, runs = [np.empty(0, np.int64)], [np.empty(0, np.int64)], [np.empty(0, np.uint32)], []
+        for e, i, h in self.runs:
+            k = int(np.searchsorted(e, limit, "right"))
+            out_e.append(e[:k]), out_i.append(i[:k]), out_h.append(h[:k])
+            if k < len(e):
+                runs.append((e[k:], i[k:], h[k:]))
+        self.runs = runs
+        idx = np.concatenate(out_i)
+        self.open[idx] = False
+        self.waiting -= len(idx)
+        return self.offsets[idx], np.concatenate(out_e), np.concatenate(out_h)
+
+    def first_at_or_after(self, start: int) -> int | None:
+        """The smallest undecided candidate offset >= start."""
+        while self.head < self.count:
+            blk = slice(self.head, min(self.count, self.head + 4096))
+            ok = self.open[blk] & (self.offsets[blk] >= start)
+            i = int(np.argmax(ok))
+            if ok[i]:
+                self.head += i
+                return int(self.offsets[self.head])
+            self.head = blk.stop
+        return None
+
+
+def _u32(data: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """The little-endian u32 at each offset p, as int64."""
+    return (data[p].astype(np.int64) | data[p + 1].astype(np.int64) << 8 | data[p + 2].astype(np.int64) << 16
+            | data[p + 3].astype(np.int64) << 24)
