@@ -51,7 +51,11 @@ from .strobes import StrobeTable
 log = logging.getLogger(__name__)
 
 __all__ = ["SyncParams", "StrobeTable", "CameraClockFit", "Acquisition", "acquire", "CameraTrack",
-           "track_camera", "fit_camera_clock", "line_fit", "lattice_rate", "rate_verdict", "unlocked_status"]
+           "track_camera", "fit_camera_clock", "line_fit", "lattice_rate", "rate_verdict", "unlocked_status",
+           "MIN_LOCK_FRAMES"]
+
+
+MIN_LOCK_FRAMES = 8  # frames (so strobes) a camera's lock needs: fewer fix no period and phase
 
 
 @dataclass(frozen=True)
@@ -127,8 +131,9 @@ class SyncParams:
         return float(self.anchor_margin_us) if self.anchor_margin_us is not None else min(period_us / 4, 1000.0)
 
     def check(self) -> "SyncParams":
-        if self.acquire_frames < 8:
-            raise SyncError("acquire_frames=%d is below 8; a lock needs at least 8 frames" % self.acquire_frames)
+        if self.acquire_frames < MIN_LOCK_FRAMES:
+            raise SyncError("acquire_frames=%d is below %d; a lock needs at least %d frames"
+                            % (self.acquire_frames, MIN_LOCK_FRAMES, MIN_LOCK_FRAMES))
         if not 0 < self.min_lock_fraction <= 1:
             raise SyncError("min_lock_fraction=%r must be in (0, 1]" % self.min_lock_fraction)
         if self.slip_confirm < 1 or self.lost_after < 1:
@@ -287,7 +292,7 @@ def acquire(t: np.ndarray, arrival: np.ndarray, cam_seq: np.ndarray | None, tabl
     Returns (Acquisition, "") or (None, reason) where reason says why it failed.
     """
     m = len(t)
-    if m < 8:
+    if m < MIN_LOCK_FRAMES:
         return None, "only %d frames" % m
     P = table.period_us
     tol = params.tol_us(P)

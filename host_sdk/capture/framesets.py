@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 
 # Associator verdicts after which a camera's frames follow no strobe (they go to the take unplaced).
 UNSYNCED_KINDS = ("free_running", "other_rate", "clock_drift")
+TOO_SHORT = "too_short"  # a camera's status when the take has fewer strobes than a lock needs
 
 
 @dataclass
@@ -47,7 +48,7 @@ class CameraCounts:
     missing_disconnected: int = 0
     missing_timeout: int = 0
     missing_unsynced: int = 0
-    status: str = "ok"          # ok | disconnected | free_running | other_rate | clock_drift | error text
+    status: str = "ok"          # ok | disconnected | free_running | other_rate | clock_drift | too_short | error text
     events: list = field(default_factory=list)
 
 

@@ -22,9 +22,11 @@ class DeferredInterrupt:
         self._depth = 0
         self._pending = False
         self._installed: list = []
+        self.noted = 0  # signals held off so far
 
     def _note(self, signum, frame) -> None:
         self._pending = True
+        self.noted += 1
 
     def __enter__(self) -> "DeferredInterrupt":
         if self._depth == 0 and threading.current_thread() is threading.main_thread():

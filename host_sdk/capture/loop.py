@@ -25,12 +25,12 @@ from host_sdk.board import Pong, TriggerBoard
 from host_sdk.board.errors import BoardError
 from host_sdk.cameras.base import Camera, CameraError
 from host_sdk.io.take import TakeWriter
-from sync.camclock import SyncParams
+from sync.camclock import MIN_LOCK_FRAMES, SyncParams
 from sync.clock import BoardClock
 from sync.online import Assignment, OnlineAssociator
 from sync.types import Frame, FrameSet, Strobe
 
-from .framesets import Emitted, FrameSetAssembler
+from .framesets import TOO_SHORT, UNSYNCED_KINDS, Emitted, FrameSetAssembler
 from .grabber import Detector, Grabber
 from .health import TimingMonitor
 from .interrupt import DeferredInterrupt
@@ -251,6 +251,12 @@ class Capture:
         if self._closed:
             return
         self._closed = True
+        # A second Ctrl-C (or SIGTERM) while flushing waits until the take is whole: raised at the end.
+        held = self._atomic.noted
+        with self._atomic:
+            self._close(error, held)
+
+    def _close(self, error: str | None, held: int) -> None:
         try:
             if self._started and not self._drained:
                 self.stop()
@@ -276,7 +282,9 @@ class Capture:
                     log.warning("stopping %s: %s", c.info.name, exc)
             if self.take is not None:
                 if error is None:
-                    self.take.close(self.stats())
+                    stats = self.stats()
+                    stats["interrupts_while_flushing"] = self._atomic.noted - held  # the END says it held them off
+                    self.take.close(stats)
                 else:
                     log.error("capture failed: %s; the take ends without an END record", error)
                     try:
@@ -484,7 +492,12 @@ class Capture:
             if name in cams:
                 cams[name]["sync"] = s.status
                 cams[name]["slips"] = [list(map(int, x)) for x in s.slips]
+        short = self.strobes_received < MIN_LOCK_FRAMES
+        for c in cams.values():
+            if short and c["placed"] == 0 and c["status"] in UNSYNCED_KINDS:
+                c["status"] = TOO_SHORT  # not free-running: too few strobes to tell; its frames are kept, unplaced
         return {"rate_hz": self.rate_hz, "strobes": self.strobes_received, "framesets": self.framesets_out,
+                "min_strobes": MIN_LOCK_FRAMES,
                 "complete_framesets": self.complete_out, "board_error": self.board_error,
                 "interrupted": self.interrupted, "deadline_s": self.deadline_s,
                 "timing": "ok" if all(c["timing"] == "ok" for c in cams.values()) else "late",

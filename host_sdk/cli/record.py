@@ -12,6 +12,7 @@ import sys
 
 from host_sdk.board.limits import check_strobe_timing
 from host_sdk.capture import Capture, CaptureError, strobe_count
+from host_sdk.capture.framesets import TOO_SHORT
 from host_sdk.capture.rig import open_rig
 from host_sdk.errors import UsageError
 from host_sdk.io.atomic import check_output
@@ -151,6 +152,14 @@ def run(args) -> int:
     if disk_error is not None:
         print(f"mocap-rig: error: {args.out}: {disk_error.strerror} while recording; {_survived(args.out)} "
               "(readable, without an END record): free some space and record again", file=sys.stderr)
+        return 1
+    short = [n for n, c in stats["cameras"].items() if c["status"] == TOO_SHORT]
+    if short and not interrupted:
+        frames = sum(stats["cameras"][n]["delivered"] for n in short)
+        print(f"mocap-rig: error: {args.out}: {stats['strobes']} strobes, fewer than the {stats['min_strobes']} a "
+              f"camera needs to lock, so none of the {frames} frames of {', '.join(short)} could be placed (the take "
+              f"keeps them, unplaced): record for at least {stats['min_strobes'] / stats['rate_hz']:.3g} s",
+              file=sys.stderr)
         return 1
     failed = [(n, c) for n, c in stats["cameras"].items() if c["detect_errors"] and c["detect_errors"] >= c["delivered"]]
     for n, c in failed:

@@ -29,8 +29,9 @@ def check_writable(path: str | Path, what: str = "output file") -> Path:
     parent = path.parent
     if path.is_dir():
         raise UsageError(f"{what} {path} is a folder; give a file name")
-    if parent.exists() and not parent.is_dir():
-        raise UsageError(f"{what} {path}: {parent} is a file, not a folder; give a path inside a folder")
+    above = next((p for p in (parent, *parent.parents) if os.path.lexists(p)), None)  # the nearest that is there
+    if above is not None and not above.is_dir():
+        raise UsageError(f"{what} {path}: {above} is a file, not a folder; give a path inside a folder")
     if not parent.is_dir():
         raise UsageError(f"{what} {path}: folder {parent} does not exist; create it first")
     if not os.access(parent, os.W_OK | os.X_OK):
