@@ -19,24 +19,25 @@ __all__ = ["MAX_NESTING", "check_input", "read_input", "check_nesting"]
 MAX_NESTING = 64  # no rig, calibration or take record nests beyond 4; a parser's recursion copes with far more
 
 _SPECIAL = ((stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISCHR, "a character device"),
-            (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"), (stat.S_ISDIR, "a folder"))
+            (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+_FOLDER = ((stat.S_ISDIR, "a folder"),)
 
 
-def _refuse(mode: int, path: str | os.PathLike, kind: str, error: type[Exception]) -> None:
-    for test, what in _SPECIAL:
+def _refuse(mode: int, path: str | os.PathLike, kind: str, error: type[Exception], folders: bool = True) -> None:
+    for test, what in _SPECIAL + (_FOLDER if folders else ()):
         if test(mode):
             a = "an" if kind[:1].lower() in "aeiou" else "a"
             raise error(f"{os.fspath(path)} is {what}, not {a} {kind} file; give the path of a regular {kind} file")
 
 
 def check_input(path: str | os.PathLike, kind: str, error: type[Exception]) -> None:
-    """Raise error (one line) when path is a FIFO, device, socket or folder; a missing or
-    unreadable path is left to the reader, which says so in its own words."""
+    """Raise error (one line) when path is a FIFO, device or socket; a missing or unreadable path,
+    or a folder, is left to the reader, which says so in its own words."""
     try:
         mode = os.stat(path).st_mode  # stat never blocks, where open() on a FIFO waits for a writer
     except (OSError, ValueError):
         return
-    _refuse(mode, path, kind, error)
+    _refuse(mode, path, kind, error, folders=False)
 
 
 def read_input(path: str | os.PathLike, kind: str, error: type[Exception]) -> bytes:

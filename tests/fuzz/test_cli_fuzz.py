@@ -71,10 +71,11 @@ class Damage:
         }
         for name, content in files.items():
             (root / name).write_bytes(content)
-        os.mkfifo(root / "fifo.take")
-        os.mkfifo(root / "fifo.png")
+        fifos = ["fifo.take", "fifo.png", "fifo.toml", "fifo.bvh", "fifo.c3d", "fifo.trc", "fifo.csv"]
+        for name in fifos:  # a reader that opens one without asking blocks until the case's alarm
+            os.mkfifo(root / name)
         (root / "dir").mkdir(exist_ok=True)
-        self.inputs = sorted(str(root / n) for n in (*files, "fifo.take", "fifo.png", "dir"))
+        self.inputs = sorted(str(root / n) for n in (*files, *fifos, "dir"))
 
     def digests(self) -> dict:
         return {p: hashlib.sha256(open(p, "rb").read()).hexdigest()
@@ -170,6 +171,7 @@ def _fuzz(rig, tmp_path_factory, examples: int) -> None:
             run_case(words, argv, mock, damage, out_dir)
 
         one()
+        print(f"fuzz: mocap-rig {' '.join(words)}: {COUNTS[' '.join(words)]} cases, none failing", flush=True)
     print("fuzz cases per command: " + ", ".join(f"{k} {v}" for k, v in sorted(COUNTS.items())))
 
 
