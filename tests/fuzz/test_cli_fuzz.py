@@ -155,9 +155,24 @@ def run_case(words, argv, mock, damage, out_dir) -> None:
     assert code != EXIT_BUG and "Traceback" not in text, f"{cmd}\n{text}"
     if code == 1:
         assert sum(ln.startswith("mocap-rig: error:") for ln in text.splitlines()) == 1, f"{cmd}\n{text}"
-    assert damage.digests() == before, f"{cmd} changed an input file"
+    after = damage.digests()
+    for p in _asked_to_replace(argv):  # --force on a file given only as an output: what the user asked
+        before.pop(p, None), after.pop(p, None)
+    assert after == before, f"{cmd} changed an input file"
     assert mock.core.state == P.STATE_IDLE, f"{cmd} left the board strobing"
     COUNTS[" ".join(words)] += 1
+
+
+OUTPUT_FLAGS = ("--out", "--report", "--plot")
+
+
+def _asked_to_replace(argv: list[str]) -> set[str]:
+    """Paths the case names once, as an output option's value, with --force: replacing them is
+    the user's request, not damage to an input (a path also given as an input is never in it)."""
+    if "--force" not in argv:
+        return set()
+    outs = {v for flag, v in zip(argv, argv[1:]) if flag in OUTPUT_FLAGS}
+    return {p for p in outs if argv.count(p) == 1}
 
 
 def _fuzz(rig, tmp_path_factory, examples: int) -> None:
