@@ -33,11 +33,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .camclock import (CameraClockFit, CameraTrack, StrobeTable, SyncParams, camera_fit_from_track, lattice_rate,
-                       rate_verdict, track_camera, unlocked_status)
+from .camclock import CameraClockFit, camera_fit_from_track
+from .camlock import rate_verdict, unlocked_status
+from .camrate import lattice_rate
+from .camtrack import CameraTrack, track_camera
 from .clock import as_clock, measured_drift_ppm, unwrap
 from .errors import SyncError
 from .numbering import MISMATCH_FLAG, SLIP_FLAG, seq_runs
+from .params import SyncParams
+from .strobes import StrobeTable
 
 log = logging.getLogger(__name__)
 

@@ -46,10 +46,13 @@ import math
 import numpy as np
 
 from .associate import DUPLICATE, LATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED, frame_confidence
-from .camclock import StrobeTable, SyncParams, acquire, lattice_rate, line_fit, rate_verdict, unlocked_status
+from .camlock import acquire, rate_verdict, unlocked_status
+from .camrate import lattice_rate, line_fit
 from .clock import MAX_BOARD_DRIFT_PPM, ClockDriftError, as_clock, envelope_line, measured_drift_ppm
 from .errors import SyncError
 from .online_state import Assignment, CameraEvent, CameraState, Dropped, FrameRecord
+from .params import SyncParams
+from .strobes import StrobeTable
 
 log = logging.getLogger(__name__)
 

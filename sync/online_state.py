@@ -11,8 +11,11 @@ from typing import NamedTuple
 from firmware_proto.core import WrapExtender
 
 from .associate import CameraSummary
-from .camclock import CameraClockFit, SyncParams, line_fit, rate_verdict, unlocked_status
+from .camclock import CameraClockFit
+from .camlock import rate_verdict, unlocked_status
+from .camrate import line_fit
 from .numbering import Numbering
+from .params import SyncParams
 
 __all__ = ["Assignment", "Dropped", "CameraEvent", "FrameRecord", "CameraState"]
 
