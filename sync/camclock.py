@@ -65,6 +65,7 @@ class CameraClockFit:
 
     device_ref: integer unwrapped device reading used as origin.
     drift: board rate / device rate − 1; drift_ppm in ppm.
+    drift_sigma: its standard error (1 σ) from the fit's residuals; drift_sigma_ppm in ppm.
     residual_rms_us: RMS of matched frames about the fit; n_used: frames fitted.
     span_s: device time covered.  The fit includes the camera's constant
     trigger→timestamp latency (it is indistinguishable from an offset).
@@ -78,10 +79,15 @@ class CameraClockFit:
     residual_rms_us: float = math.nan
     n_used: int = 0
     span_s: float = 0.0
+    drift_sigma: float = math.nan
 
     @property
     def drift_ppm(self) -> float:
         return self.drift * 1e6
+
+    @property
+    def drift_sigma_ppm(self) -> float:
+        return self.drift_sigma * 1e6
 
     def device_to_board_us(self, t_device):
         """Unwrapped device stamps (scalar or (N,)) -> board µs, float64."""
@@ -135,6 +141,6 @@ def camera_fit_from_track(tr: CameraTrack, table: StrobeTable, params: SyncParam
         raise SyncError("camera clock does not lock to the strobes (%s); check the trigger wiring and that "
                         "the camera is in external-trigger mode" % why)
     i = int(np.argmax([f[3] for f in tr.seg_fits]))
-    c, r, rms, n, span = tr.seg_fits[i]
+    c, r, rms, n, span, sig = tr.seg_fits[i]
     return CameraClockFit(tr.dev_ref, int(table.ref_us), float(c), float(r - 1), params.device_ticks_per_us,
-                          rms, int(n), span / 1e6)
+                          rms, int(n), span / 1e6, sig)

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-__all__ = ["line_fit", "lattice_step", "lattice_rate"]
+__all__ = ["line_fit", "slope_sigma", "stamp_quantum_us", "lattice_step", "lattice_rate"]
 
 
 def line_fit(x: np.ndarray, y: np.ndarray, r_prior: float | None = None, min_span: float = 0.0):
@@ -25,6 +25,32 @@ def line_fit(x: np.ndarray, y: np.ndarray, r_prior: float | None = None, min_spa
     else:
         r = float(np.dot(dx, y - ym) / sxx) if sxx > 0 else (1.0 if r_prior is None else r_prior)
     return ym - r * xm, r
+
+
+def slope_sigma(x: np.ndarray, y: np.ndarray, c: float, r: float, quantum: float = 0.0) -> float:
+    """Standard error (1 σ) of the slope r of y ≈ c + r·x, (n,), (n,) -> float; NaN below 3 points.
+
+    The least-squares figure √(Σe²/(n−2) / Σ(x−x̄)²) treats the residuals as independent; a
+    stamp's rounding is not: when the strobe period is no whole number of stamp units, the
+    rounding error of successive stamps walks slowly (a vernier), a ramp of up to one unit
+    across the window, which tilts the slope by up to quantum/span.  That tilt, taken as
+    uniform within its bound (σ = quantum/(√3·span)), is added in quadrature.
+    quantum: the stamps' combined resolution in y units (``stamp_quantum_us``).
+    """
+    n = len(x)
+    if n < 3:
+        return math.nan
+    dx = x - float(np.mean(x))
+    sxx = float(np.dot(dx, dx))
+    if sxx <= 0:
+        return math.nan
+    e = y - (c + r * x)
+    return math.hypot(math.sqrt(float(np.dot(e, e)) / (n - 2) / sxx), quantum / (math.sqrt(3) * float(np.ptp(x))))
+
+
+def stamp_quantum_us(device_ticks_per_us: float) -> float:
+    """Combined resolution (µs) of a (device stamp, strobe time) pair: the board's µs and the device's tick."""
+    return math.hypot(1.0, 1.0 / device_ticks_per_us)
 
 
 def lattice_rate(t: np.ndarray, period_us: float, tol_us: float) -> float:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .camlock import Acquisition, acquire
-from .camrate import line_fit
+from .camrate import line_fit, slope_sigma, stamp_quantum_us
 from .clock import envelope_line
 from .params import SyncParams
 from .strobes import StrobeTable
@@ -36,7 +36,7 @@ class CameraTrack:
     segment: np.ndarray        # (F,) int segment index, −1 when unlocked
     margins_us: list = field(default_factory=list)   # per segment
     seg_free_run: list = field(default_factory=list)  # per segment: arrival-rate mismatch (ppm) or None
-    seg_fits: list = field(default_factory=list)     # per segment: (c, r, rms, n, span_us)
+    seg_fits: list = field(default_factory=list)     # per segment: (c, r, rms, n, span_us, σ of r)
     failures: list = field(default_factory=list)     # reasons of the first failed acquisitions
     n_failures: int = 0
     frame_rate_hz: float = math.nan
@@ -130,7 +130,7 @@ def _track_epoch(out: CameraTrack, active: np.ndarray, t, arrival, cam_seq_u, ta
         fit_x, fit_y, c, r = _track_segment(out, seg, acq, t[blk], t, arrival, table, params, dev_order,
                                             processed, second, tol, W, min_lat)
         out.margins_us.append(acq.margin_us)
-        out.seg_fits.append(_segment_fit(fit_x, fit_y, c, r))
+        out.seg_fits.append(_segment_fit(fit_x, fit_y, c, r, stamp_quantum_us(params.device_ticks_per_us)))
         out.seg_free_run.append(_arrival_rate_ppm(out, seg, t, arrival, params))
         queue = arr_order[~processed[arr_order] & ~second[arr_order]]
         qpos = 0
@@ -200,11 +200,11 @@ def _track_segment(out: CameraTrack, seg: int, acq: Acquisition, t_blk, t, arriv
     return all_x, all_y, c, r
 
 
-def _segment_fit(all_x: list, all_y: list, c: float, r: float) -> tuple:
-    """(c, r, rms, n, span_us) of a segment's pairs, corrupt stamps that landed near a strobe left out;
-    c, r: the tracking fit, kept when there are no pairs."""
+def _segment_fit(all_x: list, all_y: list, c: float, r: float, quantum: float) -> tuple:
+    """(c, r, rms, n, span_us, σ of r) of a segment's pairs, corrupt stamps that landed near a strobe
+    left out; c, r: the tracking fit, kept when there are no pairs."""
     if not all_x:
-        return c, r, math.nan, 0, 0.0
+        return c, r, math.nan, 0, 0.0, math.nan
     x = np.concatenate(all_x)
     y = np.concatenate(all_y)
     cg, rg = line_fit(x, y, r)
@@ -215,7 +215,7 @@ def _segment_fit(all_x: list, all_y: list, c: float, r: float) -> tuple:
         x, y = x[keep], y[keep]
         cg, rg = line_fit(x, y, rg)
     rms = float(np.sqrt(np.mean((y - (cg + rg * x)) ** 2)))
-    return cg, rg, rms, len(x), float(np.ptp(x))
+    return cg, rg, rms, len(x), float(np.ptp(x)), slope_sigma(x, y, cg, rg, quantum)
 
 
 def _arrival_rate_ppm(tr: CameraTrack, seg: int, t: np.ndarray, arrival: np.ndarray, params: SyncParams):

@@ -51,7 +51,7 @@ from .errors import SyncError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["unwrap", "ClockFit", "fit_board_clock", "BoardClock", "pings_to_array", "as_clock",
+__all__ = ["unwrap", "ClockFit", "fit_board_clock", "drift_sigma", "BoardClock", "pings_to_array", "as_clock",
            "ClockDriftError", "MAX_BOARD_DRIFT_PPM", "measured_drift_ppm"]
 
 # Board drift against the host beyond which a fit is refused.  Crystals are specified at
@@ -416,6 +416,33 @@ def fit_board_clock(pings, *, min_drift_span_s: float = 2.0,
         raise SyncError("board clock fit has no pings; ping the board (TriggerBoard.ping) before mapping times")
     return _fit_array(p, int(p[0, 0]), int(p[0, 2]), min_drift_span_s=min_drift_span_s,
                       max_drift_ppm=max_drift_ppm)
+
+
+def drift_sigma(pings, fit: ClockFit | None = None, *, draws: int = 64, seed: int = 0) -> float:
+    """Standard error (1 σ, dimensionless) of a batch fit's drift: the larger of the fit's own
+    asymptotic figure and a bootstrap over the pings (``draws`` refits on pings drawn with
+    replacement, seeded, so one run gives one figure).
+
+    The asymptotic figure assumes the density of delays at the 1% point is well resolved; on a
+    loaded host a few seconds of pings do not resolve it (16 sync-test runs of 4 s on the
+    simulated rig: the drift's error was 1.7 of it rms, up to 6.5), while the bootstrap reads
+    the spread from the pings themselves.  Costs ``draws`` fits (~0.1 s for 800 pings).
+    pings: as for fit_board_clock; fit: their fit (None: fitted here).
+    """
+    p = pings_to_array(pings)
+    fit = fit_board_clock(p) if fit is None else fit
+    if len(p) < 8 or not math.isfinite(fit.sigma_drift) or fit.span_s < 2.0:
+        return fit.sigma_drift
+    rng = np.random.default_rng(seed)
+    d = []
+    for _ in range(draws):
+        q = p[np.sort(rng.integers(0, len(p), len(p)))]
+        try:
+            d.append(_fit_array(q, fit.host_ref_ns, fit.board_ref_us, min_drift_span_s=0.0,
+                                max_drift_ppm=MAX_BOARD_DRIFT_PPM).drift)
+        except SyncError:   # a draw beyond the limit: its spread is the figure's point
+            continue
+    return max(fit.sigma_drift, float(np.std(d, ddof=1))) if len(d) >= 8 else fit.sigma_drift
 
 
 def as_clock(clock):

@@ -13,7 +13,7 @@ from firmware_proto.core import WrapExtender
 from .associate import CameraSummary
 from .camclock import CameraClockFit
 from .camlock import rate_verdict, unlocked_status
-from .camrate import line_fit
+from .camrate import line_fit, slope_sigma, stamp_quantum_us
 from .numbering import Numbering
 from .params import SyncParams
 
@@ -136,7 +136,8 @@ class CameraState:
             c, r = line_fit(x, y, self.r)
             rms = float(np.sqrt(np.mean((y - (c + r * x)) ** 2)))
             fit = CameraClockFit(int(self.dev_ref), int(table.ref_us), c, r - 1, params.device_ticks_per_us, rms,
-                                 len(x), float(np.ptp(x)) / 1e6)
+                                 len(x), float(np.ptp(x)) / 1e6,
+                                 slope_sigma(x, y, c, r, stamp_quantum_us(params.device_ticks_per_us)))
         return CameraSummary(
             self.cid, status, n_frames=n["frames"], n_assigned=n["assigned"],
             n_dropped=len(self.dropped_log) + len(self.dropped_set),

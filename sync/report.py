@@ -4,7 +4,9 @@ Per camera: frames expected and received, dropped, duplicated, late, timecode mi
 association residual (µs p50/p99), exposure offset against the trigger and skew against the
 rig (µs, from the LED timecode), device clock drift (ppm), numbering slips. For the rig: board
 clock drift against the host (ppm), strobes the host did not receive, host latency. Each figure
-beyond its threshold is a reason; any reason fails the run.
+beyond its threshold is a reason; any reason fails the run. Each clock's rate comes with its
+standard error (1 σ): the board's from its pings (``sync.clock.drift_sigma``), a camera's from
+its clock fit (``sync.camrate.slope_sigma``); a short run's estimate is only as good as its σ says.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 from firmware_proto import timecode as TC
 
 from .associate import Association, associate
-from .clock import fit_board_clock
+from .clock import drift_sigma, fit_board_clock
 from .errors import SyncError
 
 log = logging.getLogger(__name__)
@@ -66,7 +68,8 @@ class CameraVerdict:
     residual_us_p99: float | None
     exposure_offset_us: float | None
     skew_us: float | None
-    drift_ppm: float | None
+    drift_ppm: float | None   # device clock against the board's: board rate / device rate − 1
+    drift_sigma_ppm: float | None = None   # its standard error (1 σ)
     slips: list = field(default_factory=list)
     verdict: str = "PASS"
     reasons: list = field(default_factory=list)
@@ -85,6 +88,7 @@ class SyncReport:
     host_latency_ms_p99: float | None
     host_latency_ms_max: float | None
     cameras: list
+    board_drift_sigma_ppm: float | None = None   # standard error (1 σ) of board_drift_ppm
     board_clock: dict = field(default_factory=dict)  # clock_figure(): the offset figure and its meaning
     # name -> (t_s, residual_us, exposure_offset_us), (F,) each, for plots; not in as_dict
     series: dict = field(default_factory=dict, repr=False)
@@ -156,10 +160,10 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
     if missing > 0:
         reasons.append(f"{missing} of {expected} strobes never reached the host")
     clock = fit_board_clock(pongs)
-    drift = clock.drift_ppm
+    drift, sigma = clock.drift_ppm, drift_sigma(pongs, clock) * 1e6
     if drift is not None and math.isfinite(drift) and abs(drift) > th.max_board_drift_ppm:
-        reasons.append(f"board clock drifts {drift:+.1f} ppm against the host (limit ±{th.max_board_drift_ppm:g} ppm): "
-                       "check the board's crystal")
+        reasons.append(f"board clock drifts {drift:+.1f} ± {sigma:.1f} ppm against the host "
+                       f"(limit ±{th.max_board_drift_ppm:g} ppm): check the board's crystal")
     names = [c.name for c in cameras]
     cam_col = np.concatenate([np.full(len(c.seq), c.name, dtype=object) for c in cameras]) if cameras else np.empty(0, object)
     cat = lambda attr: np.concatenate([getattr(c, attr) for c in cameras]) if cameras else np.empty(0)  # noqa: E731
@@ -206,7 +210,8 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
         if v.verdict != "PASS":
             reasons.append(f"{v.name}: {'; '.join(v.reasons)}")
     return SyncReport("FAIL" if reasons else "PASS", reasons, rate_hz, expected, len(strobes), drift,
-                      clock.uncertainty_us(), _pct(lat, 50), lat_p99, lat_max, verdicts, clock_figure(clock), series)
+                      clock.uncertainty_us(), _pct(lat, 50), lat_p99, lat_max, verdicts,
+                      board_drift_sigma_ppm=sigma, board_clock=clock_figure(clock), series=series)
 
 
 def _code_matches(c: CameraRecord, seqs: np.ndarray) -> np.ndarray:
@@ -231,6 +236,7 @@ def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresh
         timecode_mismatches=mismatches, residual_us_p50=_pct(res, 50), residual_us_p99=_pct(res, 99),
         exposure_offset_us=offset, skew_us=None,
         drift_ppm=s.clock.drift_ppm if s is not None and s.clock is not None else None,
+        drift_sigma_ppm=s.clock.drift_sigma_ppm if s is not None and s.clock is not None else None,
         slips=[[int(a), int(k)] for a, k in (s.slips if s else [])])
     r = v.reasons
     if c.error:

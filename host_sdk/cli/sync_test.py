@@ -93,14 +93,22 @@ def _fmt(x, spec: str) -> str:
     return "-" if x is None else format(x, spec)
 
 
+def _rate(ppm, sigma) -> str:
+    """A clock's rate estimate with its standard error: "+500.3 ± 2.1"."""
+    if ppm is None:
+        return "-"
+    return format(ppm, "+.1f") + ("" if sigma is None else " ± " + format(sigma, ".2g" if sigma < 1 else ".1f"))
+
+
 def _lines(report) -> list[str]:
     out = [f"{'camera':8s} {'verdict':8s} {'recv':>6s} {'drop':>5s} {'dup':>4s} {'tc err':>6s} "
-           f"{'res p50':>8s} {'res p99':>8s} {'offset':>8s} {'skew':>7s} {'drift':>7s}"]
+           f"{'res p50':>8s} {'res p99':>8s} {'offset':>8s} {'skew':>7s} {'drift ppm ± σ':>17s}"]
     for v in report.cameras:
         out.append(f"{v.name:8s} {v.verdict:8s} {v.received:6d} {v.dropped:5d} {v.duplicated:4d} "
                    f"{v.timecode_mismatches:6d} {_fmt(v.residual_us_p50, '8.1f')} {_fmt(v.residual_us_p99, '8.1f')} "
-                   f"{_fmt(v.exposure_offset_us, '8.1f')} {_fmt(v.skew_us, '+7.1f')} {_fmt(v.drift_ppm, '+7.1f')}")
-    out.append(f"board drift {_fmt(report.board_drift_ppm, '+.2f')} ppm, host latency p99 "
+                   f"{_fmt(v.exposure_offset_us, '8.1f')} {_fmt(v.skew_us, '+7.1f')} "
+                   f"{_rate(v.drift_ppm, v.drift_sigma_ppm):>17s}")
+    out.append(f"board drift {_rate(report.board_drift_ppm, report.board_drift_sigma_ppm)} ppm (1 σ), host latency p99 "
                f"{_fmt(report.host_latency_ms_p99, '.1f')} ms; {report.strobes_received} of "
                f"{report.strobes_expected} strobes")
     out.append(f"{report.verdict}" + ("" if not report.reasons else ": " + "; ".join(report.reasons)))

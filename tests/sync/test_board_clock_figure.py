@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from synth import ping_stamps
-from sync.clock import fit_board_clock
+from sync.clock import drift_sigma, fit_board_clock
 from sync.report import BOARD_CLOCK_MEANING, clock_figure
 
 BOFF, HOFF, DRIFT = 5e9, 10**13, 20e-6
@@ -49,3 +49,20 @@ def test_the_figure_says_what_it_means():
                         "meaning"}
     assert fig["meaning"] == BOARD_CLOCK_MEANING
     assert "asymmetry" in fig["meaning"] and "LED timecode" in fig["meaning"]
+
+
+def test_drift_standard_error_is_calibrated():
+    # 4 s of pings at 200 Hz, boards up to ±1000 ppm: the error over the stated σ is ~N(0, 1), neither
+    # hiding a bias (every run within 4 σ) nor vacuous (its rms not far below 1)
+    z = []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        drift = rng.uniform(-1000e-6, 1000e-6)
+        p = ping_stamps(rng, np.sort(rng.uniform(0, 4e6, 800)), BOFF, drift, HOFF, spike_prob=0.2)
+        fit = fit_board_clock(p)
+        sigma = drift_sigma(p, fit)
+        assert sigma >= fit.sigma_drift and sigma * 1e6 < 2
+        z.append((fit.drift - drift) / sigma)
+    z = np.array(z)
+    assert np.abs(z).max() <= 4
+    assert 0.5 <= np.sqrt(np.mean(z ** 2)) <= 1.5

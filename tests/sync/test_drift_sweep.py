@@ -81,7 +81,8 @@ def sync_test_and_check(rigs, capsys, board, camera, seed, seconds, cameras=8):
                "--seed", str(seed), "--json", *faults(board, camera)])
     report = json.loads(capsys.readouterr().out)
     rig = rigs[-1]
-    assert abs(report["board_drift_ppm"] - board) < 20
+    # each clock's estimate within 4 σ of the truth, by the σ the report states
+    assert abs(report["board_drift_ppm"] - board) <= 4 * report["board_drift_sigma_ppm"], report["board_drift_ppm"]
     # Frames sync-test never got: on a loaded machine the simulated cameras fall behind real
     # time, and the run ends before they deliver the last ones (the mock exposed them all).
     unread = {v["name"]: v["expected"] - v["received"] for v in report["cameras"]}
@@ -96,8 +97,11 @@ def sync_test_and_check(rigs, capsys, board, camera, seed, seconds, cameras=8):
         assert v["status"] == "locked" and v["unexpected"] == 0 and v["duplicated"] == 0, v
         assert v["timecode_mismatches"] == 0 and v["timecode_read"] > 0.9 * v["received"]   # the LED code agrees
         assert v["dropped"] == unread[v["name"]]   # every frame it got is placed, each on its own strobe
-        # the camera's clock fit reads the fault back (drift = board rate / device rate − 1)
-        assert abs(-v["drift_ppm"] - camera) < 5, v
+        # the camera's clock fit reads the fault back (drift = board rate / device rate − 1, with the
+        # board's rate against the host and the camera's, as the mock runs them)
+        board_rate = 1 + rig.board.clock.ppm * 1e-6
+        truth = (board_rate / (1 + rig.camera(v["name"]).sim.device_ppm * 1e-6) - 1) * 1e6
+        assert v["drift_sigma_ppm"] < 0.5 and abs(v["drift_ppm"] - truth) <= 4 * v["drift_sigma_ppm"], (truth, v)
 
 
 @pytest.mark.parametrize("board,camera,seed", SHORT)

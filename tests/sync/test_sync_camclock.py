@@ -133,3 +133,18 @@ def test_strobe_table_online_growth_matches_batch():
     tab.evict_before_time(float(tab.t[3000]))
     assert int(tab.seq[0]) == int(ref.seq[3000])
     assert tab.period_us == pytest.approx(ref.period_us)
+
+
+@pytest.mark.parametrize("jitter_us", [0.0, 3.0])
+@pytest.mark.parametrize("n_strobes", [480, 2400])
+def test_drift_standard_error_covers_the_truth(jitter_us, n_strobes):
+    # 240 Hz: a period of no whole µs, so the stamps' rounding walks slowly against the strobes;
+    # with clean stamps over 2 s that alone puts the rate 9 least-squares σ off, which the stated
+    # σ (least squares and the rounding's bound) covers; and it stays tight enough to show a bias.
+    for seed in range(4):
+        tk = synth.make_take(n_strobes, rate_hz=240.0, cameras=[CameraSpec("a", jitter_us=jitter_us)], seed=seed,
+                             strobe_jitter_us=0.0)
+        fit, _ = _fit(tk, "a")
+        beta = tk.dev_line["a"][1]
+        assert 0 < fit.drift_sigma_ppm < 0.5
+        assert abs(fit.drift - (beta - 1)) <= 4 * fit.drift_sigma, (fit.drift_ppm, (beta - 1) * 1e6, fit.drift_sigma_ppm)

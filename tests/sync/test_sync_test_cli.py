@@ -88,12 +88,16 @@ def test_host_latency_spike_is_reported(capsys):
     assert all(c["verdict"] == "PASS" for c in out["cameras"])  # late is not out of sync
 
 
-def test_board_drift_is_reported(capsys):
-    # 10 s, the headline run's length: over 4 s the ping-based estimate now and then strayed 12 ppm
-    out = sync_test(capsys, "--cameras", "2", "--seconds", "10", "--fault", "board-drift:ppm=500")
+def test_board_drift_is_reported_with_its_standard_error(capsys):
+    # 4 s of pings on a loaded host may read 500 ppm as 488: the report says how sure it is, and
+    # the estimate is judged against the truth by that figure (a bias would stand out of it)
+    out = sync_test(capsys, "--cameras", "2", "--seconds", "4", "--fault", "board-drift:ppm=500")
     assert out["verdict"] == "FAIL"
-    assert abs(out["board_drift_ppm"] - 500) < 5
-    assert any("board clock drifts" in r for r in out["reasons"])
+    sigma = out["board_drift_sigma_ppm"]
+    assert 0 < sigma < 25   # sure that the board is beyond the ±100 ppm limit
+    assert abs(out["board_drift_ppm"] - 500) <= 4 * sigma
+    said = [r for r in out["reasons"] if r.startswith("board clock drifts")]
+    assert len(said) == 1 and f"± {sigma:.1f} ppm" in said[0]
 
 
 def test_bad_fault_spec_is_one_line(capsys):
