@@ -97,12 +97,7 @@ class OnlineAssociator:
 
     def add_strobes(self, strobes) -> list:
         """Several Strobe(seq, t_board_us), oldest first."""
-        for s in strobes:
-            self.table.add(s[0], s[1])
-            self._wm = max(self._wm, float(int(s[1]) - self.table.ref_us))
-            self._fed = max(self._fed, float(int(s[1]) - self.table.ref_us))
-        self._pump()
-        return self._take()
+        return self.add_batch(strobes=strobes)
 
     def add_frame(self, camera, seq: int, t_device: int, t_host_ns: int, frame_id: int | None = None) -> list:
         """One frame: camera id, its counter, raw device µs stamp, host arrival (monotonic ns).
@@ -110,6 +105,34 @@ class OnlineAssociator:
         frame_id defaults to the running count of frames fed (0, 1, ...).
         """
         self._check_open()
+        self._take_frame(camera, seq, t_device, t_host_ns, frame_id)
+        self._pump()
+        return self._take()
+
+    def add_batch(self, strobes=(), frames=()) -> list:
+        """What arrived together (a capture loop's step), decided in one pass.
+
+        strobes: Strobe(seq, t_board_us) pairs, in seq order; frames: (camera, seq, t_device,
+        t_host_ns, frame_id) tuples (frame_id None: the running count), in host-arrival order.
+        A frame is held ``reorder_us`` before it is tracked and a strobe is decided ``late_us +
+        reorder_us`` after it, so one pass at the end sees what a pass per item would and places
+        every frame alike; what it saves is the per-item pass over every camera's pending
+        strobes.  (A frame later than its strobe's decision in the per-item form is a LATE
+        frame after a Dropped; in one batch, a LATE frame with no Dropped.)
+        """
+        self._check_open()
+        for s in strobes:
+            self.table.add(s[0], s[1])
+            t = float(int(s[1]) - self.table.ref_us)
+            self._wm = max(self._wm, t)
+            self._fed = max(self._fed, t)
+        for f in frames:
+            self._take_frame(*f)
+        self._pump()
+        return self._take()
+
+    def _take_frame(self, camera, seq: int, t_device: int, t_host_ns: int, frame_id: int | None) -> None:
+        """Count one frame in and hold it for release in arrival order (no decisions)."""
         cam = self._cam(camera)
         fid = self._nf if frame_id is None else frame_id
         self._nf += 1
@@ -119,7 +142,7 @@ class OnlineAssociator:
             self._out.append(Assignment(fid, cam.cid, -1, UNEXPECTED, 0.0, math.nan, math.nan))
             cam.n["unexpected"] += 1
             self._tell_board_drift()
-            return self._take()
+            return
         if self.table.ref_us is None:
             self.table.ref_us = int(arr_abs)
         arr = arr_abs - self.table.ref_us
@@ -129,8 +152,6 @@ class OnlineAssociator:
         self._fed = max(self._fed, arr)
         cam.wm = max(cam.wm, arr)
         heapq.heappush(self._held, (arr, self._nf, cam.cid, rec))
-        self._pump()
-        return self._take()
 
     def _release(self) -> None:
         """Hand held frames on in host-arrival order once no earlier one can still come."""

@@ -106,24 +106,38 @@ class FrameSetAssembler:
 
     # ------------------------------------------------------------------ input
     def add_strobe(self, strobe: Strobe, host_ns: int) -> None:
+        self._strobe_in(strobe, host_ns)
+        self._handle(self.assoc.add_strobe(strobe.seq, strobe.t_board_us))
+
+    def add_frames(self, camera: str, items: list[Grabbed]) -> None:
+        self.add_batch([], [(camera, g) for g in items])
+
+    def add_batch(self, strobes: list[tuple[Strobe, int]], frames: list[tuple[str, Grabbed]]) -> None:
+        """A capture step's strobes (each with its host arrival ns) and frames (camera, Grabbed), in
+        arrival order: the associator decides them in one pass (``OnlineAssociator.add_batch``)."""
+        for strobe, host_ns in strobes:
+            self._strobe_in(strobe, host_ns)
+        self._handle(self.assoc.add_batch([(s.seq, s.t_board_us) for s, _ in strobes],
+                                          [self._frame_in(camera, g) for camera, g in frames]))
+
+    def _strobe_in(self, strobe: Strobe, host_ns: int) -> None:
         if self._next is None:
             self._next = strobe.seq
         self._recent.append((strobe.seq, host_ns))
         if strobe.seq >= self._next and strobe.seq not in self._slots:
             self._slots[strobe.seq] = _Slot(strobe, host_ns + self.deadline_ns)
             self._last_due = max(self._last_due, host_ns + self.deadline_ns)
-        self._handle(self.assoc.add_strobe(strobe.seq, strobe.t_board_us))
 
-    def add_frames(self, camera: str, items: list[Grabbed]) -> None:
+    def _frame_in(self, camera: str, g: Grabbed) -> tuple:
+        """Count a frame in and keep it until decided -> the associator's frame tuple."""
         c = self.counts[camera]
-        for g in items:
-            c.delivered += 1
-            c.dropped_host += g.shed
-            fid = self._fid
-            self._fid += 1
-            self._pending[fid] = (camera, g)
-            f = g.frame
-            self._handle(self.assoc.add_frame(camera, f.seq, f.t_device_us, f.t_host_ns, frame_id=fid))
+        c.delivered += 1
+        c.dropped_host += g.shed
+        fid = self._fid
+        self._fid += 1
+        self._pending[fid] = (camera, g)
+        f = g.frame
+        return camera, f.seq, f.t_device_us, f.t_host_ns, fid
 
     def camera_gone(self, camera: str, host_ns: int, why: str) -> None:
         """The camera's grab thread ended (its last frames are in); strobes after host_ns will not wait for it."""

@@ -363,9 +363,9 @@ class Capture:
     def _collect(self) -> None:
         """Feed what arrived since the last step to the assembler, in host arrival order.
 
-        In arrival order, not source by source: after a stall of this loop, a batch of one
-        source's later times would let the associator decide strobes before the frames that
-        arrived for them are in.
+        In arrival order and in one associator pass, not source by source: after a stall of
+        this loop, a batch of one source's later times would let the associator decide strobes
+        before the frames that arrived for them are in.
         """
         strobes = []
         while self._strobes:
@@ -388,11 +388,9 @@ class Capture:
                     self._progress_ns[g.camera_name] = now_ns
             batch.extend((item.frame.t_host_ns, 1, (g.camera_name, item)) for item in items)
         batch.sort(key=lambda b: (b[0], b[1]))
-        for host_ns, kind, what in batch:
-            if kind == 0:
-                self.asm.add_strobe(what, host_ns)
-            else:
-                self.asm.add_frames(what[0], [what[1]])
+        # one associator pass per step, not per frame: it decides as a pass per item would
+        self.asm.add_batch([(s, host_ns) for host_ns, kind, s in batch if kind == 0],
+                           [what for _, kind, what in batch if kind == 1])
         for i, g in enumerate(self.grabbers):
             if g.lost != self._lost_seen[i]:
                 self.asm.add_lost(g.camera_name, g.lost - self._lost_seen[i])

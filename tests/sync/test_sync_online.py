@@ -20,11 +20,13 @@ from sync.online import Assignment, CameraEvent, Dropped, OnlineAssociator
 log = logging.getLogger(__name__)
 
 
-def feed(tk, clock, on, seed=0, strobe_lag_us=(1_000, 30_000), jitter_us=20_000, probe=None):
+def feed(tk, clock, on, seed=0, strobe_lag_us=(1_000, 30_000), jitter_us=20_000, probe=None, step_ns=None):
     """Interleave strobes and frames as a host would see them.
 
     Strobes reach the host 1–30 ms after their edge (in order); frames are handed
     over with up to jitter_us of extra, per-frame random delay (so out of order).
+    step_ns: hand over what arrived in each step of that length in one add_batch, as the
+    capture loop does (None: item by item).
     Returns (events, emit_host_ns) where emit_host_ns[i] is when event i came out.
     """
     rng = np.random.default_rng(seed)
@@ -35,7 +37,18 @@ def feed(tk, clock, on, seed=0, strobe_lag_us=(1_000, 30_000), jitter_us=20_000,
     kind = np.concatenate([np.zeros(len(sh), int), np.ones(len(fh), int)])
     idx = np.concatenate([np.arange(len(sh)), np.arange(len(fh))])
     events, emit_at = [], []
-    for n, j in enumerate(np.lexsort((idx, kind, when))):
+    order = np.lexsort((idx, kind, when))
+    if step_ns is not None:
+        step = np.floor((when[order] - when[order[0]]) / step_ns)
+        for part in np.split(order, np.flatnonzero(np.diff(step)) + 1):
+            s = [(int(tk.strobe_seq[idx[j]]), int(tk.strobe_t_board_us[idx[j]])) for j in part if kind[j] == 0]
+            f = [(tk.camera[i], int(tk.frame_seq[i]), int(tk.t_device[i]), int(tk.t_host_ns[i]), int(i))
+                 for i in (idx[j] for j in part if kind[j] == 1)]
+            out = on.add_batch(s, f)
+            events += out
+            emit_at += [when[part[-1]]] * len(out)
+        order = order[:0]
+    for n, j in enumerate(order):
         i = idx[j]
         if kind[j] == 0:
             out = on.add_strobe(int(tk.strobe_seq[i]), int(tk.strobe_t_board_us[i]))
@@ -80,8 +93,9 @@ SCENARIOS = {
 }
 
 
+@pytest.mark.parametrize("step_ns", [None, 5_000_000], ids=["per-item", "per-5ms-step"])
 @pytest.mark.parametrize("name", list(SCENARIOS))
-def test_online_equals_batch(name):
+def test_online_equals_batch(name, step_ns):
     sc = SCENARIOS[name]
     tk = synth.make_take(sc["n"], cameras=sc["cameras"], seed=zlib.crc32(name.encode()) % 1000)
     params = sc.get("params")
@@ -89,7 +103,7 @@ def test_online_equals_batch(name):
     batch = associate(tk.strobe_seq, tk.strobe_t_board_us, tk.camera, tk.frame_seq, tk.t_device, tk.t_host_ns,
                       clock=clock, params=params)
     on = OnlineAssociator(clock, params)
-    events, _ = feed(tk, clock, on, seed=1)
+    events, _ = feed(tk, clock, on, seed=1, step_ns=step_ns)
     seq, flags, conf, count = per_frame(events, len(tk.camera))
     assert np.all(count == 1)                             # every frame decided exactly once
     assert np.array_equal(seq, batch.strobe_seq)

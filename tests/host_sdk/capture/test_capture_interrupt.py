@@ -36,7 +36,7 @@ def interrupt_inside(monkeypatch, owner, name: str, at: int) -> list:
     return calls
 
 
-@pytest.mark.parametrize("owner,name", [(framesets_mod.FrameSetAssembler, "add_frames"),
+@pytest.mark.parametrize("owner,name", [(framesets_mod.FrameSetAssembler, "add_batch"),
                                         (online.OnlineAssociator, "_feed")])
 def test_ctrl_c_inside_the_loops_work_loses_no_frame(tmp_path, monkeypatch, owner, name):
     with SimRig.from_spec("sim:cameras=3,rate=240", seed=4) as rig:
