@@ -47,6 +47,8 @@ class RawCamera:
     t_host_ns: np.ndarray
     images: list
     error: str | None = None
+    shed_by_host: int = 0     # the capture's dropped_host: frames the host could not keep
+    timing: str = "ok"        # the capture's timing verdict for this camera
 
     def record(self, decoder: PanelDecoder | None, phase_samples: int = 200) -> CameraRecord:
         """Decode the LED timecode -> CameraRecord.
@@ -70,7 +72,7 @@ class RawCamera:
                 keep = v & (c == code[pick])
                 a[pick[keep]], b[pick[keep]] = s[keep], e[keep]
         return CameraRecord(self.name, self.hardware_sync, self.seq, self.t_device_us, self.t_host_ns,
-                            code, valid, a, b, self.error)
+                            code, valid, a, b, self.error, self.shed_by_host, self.timing)
 
 
 @dataclass
@@ -133,6 +135,9 @@ def capture(board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, secon
                 progress(cap.strobes_received, count)
     errors = {g.camera_name: g.error for g in cap.grabbers if g.error is not None}
     raw, cols = decisions.cameras(cameras, errors)
+    stats = cap.stats()["cameras"]
+    for r in raw:
+        r.shed_by_host, r.timing = int(stats[r.name]["dropped_host"]), str(stats[r.name]["timing"])
     summary = cap.assoc.summary()
     assoc = Association(np.array(cols["strobe_seq"], np.int64), np.array(cols["flags"], np.uint16),
                         np.array(cols["confidence"], float), np.array(cols["t_board_us"], float),

@@ -40,6 +40,8 @@ class CameraRecord:
     exposure_start_us: np.ndarray  # relative to the edge of the strobe the code names; NaN unknown
     exposure_end_us: np.ndarray
     error: str | None = None  # the camera failed mid-run (frames before it are kept)
+    shed_by_host: int = 0     # frames the host received but could not keep (its grab ring full: a loaded host)
+    timing: str = "ok"        # the capture's: "late" when its frames mostly missed their framesets
 
 
 @dataclass
@@ -70,6 +72,8 @@ class CameraVerdict:
     skew_us: float | None
     drift_ppm: float | None   # device clock against the board's: board rate / device rate − 1
     drift_sigma_ppm: float | None = None   # its standard error (1 σ)
+    shed_by_host: int = 0     # of `dropped`: frames the host itself shed, not the camera
+    timing: str = "ok"
     slips: list = field(default_factory=list)
     verdict: str = "PASS"
     reasons: list = field(default_factory=list)
@@ -252,8 +256,14 @@ def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresh
                 "other_rate": f"runs at another rate ({s.frame_rate_hz:.1f} Hz) than the strobes" if s else "",
                 "no_frames": "delivered no frames"}.get(v.status, v.status)
         r.append(what + "; check its trigger input and wiring")
-    if v.dropped > th.max_drop_rate * expected:
-        r.append(f"dropped {v.dropped} of {expected} frames ({100 * v.dropped / expected:.2f} %)")
+    # Frames the host shed are the host's fault, not the camera's: said as load, never as drops.
+    v.shed_by_host, v.timing = min(v.dropped, int(c.shed_by_host)), c.timing
+    if v.shed_by_host or c.timing == "late":
+        r.append(f"the host fell behind (timing {c.timing}): it shed {v.shed_by_host} of {expected} frames before "
+                 "association; check the host's load and rerun")
+    lost = v.dropped - v.shed_by_host
+    if lost > th.max_drop_rate * expected:
+        r.append(f"dropped {lost} of {expected} frames ({100 * lost / expected:.2f} %)")
     if v.duplicated:
         r.append(f"{v.duplicated} duplicated frames")
     for at, k in v.slips:

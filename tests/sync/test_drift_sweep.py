@@ -85,12 +85,17 @@ def sync_test_and_check(rigs, capsys, board, camera, seed, seconds, cameras=8):
     assert abs(report["board_drift_ppm"] - board) <= 4 * report["board_drift_sigma_ppm"], report["board_drift_ppm"]
     # Frames sync-test never got: on a loaded machine the simulated cameras fall behind real
     # time, and the run ends before they deliver the last ones (the mock exposed them all).
-    unread = {v["name"]: v["expected"] - v["received"] for v in report["cameras"]}
+    # Of those, the ones the host shed are said as the host's load, not as the camera's drops.
+    by = {v["name"]: v for v in report["cameras"]}
+    unread = {n: v["expected"] - v["received"] for n, v in by.items()}
     for r in report["reasons"]:
         # the drift verdict; or those unread frames, and nothing else
         name, _, what = r.partition(": ")
-        assert r.startswith("board clock drifts") or \
-            (what.startswith(f"dropped {unread.get(name, -1)} of ") and ";" not in what), report["reasons"]
+        if r.startswith("board clock drifts"):
+            continue
+        for part in what.split("; "):
+            assert (part.startswith("the host fell behind") and (by[name]["shed_by_host"] or by[name]["timing"] != "ok")) \
+                or part.startswith(f"dropped {unread[name] - by[name]['shed_by_host']} of "), report["reasons"]
     assert rc == (1 if report["reasons"] else 0)
     for v in report["cameras"]:
         assert len(rig.camera(v["name"]).exposures) == v["expected"]

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from firmware_proto import timecode as TC
 from host_sdk.board import TriggerBoard
 from host_sdk.board.transports import SerialTransport
 from host_sdk.cli.main import main
@@ -106,12 +107,18 @@ def test_bad_fault_spec_is_one_line(capsys):
     assert "camera 9" in err and "Traceback" not in err
 
 
-def test_software_synced_camera_is_never_a_hardware_pass():
-    rng = np.random.default_rng(1)
-    n = 600
+def _strobes_and_pongs(n: int):
+    """n strobes at 240 Hz and 50 pings of a board that runs true against the host."""
     strobes = np.stack([np.arange(n), 1_000_000 + np.arange(n) * 4167], axis=1)
     pongs = [(i * 10_000_000, i * 10_000_000 + 200_000, 1_000_000 + i * 10_000 + 100, 1_000_000 + i * 10_000 + 100)
              for i in range(50)]
+    return strobes, pongs
+
+
+def test_software_synced_camera_is_never_a_hardware_pass():
+    rng = np.random.default_rng(1)
+    n = 600
+    strobes, pongs = _strobes_and_pongs(n)
     t_dev = strobes[:, 1] + 500 + rng.integers(-2, 3, n)
     rec = CameraRecord("uvc0", False, np.arange(n), t_dev, (t_dev - 1_000_000 + 3000) * 1000, np.full(n, -1),
                        np.zeros(n, bool), np.full(n, np.nan), np.full(n, np.nan))
@@ -177,3 +184,22 @@ def test_board_offset_p99_under_usb_jitter():
     assert abs(centre - (f1 - b1) / 2) <= 5
     assert p99 <= 100
     assert abs(fit.drift_ppm - 30) < 5
+
+
+def test_frames_the_host_shed_are_its_load_not_the_cameras_drops():
+    # 600 strobes; the camera exposed on every one, but the host's grab ring shed 120 of its
+    # frames (a loaded host) and it lost 3 itself: the report says which is which
+    rng = np.random.default_rng(2)
+    n = 600
+    strobes, pongs = _strobes_and_pongs(n)
+    keep = np.ones(n, bool)
+    keep[rng.choice(n, 123, replace=False)] = False
+    seq = np.arange(n)[keep]
+    t_dev = strobes[keep, 1] + 500 + rng.integers(-2, 3, len(seq))
+    code = seq % TC.CODE_MOD
+    rec = CameraRecord("cam0", True, seq, t_dev, (t_dev - 1_000_000 + 3000) * 1000, code, np.ones(len(seq), bool),
+                       np.full(len(seq), np.nan), np.full(len(seq), np.nan), shed_by_host=120, timing="late")
+    v = analyze(strobes, pongs, [rec], rate_hz=240, expected=n).cameras[0]
+    assert v.status == "locked" and v.dropped == 123 and v.shed_by_host == 120 and v.timing == "late"
+    assert v.reasons[0].startswith("the host fell behind (timing late): it shed 120 of 600 frames")
+    assert v.reasons[1:] == ["dropped 3 of 600 frames (0.50 %)"]
