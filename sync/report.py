@@ -73,6 +73,7 @@ class CameraVerdict:
     drift_ppm: float | None   # device clock against the board's: board rate / device rate − 1
     drift_sigma_ppm: float | None = None   # its standard error (1 σ)
     shed_by_host: int = 0     # of `dropped`: frames the host itself shed, not the camera
+    unread: int = 0           # of `dropped`: on a late host, the strobes after its last frame that came in time
     timing: str = "ok"
     slips: list = field(default_factory=list)
     verdict: str = "PASS"
@@ -189,7 +190,7 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
         n = len(c.seq)
         sl = slice(start, start + n)
         start += n
-        v = _camera_verdict(c, assoc, sl, expected, th)
+        v = _camera_verdict(c, assoc, sl, expected, th, s_seq)
         seqs = assoc.strobe_seq[sl]
         t_s = (assoc.t_board_us[sl] - strobes[0, 1]) / 1e6
         offset = np.where(_code_matches(c, seqs), c.exposure_start_us, np.nan)
@@ -223,7 +224,8 @@ def _code_matches(c: CameraRecord, seqs: np.ndarray) -> np.ndarray:
     return c.code_valid & (seqs >= 0) & (c.code == seqs % TC.CODE_MOD)
 
 
-def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresholds) -> CameraVerdict:
+def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresholds,
+                    strobe_seq: np.ndarray) -> CameraVerdict:
     s = assoc.cameras.get(c.name)
     seqs = assoc.strobe_seq[sl]
     res = np.abs(assoc.residual_us[sl][seqs >= 0])
@@ -256,12 +258,16 @@ def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresh
                 "other_rate": f"runs at another rate ({s.frame_rate_hz:.1f} Hz) than the strobes" if s else "",
                 "no_frames": "delivered no frames"}.get(v.status, v.status)
         r.append(what + "; check its trigger input and wiring")
-    # Frames the host shed are the host's fault, not the camera's: said as load, never as drops.
+    # Frames the host shed are the host's fault, not the camera's: said as load, never as drops;
+    # so, on a host whose capture ran late, are the strobes after the last frame that came in time
+    # (the run ended before the rest were read).
     v.shed_by_host, v.timing = min(v.dropped, int(c.shed_by_host)), c.timing
+    if c.timing == "late" and (seqs >= 0).any():
+        v.unread = min(v.dropped - v.shed_by_host, int(np.sum(strobe_seq > seqs.max())))
     if v.shed_by_host or c.timing == "late":
-        r.append(f"the host fell behind (timing {c.timing}): it shed {v.shed_by_host} of {expected} frames before "
-                 "association; check the host's load and rerun")
-    lost = v.dropped - v.shed_by_host
+        r.append(f"the host fell behind (timing {c.timing}): of {expected} frames it shed {v.shed_by_host} and had "
+                 f"not read {v.unread} when the run ended; check the host's load and rerun")
+    lost = v.dropped - v.shed_by_host - v.unread
     if lost > th.max_drop_rate * expected:
         r.append(f"dropped {lost} of {expected} frames ({100 * lost / expected:.2f} %)")
     if v.duplicated:

@@ -95,7 +95,8 @@ def sync_test_and_check(rigs, capsys, board, camera, seed, seconds, cameras=8):
             continue
         for part in what.split("; "):
             assert (part.startswith("the host fell behind") and (by[name]["shed_by_host"] or by[name]["timing"] != "ok")) \
-                or part.startswith(f"dropped {unread[name] - by[name]['shed_by_host']} of "), report["reasons"]
+                or part.startswith(f"dropped {unread[name] - by[name]['shed_by_host'] - by[name]['unread']} of "), \
+                report["reasons"]
     assert rc == (1 if report["reasons"] else 0)
     for v in report["cameras"]:
         assert len(rig.camera(v["name"]).exposures) == v["expected"]

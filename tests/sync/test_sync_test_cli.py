@@ -193,7 +193,8 @@ def test_frames_the_host_shed_are_its_load_not_the_cameras_drops():
     n = 600
     strobes, pongs = _strobes_and_pongs(n)
     keep = np.ones(n, bool)
-    keep[rng.choice(n, 123, replace=False)] = False
+    keep[rng.choice(n - 1, 122, replace=False)] = False
+    keep[-1] = False   # and the last frame had not come when the run ended
     seq = np.arange(n)[keep]
     t_dev = strobes[keep, 1] + 500 + rng.integers(-2, 3, len(seq))
     code = seq % TC.CODE_MOD
@@ -201,5 +202,8 @@ def test_frames_the_host_shed_are_its_load_not_the_cameras_drops():
                        np.full(len(seq), np.nan), np.full(len(seq), np.nan), shed_by_host=120, timing="late")
     v = analyze(strobes, pongs, [rec], rate_hz=240, expected=n).cameras[0]
     assert v.status == "locked" and v.dropped == 123 and v.shed_by_host == 120 and v.timing == "late"
-    assert v.reasons[0].startswith("the host fell behind (timing late): it shed 120 of 600 frames")
-    assert v.reasons[1:] == ["dropped 3 of 600 frames (0.50 %)"]
+    unread = n - 1 - int(seq.max())   # the strobes after its last frame that came
+    assert v.unread == unread
+    assert v.reasons[0].startswith(f"the host fell behind (timing late): of 600 frames it shed 120 and had not "
+                                   f"read {unread} when")
+    assert v.reasons[1:] == [f"dropped {3 - unread} of 600 frames ({100 * (3 - unread) / 600:.2f} %)"]
