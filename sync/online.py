@@ -303,6 +303,15 @@ class OnlineAssociator:
 
     def _close_block(self, cam: CameraState) -> bool:
         """Try to lock on the buffered block; False if it must wait for strobes."""
+        if self.board_verdict is not None:
+            # The board's clock is beyond following: no new lock on frames held from before the
+            # verdict (a camera that lost its lock on a loaded host would lock again, and its
+            # verdict read "locked").
+            blk, cam.block = cam.block, []
+            for rec in cam.second + blk:
+                self._emit(cam, rec, UNEXPECTED)
+            cam.second = []
+            return True
         if len(self.table) < 2:
             if not self._finishing:
                 return False

@@ -266,7 +266,7 @@ def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresh
         v.unread = min(v.dropped - v.shed_by_host, int(np.sum(strobe_seq > seqs.max())))
     if v.shed_by_host or c.timing == "late":
         r.append(f"the host fell behind (timing {c.timing}): of {expected} frames it shed {v.shed_by_host} and had "
-                 f"not read {v.unread} when the run ended; check the host's load and rerun")
+                 f"not read {v.unread} when the run ended (check the host's load and rerun)")
     lost = v.dropped - v.shed_by_host - v.unread
     if lost > th.max_drop_rate * expected:
         r.append(f"dropped {lost} of {expected} frames ({100 * lost / expected:.2f} %)")
