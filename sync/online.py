@@ -46,10 +46,13 @@ import math
 import numpy as np
 
 from .associate import DUPLICATE, LATE, SEQ_MISMATCH, STROBE_MISSING, UNEXPECTED, frame_confidence
-from .camclock import StrobeTable, SyncParams, acquire, lattice_rate, line_fit, rate_verdict, unlocked_status
+from .camlock import acquire, rate_verdict, unlocked_status
+from .camrate import lattice_rate, line_fit
 from .clock import MAX_BOARD_DRIFT_PPM, ClockDriftError, as_clock, envelope_line, measured_drift_ppm
 from .errors import SyncError
 from .online_state import Assignment, CameraEvent, CameraState, Dropped, FrameRecord
+from .params import SyncParams
+from .strobes import StrobeTable
 
 log = logging.getLogger(__name__)
 
@@ -94,12 +97,7 @@ class OnlineAssociator:
 
     def add_strobes(self, strobes) -> list:
         """Several Strobe(seq, t_board_us), oldest first."""
-        for s in strobes:
-            self.table.add(s[0], s[1])
-            self._wm = max(self._wm, float(int(s[1]) - self.table.ref_us))
-            self._fed = max(self._fed, float(int(s[1]) - self.table.ref_us))
-        self._pump()
-        return self._take()
+        return self.add_batch(strobes=strobes)
 
     def add_frame(self, camera, seq: int, t_device: int, t_host_ns: int, frame_id: int | None = None) -> list:
         """One frame: camera id, its counter, raw device µs stamp, host arrival (monotonic ns).
@@ -107,6 +105,34 @@ class OnlineAssociator:
         frame_id defaults to the running count of frames fed (0, 1, ...).
         """
         self._check_open()
+        self._take_frame(camera, seq, t_device, t_host_ns, frame_id)
+        self._pump()
+        return self._take()
+
+    def add_batch(self, strobes=(), frames=()) -> list:
+        """What arrived together (a capture loop's step), decided in one pass.
+
+        strobes: Strobe(seq, t_board_us) pairs, in seq order; frames: (camera, seq, t_device,
+        t_host_ns, frame_id) tuples (frame_id None: the running count), in host-arrival order.
+        A frame is held ``reorder_us`` before it is tracked and a strobe is decided ``late_us +
+        reorder_us`` after it, so one pass at the end sees what a pass per item would and places
+        every frame alike; what it saves is the per-item pass over every camera's pending
+        strobes.  (A frame later than its strobe's decision in the per-item form is a LATE
+        frame after a Dropped; in one batch, a LATE frame with no Dropped.)
+        """
+        self._check_open()
+        for s in strobes:
+            self.table.add(s[0], s[1])
+            t = float(int(s[1]) - self.table.ref_us)
+            self._wm = max(self._wm, t)
+            self._fed = max(self._fed, t)
+        for f in frames:
+            self._take_frame(*f)
+        self._pump()
+        return self._take()
+
+    def _take_frame(self, camera, seq: int, t_device: int, t_host_ns: int, frame_id: int | None) -> None:
+        """Count one frame in and hold it for release in arrival order (no decisions)."""
         cam = self._cam(camera)
         fid = self._nf if frame_id is None else frame_id
         self._nf += 1
@@ -116,7 +142,7 @@ class OnlineAssociator:
             self._out.append(Assignment(fid, cam.cid, -1, UNEXPECTED, 0.0, math.nan, math.nan))
             cam.n["unexpected"] += 1
             self._tell_board_drift()
-            return self._take()
+            return
         if self.table.ref_us is None:
             self.table.ref_us = int(arr_abs)
         arr = arr_abs - self.table.ref_us
@@ -126,8 +152,6 @@ class OnlineAssociator:
         self._fed = max(self._fed, arr)
         cam.wm = max(cam.wm, arr)
         heapq.heappush(self._held, (arr, self._nf, cam.cid, rec))
-        self._pump()
-        return self._take()
 
     def _release(self) -> None:
         """Hand held frames on in host-arrival order once no earlier one can still come."""
@@ -279,6 +303,15 @@ class OnlineAssociator:
 
     def _close_block(self, cam: CameraState) -> bool:
         """Try to lock on the buffered block; False if it must wait for strobes."""
+        if self.board_verdict is not None:
+            # The board's clock is beyond following: no new lock on frames held from before the
+            # verdict (a camera that lost its lock on a loaded host would lock again, and its
+            # verdict read "locked").
+            blk, cam.block = cam.block, []
+            for rec in cam.second + blk:
+                self._emit(cam, rec, UNEXPECTED)
+            cam.second = []
+            return True
         if len(self.table) < 2:
             if not self._finishing:
                 return False

@@ -4,7 +4,9 @@ Per camera: frames expected and received, dropped, duplicated, late, timecode mi
 association residual (µs p50/p99), exposure offset against the trigger and skew against the
 rig (µs, from the LED timecode), device clock drift (ppm), numbering slips. For the rig: board
 clock drift against the host (ppm), strobes the host did not receive, host latency. Each figure
-beyond its threshold is a reason; any reason fails the run.
+beyond its threshold is a reason; any reason fails the run. Each clock's rate comes with its
+standard error (1 σ): the board's from its pings (``sync.clock.drift_sigma``), a camera's from
+its clock fit (``sync.camrate.slope_sigma``); a short run's estimate is only as good as its σ says.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 from firmware_proto import timecode as TC
 
 from .associate import Association, associate
-from .clock import fit_board_clock
+from .clock import drift_sigma, fit_board_clock
 from .errors import SyncError
 
 log = logging.getLogger(__name__)
@@ -38,6 +40,8 @@ class CameraRecord:
     exposure_start_us: np.ndarray  # relative to the edge of the strobe the code names; NaN unknown
     exposure_end_us: np.ndarray
     error: str | None = None  # the camera failed mid-run (frames before it are kept)
+    shed_by_host: int = 0     # frames the host received but could not keep (its grab ring full: a loaded host)
+    timing: str = "ok"        # the capture's: "late" when its frames mostly missed their framesets
 
 
 @dataclass
@@ -66,7 +70,11 @@ class CameraVerdict:
     residual_us_p99: float | None
     exposure_offset_us: float | None
     skew_us: float | None
-    drift_ppm: float | None
+    drift_ppm: float | None   # device clock against the board's: board rate / device rate − 1
+    drift_sigma_ppm: float | None = None   # its standard error (1 σ)
+    shed_by_host: int = 0     # of `dropped`: frames the host itself shed, not the camera
+    unread: int = 0           # of `dropped`: on a late host, the strobes after its last frame that came in time
+    timing: str = "ok"
     slips: list = field(default_factory=list)
     verdict: str = "PASS"
     reasons: list = field(default_factory=list)
@@ -85,6 +93,7 @@ class SyncReport:
     host_latency_ms_p99: float | None
     host_latency_ms_max: float | None
     cameras: list
+    board_drift_sigma_ppm: float | None = None   # standard error (1 σ) of board_drift_ppm
     board_clock: dict = field(default_factory=dict)  # clock_figure(): the offset figure and its meaning
     # name -> (t_s, residual_us, exposure_offset_us), (F,) each, for plots; not in as_dict
     series: dict = field(default_factory=dict, repr=False)
@@ -156,10 +165,10 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
     if missing > 0:
         reasons.append(f"{missing} of {expected} strobes never reached the host")
     clock = fit_board_clock(pongs)
-    drift = clock.drift_ppm
+    drift, sigma = clock.drift_ppm, drift_sigma(pongs, clock) * 1e6
     if drift is not None and math.isfinite(drift) and abs(drift) > th.max_board_drift_ppm:
-        reasons.append(f"board clock drifts {drift:+.1f} ppm against the host (limit ±{th.max_board_drift_ppm:g} ppm): "
-                       "check the board's crystal")
+        reasons.append(f"board clock drifts {drift:+.1f} ± {sigma:.1f} ppm against the host "
+                       f"(limit ±{th.max_board_drift_ppm:g} ppm): check the board's crystal")
     names = [c.name for c in cameras]
     cam_col = np.concatenate([np.full(len(c.seq), c.name, dtype=object) for c in cameras]) if cameras else np.empty(0, object)
     cat = lambda attr: np.concatenate([getattr(c, attr) for c in cameras]) if cameras else np.empty(0)  # noqa: E731
@@ -181,7 +190,7 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
         n = len(c.seq)
         sl = slice(start, start + n)
         start += n
-        v = _camera_verdict(c, assoc, sl, expected, th)
+        v = _camera_verdict(c, assoc, sl, expected, th, s_seq)
         seqs = assoc.strobe_seq[sl]
         t_s = (assoc.t_board_us[sl] - strobes[0, 1]) / 1e6
         offset = np.where(_code_matches(c, seqs), c.exposure_start_us, np.nan)
@@ -206,7 +215,8 @@ def analyze(strobes: np.ndarray, pongs, cameras: list[CameraRecord], *, rate_hz:
         if v.verdict != "PASS":
             reasons.append(f"{v.name}: {'; '.join(v.reasons)}")
     return SyncReport("FAIL" if reasons else "PASS", reasons, rate_hz, expected, len(strobes), drift,
-                      clock.uncertainty_us(), _pct(lat, 50), lat_p99, lat_max, verdicts, clock_figure(clock), series)
+                      clock.uncertainty_us(), _pct(lat, 50), lat_p99, lat_max, verdicts,
+                      board_drift_sigma_ppm=sigma, board_clock=clock_figure(clock), series=series)
 
 
 def _code_matches(c: CameraRecord, seqs: np.ndarray) -> np.ndarray:
@@ -214,7 +224,8 @@ def _code_matches(c: CameraRecord, seqs: np.ndarray) -> np.ndarray:
     return c.code_valid & (seqs >= 0) & (c.code == seqs % TC.CODE_MOD)
 
 
-def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresholds) -> CameraVerdict:
+def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresholds,
+                    strobe_seq: np.ndarray) -> CameraVerdict:
     s = assoc.cameras.get(c.name)
     seqs = assoc.strobe_seq[sl]
     res = np.abs(assoc.residual_us[sl][seqs >= 0])
@@ -231,6 +242,7 @@ def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresh
         timecode_mismatches=mismatches, residual_us_p50=_pct(res, 50), residual_us_p99=_pct(res, 99),
         exposure_offset_us=offset, skew_us=None,
         drift_ppm=s.clock.drift_ppm if s is not None and s.clock is not None else None,
+        drift_sigma_ppm=s.clock.drift_sigma_ppm if s is not None and s.clock is not None else None,
         slips=[[int(a), int(k)] for a, k in (s.slips if s else [])])
     r = v.reasons
     if c.error:
@@ -246,8 +258,18 @@ def _camera_verdict(c: CameraRecord, assoc, sl: slice, expected: int, th: Thresh
                 "other_rate": f"runs at another rate ({s.frame_rate_hz:.1f} Hz) than the strobes" if s else "",
                 "no_frames": "delivered no frames"}.get(v.status, v.status)
         r.append(what + "; check its trigger input and wiring")
-    if v.dropped > th.max_drop_rate * expected:
-        r.append(f"dropped {v.dropped} of {expected} frames ({100 * v.dropped / expected:.2f} %)")
+    # Frames the host shed are the host's fault, not the camera's: said as load, never as drops;
+    # so, on a host whose capture ran late, are the strobes after the last frame that came in time
+    # (the run ended before the rest were read).
+    v.shed_by_host, v.timing = min(v.dropped, int(c.shed_by_host)), c.timing
+    if c.timing == "late" and (seqs >= 0).any():
+        v.unread = min(v.dropped - v.shed_by_host, int(np.sum(strobe_seq > seqs.max())))
+    if v.shed_by_host or c.timing == "late":
+        r.append(f"the host fell behind (timing {c.timing}): of {expected} frames it shed {v.shed_by_host} and had "
+                 f"not read {v.unread} when the run ended (check the host's load and rerun)")
+    lost = v.dropped - v.shed_by_host - v.unread
+    if lost > th.max_drop_rate * expected:
+        r.append(f"dropped {lost} of {expected} frames ({100 * lost / expected:.2f} %)")
     if v.duplicated:
         r.append(f"{v.duplicated} duplicated frames")
     for at, k in v.slips:

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from firmware_proto import timecode as TC
 from host_sdk.board import TriggerBoard
 from host_sdk.board.transports import SerialTransport
 from host_sdk.cli.main import main
@@ -88,12 +89,16 @@ def test_host_latency_spike_is_reported(capsys):
     assert all(c["verdict"] == "PASS" for c in out["cameras"])  # late is not out of sync
 
 
-def test_board_drift_is_reported(capsys):
-    # 10 s, the headline run's length: over 4 s the ping-based estimate now and then strayed 12 ppm
-    out = sync_test(capsys, "--cameras", "2", "--seconds", "10", "--fault", "board-drift:ppm=500")
+def test_board_drift_is_reported_with_its_standard_error(capsys):
+    # 4 s of pings on a loaded host may read 500 ppm as 488: the report says how sure it is, and
+    # the estimate is judged against the truth by that figure (a bias would stand out of it)
+    out = sync_test(capsys, "--cameras", "2", "--seconds", "4", "--fault", "board-drift:ppm=500")
     assert out["verdict"] == "FAIL"
-    assert abs(out["board_drift_ppm"] - 500) < 5
-    assert any("board clock drifts" in r for r in out["reasons"])
+    sigma = out["board_drift_sigma_ppm"]
+    assert 0 < sigma < 25   # sure that the board is beyond the ±100 ppm limit
+    assert abs(out["board_drift_ppm"] - 500) <= 4 * sigma
+    said = [r for r in out["reasons"] if r.startswith("board clock drifts")]
+    assert len(said) == 1 and f"± {sigma:.1f} ppm" in said[0]
 
 
 def test_bad_fault_spec_is_one_line(capsys):
@@ -102,12 +107,18 @@ def test_bad_fault_spec_is_one_line(capsys):
     assert "camera 9" in err and "Traceback" not in err
 
 
-def test_software_synced_camera_is_never_a_hardware_pass():
-    rng = np.random.default_rng(1)
-    n = 600
+def _strobes_and_pongs(n: int):
+    """n strobes at 240 Hz and 50 pings of a board that runs true against the host."""
     strobes = np.stack([np.arange(n), 1_000_000 + np.arange(n) * 4167], axis=1)
     pongs = [(i * 10_000_000, i * 10_000_000 + 200_000, 1_000_000 + i * 10_000 + 100, 1_000_000 + i * 10_000 + 100)
              for i in range(50)]
+    return strobes, pongs
+
+
+def test_software_synced_camera_is_never_a_hardware_pass():
+    rng = np.random.default_rng(1)
+    n = 600
+    strobes, pongs = _strobes_and_pongs(n)
     t_dev = strobes[:, 1] + 500 + rng.integers(-2, 3, n)
     rec = CameraRecord("uvc0", False, np.arange(n), t_dev, (t_dev - 1_000_000 + 3000) * 1000, np.full(n, -1),
                        np.zeros(n, bool), np.full(n, np.nan), np.full(n, np.nan))
@@ -173,3 +184,26 @@ def test_board_offset_p99_under_usb_jitter():
     assert abs(centre - (f1 - b1) / 2) <= 5
     assert p99 <= 100
     assert abs(fit.drift_ppm - 30) < 5
+
+
+def test_frames_the_host_shed_are_its_load_not_the_cameras_drops():
+    # 600 strobes; the camera exposed on every one, but the host's grab ring shed 120 of its
+    # frames (a loaded host) and it lost 3 itself: the report says which is which
+    rng = np.random.default_rng(2)
+    n = 600
+    strobes, pongs = _strobes_and_pongs(n)
+    keep = np.ones(n, bool)
+    keep[rng.choice(n - 1, 122, replace=False)] = False
+    keep[-1] = False   # and the last frame had not come when the run ended
+    seq = np.arange(n)[keep]
+    t_dev = strobes[keep, 1] + 500 + rng.integers(-2, 3, len(seq))
+    code = seq % TC.CODE_MOD
+    rec = CameraRecord("cam0", True, seq, t_dev, (t_dev - 1_000_000 + 3000) * 1000, code, np.ones(len(seq), bool),
+                       np.full(len(seq), np.nan), np.full(len(seq), np.nan), shed_by_host=120, timing="late")
+    v = analyze(strobes, pongs, [rec], rate_hz=240, expected=n).cameras[0]
+    assert v.status == "locked" and v.dropped == 123 and v.shed_by_host == 120 and v.timing == "late"
+    unread = n - 1 - int(seq.max())   # the strobes after its last frame that came
+    assert v.unread == unread
+    assert v.reasons[0].startswith(f"the host fell behind (timing late): of 600 frames it shed 120 and had not "
+                                   f"read {unread} when")
+    assert v.reasons[1:] == [f"dropped {3 - unread} of 600 frames ({100 * (3 - unread) / 600:.2f} %)"]
