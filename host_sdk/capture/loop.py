@@ -185,6 +185,7 @@ class Capture:
         self._drained = False
         self._closed = False
         self._next_ping = 0.0
+        self._stop_requested = False
         self._atomic = DeferredInterrupt()
 
     # ------------------------------------------------------------------ lifecycle
@@ -241,6 +242,11 @@ class Capture:
             self.board.stop()
         except BoardError as exc:
             self._board_failed(exc)
+
+    def request_stop(self) -> None:
+        """Have framesets() stop the board at its next turn and hand out every frameset still in
+        flight before it ends. Only sets a flag: safe from a signal handler or another thread."""
+        self._stop_requested = True
 
     def close(self, error: str | None = None) -> None:
         """Stop everything, flush every frameset still pending into the take, close it. Idempotent.
@@ -312,6 +318,9 @@ class Capture:
             self.count = n if self.count is None else min(self.count, n)
         self._start_board()
         while not self._board_done:
+            if self._stop_requested:
+                self.stop()
+                break
             if self.count is not None and self.strobes_received >= self.count:
                 self._board_done = True
                 break

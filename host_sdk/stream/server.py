@@ -246,6 +246,9 @@ class _Client:
         if self.server.ended:
             return self.send(no_more_data_packet())
         self.stream = _Stream(comps, divisor)
+        if self.server.last_frame is None:
+            # As QTM does while no measurement runs: NoMoreData now, frames once the capture starts.
+            self.send(no_more_data_packet())
         return None
 
     def _divisor(self, rate: str) -> int | None:
@@ -353,6 +356,11 @@ class RTServer:
             clients = list(self._clients)
         for c in clients:
             c.offer(frame)
+
+    def streaming_clients(self) -> int:
+        """Clients connected now that have asked for frames (StreamFrames)."""
+        with self._lock:
+            return sum(c.stream is not None and not c.closed for c in self._clients)
 
     def end(self) -> None:
         """The capture ended: streaming clients get a NoMoreData packet after their last frame."""
