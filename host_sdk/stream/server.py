@@ -10,8 +10,8 @@
 TCP only, on the address given (127.0.0.1 unless told otherwise): no UDP, no broadcast, no
 discovery responder. Every client has a reader thread (its commands, answered in order) and
 a writer thread fed by a bounded queue of frames: a client that reads slower than the rig
-captures loses its oldest queued frames, counted per client (``stats()``), and never holds up
-``publish`` or another client.
+captures loses its oldest queued frames, counted per client (``stats()``, with the frames
+still queued when it hangs up), and never holds up ``publish`` or another client.
 
 Commands (case-insensitive): ``Version 1.25``, ``QTMVersion``, ``ByteOrder``, ``GetParameters
 All|General|3D``, ``StreamFrames AllFrames|Frequency:N|FrequencyDivisor:N <components>``,
@@ -42,6 +42,7 @@ log = logging.getLogger(__name__)
 DEFAULT_PORT = 22223
 DEFAULT_QUEUE = 256  # frames per client: ~2 s at 120 Hz before a stalled client starts losing frames
 SERVER_NAME = "mocap-rig"
+SEND_BUFFER = 32 * 1024  # bytes: ~60 frames of 39 markers in the kernel per client
 
 
 def parse_address(text: str, default_port: int = DEFAULT_PORT) -> tuple[str, int]:
@@ -126,6 +127,8 @@ class _Client:
                 frame, comps = self.queue.popleft()
             data = no_more_data_packet() if frame is None else data_packet(frame, comps)
             if not self.send(data):
+                with self.cond:
+                    self.dropped += frame is not None  # cut off mid-send
                 return
             self.sent += frame is not None
 
@@ -141,6 +144,8 @@ class _Client:
             if self.closed:
                 return
             self.closed = True
+            self.dropped += sum(f is not None for f, _ in self.queue)  # never delivered: lost as well
+            self.queue.clear()
             self.cond.notify_all()
         if why:
             log.info("stream client %s: %s", self.addr, why)
@@ -330,6 +335,9 @@ class RTServer:
             except OSError:
                 return
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            # The queue, not the kernel, holds a slow client's backlog: a send buffer left to grow
+            # (to 4 MB on Linux) would hide thousands of frames of latency behind it.
+            conn.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER)
             client = _Client(self, conn, addr, self.queue_frames)
             with self._lock:
                 if self._closing:

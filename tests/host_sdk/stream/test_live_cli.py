@@ -144,7 +144,7 @@ def test_live_sim_stream_read_by_qtm_rt_two_clients_and_a_stalled_one(tmp_path):
     assert summary["published"] == frames and summary["strobes"] == frames
     clients = {c["client"]: c for c in summary["clients"]}
     slow = clients[f"127.0.0.1:{stalled_port}"]
-    assert slow["dropped"] > 0  # it lost frames, and the others got all of theirs meanwhile
+    assert slow["dropped"] > 0 and slow["sent"] + slow["dropped"] == frames  # every frame sent or counted lost
     assert sorted(c["dropped"] for c in clients.values()) == [0, 0, slow["dropped"]]
 
 

@@ -202,14 +202,15 @@ def test_a_client_that_stops_reading_loses_frames_and_stalls_nobody():
 
         got = asyncio.run(main())
         feeder.thread.join()
-        stats = {c["client"]: c for c in server.stats()["clients"]}
-        mine = stats[f"127.0.0.1:{stalled.getsockname()[1]}"]
+        stalled_port = stalled.getsockname()[1]
     finally:
         server.close(flush_s=0.5)
         stalled.close()
+    stats = {c["client"]: c for c in server.stats()["clients"]}
+    mine = stats[f"127.0.0.1:{stalled_port}"]
     assert [p.framenumber for p in got] == list(range(n))  # the reading client lost nothing
     assert mine["dropped"] > 0
-    assert mine["sent"] + mine["dropped"] <= n
+    assert mine["sent"] + mine["dropped"] == n  # sent (into its socket) or counted lost, nothing unaccounted
     others = [c for k, c in stats.items() if c is not mine]
     assert all(c["dropped"] == 0 for c in others)
 
