@@ -138,6 +138,7 @@ class _Client:
             self.cond.notify()
         self.writer.join(timeout_s)
         self._hang_up(None)
+        self.writer.join(1.0)  # a send cut off by the hang-up counts its frame lost before stats() is read
 
     def _hang_up(self, why: str | None) -> None:
         with self.cond:
