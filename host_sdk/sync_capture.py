@@ -108,7 +108,7 @@ class _Decisions:
 
 
 def capture(board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, seconds: float,
-            ping_interval_s: float = 0.005, panel: PixelLayout = PixelLayout(), deadline_s: float = 2.0,
+            ping_interval_s: float = 0.005, panel: PixelLayout = PixelLayout(), deadline_s: float | None = None,
             progress: Callable[[int, int], None] | None = None) -> SyncCapture:
     """Run the board for rate·seconds strobes with timecode on, through Capture; keep everything.
 
@@ -118,7 +118,12 @@ def capture(board: TriggerBoard, cameras: list[Camera], *, rate_hz: float, secon
     a frameset waits for a late frame (Capture's); generous, since a diagnostic run has nobody
     waiting on its framesets and a frame decided after its frameset went out still counts here,
     but a frame that has not come when the run's last frameset goes out is lost to the report.
+    None: as long as the run again (software cameras on a loaded host fall behind by a share of
+    it), ten seconds more for cameras whose info says they lag real time (a rendered scene).
     """
+    if deadline_s is None:
+        lagging = any(getattr(c.info, "lags_real_time", False) for c in cameras)
+        deadline_s = (10.0 if lagging else 2.0) + seconds
     count = max(2, round(rate_hz * seconds))
     strobes: list[Strobe] = []
     pongs: list[Pong] = []

@@ -64,6 +64,10 @@ def check(src: str, ns: dict) -> None:
         assert ns["strobe"].seq == 239  # every strobe of count=240 came, in order
     if "complete" in ns:
         assert ns["complete"] == 120  # the backend's frames: one per strobe, every frameset complete
+    if "received" in ns:  # the stream's example: one frame through qtm-rt, mm, NaN kept
+        got = [(m.x, m.y, m.z) for m in ns["received"]]
+        np.testing.assert_allclose(got[0], (100.0, 200.0, 1500.0), rtol=1e-6)
+        assert np.isnan(got[1]).all()
     if "trial" in ns:
         assert ns["trial"].xyz.shape[1:] == (55, 3)  # the Qualisys recording's published 55 markers
 

@@ -67,11 +67,8 @@ def run(args) -> int:
                 bar.update(done - bar.n)
 
         try:
-            # A diagnostic waits for late frames rather than call them dropped: as long as the run again
-            # (software cameras on a loaded host fall behind by a share of it), a scene rig as record does.
-            deadline = 10.0 + args.seconds if rig.lags_real_time else 2.0 + args.seconds
-            cap = capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, seconds=args.seconds, deadline_s=deadline,
-                          progress=progress)
+            # A diagnostic waits for late frames rather than call them dropped (sync_capture's deadline).
+            cap = capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, seconds=args.seconds, progress=progress)
         finally:
             if bar is not None:
                 bar.close()

@@ -36,9 +36,6 @@ WAND_LENGTH_M = 0.5
 WAND_MIDDLE_M = 0.2
 LFRAME_ARMS_M = (0.4, 0.3)
 LFRAME_MARKER_HEIGHT_M = 0.012
-# How long a frameset waits for a late simulated camera, s (plus twice the take's length): the
-# renderer shares a small machine with everything else, and a frame called missing is lost to the demo.
-SIM_DEADLINE_S = 30.0
 # A measured sample further than this from its marker's truth is a gross error (a wrong match or
 # merged blobs), counted apart, not averaged into the RMS (as the reconstruction's tests count ghosts).
 GROSS_MM = 10.0
@@ -169,10 +166,8 @@ def _sync_test(opts: DemoOptions, progress):
     from sync.timecode import TimecodeDecoder
 
     with open_rig("sim", rate_hz=opts.sync_rate_hz, cameras=opts.cameras, seed=opts.seed, panel=True) as rig:
-        # a simulated rig's frames are never lost, only late on a busy host: wait for them
-        deadline = SIM_DEADLINE_S + 2 * opts.sync_seconds
-        cap = capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, seconds=opts.sync_seconds, deadline_s=deadline,
-                      progress=progress)
+        # the capture's own deadline: a diagnostic's, which waits for late frames
+        cap = capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, seconds=opts.sync_seconds, progress=progress)
     decoder = TimecodeDecoder(cap.period_ns)
     records = [raw.record(decoder) for raw in cap.cameras]
     return analyze(cap.strobes, cap.pongs, records, rate_hz=cap.rate_hz, expected=cap.expected,
@@ -198,17 +193,20 @@ def _record(spec: str, opts: DemoOptions, path: Path, rate_hz: float, seconds: f
             raise DemoError(f"rig {spec} has no camera models: the demo runs on the simulated rig (--rig sim)")
         writer = TakeWriter(path, rig=rig.description, cameras=rig.camera_names)
         detector = RigDetector(track=TrackParams(model=KalmanModel(dt=1.0 / rig.rate_hz)))
-        # the renderer may fall behind real time: wait for its frames rather than call them missing
-        deadline = SIM_DEADLINE_S + 2 * seconds if rig.lags_real_time else None
+        # Capture's own deadline: the scene's cameras say they lag real time, and their framesets
+        # wait on their frames' clock, so a renderer behind on a busy host makes the take slow, not short
         seqs = []
-        with Capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, count=count, take=writer, detector=detector,
-                     deadline_s=deadline) as cap:
+        with Capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, count=count, take=writer,
+                     detector=detector) as cap:
             for fs in cap.framesets():
                 seqs.append(fs.strobe.seq)
                 progress(len(seqs), count)
         stats = cap.stats()
         if stats["board_error"]:
             raise DemoError(f"{spec}: the board failed during the take ({stats['board_error']})")
+        if stats["complete_framesets"] < count:
+            log.warning("%s: %d of %d framesets complete (timing %s): the machine fell too far behind the "
+                        "renderer", spec, stats["complete_framesets"], count, stats["timing"])
         views = None
         if truth:
             views = {k: [rig.backend.view_truth(n, k) for n in rig.camera_names] for k in seqs}
