@@ -26,9 +26,10 @@ from host_sdk.cli.main import EXIT_BUG, build_parser, main
 from hw_mocks.board import MockTriggerBoard
 
 CASE_TIMEOUT_S = 30
-# Servers that run until stopped, and `demo`, whose valid runs take minutes (its option errors are
+# Servers that run until stopped (`live` streams until Ctrl-C; its option errors are tested in
+# tests/host_sdk/stream), and `demo`, whose valid runs take minutes (its option errors are
 # tested in tests/host_sdk/demo): by design, not a hang.
-SERVERS = {("sim", "board"), ("demo",)}
+SERVERS = {("sim", "board"), ("demo",), ("live",)}
 COUNTS: collections.Counter = collections.Counter()
 
 
