@@ -140,9 +140,11 @@ def open_rig(spec: str, *, rate_hz: float | None = None, cameras: int | None = N
         "cameras": [{"name": c.info.name, "url": c.info.url, "resolution": [c.info.width, c.info.height],
                      "exposure_us": s.exposure_us} for c, s in zip(cams, sim.sims)],
     }
-    # A scene's renderer may fall behind real time on a small machine (hw_mocks.scene_render):
-    # the cameras say so, and a Capture of them waits for their frames.
-    if sim.scene is not None:
+    # A scene's renderer, or the LED panel's, may fall behind real time on a small machine
+    # (hw_mocks.scene_render, hw_mocks.leds): the cameras say so, and a Capture of them waits for
+    # their frames.
+    lags = sim.scene is not None or panel
+    if lags:
         for c in cams:
             c.info = dataclasses.replace(c.info, lags_real_time=True)
-    return OpenRig(board, cams, sim.rate, desc, backend=sim, lags_real_time=sim.scene is not None)
+    return OpenRig(board, cams, sim.rate, desc, backend=sim, lags_real_time=lags)

@@ -163,6 +163,7 @@ def test_sigterm_ends_live_cleanly_with_the_board_stopped():
                 size, kind = struct.unpack_from("<II", buf)
                 kinds.append(kind)
                 buf = buf[size:]
+        udp, listening = _sockets(proc.pid)
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
         while True:  # what was still queued, then NoMoreData, then the hang-up
@@ -185,7 +186,30 @@ def test_sigterm_ends_live_cleanly_with_the_board_stopped():
     assert summary["interrupted"] is True
     assert summary["strobes"] == summary["framesets"] == summary["published"]  # every strobe placed and sent
     assert kinds[0] == 1 and kinds[-1] == 4  # "QTM RT Interface connected" first, NoMoreData last
+    assert udp == []  # no UDP socket at all: nothing broadcast, multicast or discovered
+    assert listening == [f"0100007F:{port:04X}"]  # one TCP listener, on 127.0.0.1 only
     assert kinds.count(3) == summary["published"]
+
+
+def _sockets(pid: int) -> tuple[list[str], list[str]]:
+    """The process's UDP sockets (local addresses) and listening TCP sockets, from /proc."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+
+    def table(name: str, state: str | None) -> list[str]:
+        try:
+            rows = open(f"/proc/net/{name}").read().splitlines()[1:]
+        except OSError:
+            return []
+        return [r.split()[1] for r in rows if r.split()[9] in inodes and (state is None or r.split()[3] == state)]
+
+    return table("udp", None) + table("udp6", None), table("tcp", "0A") + table("tcp6", "0A")
 
 
 @pytest.mark.parametrize("serve, message", [("127.0.0.1:notaport", "is not a number"),
