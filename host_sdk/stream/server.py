@@ -138,7 +138,7 @@ class _Client:
             self.cond.notify()
         self.writer.join(timeout_s)
         self._hang_up(None)
-        self.writer.join(1.0)  # a send cut off by the hang-up counts its frame lost before stats() is read
+        self.writer.join(5.0)  # a send cut off by the hang-up counts its frame lost before stats() is read
 
     def _hang_up(self, why: str | None) -> None:
         with self.cond:
@@ -287,7 +287,7 @@ class RTServer:
         self.ended = False
         self.published = 0
         self._clients: list[_Client] = []
-        self._past: list[dict] = []
+        self._past: list[_Client] = []
         self._lock = threading.Lock()
         self._sock: socket.socket | None = None
         self._accept: threading.Thread | None = None
@@ -352,7 +352,7 @@ class RTServer:
         with self._lock:
             if client in self._clients:
                 self._clients.remove(client)
-                self._past.append(self._client_stats(client))
+                self._past.append(client)  # its figures are read when asked: a cut-off send still counts
         if client.dropped:
             log.warning("stream client %s lost %d frames (it read slower than the rig captures)", client.addr,
                         client.dropped)
@@ -386,7 +386,7 @@ class RTServer:
     def stats(self) -> dict:
         """frames published, and per client (connected now or before) frames sent and lost."""
         with self._lock:
-            clients = self._past + [self._client_stats(c) for c in self._clients]
+            clients = [self._client_stats(c) for c in self._past + self._clients]
         return {"published": self.published, "clients": clients}
 
     def close(self, flush_s: float = 2.0) -> None:

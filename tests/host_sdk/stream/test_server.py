@@ -189,10 +189,12 @@ def _raw_client(port: int) -> socket.socket:
 
 def test_a_client_that_stops_reading_loses_frames_and_stalls_nobody():
     n = 2000
-    server = RTServer(RigParameters(LABELS, rate_hz=RATE), "127.0.0.1", 0, queue_frames=32).start()
+    # 256 frames queued: 0.6 s of slack for the reading client on a loaded machine, far less than
+    # the 5 s the stalled one leaves unread
+    server = RTServer(RigParameters(LABELS, rate_hz=RATE), "127.0.0.1", 0, queue_frames=256).start()
     try:
         stalled = _raw_client(server.address[1])
-        feeder = Feeder(server, n, rate=2000.0)  # 1 s of frames, more than socket buffers absorb unread
+        feeder = Feeder(server, n, rate=400.0)  # 5 s of frames, more than the queue and socket buffers hold
 
         async def main():
             task = asyncio.create_task(_collect(server.address[1], ["3d"], n))
