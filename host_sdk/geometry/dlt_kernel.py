@@ -14,7 +14,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["project_one", "dlt_points", "widest_ray_angles", "widest_angle"]
+__all__ = ["project_one", "distort_px", "dlt_points", "widest_ray_angles", "widest_angle"]
 
 JIT = dict(cache=True, nogil=True, error_model="numpy")
 _INVERSE_STEPS = 3  # each shrinks the error by (lambda_1 + eps) / lambda_2, far below 1e-6 for any real baseline
@@ -28,12 +28,19 @@ def project_one(X0, X1, X2, K, d, R, t, c):
     iz = 1.0 / zc if zc > 1e-6 else np.nan
     x = (R[c, 0, 0] * X0 + R[c, 0, 1] * X1 + R[c, 0, 2] * X2 + t[c, 0]) * iz
     y = (R[c, 1, 0] * X0 + R[c, 1, 1] * X1 + R[c, 1, 2] * X2 + t[c, 1]) * iz
-    k1, k2, p1, p2, k3 = d[c, 0], d[c, 1], d[c, 2], d[c, 3], d[c, 4]
+    return distort_px(x, y, K[c, 0, 0], K[c, 1, 1], K[c, 0, 2], K[c, 1, 2], K[c, 0, 1], d[c, 0], d[c, 1], d[c, 2],
+                      d[c, 3], d[c, 4])
+
+
+@numba.njit(**JIT)
+def distort_px(x, y, fx, fy, cx, cy, skew, k1, k2, p1, p2, k3):
+    """Normalised (x, y) -> distorted pixel (u, v), one camera's constants as scalars: a caller
+    looping over points hoists them out of the loop, so the loop touches no camera array."""
     r2 = x * x + y * y
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
     xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
     yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return K[c, 0, 0] * xd + K[c, 0, 1] * yd + K[c, 0, 2], K[c, 1, 1] * yd + K[c, 1, 2]
+    return fx * xd + skew * yd + cx, fy * yd + cy
 
 
 @numba.njit(**JIT)

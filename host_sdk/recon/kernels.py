@@ -18,7 +18,7 @@ import math
 import numba
 import numpy as np
 
-from host_sdk.geometry.dlt_kernel import project_one, widest_angle  # shared with geometry's triangulate
+from host_sdk.geometry.dlt_kernel import distort_px, project_one, widest_angle  # shared with geometry's triangulate
 
 __all__ = ["undistort_kernel", "project_kernel", "triangulate_kernel", "JIT"]
 
@@ -340,13 +340,23 @@ def _block_solve(acc, X, m, add):
             X[0 * _B + j], X[1 * _B + j], X[2 * _B + j] = d0, d1, d2
 
 
+@numba.njit(**JIT)
+def _row(a, k):
+    """Row k of flat scratch a, as a view: a loop indexing it by j alone reads consecutive memory
+    (an index k * _B + j with k unknown when compiling gets numba's wraparound for negative indices,
+    which turns each load of the loop into a gather)."""
+    return a[k * _B:(k + 1) * _B]
+
+
 @numba.njit(fastmath=_FAST, **JIT)
 def _block(lo, m, uv, xn, K, dist, R, t, obs, w, acc, X, res, rays, score):
     """Points lo..lo+m-1 on every view they have, camera by camera across the block (no branch
     per point, so that each loop runs on the vector units): views w (C, B) 1/0, X (3, B), residuals
     res (C, B) px (NaN unused, 1e9 behind a camera), score (4, B): views, worst px, ray distance
     m (RMS), cos of the widest ray pair. Scratch is flat, row k of width _B at k * _B: a row
-    offset known when compiling lets LLVM vectorise over j."""
+    offset known when compiling lets LLVM vectorise over j. Each camera's constants are scalars
+    read before its loop over j, so that the loop reads no camera array (which LLVM could not
+    prove apart from the scratch it writes, and would then run point by point)."""
     C = uv.shape[0]
     for c in range(C):  # planar copy obs (4C, _B): u, v, x, y of camera c in rows 4c..4c+3
         for j in range(m):
@@ -356,36 +366,44 @@ def _block(lo, m, uv, xn, K, dist, R, t, obs, w, acc, X, res, rays, score):
     acc[:] = 0.0
     for c in range(C):
         fx, fy = K[c, 0, 0], K[c, 1, 1]
+        r00, r01, r02, r10, r11, r12 = R[c, 0, 0], R[c, 0, 1], R[c, 0, 2], R[c, 1, 0], R[c, 1, 1], R[c, 1, 2]
+        r20, r21, r22, t0, t1, t2 = R[c, 2, 0], R[c, 2, 1], R[c, 2, 2], t[c, 0], t[c, 1], t[c, 2]
+        ox, oy, wc = _row(obs, 4 * c + 2), _row(obs, 4 * c + 3), _row(w, c)  # camera c's rows (see _row)
         for j in range(m):
-            x, y = obs[(4 * c + 2) * _B + j], obs[(4 * c + 3) * _B + j]
+            x, y = ox[j], oy[j]
             ok = (x == x) & (y == y)
-            w[c * _B + j] = 1.0 if ok else 0.0
+            wc[j] = 1.0 if ok else 0.0
             x = x if ok else 0.0
             y = y if ok else 0.0
-            wx, wy = w[c * _B + j] * fx, w[c * _B + j] * fy  # rows (x R2 - Rk) X = -(x t2 - tk), in px
-            _add_row(acc, j, wx * (x * R[c, 2, 0] - R[c, 0, 0]), wx * (x * R[c, 2, 1] - R[c, 0, 1]),
-                     wx * (x * R[c, 2, 2] - R[c, 0, 2]), -wx * (x * t[c, 2] - t[c, 0]))
-            _add_row(acc, j, wy * (y * R[c, 2, 0] - R[c, 1, 0]), wy * (y * R[c, 2, 1] - R[c, 1, 1]),
-                     wy * (y * R[c, 2, 2] - R[c, 1, 2]), -wy * (y * t[c, 2] - t[c, 1]))
+            # 0 for an unseen view from here on: the loops below then read x, y unconditionally (a load
+            # under a branch would keep LLVM from running them on the vector units)
+            ox[j], oy[j] = x, y
+            wx, wy = wc[j] * fx, wc[j] * fy  # rows (x R2 - Rk) X = -(x t2 - tk), in px
+            _add_row(acc, j, wx * (x * r20 - r00), wx * (x * r21 - r01), wx * (x * r22 - r02), -wx * (x * t2 - t0))
+            _add_row(acc, j, wy * (y * r20 - r10), wy * (y * r21 - r11), wy * (y * r22 - r12), -wy * (y * t2 - t1))
     _block_solve(acc, X, m, False)
     for _ in range(_GN_BLOCK):  # Gauss-Newton on the reprojection error, px at each camera's focal length
         acc[:] = 0.0
         for c in range(C):
             fx, fy = K[c, 0, 0], K[c, 1, 1]
+            r00, r01, r02, r10, r11, r12 = R[c, 0, 0], R[c, 0, 1], R[c, 0, 2], R[c, 1, 0], R[c, 1, 1], R[c, 1, 2]
+            r20, r21, r22, t0, t1, t2 = R[c, 2, 0], R[c, 2, 1], R[c, 2, 2], t[c, 0], t[c, 1], t[c, 2]
+            ox, oy, wc = _row(obs, 4 * c + 2), _row(obs, 4 * c + 3), _row(w, c)
             for j in range(m):
-                xc = R[c, 0, 0] * X[0 * _B + j] + R[c, 0, 1] * X[1 * _B + j] + R[c, 0, 2] * X[2 * _B + j] + t[c, 0]
-                yc = R[c, 1, 0] * X[0 * _B + j] + R[c, 1, 1] * X[1 * _B + j] + R[c, 1, 2] * X[2 * _B + j] + t[c, 1]
-                zc = R[c, 2, 0] * X[0 * _B + j] + R[c, 2, 1] * X[1 * _B + j] + R[c, 2, 2] * X[2 * _B + j] + t[c, 2]
-                on = (w[c * _B + j] > 0.0) & (zc > 1e-9)
-                iz = 1.0 / zc if on else 0.0
+                X0, X1, X2 = X[0 * _B + j], X[1 * _B + j], X[2 * _B + j]
+                xc = r00 * X0 + r01 * X1 + r02 * X2 + t0
+                yc = r10 * X0 + r11 * X1 + r12 * X2 + t1
+                zc = r20 * X0 + r21 * X1 + r22 * X2 + t2
+                on = (wc[j] > 0.0) & (zc > 1e-9)
+                iz = 1.0 / zc
+                iz = iz if on else 0.0
                 px, py = xc * iz, yc * iz
-                x = obs[(4 * c + 2) * _B + j] if on else 0.0
-                y = obs[(4 * c + 3) * _B + j] if on else 0.0
+                x, y = ox[j], oy[j]
                 sx, sy = fx * iz, fy * iz
-                _add_row(acc, j, sx * (R[c, 0, 0] - px * R[c, 2, 0]), sx * (R[c, 0, 1] - px * R[c, 2, 1]),
-                         sx * (R[c, 0, 2] - px * R[c, 2, 2]), -fx * (px - x) * (1.0 if on else 0.0))
-                _add_row(acc, j, sy * (R[c, 1, 0] - py * R[c, 2, 0]), sy * (R[c, 1, 1] - py * R[c, 2, 1]),
-                         sy * (R[c, 1, 2] - py * R[c, 2, 2]), -fy * (py - y) * (1.0 if on else 0.0))
+                _add_row(acc, j, sx * (r00 - px * r20), sx * (r01 - px * r21), sx * (r02 - px * r22),
+                         -fx * (px - x) * (1.0 if on else 0.0))
+                _add_row(acc, j, sy * (r10 - py * r20), sy * (r11 - py * r21), sy * (r12 - py * r22),
+                         -fy * (py - y) * (1.0 if on else 0.0))
         _block_solve(acc, X, m, True)
     for j in range(m):
         score[0 * _B + j] = 0.0
@@ -393,26 +411,37 @@ def _block(lo, m, uv, xn, K, dist, R, t, obs, w, acc, X, res, rays, score):
         score[2 * _B + j] = 0.0
         score[3 * _B + j] = 1.0
     for c in range(C):
+        fx, fy, cx, cy, skew = K[c, 0, 0], K[c, 1, 1], K[c, 0, 2], K[c, 1, 2], K[c, 0, 1]
+        k1, k2, p1, p2, k3 = dist[c, 0], dist[c, 1], dist[c, 2], dist[c, 3], dist[c, 4]
+        r00, r01, r02, r10, r11, r12 = R[c, 0, 0], R[c, 0, 1], R[c, 0, 2], R[c, 1, 0], R[c, 1, 1], R[c, 1, 2]
+        r20, r21, r22, t0, t1, t2 = R[c, 2, 0], R[c, 2, 1], R[c, 2, 2], t[c, 0], t[c, 1], t[c, 2]
+        ou, ov, ox, oy = _row(obs, 4 * c), _row(obs, 4 * c + 1), _row(obs, 4 * c + 2), _row(obs, 4 * c + 3)
+        wc, rc = _row(w, c), _row(res, c)
+        ray0, ray1, ray2 = _row(rays, 3 * c), _row(rays, 3 * c + 1), _row(rays, 3 * c + 2)
         for j in range(m):
-            on = w[c * _B + j] > 0.0
-            u, v = project_one(X[0 * _B + j], X[1 * _B + j], X[2 * _B + j], K, dist, R, t, c)
-            e = math.sqrt((u - obs[4 * c * _B + j]) ** 2 + (v - obs[(4 * c + 1) * _B + j]) ** 2)
+            on = wc[j] > 0.0
+            X0, X1, X2 = X[0 * _B + j], X[1 * _B + j], X[2 * _B + j]
+            xc = r00 * X0 + r01 * X1 + r02 * X2 + t0
+            yc = r10 * X0 + r11 * X1 + r12 * X2 + t1
+            zc = r20 * X0 + r21 * X1 + r22 * X2 + t2
+            iz = 1.0 / zc
+            iz = iz if zc > 1e-6 else np.nan  # NaN behind the camera, as project_one
+            u, v = distort_px(xc * iz, yc * iz, fx, fy, cx, cy, skew, k1, k2, p1, p2, k3)
+            e = math.sqrt((u - ou[j]) ** 2 + (v - ov[j]) ** 2)
             e = e if e == e else 1e9  # behind the camera: the worst there is
-            res[c * _B + j] = e if on else np.nan
-            score[0 * _B + j] += w[c * _B + j]
+            rc[j] = e if on else np.nan
+            score[0 * _B + j] += wc[j]
             score[1 * _B + j] = max(score[1 * _B + j], e if on else 0.0)
             # distance from the ray: |X_c x ray| / |ray|, without the cancellation of |X_c|^2 - along^2
-            dx = obs[(4 * c + 2) * _B + j] if on else 0.0
-            dy = obs[(4 * c + 3) * _B + j] if on else 0.0
-            xc = R[c, 0, 0] * X[0 * _B + j] + R[c, 0, 1] * X[1 * _B + j] + R[c, 0, 2] * X[2 * _B + j] + t[c, 0]
-            yc = R[c, 1, 0] * X[0 * _B + j] + R[c, 1, 1] * X[1 * _B + j] + R[c, 1, 2] * X[2 * _B + j] + t[c, 1]
-            zc = R[c, 2, 0] * X[0 * _B + j] + R[c, 2, 1] * X[1 * _B + j] + R[c, 2, 2] * X[2 * _B + j] + t[c, 2]
+            dx, dy = ox[j], oy[j]  # 0 where unseen
             ex, ey, ez = yc - zc * dy, zc * dx - xc, xc * dy - yc * dx
             inv_n2 = 1.0 / (dx * dx + dy * dy + 1.0)
-            score[2 * _B + j] += (ex * ex + ey * ey + ez * ez) * inv_n2 * w[c * _B + j]
+            score[2 * _B + j] += (ex * ex + ey * ey + ez * ez) * inv_n2 * wc[j]
             inv_n = math.sqrt(inv_n2)
-            for k in range(3):  # the ray in world axes, R^T [x, y, 1], unit
-                rays[(c * 3 + k) * _B + j] = (R[c, 0, k] * dx + R[c, 1, k] * dy + R[c, 2, k]) * inv_n
+            # the ray in world axes, R^T [x, y, 1], unit
+            ray0[j] = (r00 * dx + r10 * dy + r20) * inv_n
+            ray1[j] = (r01 * dx + r11 * dy + r21) * inv_n
+            ray2[j] = (r02 * dx + r12 * dy + r22) * inv_n
     for a in range(C):
         for b in range(a + 1, C):
             for j in range(m):
