@@ -40,7 +40,8 @@ def observations(cameras, n: int, missing: float, sigma_px: float, seed: int):
     drop[keep, np.arange(n)] = False
     obs[drop] = np.nan
     ok = np.isfinite(obs[..., 0]).sum(axis=0) >= 2
-    return X[ok], obs[:, ok]
+    # C-contiguous (C, N, 2), as np.stack of the cameras' detections gives it (obs[:, ok] alone is strided)
+    return X[ok], np.ascontiguousarray(obs[:, ok])
 
 
 def anipose_group(cameras):

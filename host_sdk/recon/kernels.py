@@ -62,9 +62,22 @@ def _undistort_run(u, v, xout, yout, fx, fy, cx, cy, skew, k1, k2, p1, p2, k3):
 
 
 @numba.njit(**JIT)
-def _undistort_cam(u, v, xout, yout, K, dist, c):
-    _undistort_run(u, v, xout, yout, K[c, 0, 0], K[c, 1, 1], K[c, 0, 2], K[c, 1, 2], K[c, 0, 1], dist[c, 0],
-                   dist[c, 1], dist[c, 2], dist[c, 3], dist[c, 4])
+def _undistort_cam(uv, out, a, b, K, dist, c, scratch):
+    """Rows a..b-1 of uv (D, 2), camera c's, into the same rows of out, _CHUNK at a time through
+    planar scratch (4, _CHUNK) that stays in L1: the Newton loop runs on the vector units over
+    contiguous x and y, and the copies in and out are plain loops (numba's own column copies and
+    strided slice assignment cost twice the Newton steps)."""
+    su, sv, sx, sy = scratch[0], scratch[1], scratch[2], scratch[3]
+    for lo in range(a, b, _CHUNK):
+        n = min(_CHUNK, b - lo)
+        for i in range(n):
+            su[i] = uv[lo + i, 0]
+            sv[i] = uv[lo + i, 1]
+        _undistort_run(su[:n], sv[:n], sx[:n], sy[:n], K[c, 0, 0], K[c, 1, 1], K[c, 0, 2], K[c, 1, 2], K[c, 0, 1],
+                       dist[c, 0], dist[c, 1], dist[c, 2], dist[c, 3], dist[c, 4])
+        for i in range(n):
+            out[lo + i, 0] = sx[i]
+            out[lo + i, 1] = sy[i]
 
 
 _CHUNK = 512  # points per parallel task; below _PARALLEL points one thread is quicker than waking others
@@ -74,21 +87,16 @@ _PARALLEL = 8192
 @numba.njit(**JIT)
 def _undistort_serial(uv, start, K, dist):
     """(D, 2) pixels, rows start[c]..start[c+1]-1 of camera c -> (D, 2) normalised."""
-    u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
-    x, y = np.empty_like(u), np.empty_like(v)
-    for c in range(start.shape[0] - 1):
-        a, b = start[c], start[c + 1]
-        _undistort_cam(u[a:b], v[a:b], x[a:b], y[a:b], K, dist, c)
     out = np.empty_like(uv)
-    out[:, 0] = x
-    out[:, 1] = y
+    scratch = np.empty((4, _CHUNK))
+    for c in range(start.shape[0] - 1):
+        _undistort_cam(uv, out, start[c], start[c + 1], K, dist, c, scratch)
     return out
 
 
 @numba.njit(parallel=True, **JIT)
 def _undistort_parallel(uv, start, K, dist):
-    u, v = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
-    x, y = np.empty_like(u), np.empty_like(v)
+    out = np.empty_like(uv)
     C = start.shape[0] - 1
     n_chunks = np.empty(C + 1, np.int64)  # chunk offsets, camera by camera
     n_chunks[0] = 0
@@ -97,11 +105,7 @@ def _undistort_parallel(uv, start, K, dist):
     for k in numba.prange(n_chunks[C]):
         c = np.searchsorted(n_chunks, k, side="right") - 1
         a = start[c] + (k - n_chunks[c]) * _CHUNK
-        b = min(start[c + 1], a + _CHUNK)
-        _undistort_cam(u[a:b], v[a:b], x[a:b], y[a:b], K, dist, c)
-    out = np.empty_like(uv)
-    out[:, 0] = x
-    out[:, 1] = y
+        _undistort_cam(uv, out, a, min(start[c + 1], a + _CHUNK), K, dist, c, np.empty((4, _CHUNK)))
     return out
 
 
