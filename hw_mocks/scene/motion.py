@@ -174,8 +174,6 @@ _WALKER = [
 # The stance foot slides by this fraction of what holding it still would take off the root: a
 # little skate, as captured walks have and as footskate cleanup is for.
 WALK_SKATE = 0.03
-# The weight passes from one foot to the other while |cos(gait phase)| < HANDOVER (both feet down).
-HANDOVER = 0.3
 
 
 def procedural_walk_bvh(duration: float = 10.0, rate: float = 120.0, radius: float = 1.2, speed: float = 1.1,
@@ -210,7 +208,7 @@ def procedural_walk_bvh(duration: float = 10.0, rate: float = 120.0, radius: flo
 def _walk_angles(names: list[str], t: np.ndarray, cadence: float, turn_rate: float,
                  head_noise) -> tuple[np.ndarray, np.ndarray]:
     """-> ((F, 3 + 3 (J - 1)) degrees: the Hips' Z, Y, X rotation then every other joint's; (F,) the
-    left foot's share of the stance, 1 while its thigh swings back, 0 while the right's does)."""
+    stance leg, 0 left or 1 right: the one whose thigh swings back)."""
     ph = 2 * np.pi * cadence * t
     theta = turn_rate * t
     zyx = {n: np.zeros((len(t), 3)) for n in names}  # (Z, Y, X) degrees per joint
@@ -219,21 +217,18 @@ def _walk_angles(names: list[str], t: np.ndarray, cadence: float, turn_rate: flo
     zyx["Hips"][:, 0] = 3.0
     for side, sign in (("Left", 1.0), ("Right", -1.0)):
         p = ph + (0 if side == "Left" else np.pi)
-        zyx[f"{side}Hip"][:, 2] = -18 * np.sin(p)  # flexion: thigh forward is -X rotation
-        # The knee bends while the thigh swings forward (cos p > HANDOVER), straight while the foot
-        # bears any of the body's weight, so that the feet on the floor are the ones moving back.
-        zyx[f"{side}Knee"][:, 2] = 5 + 45 * (np.clip(np.cos(p) - HANDOVER, 0, None) / (1 - HANDOVER)) ** 1.5
+        zyx[f"{side}Hip"][:, 2] = -25 * np.sin(p)  # flexion: thigh forward is -X rotation
+        # The knee bends while the thigh swings forward (cos p > 0), straight while the foot bears
+        # the body, so that the foot moving back is the one on the floor: at each hand-over both
+        # legs are straight, at equal angles either side, their ankles at one height.
+        zyx[f"{side}Knee"][:, 2] = 5 + 60 * np.clip(np.cos(p), 0, None) ** 1.5
         zyx[f"{side}Ankle"][:, 2] = -8 * np.sin(p + 0.6)
         zyx[f"{side}Shoulder"][:, 2] = 22 * np.sin(p)  # arms swing against their own side's leg
         zyx[f"{side}Shoulder"][:, 0] = sign * 8.0  # held a little away from the body
         zyx[f"{side}Elbow"][:, 2] = -25 - 12 * np.sin(p + 0.4)
     zyx["Chest"][:, 1] = 6 * np.sin(ph)
     zyx["Head"][:, 2] = 4 * np.sin(2 * ph) + head_noise
-    # The left foot's share of the body's weight: all of it while its thigh swings back, handed to
-    # the right over the tenth of a stride round each change (both feet down), so that the root
-    # never jumps where the two ankles' heights differ (the hips lean).
-    x = np.clip(0.5 - np.cos(ph) / (2 * HANDOVER), 0.0, 1.0)
-    return np.concatenate([zyx[n] for n in names], axis=1), x * x * (3 - 2 * x)  # smoothstep: no kink in the root
+    return np.concatenate([zyx[n] for n in names], axis=1), (np.cos(ph) > 0).astype(int)
 
 
 def _planted_root(joints: list[BvhJoint], angles: np.ndarray, stance: np.ndarray,
@@ -248,9 +243,8 @@ def _planted_root(joints: list[BvhJoint], angles: np.ndarray, stance: np.ndarray
     names = [j.name for j in joints]
     ankles = pos[:, [names.index("LeftAnkle"), names.index("RightAnkle")]]  # (F, 2, 3) relative to the root
     moves = np.diff(ankles, axis=0)  # (F - 1, 2, 3)
-    w = np.stack([stance, 1 - stance], axis=1)[..., None]  # (F, 2, 1) each foot's share
-    rel = (w * ankles).sum(axis=1)  # the stance ankle, relative to the root
-    step = (w[:-1] * moves).sum(axis=1)  # its motion, by the foot that bore the frame
+    rel = ankles[np.arange(F), stance]  # the stance ankle, relative to the root
+    step = moves[np.arange(F - 1), stance[:-1]]  # its motion, by the foot that bore the frame
     root = np.zeros((F, 3))
     root[1:, [0, 2]] = -np.cumsum(step[:, [0, 2]], axis=0) * (1 - WALK_SKATE)
     root[:, 1] = -rel[:, 1]  # the stance ankle at one height: the hips ride over it
