@@ -171,24 +171,20 @@ _WALKER = [
 ]
 
 
-# The stance foot slides by this fraction of what holding it still would take off the root: a
-# little skate, as captured walks have and as footskate cleanup is for.
-WALK_SKATE = 0.03
-
-
 def procedural_walk_bvh(duration: float = 10.0, rate: float = 120.0, radius: float = 1.2, speed: float = 1.1,
                         seed: int = 0) -> Bvh:
     """A walk in a circle as a Bvh in metres (Y up): sinusoidal gait angles, a small seeded jitter.
 
-    Not biomechanics, but a walk on its feet: the root is carried by the stance foot, which stays put on the floor but for a skate of WALK_SKATE of its travel, and the
-    cadence is set so that the walk goes at `speed` round the circle.
+    Not biomechanics: a plausible moving body that puts markers everywhere a real take does
+    (limbs swinging, a torso turning through every camera's view, feet near the floor).
     """
     if not (duration > 0 and rate > 0 and radius > 0 and speed > 0):
         raise SceneError(f"walk needs positive duration, rate, radius and speed; got {duration}, {rate}, {radius}, {speed}")
     rng = np.random.default_rng(seed)
     t = np.arange(int(round(duration * rate))) / rate
     cadence = 0.9 * (1 + 0.05 * rng.uniform(-1, 1))  # strides per second
-    head_noise = rng.normal(0, 0.3, len(t))
+    ph = 2 * np.pi * cadence * t
+    theta = speed * t / radius
     names = [w[0] for w in _WALKER]
     joints = []
     for name, parent, off, end in _WALKER:
@@ -196,57 +192,20 @@ def procedural_walk_bvh(duration: float = 10.0, rate: float = 120.0, radius: flo
             else ("Zrotation", "Yrotation", "Xrotation")
         joints.append(BvhJoint(name, -1 if parent is None else names.index(parent), np.array(off, float), ch,
                                None if end is None else np.array(end, float)))
-    # The stride's length comes from the leg angles, so the speed from the cadence: one pass
-    # measures the speed a cadence gives, the second sets the cadence for the speed asked for.
-    angles, stance = _walk_angles(names, t, cadence, speed / radius, head_noise)
-    root, step_speed = _planted_root(joints, angles, stance, t)
-    angles, stance = _walk_angles(names, t, cadence * speed / step_speed, speed / radius, head_noise)
-    root, _ = _planted_root(joints, angles, stance, t)
-    return Bvh(joints, np.concatenate([root, angles], axis=1), 1.0 / rate)
-
-
-def _walk_angles(names: list[str], t: np.ndarray, cadence: float, turn_rate: float,
-                 head_noise) -> tuple[np.ndarray, np.ndarray]:
-    """-> ((F, 3 + 3 (J - 1)) degrees: the Hips' Z, Y, X rotation then every other joint's; (F,) the
-    stance leg, 0 left or 1 right: the one whose thigh swings back)."""
-    ph = 2 * np.pi * cadence * t
-    theta = turn_rate * t
     zyx = {n: np.zeros((len(t), 3)) for n in names}  # (Z, Y, X) degrees per joint
     # Facing the direction of travel round the circle, leaning in a little.
     zyx["Hips"][:, 1] = np.degrees(theta + np.pi)
     zyx["Hips"][:, 0] = 3.0
     for side, sign in (("Left", 1.0), ("Right", -1.0)):
         p = ph + (0 if side == "Left" else np.pi)
-        zyx[f"{side}Hip"][:, 2] = -25 * np.sin(p)  # flexion: thigh forward is -X rotation
-        # The knee bends while the thigh swings forward (cos p > 0), straight while the foot bears
-        # the body, so that the foot moving back is the one on the floor: at each hand-over both
-        # legs are straight, at equal angles either side, their ankles at one height.
-        zyx[f"{side}Knee"][:, 2] = 5 + 60 * np.clip(np.cos(p), 0, None) ** 1.5
+        zyx[f"{side}Hip"][:, 2] = -25 * np.sin(p) + 5  # flexion: thigh forward is -X rotation
+        zyx[f"{side}Knee"][:, 2] = 5 + 55 * np.clip(np.sin(p - 1.3), 0, None) ** 1.5
         zyx[f"{side}Ankle"][:, 2] = -8 * np.sin(p + 0.6)
         zyx[f"{side}Shoulder"][:, 2] = 22 * np.sin(p)  # arms swing against their own side's leg
         zyx[f"{side}Shoulder"][:, 0] = sign * 8.0  # held a little away from the body
         zyx[f"{side}Elbow"][:, 2] = -25 - 12 * np.sin(p + 0.4)
     zyx["Chest"][:, 1] = 6 * np.sin(ph)
-    zyx["Head"][:, 2] = 4 * np.sin(2 * ph) + head_noise
-    return np.concatenate([zyx[n] for n in names], axis=1), (np.cos(ph) > 0).astype(int)
-
-
-def _planted_root(joints: list[BvhJoint], angles: np.ndarray, stance: np.ndarray,
-                  t: np.ndarray) -> tuple[np.ndarray, float]:
-    """-> (root positions (F, 3) m, BVH axes; the mean horizontal speed m/s) that carry the body on
-    its stance foot: each frame the root moves against the
-    stance ankle's motion relative to it (all but WALK_SKATE of it across the floor, all of it in
-    height)."""
-    F = len(t)
-    bvh = Bvh(joints, np.concatenate([np.zeros((F, 3)), angles], axis=1), float(t[1] - t[0]) if F > 1 else 1.0)
-    pos, _ = bvh.forward_kinematics()
-    names = [j.name for j in joints]
-    ankles = pos[:, [names.index("LeftAnkle"), names.index("RightAnkle")]]  # (F, 2, 3) relative to the root
-    moves = np.diff(ankles, axis=0)  # (F - 1, 2, 3)
-    rel = ankles[np.arange(F), stance]  # the stance ankle, relative to the root
-    step = moves[np.arange(F - 1), stance[:-1]]  # its motion, by the foot that bore the frame
-    root = np.zeros((F, 3))
-    root[1:, [0, 2]] = -np.cumsum(step[:, [0, 2]], axis=0) * (1 - WALK_SKATE)
-    root[:, 1] = -rel[:, 1]  # the stance ankle at one height: the hips ride over it
-    speed = float(np.linalg.norm(np.diff(root[:, [0, 2]], axis=0), axis=1).mean() / (t[1] - t[0])) if F > 1 else 1.0
-    return root, max(speed, 1e-6)
+    zyx["Head"][:, 2] = 4 * np.sin(2 * ph) + rng.normal(0, 0.3, len(t))
+    root = np.stack([radius * np.cos(theta), 0.93 + 0.02 * np.cos(2 * ph), -radius * np.sin(theta)], axis=1)
+    frames = [np.concatenate([root, zyx["Hips"]], axis=1)] + [zyx[n] for n in names[1:]]
+    return Bvh(joints, np.concatenate(frames, axis=1), 1.0 / rate)
