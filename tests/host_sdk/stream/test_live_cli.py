@@ -41,6 +41,10 @@ def _start(*args: str) -> tuple[subprocess.Popen, int]:
     return proc, int(m.group(1))
 
 
+# 180 frames (6 s) of queue per client: a reader held up for a few seconds by a busy machine loses
+# nothing, while the stalled client, which takes 300 frames minus what its buffers hold, must lose some.
+
+
 def _stalled_client(port: int) -> socket.socket:
     """Asks for every frame, then never reads: a window of 4 kB fills at once."""
     s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -95,7 +99,7 @@ def test_live_sim_stream_read_by_qtm_rt_two_clients_and_a_stalled_one(tmp_path):
     take = tmp_path / "live.take"
     t_start_us = time.monotonic_ns() / 1e3
     proc, port = _start("--rig", "sim", "--cameras", str(CAMERAS), "--rate", str(RATE), "--seconds", str(SECONDS),
-                        "--calibration", str(cal), "--take", str(take), "--wait-clients", "3", "--queue", "100",
+                        "--calibration", str(cal), "--take", str(take), "--wait-clients", "3", "--queue", "180",
                         "--json")
     stalled = None
     try:
