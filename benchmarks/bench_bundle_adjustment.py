@@ -84,8 +84,9 @@ def anipose_group(cameras):
                                name=c.name) for c in cameras])
 
 
-def run_anipose(obs: np.ndarray, start, limit_s: float = 0.0) -> tuple[float, list[CameraModel] | None]:
-    """-> (seconds, cameras), or (seconds at the limit, None) when stopped at limit_s (0: no limit)."""
+def run_anipose(obs: np.ndarray, start, limit_s: float = 0.0) -> tuple[float, list[CameraModel] | str | None]:
+    """-> (seconds, cameras), (seconds at the limit, None) when stopped at limit_s (0: no limit), or
+    (seconds, why) when aniposelib gives up on the problem (its error, a str)."""
     C = obs.shape[0]
     group = anipose_group(start)
     p2ds = obs.reshape(C, -1, 2)
@@ -104,6 +105,8 @@ def run_anipose(obs: np.ndarray, start, limit_s: float = 0.0) -> tuple[float, li
         group.bundle_adjust(p2ds, only_extrinsics=True, verbose=False)
     except TimeLimit:
         return time.perf_counter() - t0, None
+    except ValueError as exc:  # e.g. scipy refusing a start with non-finite points aniposelib triangulated
+        return time.perf_counter() - t0, f"{type(exc).__name__}: {exc}"
     finally:
         armed[0] = False  # a repeat alarm landing here (before the timer is off) must not escape
         signal.setitimer(signal.ITIMER_REAL, 0)
@@ -158,7 +161,9 @@ def main() -> None:
         t_a, cams_a = run_anipose(obs, cams0, args.time_limit)
         e_o = final_rms(obs, cams_o)
         print(f"{'solver':44s} {'time s':>8s} {'final RMS px':>13s}")
-        if cams_a is None:
+        if isinstance(cams_a, str):
+            print(f"{'aniposelib CameraGroup.bundle_adjust':44s} {'failed':>8s}   after {t_a:.2f} s: {cams_a}")
+        elif cams_a is None:
             print(f"{'aniposelib CameraGroup.bundle_adjust':44s} {'>' + format(t_a, '.1f'):>8s} {'(stopped)':>13s}")
         else:
             print(f"{'aniposelib CameraGroup.bundle_adjust':44s} {t_a:8.2f} {final_rms(obs, cams_a):13.5f}")
@@ -166,7 +171,9 @@ def main() -> None:
         if args.full:
             t_f, cams_f, _ = run_ours(obs, cams0, "full")
             print(f"{'mocap-rig bundle_adjust (full sparse)':44s} {t_f:8.2f} {final_rms(obs, cams_f):13.5f}")
-        if cams_a is None:
+        if isinstance(cams_a, str):
+            print("speed-up over aniposelib: none to give (aniposelib failed on this problem)")
+        elif cams_a is None:
             print(f"speed-up over aniposelib: more than {t_a / t_o:.1f}x (aniposelib stopped at {args.time_limit:g} s)")
         else:
             print(f"speed-up over aniposelib: {t_a / t_o:.1f}x; final RMS ratio ours/aniposelib "
