@@ -69,6 +69,25 @@ def _outside(points, centres, half):
     return out
 
 
+@numba.njit(**JIT)
+def _any_unmatched(points, centres, r2):
+    """points (T, 2) px, centres (N, 2) px -> True if some point has no centre within sqrt(r2) px.
+
+    Compiled: the (T, N, 2) broadcast in numpy cost more than the window pass (small inner axes).
+    """
+    for i in range(len(points)):
+        near = False
+        for j in range(len(centres)):
+            dx = points[i, 0] - centres[j, 0]
+            dy = points[i, 1] - centres[j, 1]
+            if dx * dx + dy * dy <= r2:
+                near = True
+                break
+        if not near:
+            return True
+    return False
+
+
 def windows_and_band(image: np.ndarray, predicted: np.ndarray, background: float, noise: float,
                      params: BlobParams, rows: tuple[int, int]) -> Measured:
     """A windowed frame's search: (H, W) uint8, predicted (T, 2) px, the band rows (y0, y1) -> Measured.
@@ -106,6 +125,7 @@ class CameraDetector:
             raise VisionError(f"band_frames must be a whole number of frames >= 1, got {band_frames!r}")
         warm_up()  # the compiled kernels load (or compile) now, not in a grab thread on the first frame
         _outside(np.zeros((1, 2)), np.zeros((1, 2)), 7)
+        _any_unmatched(np.zeros((1, 2)), np.zeros((1, 2)), 1.0)
         self.camera = camera
         self.params = params
         self.full_every = int(full_every)
@@ -152,9 +172,7 @@ class CameraDetector:
         if prev is not None and prev.observed.any():
             # Found: a blob within the track's search range (from whichever window measured it:
             # a blob on the band's edge may be kept from the band's window rather than the track's).
-            was = pred[prev.observed]
-            d2 = np.sum((was[:, None, :] - m.xy[None, :, :]) ** 2, axis=2).min(axis=1, initial=np.inf)
-            if np.any(d2 > self.tracker.params.search_px ** 2):
+            if _any_unmatched(pred[prev.observed], m.xy, self.tracker.params.search_px ** 2):
                 return None, True
         return to_detections(m, self.camera, self._seq), False
 
@@ -192,7 +210,11 @@ class CameraDetector:
         self.mode = "full" if full else "windows"
         if tr is not None:
             # A merged blob's centroid is no marker's position: its tracks coast on their predictions.
-            use = np.flatnonzero((det.flags & MERGED) == 0)
+            merged = det.flags & MERGED
+            if not merged.any():  # the usual frame: the tracker's indices are det's
+                self.tracks = tr.step(det.xy, dt)
+                return det
+            use = np.flatnonzero(merged == 0)
             t = tr.step(det.xy[use], dt)
             # Map tracker indices (into det.xy[use]) back to det; none matched when use is empty.
             back = np.append(use, -1)
