@@ -127,6 +127,30 @@ def _two_peaks(image, C, ox, oy, bg, pk, levels, full, B, D, lo, hi):
 
 
 @numba.njit(**JIT)
+def _drop_measured(extra, n_extra, masks, origin, flags, n, P):
+    """Keeps (in place) the extras (E, 2) px that are no pixel of a blob rows 0..n-1 measured whole -> E kept.
+
+    masks (n, P) row masks of those blobs in their windows at origin (n, 2); CUT blobs are partial.
+    """
+    m = 0
+    for e in range(n_extra):
+        ex = np.int64(extra[e, 0])
+        ey = np.int64(extra[e, 1])
+        known = False
+        for r in range(n):
+            dx = ex - origin[r, 0]
+            dy = ey - origin[r, 1]
+            if not flags[r] & CUT and 0 <= dx < P and 0 <= dy < P and (masks[r, dy] >> dx) & 1:
+                known = True
+                break
+        if not known:
+            extra[m, 0] = extra[e, 0]
+            extra[m, 1] = extra[e, 1]
+            m += 1
+    return m
+
+
+@numba.njit(**JIT)
 def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_area, row_step, min_round,
                    sat_min_round, merge_round, levels, find_extra, select, keep_rejected):
     """Measures the blob nearest each centre in a P x P window around it (P <= 63).
@@ -135,8 +159,9 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
     Returns (simple, xy (N, 2) px, size (N,) px, peak (N,) DN above bg, roundness (N,),
     flags (N,) uint8, source (N,) window index, key (N,) flat frame index of the blob's first
     pixel in raster order, extra (E, 2) px: the first pixel of each other blob a window held,
-    E = 0 unless find_extra). flags has CUT where the blob reaches the window's border where
-    the frame goes on (to be measured again in a wider window).
+    E = 0 unless find_extra; a pixel of a blob that some window of this call measured whole (not
+    CUT) is no extra: measuring it again would give that blob twice). flags has CUT where the
+    blob reaches the window's border where the frame goes on (to be measured again in a wider window).
 
     The rows are the windows that found a blob, in window order. simple: no extra blobs and no
     cut one; then, if select, only the first window of each blob is returned, and only blobs
@@ -160,6 +185,9 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
     q = (P + 1) // 2
     extra = np.empty((K * q * q if find_extra else 0, 2))
     n_extra = 0
+    # Each found blob's row masks and window origin, to tell an extra that is another window's blob.
+    masks = np.zeros((K if find_extra else 0, P), np.int64)
+    origin = np.empty((K if find_extra else 0, 2), np.int64)
     any_cut = False
     rows3 = np.zeros((3, P), np.int64)
     L = rows3[0]  # lit pixels per window row; row 0 stays dark (see the module doc)
@@ -229,6 +257,10 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
             continue
         npx = _component(L, bi, bj, full, C, lo, hi)
         if find_extra:  # every other blob in the window: its first pixel in raster order
+            for i in range(P):  # all rows: a window that finds no blob leaves row n to the next
+                masks[n, i] = C[i] if lo <= i <= hi else 0
+            origin[n, 0] = ox
+            origin[n, 1] = oy
             for i in range(lo, hi + 1):
                 L[i] &= ~C[i]
             while True:
@@ -341,6 +373,8 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         src[n] = k
         key[n] = (oy + top_i) * W + ox + ctz(C[top_i])
         n += 1
+    if n_extra:
+        n_extra = _drop_measured(extra, n_extra, masks, origin, flags, n, P)
     simple = n_extra == 0 and not any_cut
     if simple and select:  # drop rejected blobs and second windows on one blob, in place
         m = 0

@@ -122,7 +122,7 @@ def ref_window(img, centre, P, bg, thr, p: BlobParams):
     f |= NOT_ROUND * (rnd < p.min_roundness and not edge and not f & MERGED)
     first = np.argmax(m)
     key = (oy + first // P) * W + ox + first % P
-    return (mx + ox, my + oy), size, peak, rnd, int(f), key, extras
+    return (mx + ox, my + oy), size, peak, rnd, int(f), key, extras, (ox, oy, m)
 
 
 def run_kernel(img, centres, P, bg, thr, p, find_extra, select=False, keep_rejected=True):
@@ -137,26 +137,31 @@ def check_windows(img, centres, P, bg, thr, p):
     assert list(src) == [k for k, r in enumerate(refs) if r is not None]
     extras = []
     for row, k in enumerate(src):
-        (rx, ry), rsize, rpeak, rrnd, rflags, rkey, rextra = refs[k]
+        (rx, ry), rsize, rpeak, rrnd, rflags, rkey, rextra, _ = refs[k]
         np.testing.assert_allclose(xy[row], (rx, ry), atol=1e-9)
         assert (size[row], flags[row], key[row]) == (rsize, rflags, rkey), (k, centres[k])
         assert abs(peak[row] - rpeak) < 1e-9 and abs(rnd[row] - rrnd) < 1e-7
         extras += rextra
-    np.testing.assert_array_equal(extra, np.array(extras, float).reshape(-1, 2))
-    return len(src)
+    # An extra that is a pixel of a blob some window measured whole is that blob: not an extra.
+    whole = [r[7] for r in refs if r is not None and not r[4] & CUT]
+    kept = [(x, y) for x, y in extras
+            if not any(0 <= x - ox < P and 0 <= y - oy < P and m[y - oy, x - ox] for ox, oy, m in whole)]
+    np.testing.assert_array_equal(extra, np.array(kept, float).reshape(-1, 2))
+    return len(src), len(extras) - len(kept)
 
 
 @pytest.mark.parametrize("P", [15, 31, 63])
 def test_windows_match_reference_on_irregular_shapes(P):
     rng = np.random.default_rng(22 + P)
     p = BlobParams()
-    found = 0
+    found = known = 0
     for _ in range(4):
         img = random_frame(rng, 90, 120)
         centres = np.vstack([rng.uniform(-0.4, (119.4, 89.4), (40, 2)),  # edges and corners too
                              [[0, 0], [119, 89], [np.nan, 5], [-3, 10], [200, 10]]])
-        found += check_windows(img, centres, P, 10.3, 30, p)
-    assert found > 100
+        f, k = check_windows(img, centres, P, 10.3, 30, p)
+        found, known = found + f, known + k
+    assert found > 100 and known > 0  # and extras that were other windows' blobs were dropped
 
 
 def test_windows_match_reference_on_rendered_markers():
