@@ -76,6 +76,13 @@ class BlobParams:
         if self.min_area < 1 or self.max_area <= self.min_area:
             raise VisionError(f"need 1 <= min_area < max_area, got {self.min_area}, {self.max_area}")
 
+    @property
+    def min_diameter_px(self) -> int:
+        """The smallest marker found anywhere in the frame, edges included: a lit blob this many rows
+        tall (row_step: the coarse scan reads every row_step-th row, and any row_step rows in a row
+        hold one of them) with at least min_area lit pixels. Smaller blobs are rejected (TOO_SMALL)."""
+        return self.row_step
+
     def threshold(self, background: float, noise: float) -> int:
         """The lit level: pixels strictly above it are lit (an integer, for uint8 compares)."""
         return math.floor(background + max(self.threshold_sigma * noise, self.threshold_min_dn))

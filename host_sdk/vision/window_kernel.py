@@ -1,8 +1,10 @@
 """The compiled window measurement (numba): the blob nearest each of K centres, measured in one call.
 
 Window conventions (kept from the array version this kernel replaces, pinned by the tests):
-a window of side P has its origin clamped inside the frame; its row 0 is never lit (it was
-the blank row between stacked windows), so a window holds P - 1 usable rows. Each window row
+a window of side P lies inside the frame, except that its row 0, which is never lit (it was
+the blank row between stacked windows), may be the row above the frame: a window holds P - 1
+usable rows, and at the top edge those are the frame's rows 0..P-2 (a window clamped to row 0
+would never see a marker's part on the frame's first row). Each window row
 is an int64 bit mask (bit j = column j, P <= 63 so the sign bit stays clear; BlobParams caps
 window_px so that the widened retry window fits): 8-connected components, their areas and
 their grown masks are a few bit operations per row.
@@ -204,7 +206,7 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         fy = centres[k, 1] + 0.5
         if fx > 0.0 and fy > 0.0 and fx < W and fy < H:
             ox = min(max(int(fx) - half, 0), W - P)
-            oy = min(max(int(fy) - half, 0), H - P)
+            oy = min(max(int(fy) - half, -1), H - P)
             for i in range(1, P):
                 prefetch(image, (oy + i) * W + ox)
                 prefetch(image, (oy + i) * W + ox + P - 1)
@@ -217,7 +219,7 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         cx = int(fx)
         cy = int(fy)
         ox = min(max(cx - half, 0), W - P)
-        oy = min(max(cy - half, 0), H - P)
+        oy = min(max(cy - half, -1), H - P)  # -1: row 0 above the frame
         lx = cx - ox
         ly = cy - oy
         bi = -1
@@ -340,7 +342,7 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
         t_bottom = hi == P - 1 and C[P - 1] != 0
         at_l = ox == 0
         at_r = ox == W - P
-        at_t = oy == 0
+        at_t = oy == -1
         at_b = oy == H - P
         cut = (t_left and not at_l) or (t_right and not at_r) or (t_top and not at_t) or (t_bottom and not at_b)
         edge = (t_left and at_l) or (t_right and at_r) or (t_top and at_t) or (t_bottom and at_b)

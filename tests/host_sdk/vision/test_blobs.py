@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from host_sdk.vision import (EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL, BlobParams,
-                             VisionError, detect_blobs, estimate_background)
+                             CameraDetector, VisionError, detect_blobs, estimate_background)
 from hw_mocks.render import Sensor, SpotRenderer, blur_steps
 from hw_mocks.spots import spread_points
 
@@ -133,6 +133,42 @@ def test_size_limits_and_frame_edge():
     hot = np.linalg.norm(allb.xy - (700, 700), axis=1) < 1.0
     assert (allb.flags[hot] & TOO_SMALL != 0).all() and not near(kept, (700, 700))
     assert len(kept.xy) == 2
+
+
+@pytest.mark.parametrize("shape", ["plus", "bar"])
+def test_smallest_guaranteed_marker_is_found_anywhere(shape):
+    """A blob min_diameter_px rows tall of min_area pixels, at every row phase of the coarse scan,
+    at the frame's four edges and corners and inside: full frame finds it, exactly where it is,
+    and the tracked detector's rolling band finds one that appears within band_frames frames."""
+    p = BlobParams()
+    d = p.min_diameter_px
+    blob = {"plus": np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]]), "bar": np.ones((d, 2), int)}[shape]
+    assert blob.shape[0] == d and blob.sum() >= p.min_area
+    H, W = 64, 96
+    yy, xx = np.nonzero(blob)
+    rows = [0, 1, 2, 30, 31, 32, H - d - 1, H - d]  # every phase of the row_step, top and bottom edges
+    cols = [0, 1, 47, W - blob.shape[1]]
+    for y0 in rows:
+        for x0 in cols:
+            img = np.full((H, W), 10, np.uint8)
+            img[y0 + yy, x0 + xx] = 60
+            det = detect_blobs(img)
+            assert len(det.xy) == 1, (y0, x0)
+            np.testing.assert_allclose(det.xy[0], (x0 + xx.mean(), y0 + yy.mean()), atol=1e-9)
+            assert bool(det.flags[0] & EDGE) == (y0 == 0 or x0 == 0 or y0 + d == H or x0 + blob.shape[1] == W)
+            # The band: tracks on a marker far away, then the small one shows up.
+            cd = CameraDetector("c", full_every=1000)
+            anchor = img.copy()
+            anchor[y0 + yy, x0 + xx] = 10
+            anchor[(y0 + 30) % (H - 8) + 2:(y0 + 30) % (H - 8) + 6, (x0 + 48) % (W - 8) + 2:(x0 + 48) % (W - 8) + 6] = 80
+            cd(anchor)
+            both = np.maximum(anchor, img)
+            hits = []
+            for _ in range(cd.band_frames):
+                got = cd(both)
+                assert cd.mode == "windows"
+                hits.append(np.abs(got.xy - (x0 + xx.mean(), y0 + yy.mean())).max(axis=1).min(initial=np.inf) < 1e-9)
+            assert any(hits), (y0, x0, shape)
 
 
 def test_markers_closer_than_a_window_are_all_found():

@@ -83,8 +83,8 @@ def ref_window(img, centre, P, bg, thr, p: BlobParams):
     if not np.all((centre > -0.5) & (centre < (W - 0.5, H - 0.5))):  # NaN or off the frame: nothing
         return None
     cx, cy = (np.asarray(centre) + 0.5).astype(int)
-    ox, oy = min(max(cx - P // 2, 0), W - P), min(max(cy - P // 2, 0), H - P)
-    g = img[oy:oy + P, ox:ox + P].astype(float)
+    ox, oy = min(max(cx - P // 2, 0), W - P), min(max(cy - P // 2, -1), H - P)  # row 0 may be above the frame
+    g = np.vstack([np.zeros((1, W)), img])[oy + 1:oy + 1 + P, ox:ox + P].astype(float)
     lit = g > thr
     lit[0] = False  # row 0 is never lit
     lab, _ = ndimage.label(lit, EIGHT)
@@ -108,7 +108,7 @@ def ref_window(img, centre, P, bg, thr, p: BlobParams):
     rnd = np.sqrt(max(ev[0], 0) / max(ev[1], 1e-12))
     size, rows, peak = int(m.sum()), int(m.any(axis=1).sum()), max(w.max(), 0.0)
     touch = np.array([m[:, 0].any(), m[:, -1].any(), m[1].any(), m[-1].any()])
-    at = np.array([ox == 0, ox == W - P, oy == 0, oy == H - P])
+    at = np.array([ox == 0, ox == W - P, oy == -1, oy == H - P])
     cut, edge = (touch & ~at).any(), (touch & at).any()
     sat = peak > p.full_scale - bg - 0.5
     f = CUT * cut | EDGE * edge | SATURATED * sat | TOO_SMALL * (size < p.min_area or rows < p.row_step)
