@@ -20,7 +20,7 @@ import numpy as np
 
 from sync.types import Detections
 
-from .kernels import background_kernel, scan_kernel
+from .kernels import background_kernel, scan_kernel, scan_rows
 from .params import (CUT, EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL,  # noqa: F401
                      BlobParams, VisionError, check_image)
 from .windows import measure_blobs, to_detections
@@ -66,9 +66,7 @@ def find_candidates(image: np.ndarray, threshold: int, params: BlobParams,
     if y0 < 0 or y0 % step or y1 <= y0:
         raise VisionError(f"candidate band rows {rows} must be 0 <= y0 < y1 with y0 a multiple of "
                           f"row_step {step}")
-    out = scan_kernel(image[y0:y1], int(threshold), step)  # a row slice: same C-contiguous array type
-    out[:, 1] += y0
-    return out
+    return scan_rows(image, int(threshold), step, y0, y1)
 
 
 def detect_blobs(image: np.ndarray, params: BlobParams = BlobParams(), camera: str = "", seq: int = 0,

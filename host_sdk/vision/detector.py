@@ -44,29 +44,14 @@ import numpy as np
 from host_sdk.track import TrackFrame, TrackParams, Tracker2D
 from sync.types import Detections, Frame
 
-from .blobs import detect_blobs, estimate_background, find_candidates
+from .blobs import detect_blobs, estimate_background
 from .kernels import JIT, warm_up
 from .params import MERGED, BlobParams, VisionError, check_image
-from .windows import Measured, measure_blobs, to_detections
+from .windows import Measured, band_blobs, to_detections
 
 __all__ = ["CameraDetector", "RigDetector", "windows_and_band"]
 
 log = logging.getLogger(__name__)
-
-
-@numba.njit(**JIT)
-def _outside(points, centres, half):
-    """(C,) bool: points (C, 2) farther than half px (either axis) from every centre (T, 2).
-
-    A loop, compiled: the (C, T) array version cost as much as the window pass itself.
-    """
-    out = np.ones(len(points), np.bool_)
-    for i in range(len(points)):
-        for j in range(len(centres)):
-            if abs(points[i, 0] - centres[j, 0]) <= half and abs(points[i, 1] - centres[j, 1]) <= half:
-                out[i] = False
-                break
-    return out
 
 
 @numba.njit(**JIT)
@@ -93,16 +78,15 @@ def windows_and_band(image: np.ndarray, predicted: np.ndarray, background: float
     """A windowed frame's search: (H, W) uint8, predicted (T, 2) px, the band rows (y0, y1) -> Measured.
 
     The blob nearest each prediction in its window, and every blob the candidate scan finds on
-    the band's rows outside the predictions' windows, measured in a window of its own.
+    the band's rows outside the predictions' windows, measured in a window of its own (a
+    candidate inside a track's window is that window's blob, or beside it, so not a lone marker:
+    measuring it again costs a second pass whenever the band's edge cuts the blob).
     """
-    thr = params.threshold(background, noise)
-    cands = find_candidates(image, thr, params, rows)
-    if len(cands) and len(predicted):
-        # A candidate inside a track's window is that window's blob (or beside it, so not a
-        # lone marker): measuring it again costs a second pass whenever the band's edge cuts
-        # the blob, which is what most of them would give.
-        cands = cands[_outside(cands, predicted, params.window_px // 2)]
-    return measure_blobs(image, np.concatenate([predicted, cands]), params, background, thr, keep_rejected=False)
+    step = params.row_step
+    y0, y1 = int(rows[0]), min(int(rows[1]), image.shape[0])
+    if y0 < 0 or y0 % step or y1 <= y0:
+        raise VisionError(f"band rows {rows} must be 0 <= y0 < y1 with y0 a multiple of row_step {step}")
+    return band_blobs(image, predicted, (y0, y1), params, background, params.threshold(background, noise))
 
 
 class CameraDetector:
@@ -124,7 +108,6 @@ class CameraDetector:
         if int(band_frames) != band_frames or band_frames < 1:
             raise VisionError(f"band_frames must be a whole number of frames >= 1, got {band_frames!r}")
         warm_up()  # the compiled kernels load (or compile) now, not in a grab thread on the first frame
-        _outside(np.zeros((1, 2)), np.zeros((1, 2)), 7)
         _any_unmatched(np.zeros((1, 2)), np.zeros((1, 2)), 1.0)
         self.camera = camera
         self.params = params

@@ -5,9 +5,10 @@ the Python around them (blobs.py, windows.py) is per-frame glue. The window meas
 in window_kernel.py. ``nogil=True``: the grab threads of several cameras detect concurrently.
 ``cache=True``: the machine code is kept next to this file (or in numba's user cache) so that
 a new process loads it instead of compiling it; ``warm_up()`` does either ahead of the first frame.
-numba keys a cached kernel on its own source file only: the flag bits (params.py) and the
-intrinsics (bits.py) are compiled into window_kernel.py's kernel, so after changing those
-delete ``host_sdk/vision/__pycache__/*.nbi`` (tests/host_sdk/vision/test_kernels.py would fail).
+numba keys a cached kernel on its own source file only: the flag bits (params.py), the
+intrinsics (bits.py) and scan_rows (this file) are compiled into window_kernel.py's kernels, so
+after changing those delete ``host_sdk/vision/__pycache__/*.nbi`` (tests/host_sdk/vision/test_kernels.py
+and test_detector.py would fail).
 
 Coordinates: x = column, y = row, pixel (0, 0) the centre of the top-left pixel.
 """
@@ -19,7 +20,7 @@ import numpy as np
 
 from .bits import ctz
 
-__all__ = ["JIT", "background_kernel", "scan_kernel", "warm_up"]
+__all__ = ["JIT", "background_kernel", "scan_kernel", "scan_rows", "warm_up"]
 
 JIT = dict(cache=True, nogil=True, error_model="numpy")
 _BLOCK = 32  # pixels per block of the scan: one int64 bit mask, four 8-byte words
@@ -77,7 +78,14 @@ def background_kernel(image, n_rows):
 
 @numba.njit(**JIT)
 def scan_kernel(image, threshold, row_step):
-    """(H, W) uint8 -> (S, 2) float px: one candidate at the middle of the longest run of each tree.
+    """(H, W) uint8 -> (S, 2) float px: scan_rows over the whole frame."""
+    return scan_rows(image, threshold, row_step, 0, image.shape[0])
+
+
+@numba.njit(**JIT)
+def scan_rows(image, threshold, row_step, y0, y1):
+    """(H, W) uint8, rows y0, y0 + row_step, ... below y1 -> (S, 2) float px (frame coordinates): one
+    candidate at the middle of the longest run of each tree.
 
     Lit runs (pixels > threshold) on every row_step-th row; each run links to the last run on
     the sampled row above that starts at or before its end + 1, if the two touch (8-connected):
@@ -108,7 +116,7 @@ def scan_kernel(image, threshold, row_step):
     n = 0
     prev0 = 0
     prev1 = 0  # runs of the previous sampled row: [prev0, prev1)
-    for y in range(0, H, row_step):
+    for y in range(y0, min(y1, H), row_step):
         if n + W // 2 + 1 > cap:
             cap = 2 * cap + W
             x0 = _grow(x0, cap)
@@ -214,7 +222,7 @@ def warm_up() -> None:
     global _warm
     if _warm:
         return
-    from .window_kernel import measure_kernel
+    from .window_kernel import band_kernel, measure_kernel
     img = np.zeros((32, 64), np.uint8)
     img[10:14, 10:14] = 200
     img[20:23, 20:24] = 100
@@ -222,6 +230,8 @@ def warm_up() -> None:
     scan_kernel(img, 20, 3)
     measure_kernel(img, np.array([[11.5, 11.5]]), 15, 1.0, 20, 255, 5, 400, 3, 0.5, 0.75, 0.9, np.array([0.55, 0.8]),
                    True, True, False)
+    band_kernel(img, np.array([[11.5, 11.5]]), 0, 30, 15, 1.0, 20, 255, 5, 400, 3, 0.5, 0.75, 0.9,
+                np.array([0.55, 0.8]), False)
     # A read-only frame (one wrapping a driver's buffer) is another array type to numba: it compiles
     # on first use, once, and is cached like these.
     _warm = True

@@ -16,10 +16,10 @@ import numba
 import numpy as np
 
 from .bits import clz, ctz, load8, popcount, prefetch
-from .kernels import JIT
+from .kernels import JIT, scan_rows
 from .params import CUT, EDGE, MERGED, NOT_ROUND, REJECTED, SATURATED, SMEAR, TOO_LARGE, TOO_SMALL
 
-__all__ = ["measure_kernel"]
+__all__ = ["measure_kernel", "band_kernel"]
 
 
 @numba.njit(**JIT)
@@ -401,3 +401,33 @@ def measure_kernel(image, centres, P, bg, threshold, full_scale, min_area, max_a
             m += 1
         n = m
     return simple, xy[:n], size[:n], peak[:n], rnd[:n], flags[:n], src[:n], key[:n], extra[:n_extra]
+
+
+@numba.njit(**JIT)
+def band_kernel(image, predicted, y0, y1, P, bg, threshold, full_scale, min_area, max_area, row_step, min_round,
+                sat_min_round, merge_round, levels, keep_rejected):
+    """A windowed frame's search in one call: (centres (K, 2) px, then measure_kernel's result on them, selected).
+
+    The centres are the predictions (T, 2) px and the candidates of scan_rows on rows y0..y1 that lie
+    farther than P // 2 px (either axis) from every prediction: a candidate inside a track's window is
+    that window's blob, or beside it.
+    """
+    cands = scan_rows(image, threshold, row_step, y0, y1)
+    T = predicted.shape[0]
+    half = P // 2
+    centres = np.empty((T + cands.shape[0], 2))
+    centres[:T] = predicted
+    n = T
+    for i in range(cands.shape[0]):
+        inside = False
+        for j in range(T):
+            if abs(cands[i, 0] - predicted[j, 0]) <= half and abs(cands[i, 1] - predicted[j, 1]) <= half:
+                inside = True
+                break
+        if not inside:
+            centres[n] = cands[i]
+            n += 1
+    simple, xy, size, peak, rnd, flags, src, key, extra = measure_kernel(
+        image, centres[:n], P, bg, threshold, full_scale, min_area, max_area, row_step, min_round, sat_min_round,
+        merge_round, levels, False, True, keep_rejected)
+    return centres[:n], simple, xy, size, peak, rnd, flags, src, key, extra

@@ -21,10 +21,10 @@ import numpy as np
 
 from sync.types import Detections
 
-from .window_kernel import measure_kernel
+from .window_kernel import band_kernel, measure_kernel
 from .params import CUT, REJECTED, BlobParams, VisionError, check_image
 
-__all__ = ["Measured", "measure_blobs", "detect_in_windows", "to_detections"]
+__all__ = ["Measured", "measure_blobs", "band_blobs", "detect_in_windows", "to_detections"]
 
 _MAX_PASSES = 3  # candidate windows, then blobs they held besides their own, then once more
 
@@ -52,16 +52,21 @@ def _empty() -> Measured:
                     np.zeros(0, np.intp), np.zeros(0, np.int64))
 
 
-def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr: int, params: BlobParams,
-                  find_extra: bool, select: bool = False, keep_rejected: bool = True) -> tuple:
-    """One pass over K windows of side P centred on centres (K, 2) px: window_kernel.measure_kernel's result."""
+def _settings(params: BlobParams) -> tuple:
+    """The kernels' settings arguments, with the types they are compiled for, worked out once per BlobParams."""
     got = _SETTINGS.get(id(params))
-    if got is None or got[0] is not params:  # the kernel's argument types, fixed once per BlobParams
+    if got is None or got[0] is not params:
         got = _SETTINGS[id(params)] = (params, (
             int(params.full_scale), int(params.min_area), int(params.max_area), int(params.row_step),
             float(params.min_roundness), float(params.saturated_min_roundness),
             float(params.merge_check_roundness), np.asarray(params.merge_levels, np.float64).reshape(-1)))
-    return measure_kernel(image, centres, P, bg, thr, *got[1], find_extra, select, keep_rejected)
+    return got[1]
+
+
+def _measure_pass(image: np.ndarray, centres: np.ndarray, P: int, bg: float, thr: int, params: BlobParams,
+                  find_extra: bool, select: bool = False, keep_rejected: bool = True) -> tuple:
+    """One pass over K windows of side P centred on centres (K, 2) px: window_kernel.measure_kernel's result."""
+    return measure_kernel(image, centres, P, bg, thr, *_settings(params), find_extra, select, keep_rejected)
 
 
 _SETTINGS: dict[int, tuple] = {}
@@ -79,15 +84,36 @@ def measure_blobs(image: np.ndarray, centres: np.ndarray, params: BlobParams, ba
     keeping the first. Rejected blobs are dropped unless keep_rejected. Centres with NaN or off
     the frame find nothing.
     """
-    P = params.window_px
-    H, W = image.shape
-    P2 = min(2 * P + 1, (min(H, W) - 1) | 1)
     todo = np.ascontiguousarray(centres, np.float64)
     if not len(todo):
         return _empty()
     background, threshold = float(background), int(threshold)
-    simple, *res, extra = _measure_pass(image, todo, P, background, threshold, params, find_extra, True,
-                                        keep_rejected)
+    first = _measure_pass(image, todo, params.window_px, background, threshold, params, find_extra, True,
+                          keep_rejected)
+    return _complete(image, todo, first, params, background, threshold, find_extra, keep_rejected)
+
+
+def band_blobs(image: np.ndarray, predicted: np.ndarray, rows: tuple[int, int], params: BlobParams,
+               background: float, threshold: int) -> Measured:
+    """A windowed frame: the blob nearest each prediction (T, 2) px, and every blob the candidate scan
+    finds on rows (y0, y1) (y0 a multiple of row_step) outside the predictions' windows -> Measured.
+
+    One compiled call (window_kernel.band_kernel) on the usual frame; measure_blobs' passes when a
+    blob is cut by its window. Rejected blobs are dropped.
+    """
+    background, threshold = float(background), int(threshold)
+    centres, *first = band_kernel(image, np.ascontiguousarray(predicted, np.float64), int(rows[0]), int(rows[1]),
+                                  params.window_px, background, threshold, *_settings(params), False)
+    return _complete(image, centres, first, params, background, threshold, False, False)
+
+
+def _complete(image: np.ndarray, todo: np.ndarray, first: tuple, params: BlobParams, background: float,
+              threshold: int, find_extra: bool, keep_rejected: bool) -> Measured:
+    """measure_blobs from the first pass's kernel result on todo (K, 2): the wider retry and the extra passes."""
+    P = params.window_px
+    H, W = image.shape
+    P2 = min(2 * P + 1, (min(H, W) - 1) | 1)
+    simple, *res, extra = first
     if simple:  # the usual frame: one pass, nothing to redo, selected in the kernel
         return Measured(*res)
     out = []

@@ -6,6 +6,9 @@ import pytest
 
 from host_sdk.track import KalmanModel, TrackParams
 from host_sdk.vision import BlobParams, CameraDetector, VisionError, detect_blobs, estimate_background, find_candidates
+from host_sdk.vision.detector import windows_and_band
+from host_sdk.vision.window_kernel import band_kernel
+from host_sdk.vision.windows import measure_blobs
 from hw_mocks.render import SpotRenderer
 from hw_mocks.scene import Scene, ring_layout
 from hw_mocks.scene_render import render_take
@@ -31,6 +34,34 @@ def test_band_candidates_are_the_full_scans_within_the_band():
     assert np.all((band[:, 1] >= y0) & (band[:, 1] < y1))
     with pytest.raises(VisionError, match="multiple of row_step"):
         find_candidates(img, thr, p, (200, 400))
+
+
+def test_windowed_search_is_the_windows_and_the_bands_candidates_outside_them():
+    """windows_and_band (one compiled call) against its definition: measure_blobs on the predictions
+    and the band's candidates that lie outside every prediction's window."""
+    rng = np.random.default_rng(23)
+    pts = spread_points(rng, 60, gap=12)
+    img = R.render(pts, rng.uniform(1500, 30000, len(pts)), rng.uniform(1.0, 3.5, len(pts)), rng)
+    p = BlobParams()
+    bg, noise = estimate_background(img)
+    thr = p.threshold(bg, noise)
+    pred = np.vstack([pts[::2] + rng.normal(0, 1.0, pts[::2].shape), [[np.nan, 3.0], [-9.0, 5.0]]])
+    n_cut = 0
+    for rows in ((0, 201), (201, 402), (603, 800)):
+        got = windows_and_band(img, pred, bg, noise, p, rows)
+        cand = find_candidates(img, thr, p, rows)
+        far = ~(np.abs(cand[:, None, :] - pred[None, :, :]) <= p.window_px // 2).all(axis=2).any(axis=1)
+        want = measure_blobs(img, np.vstack([pred, cand[far]]), p, bg, thr, keep_rejected=False)
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
+        assert len(got.xy) > len(pts) // 2 and far.any()
+        simple = band_kernel(img, pred, *rows, p.window_px, bg, thr, p.full_scale, p.min_area, p.max_area, p.row_step,
+                             p.min_roundness, p.saturated_min_roundness, p.merge_check_roundness,
+                             np.array(p.merge_levels), False)[1]
+        n_cut += not simple
+    assert n_cut  # big spots cut by their first window: the wider retry ran too
+    with pytest.raises(VisionError, match="multiple of row_step"):
+        windows_and_band(img, pred, bg, noise, p, (200, 400))
 
 
 def test_bands_cover_the_frame_in_band_frames_windowed_frames():
