@@ -418,31 +418,68 @@ def fit_board_clock(pings, *, min_drift_span_s: float = 2.0,
                       max_drift_ppm=max_drift_ppm)
 
 
-def drift_sigma(pings, fit: ClockFit | None = None, *, draws: int = 64, seed: int = 0) -> float:
-    """Standard error (1 σ, dimensionless) of a batch fit's drift: the larger of the fit's own
-    asymptotic figure and a bootstrap over the pings (``draws`` refits on pings drawn with
-    replacement, seeded, so one run gives one figure).
+# Contiguous time blocks the drift's jackknife deletes one at a time (drift_sigma), and the
+# fewest pings a block must hold for it to be used.
+JACKKNIFE_BLOCKS = 10
+JACKKNIFE_MIN_PER_BLOCK = 8
+
+
+def drift_sigma(pings, fit: ClockFit | None = None, *, draws: int = 64, seed: int = 0,
+                blocks: int = JACKKNIFE_BLOCKS) -> float:
+    """Standard error (1 σ, dimensionless) of a batch fit's drift: the largest of the fit's own
+    asymptotic figure, a bootstrap over the pings (``draws`` refits on pings drawn with
+    replacement, seeded, so one run gives one figure) and a jackknife over ``blocks``
+    contiguous stretches of time (each refit leaves one stretch out).
 
     The asymptotic figure assumes the density of delays at the 1% point is well resolved; on a
     loaded host a few seconds of pings do not resolve it (16 sync-test runs of 4 s on the
     simulated rig: the drift's error was 1.7 of it rms, up to 6.5), while the bootstrap reads
-    the spread from the pings themselves.  Costs ``draws`` fits (~0.1 s for 800 pings).
+    the spread from the pings themselves.  Both take the delays as the same all through the
+    window, and they are not: on the simulated rig the board's serving thread shares the host
+    process's interpreter lock, and when the cameras start rendering, a second or two into a
+    run, the host→board 1% delay steps from ~50-90 µs to 300-1000 µs while board→host moves
+    by a few tens (measured against the mock's exact clock); a loaded host's reader does
+    the same to the reply path on hardware.  A delay floor that changes in one direction only
+    is a change of the asymmetry, which no two-way method sees, and it tilts the fit: 20 ppm
+    over 12 s of pings, 2.6 times the bootstrap's figure.  Leaving out a stretch of time moves
+    the fit by as much as the stretch's floor differs from the rest, so the jackknife's spread
+    covers such a change (the same run: 17 ppm) and stays near the bootstrap's where the floors
+    hold still.  Costs ``draws + blocks`` fits (~0.1 s for 800 pings).
     pings: as for fit_board_clock; fit: their fit (None: fitted here).
     """
     p = pings_to_array(pings)
     fit = fit_board_clock(p) if fit is None else fit
     if len(p) < 8 or not math.isfinite(fit.sigma_drift) or fit.span_s < 2.0:
         return fit.sigma_drift
+    refit = lambda q: _fit_array(q, fit.host_ref_ns, fit.board_ref_us, min_drift_span_s=0.0,  # noqa: E731
+                                 max_drift_ppm=MAX_BOARD_DRIFT_PPM).drift
     rng = np.random.default_rng(seed)
     d = []
     for _ in range(draws):
-        q = p[np.sort(rng.integers(0, len(p), len(p)))]
         try:
-            d.append(_fit_array(q, fit.host_ref_ns, fit.board_ref_us, min_drift_span_s=0.0,
-                                max_drift_ppm=MAX_BOARD_DRIFT_PPM).drift)
+            d.append(refit(p[np.sort(rng.integers(0, len(p), len(p)))]))
         except SyncError:   # a draw beyond the limit: its spread is the figure's point
             continue
-    return max(fit.sigma_drift, float(np.std(d, ddof=1))) if len(d) >= 8 else fit.sigma_drift
+    sigma = max(fit.sigma_drift, float(np.std(d, ddof=1))) if len(d) >= 8 else fit.sigma_drift
+    return max(sigma, _block_jackknife(p, refit, blocks))
+
+
+def _block_jackknife(p: np.ndarray, refit, blocks: int) -> float:
+    """Jackknife standard error of refit(pings) over contiguous blocks of send time, (N, 4) -> float;
+    0 when the pings are too few for that many blocks."""
+    if blocks < 2 or len(p) < blocks * JACKKNIFE_MIN_PER_BLOCK:
+        return 0.0
+    order = np.argsort(p[:, 0], kind="stable")
+    parts = np.array_split(order, blocks)
+    d = []
+    for k in range(blocks):
+        keep = np.sort(np.concatenate(parts[:k] + parts[k + 1:]))
+        try:
+            d.append(refit(p[keep]))
+        except SyncError:
+            return math.inf   # leaving out a stretch finds the drift beyond the limit: nothing is sure
+    d = np.asarray(d)
+    return float(math.sqrt((blocks - 1) / blocks * float(np.sum((d - d.mean()) ** 2))))
 
 
 def as_clock(clock):

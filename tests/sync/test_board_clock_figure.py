@@ -2,6 +2,8 @@
 on synthetic pings with known one-way delays, the offset error is within the stated uncertainty
 where the paths are symmetric, and is half the asymmetry, within the stated bound, where not."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -66,3 +68,39 @@ def test_drift_standard_error_is_calibrated():
     z = np.array(z)
     assert np.abs(z).max() <= 4
     assert 0.5 <= np.sqrt(np.mean(z ** 2)) <= 1.5
+
+
+DELAYS = Path(__file__).parent / "data" / "sim_ping_delays.csv"
+
+
+def replayed_pings(rows: np.ndarray, drift: float) -> np.ndarray:
+    """Pings of a board running `drift` against the host whose one-way delays are those recorded,
+    (n, 5) run, t_us, out_us, back_us, turn_us -> (n, 4) host_send_ns, host_recv_ns, board_rx_us, board_tx_us."""
+    t1 = rows[:, 1]
+    t2 = BOFF + (1 + drift) * (t1 + rows[:, 2])
+    t3 = t2 + rows[:, 4]
+    t4 = (t3 - BOFF) / (1 + drift) + rows[:, 3]
+    return np.stack([HOFF + np.round(t1 * 1e3), HOFF + np.round(t4 * 1e3), np.floor(t2), np.floor(t3)],
+                    axis=1).astype(np.int64)
+
+
+def test_drift_standard_error_covers_the_delay_floors_of_a_loaded_rig():
+    # The one-way delays of 8 sync-test runs on the simulated rig, as the mock board's exact clock
+    # measured them: the host->board delay's floor steps from ~50-90 µs to hundreds of µs once the
+    # cameras render (the board's thread then waits for the interpreter lock), the reply's by tens.
+    # A floor that moves in one direction only is an asymmetry no two-way fit sees; it tilted one
+    # run's drift by 20 ppm, 2.6 times the bootstrap's σ.  Every run's estimate, at three board
+    # drifts, must lie within 4 σ of the truth, by a σ that stays useful.
+    data = np.loadtxt(DELAYS, delimiter=",", skiprows=5)
+    z, sigmas = [], []
+    for run in np.unique(data[:, 0]):
+        rows = data[data[:, 0] == run]
+        for drift in (-1000e-6, 100e-6, 1000e-6):
+            p = replayed_pings(rows, drift)
+            fit = fit_board_clock(p)
+            sigma = drift_sigma(p, fit)
+            z.append((fit.drift - drift) / sigma)
+            sigmas.append(sigma * 1e6)
+    z, sigmas = np.array(z), np.array(sigmas)
+    assert np.abs(z).max() <= 4, z
+    assert np.median(sigmas) < 5 and sigmas.max() < 25, sigmas   # still tells a 20 ppm crystal from a true one
