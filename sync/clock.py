@@ -115,19 +115,9 @@ def unwrap(values, bits: int, *, reference=None) -> np.ndarray:
 
 # --------------------------------------------------------------------------- envelope fit
 
-def _lower_hull(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Indices (into x sorted ascending) of the lower convex hull, monotone chain."""
-    hull: list[int] = []
-    for i in range(len(x)):
-        xi, yi = x[i], y[i]
-        while len(hull) >= 2:
-            i1, i2 = hull[-2], hull[-1]
-            if (x[i2] - x[i1]) * (yi - y[i1]) - (y[i2] - y[i1]) * (xi - x[i1]) <= 0:
-                hull.pop()
-            else:
-                break
-        hull.append(i)
-    return np.asarray(hull, dtype=np.int64)
+def _contact(x: np.ndarray, y: np.ndarray, s: float) -> int:
+    """Index of the point a line of slope s touches when raised from below (the lowest y − s·x)."""
+    return int(np.argmin(y - s * x))
 
 
 def envelope_line(x, y) -> tuple[float, float, float]:
@@ -137,6 +127,12 @@ def envelope_line(x, y) -> tuple[float, float, float]:
     lines it minimises the summed vertical gap (an LP solved geometrically).
     Returns (intercept at x=0, slope, spread) where spread estimates how far the
     line sits above the true floor: the gap to the k-th lowest point over k.
+
+    The hull's edge over the mean is found without building the hull (a Python loop over
+    every point, the online associator's largest cost): a line of slope s raised from
+    below touches the hull right of the mean iff s is above that edge's slope, so a
+    bisection over s brackets the edge, and wrapping from its left end to the next hull
+    vertex (the least slope onward) gives the edge exactly.
     """
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
@@ -145,20 +141,40 @@ def envelope_line(x, y) -> tuple[float, float, float]:
         raise SyncError("envelope fit needs at least one point")
     if n == 1 or np.ptp(x) == 0:
         return float(np.min(y)), 0.0, 0.0
+    xm = float(np.mean(x))
     o = np.argsort(x, kind="stable")
     xs, ys = x[o], y[o]
-    h = _lower_hull(xs, ys)
-    hx, hy = xs[h], ys[h]
-    xm = float(np.mean(xs))
-    j = int(np.searchsorted(hx, xm))
-    j = min(max(j, 1), len(hx) - 1)
-    dx = hx[j] - hx[j - 1]
-    slope = float((hy[j] - hy[j - 1]) / dx) if dx > 0 else 0.0
-    icpt = float(hy[j - 1] - slope * hx[j - 1])
-    res = np.sort(ys - (icpt + slope * xs))
+    dx = np.diff(xs)
+    step = np.diff(ys)[dx > 0] / dx[dx > 0]
+    lo, hi = float(step.min()), float(step.max())   # every hull edge's slope is within
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            break
+        if xs[_contact(xs, ys, mid)] < xm:
+            lo = mid
+        else:
+            hi = mid
+    i = _contact(xs, ys, lo)        # a hull vertex left of the mean
+    if xs[i] >= xm:                 # a tie at the bracket's end (all points on one line): the leftmost
+        i = int(np.argmin(np.where(xs == xs[0], ys, np.inf)))
+    while True:
+        right = xs > xs[i]
+        sl = np.full(n, np.inf)
+        sl[right] = (ys[right] - ys[i]) / (xs[right] - xs[i])
+        smin = float(sl.min())
+        j = int(np.flatnonzero(sl <= smin)[-1])   # collinear points: the farthest, as the hull keeps
+        if xs[j] >= xm:
+            break
+        i = j
+    slope = float((ys[j] - ys[i]) / (xs[j] - xs[i]))
+    icpt = float(ys[i] - slope * xs[i])
     k = int(min(10, max(1, (n - 2) // 4)))
-    spread = float(res[min(n - 1, k + 1)] / k) if n > 2 else 0.0
-    return icpt, slope, spread
+    if n <= 2:
+        return icpt, slope, 0.0
+    m = min(n - 1, k + 1)
+    res = np.partition(ys - (icpt + slope * xs), m)
+    return icpt, slope, float(res[m] / k)
 
 
 # --------------------------------------------------------------------------- the fit
@@ -214,6 +230,9 @@ class ClockFit:
 
     def host_to_board_us(self, host_ns):
         """Host monotonic ns (scalar or (N,)) -> board µs, float64 of the same shape."""
+        if type(host_ns) is int:   # one frame at a time (online association): the same arithmetic, no arrays
+            x = float(host_ns - self.host_ref_ns) / 1e3
+            return float(self.board_ref_us) + (self.offset_us + (1.0 + self.drift) * x)
         x = self._x_us(host_ns)
         out = float(self.board_ref_us) + (self.offset_us + (1.0 + self.drift) * x)
         return float(out) if np.ndim(out) == 0 else out

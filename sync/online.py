@@ -358,8 +358,9 @@ class OnlineAssociator:
         cam.margins.append(acq.margin_us)
         cam.hist.clear()
         cam.env.clear()
+        cam.env_host.clear()
         ts = self.table.time_of(acq.seq[acq.fit_mask])
-        cam.hist.extend(zip(x[acq.fit_mask].tolist(), ts.tolist()))
+        cam.hist.extend(np.column_stack([x[acq.fit_mask], ts]))
         cam.since_fit = 0
         cam.misses = []
         order = np.argsort(x, kind="stable")
@@ -384,7 +385,7 @@ class OnlineAssociator:
     def _refit(self, cam: CameraState) -> None:
         if len(cam.hist) < 2:
             return
-        h = np.array(cam.hist)
+        h = cam.hist.view()
         cam.c, cam.r = line_fit(h[:, 0], h[:, 1], cam.r, min_span=50 * self.table.period_us)
         cam.segs[cam.seg] = (cam.c, cam.r, cam.margin)
         cam.since_fit = 0
@@ -412,7 +413,7 @@ class OnlineAssociator:
         rec.seq, rec.res, rec.ts, rec.seg = seq, res, ts, cam.seg
         cam.top = max(cam.top, seq)
         if abs(res) <= self.params.gate_us(self.table.period_us) and rec.arr - ts <= p.late_us:
-            cam.hist.append((rec.x, ts))
+            cam.hist.append(rec.x, ts)
             cam.since_fit += 1
             if refit and cam.since_fit >= 64:
                 self._refit(cam)
@@ -454,20 +455,21 @@ class OnlineAssociator:
         arrivals by the board's drift, which would read as the camera's.
         """
         p = self.params
-        cam.env.append((x, host_ns, b))
+        cam.env.append(x, b)
+        cam.env_host.append(host_ns)
         cam.since_env += 1
         if cam.since_env < 256 or cam.free:
             return
         cam.since_env = 0
-        h = np.array(cam.env, dtype=np.float64)
+        h = cam.env.view()
         span = float(np.ptp(h[:, 0]))
         if span < p.free_run_min_span_s * 1e6:
             return
         try:
-            arr = np.asarray(self.clock.host_to_board_us(np.array([e[1] for e in cam.env], dtype=np.int64)))
+            arr = np.asarray(self.clock.host_to_board_us(cam.env_host.view()[:, 0]))
         except SyncError:
             return
-        e = arr - self.table.ref_us - h[:, 2]
+        e = arr - self.table.ref_us - h[:, 1]
         _, slope, spread = envelope_line(h[:, 0] - h[:, 0].mean(), e)
         noise = 6 * max(spread, 1.0) / (span / 2)
         # the arrivals reach the board clock through its model: its drift error tilts them all
@@ -511,9 +513,7 @@ class OnlineAssociator:
 
     def _missing(self, s: int) -> int:
         tab = self.table
-        if s > tab.last_seq or s not in tab:
-            return 0
-        return 0 if tab.is_reported(s) else STROBE_MISSING
+        return STROBE_MISSING if s <= tab.last_seq and tab.is_filled(s) else 0
 
     def _after_final(self, cam: CameraState, rec: FrameRecord) -> None:
         """A frame for a strobe this camera has already decided (without a frame, or with one)."""

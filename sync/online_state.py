@@ -16,8 +16,12 @@ from .camlock import rate_verdict, unlocked_status
 from .camrate import line_fit, slope_sigma, stamp_quantum_us
 from .numbering import Numbering
 from .params import SyncParams
+from .ring import Ring
 
 __all__ = ["Assignment", "Dropped", "CameraEvent", "FrameRecord", "CameraState"]
+
+# Frames of a lock the free-running check looks back over.
+ENV_WINDOW = 4096
 
 
 class Assignment(NamedTuple):
@@ -78,9 +82,10 @@ class CameraState:
         self.a0 = 0.0
         self.c = 0.0
         self.r = 1.0
-        self.hist: collections.deque = collections.deque(maxlen=params.fit_window)
+        self.hist = Ring(params.fit_window, 2)      # (device x, strobe time) pairs of the tracking fit
         self.since_fit = 0
-        self.env: collections.deque = collections.deque(maxlen=4096)
+        self.env = Ring(ENV_WINDOW, 2)               # (device x, mapped board time) of the free-run check
+        self.env_host = Ring(ENV_WINDOW, 1, np.int64)   # and those frames' host arrival ns
         self.since_env = 0
         self.misses: list = []
         self.second: list = []
@@ -131,8 +136,8 @@ class CameraState:
             status, reason = "locked", ""
         fit = None
         if self.ever_locked and len(self.hist) >= 2:
-            x = np.array([h[0] for h in self.hist])
-            y = np.array([h[1] for h in self.hist])
+            h = self.hist.view()
+            x, y = h[:, 0], h[:, 1]
             c, r = line_fit(x, y, self.r)
             rms = float(np.sqrt(np.mean((y - (c + r * x)) ** 2)))
             fit = CameraClockFit(int(self.dev_ref), int(table.ref_us), c, r - 1, params.device_ticks_per_us, rms,

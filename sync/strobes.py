@@ -24,6 +24,7 @@ class StrobeTable:
         self._rep = np.empty(capacity, dtype=bool)
         self._lo = 0
         self._hi = 0
+        self._last: int | None = None   # the newest seq, as a Python int (asked once per frame and strobe)
         self.first_seq: int | None = None
         self.first_t = 0.0
         self.n_reported = 0
@@ -66,6 +67,7 @@ class StrobeTable:
             s_all, t_all, r_all = seq, tr, np.ones(len(seq), bool)
         tab._seq, tab._t, tab._rep = s_all, t_all, r_all
         tab._lo, tab._hi = 0, len(s_all)
+        tab._last = int(s_all[-1])
         tab.first_seq, tab.first_t = int(s_all[0]), 0.0
         tab.n_reported = int(len(seq))
         tab._period = float(t_all[-1] - t_all[0]) / float(s_all[-1] - s_all[0])
@@ -113,6 +115,7 @@ class StrobeTable:
         self._ensure(1)
         self._seq[self._hi], self._t[self._hi], self._rep[self._hi] = seq, t, True
         self._hi += 1
+        self._last = seq
         self.n_reported += 1
         if seq != self.first_seq:
             self._period = (t - self.first_t) / (seq - self.first_seq)
@@ -140,7 +143,7 @@ class StrobeTable:
 
     @property
     def last_seq(self) -> int:
-        return int(self._seq[self._hi - 1])
+        return self._last if self._last is not None else int(self._seq[self._hi - 1])
 
     @property
     def last_t(self) -> float:
@@ -177,6 +180,11 @@ class StrobeTable:
         if i >= 0:
             return float(self._t[i])
         return float(self.time_of(np.array([s]))[0])
+
+    def is_filled(self, s: int) -> bool:
+        """Strobe seq s is kept but was filled in between reported ones (the board never reported it)."""
+        i = self._index(s)
+        return i >= 0 and not self._rep[i]
 
     def is_reported(self, s: int) -> bool:
         i = self._index(s)

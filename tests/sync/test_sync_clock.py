@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from firmware_proto.core import WrapExtender
 from synth import ping_stamps
-from sync.clock import BoardClock, ClockFit, fit_board_clock, unwrap
+from sync.clock import BoardClock, ClockFit, envelope_line, fit_board_clock, unwrap
 from sync.errors import SyncError
 
 log = logging.getLogger(__name__)
@@ -243,3 +243,21 @@ def test_online_equals_batch_on_the_same_window():
     ref = fit_board_clock(p)
     assert bc.fit.drift == pytest.approx(ref.drift, abs=1e-12)
     assert bc.fit.offset_us == pytest.approx(ref.offset_us, abs=1e-6)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_envelope_line_is_the_lower_hulls_support_at_the_mean(seed):
+    # Against the linear programme it solves: the highest line at mean(x) with no point below it.
+    # Integer x repeats values (one device stamp twice: a re-sent frame), which the line must not cut.
+    from scipy.optimize import linprog
+
+    rng = np.random.default_rng(seed)
+    for n in (2, 3, 40, 1500):
+        x = np.round(rng.uniform(-50, 50, n)) if seed % 2 else rng.uniform(-1e7, 1e7, n)
+        y = rng.exponential(100, n) + 3e-5 * x
+        c, s, _ = envelope_line(x, y)
+        xm = float(np.mean(x))
+        lp = linprog([-1.0, -xm], A_ub=np.stack([np.ones(n), x], 1), b_ub=y, bounds=[(None, None)] * 2)
+        assert lp.status == 0
+        assert np.min(y - (c + s * x)) >= -1e-9 * np.max(np.abs(y))
+        assert c + s * xm == pytest.approx(-lp.fun, rel=1e-9, abs=1e-9)
