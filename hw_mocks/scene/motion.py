@@ -27,6 +27,8 @@ from firmware_proto.errors import MocapRigError
 from host_sdk.io.bvh import BVH_TO_WORLD, Bvh, BvhJoint, read_bvh
 from host_sdk.io.units import CMU_UNIT_M
 
+from .gait import Gait, walk_channels
+
 __all__ = ["CMU_UNIT_M", "BVH_TO_WORLD", "SkeletonMotion", "SceneError", "procedural_walk_bvh"]
 
 log = logging.getLogger(__name__)
@@ -172,40 +174,28 @@ _WALKER = [
 
 
 def procedural_walk_bvh(duration: float = 10.0, rate: float = 120.0, radius: float = 1.2, speed: float = 1.1,
-                        seed: int = 0) -> Bvh:
-    """A walk in a circle as a Bvh in metres (Y up): sinusoidal gait angles, a small seeded jitter.
+                        seed: int = 0, gait: Gait = Gait()) -> Bvh:
+    """A walk in a circle as a Bvh in metres (Y up): feet planted on the floor through each stance
+    (a few mm of creep, as a capture shows before cleanup), a smooth root, knees flexing through
+    stance, arms swinging; a small seeded jitter (``hw_mocks.scene.gait``).
 
-    Not biomechanics: a plausible moving body that puts markers everywhere a real take does
-    (limbs swinging, a torso turning through every camera's view, feet near the floor).
+    The cadence is the seed's (``gait.cadence`` ± 5 %) rounded to a whole
+    number of strides per lap, so a looping take of whole laps replays without a jump.
     """
     if not (duration > 0 and rate > 0 and radius > 0 and speed > 0):
         raise SceneError(f"walk needs positive duration, rate, radius and speed; got {duration}, {rate}, {radius}, {speed}")
     rng = np.random.default_rng(seed)
     t = np.arange(int(round(duration * rate))) / rate
-    cadence = 0.9 * (1 + 0.05 * rng.uniform(-1, 1))  # strides per second
-    ph = 2 * np.pi * cadence * t
-    theta = speed * t / radius
+    lap = 2 * np.pi * radius / speed
+    cadence = gait.cadence * (1 + 0.05 * rng.uniform(-1, 1))  # strides per second
+    cadence = max(1, round(cadence * lap)) / lap
     names = [w[0] for w in _WALKER]
     joints = []
     for name, parent, off, end in _WALKER:
-        ch = ("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation") if parent is None \
+        ch = ("Xposition", "Yposition", "Zposition", "Yrotation", "Xrotation", "Zrotation") if parent is None \
             else ("Zrotation", "Yrotation", "Xrotation")
         joints.append(BvhJoint(name, -1 if parent is None else names.index(parent), np.array(off, float), ch,
                                None if end is None else np.array(end, float)))
-    zyx = {n: np.zeros((len(t), 3)) for n in names}  # (Z, Y, X) degrees per joint
-    # Facing the direction of travel round the circle, leaning in a little.
-    zyx["Hips"][:, 1] = np.degrees(theta + np.pi)
-    zyx["Hips"][:, 0] = 3.0
-    for side, sign in (("Left", 1.0), ("Right", -1.0)):
-        p = ph + (0 if side == "Left" else np.pi)
-        zyx[f"{side}Hip"][:, 2] = -25 * np.sin(p) + 5  # flexion: thigh forward is -X rotation
-        zyx[f"{side}Knee"][:, 2] = 5 + 55 * np.clip(np.sin(p - 1.3), 0, None) ** 1.5
-        zyx[f"{side}Ankle"][:, 2] = -8 * np.sin(p + 0.6)
-        zyx[f"{side}Shoulder"][:, 2] = 22 * np.sin(p)  # arms swing against their own side's leg
-        zyx[f"{side}Shoulder"][:, 0] = sign * 8.0  # held a little away from the body
-        zyx[f"{side}Elbow"][:, 2] = -25 - 12 * np.sin(p + 0.4)
-    zyx["Chest"][:, 1] = 6 * np.sin(ph)
-    zyx["Head"][:, 2] = 4 * np.sin(2 * ph) + rng.normal(0, 0.3, len(t))
-    root = np.stack([radius * np.cos(theta), 0.93 + 0.02 * np.cos(2 * ph), -radius * np.sin(theta)], axis=1)
-    frames = [np.concatenate([root, zyx["Hips"]], axis=1)] + [zyx[n] for n in names[1:]]
-    return Bvh(joints, np.concatenate(frames, axis=1), 1.0 / rate)
+    offsets = {j.name: j.offset for j in joints}
+    channels = walk_channels(names, offsets, t, radius, speed, cadence, rng, gait)
+    return Bvh(joints, np.concatenate([channels[n] for n in names], axis=1), 1.0 / rate)
