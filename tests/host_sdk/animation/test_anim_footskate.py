@@ -90,13 +90,17 @@ def test_clips_it_was_not_tuned_on(cmu, make):
     _check(report)
 
 
-def test_procedural_walk_never_plants_and_is_left_alone():
-    # The procedural walk's feet never stop (they skate at >= 0.27 m/s): no plant, no change.
-    walk = Motion.from_bvh(procedural_walk_bvh(4.0, 120.0), 1.0)
-    result = cleanup_footskate(walk)
-    assert result.plants == []
-    np.testing.assert_allclose(result.motion.rotations, walk.rotations, atol=1e-9)
-    np.testing.assert_allclose(result.motion.root, walk.root, atol=1e-12)
+def test_procedural_walk_plants_its_feet_and_cleanup_holds_them():
+    # The procedural walk sets each foot down for its stance, creeping a few mm as a captured foot
+    # does, and rolls it over heel and ball (hw_mocks.scene.gait): every stance is a heel plant and
+    # a toe plant, whose slide cleanup takes to the animation targets like any clip's.
+    seconds = 4.0
+    walk = Motion.from_bvh(procedural_walk_bvh(seconds, 120.0), 1.0)
+    report = cleanup_footskate(walk).report
+    for foot in report["feet"].values():
+        assert foot["plants"]["heel"] >= int(seconds * 0.9) - 1 and foot["plants"]["toe"] >= int(seconds * 0.9) - 1
+        assert foot["slide_before"]["mean_mm"] > 2.0  # a real slide to clean up
+    _check(report)
 
 
 def test_two_bone_reaches_every_reachable_target():

@@ -63,11 +63,12 @@ def test_markers_are_near_the_truth_and_its_floor(short_demo):
 
 def test_footskate_cleanup_holds_planted_feet(short_demo):
     _, d = short_demo
-    # The simulated procedural walk's feet never come to rest (its slowest heel and toe still move
-    # at ~0.3 m/s, above the plant threshold of 0.2 leg lengths per second), so it may show no
-    # plant at all; whatever plants there are, cleanup must leave them no worse.
-    assert d["foot_slide_mm_after"] <= d["foot_slide_mm_before"] + 1e-6
-    assert d["foot_slide_mm_max_after"] < 0.5
+    # The procedural walk plants each foot through its stance with a few mm of creep, and the
+    # reconstruction and solve add their own: cleanup takes the slide to the animation targets
+    # (issue 12: <= 1 mm mean, <= 3 mm at worst during plants).
+    assert d["foot_plants"] >= 4  # two seconds: about two stances a foot, heel and toe each
+    assert d["foot_slide_mm_before"] > 1.0 > d["foot_slide_mm_after"]
+    assert d["foot_slide_mm_max_after"] <= 3.0
 
 
 def test_exported_files_open_in_independent_readers(short_demo):
@@ -121,7 +122,9 @@ def test_the_demo_defaults(tmp_path, capsys):
     d = _demo(tmp_path / "demo", capsys)
     assert d["sync_verdict"] == "PASS"
     assert d["marker_rms_mm"] <= 1.1 * d["marker_rms_floor_mm"]
-    assert d["foot_slide_mm_after"] <= d["foot_slide_mm_before"] + 1e-6
+    assert d["foot_plants"] >= 8
+    assert d["foot_slide_mm_before"] > 1.0 > d["foot_slide_mm_after"]
+    assert d["foot_slide_mm_max_after"] <= 3.0
 
 
 def test_gross_errors_are_rare(short_demo):
