@@ -98,6 +98,14 @@ class _Path:
         r = self.radius - left
         return np.stack([r * np.cos(th), np.broadcast_to(y, np.shape(th)), -r * np.sin(th)], axis=-1)
 
+    def polar(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) points -> (N, 3) (angle round the centre rad, radius m, height m)."""
+        return np.stack([np.arctan2(-p[:, 2], p[:, 0]), np.hypot(p[:, 0], p[:, 2]), p[:, 1]], axis=1)
+
+    def cartesian(self, q: np.ndarray) -> np.ndarray:
+        """The inverse of ``polar``."""
+        return np.stack([q[:, 1] * np.cos(q[:, 0]), q[:, 2], -q[:, 1] * np.sin(q[:, 0])], axis=1)
+
     def yaw(self, s: np.ndarray) -> np.ndarray:
         """radians about Y turning +Z (the rest pose's forward) to the direction of travel."""
         return s / self.radius + np.pi
@@ -182,10 +190,16 @@ def _foot(g: np.ndarray, side: int, path: _Path, speed: float, cadence: float, g
         a0e, p0e = stance(j, np.full(len(j), gait.stance))
         a1, p1 = stance(j + 1, np.zeros(len(j)))
         a1e, p1e = stance(j + 1, np.full(len(j), e))
+        # The ankle swings along the path, not across its chord (which on the circle would cut
+        # inside by L² / 8r, ~0.13 m, through the other leg): in (angle, radius, height).
+        a0, a0e, a1, a1e = (path.polar(v) for v in (a0, a0e, a1, a1e))
+        for v in (a0e, a1, a1e):
+            v[:, 0] = a0[:, 0] + np.angle(np.exp(1j * (v[:, 0] - a0[:, 0])))
         va0, vp0 = (a0e - a0) / e * span, (p0e - p0) / e * span
         va1, vp1 = (a1e - a1) / e * span, (p1e - p1) / e * span
-        ankle[sw] = _hermite(x, a0e, va0, a1, va1)
-        ankle[sw, 1] += gait.clearance * np.sin(np.pi * x) ** 2
+        swing = _hermite(x, a0e, va0, a1, va1)
+        swing[:, 2] += gait.clearance * np.sin(np.pi * x) ** 2
+        ankle[sw] = path.cartesian(swing)
         pitch[sw] = _hermite(x, p0e, vp0, p1, vp1)
         yaw[sw] = _hermite(x, yaws[j], 0.0, yaws[j + 1], 0.0)
         bend[sw] = _hermite(x, -p0e, -vp0, np.zeros(len(j)), np.zeros(len(j)))

@@ -3,6 +3,7 @@ camera ring, body occlusion, stray reflections), against the renderer's truth.""
 
 import numpy as np
 import pytest
+from scipy.sparse.csgraph import connected_components
 
 from host_sdk.vision import MERGED, CameraDetector, detect_blobs
 from hw_mocks.scene import Scene, ring_layout
@@ -22,12 +23,23 @@ def cams():
 
 
 def expected_spots(truth):
-    """(E, 2) px: the visible markers and the stray reflections (round spots too), and (E,) the
-    distance from each to the nearest other one."""
+    """(E, 2) px: the visible markers and the stray reflections (round spots too); (E,) the
+    distance from each to the nearest other one; (E,) how far from each its blob's centroid may lie.
+
+    Spots closer than ~3 σ (8 px) are one blob, its centroid between them: within 0.6 of the gap
+    of a pair, and anywhere up to the farthest member of a chain of three or more (a hand swinging
+    past two pelvis markers in one view)."""
     xy = np.vstack([truth.xy[truth.visible], truth.strays_xy])
     d = np.linalg.norm(xy[:, None] - xy[None], axis=2)
     np.fill_diagonal(d, np.inf)
-    return xy, d.min(axis=1)
+    sep = d.min(axis=1)
+    _, group = connected_components(d < 8, directed=False)
+    reach = np.where(sep < 8, 0.6 * sep + 0.3, 0.3)
+    for g in np.unique(group):
+        members = np.flatnonzero(group == g)
+        if len(members) >= 3:
+            reach[members] = d[np.ix_(members, members)].max(axis=1, initial=0, where=np.isfinite(d[np.ix_(members, members)])) + 0.3
+    return xy, sep, reach
 
 
 def test_walk_frames_no_missed_and_no_false_markers(scene, cams):
@@ -36,10 +48,8 @@ def test_walk_frames_no_missed_and_no_false_markers(scene, cams):
         for t in np.linspace(0.2, 8.0, 6):
             img, truth = render_view(cam, scene, t, t + 500e-6)
             det = detect_blobs(img)
-            exp, sep = expected_spots(truth)
+            exp, sep, reach = expected_spots(truth)
             d = np.linalg.norm(det.xy[:, None] - exp[None], axis=2)  # (N, E)
-            # Spots closer than ~3 σ are one blob: its centroid lies between them.
-            reach = np.where(sep < 8, 0.6 * sep + 0.3, 0.3)
             assert np.all((d <= reach[None]).any(axis=0)), f"{cam.name} t={t}: missed {exp[~(d <= reach).any(0)]}"
             assert np.all((d <= reach[None]).any(axis=1)), f"{cam.name} t={t}: false {det.xy[~(d <= reach).any(1)]}"
             lone = (sep[d.argmin(axis=1)] > 8) & ((det.flags & MERGED) == 0)
