@@ -174,7 +174,7 @@ _WALKER = [
 
 
 def procedural_walk_bvh(duration: float = 10.0, rate: float = 120.0, radius: float = 1.2, speed: float = 1.1,
-                        seed: int = 0, gait: Gait = Gait()) -> Bvh:
+                        seed: int = 0, gait: Gait | None = None) -> Bvh:
     """A walk in a circle as a Bvh in metres (Y up): feet planted on the floor through each stance
     (a few mm of creep, as a capture shows before cleanup), a smooth root, knees flexing through
     stance, arms swinging; a small seeded jitter (``hw_mocks.scene.gait``).
@@ -184,6 +184,9 @@ def procedural_walk_bvh(duration: float = 10.0, rate: float = 120.0, radius: flo
     """
     if not (duration > 0 and rate > 0 and radius > 0 and speed > 0):
         raise SceneError(f"walk needs positive duration, rate, radius and speed; got {duration}, {rate}, {radius}, {speed}")
+    gait = Gait() if gait is None else gait
+    if not (0 < gait.flat < gait.heel_off < gait.stance < 1 and gait.cadence > 0):
+        raise SceneError(f"gait phases need 0 < flat < heel_off < stance < 1 and a positive cadence; got {gait}")
     rng = np.random.default_rng(seed)
     t = np.arange(int(round(duration * rate))) / rate
     lap = 2 * np.pi * radius / speed
@@ -192,6 +195,8 @@ def procedural_walk_bvh(duration: float = 10.0, rate: float = 120.0, radius: flo
     names = [w[0] for w in _WALKER]
     joints = []
     for name, parent, off, end in _WALKER:
+        # The root turns about Y outermost: walking whole circles never meets the singularity
+        # that Z, Y, X order has where its middle angle (here the heading) passes ±90°.
         ch = ("Xposition", "Yposition", "Zposition", "Yrotation", "Xrotation", "Zrotation") if parent is None \
             else ("Zrotation", "Yrotation", "Xrotation")
         joints.append(BvhJoint(name, -1 if parent is None else names.index(parent), np.array(off, float), ch,

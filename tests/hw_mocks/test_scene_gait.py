@@ -132,7 +132,7 @@ def _gait_figures(m: SkeletonMotion) -> dict:
     fig = {"seconds": (e - s) * dt, "acc_median": float(np.median(acc[s:e])), "acc_peak": float(acc[s:e].max()),
            "rise": float(np.ptp(m.positions[s:e, 0, 2]))}
     for side in SIDES:
-        hip, ankle, toe = (_joint(m, side, j) for j in ("Hip", "Ankle", "Toe"))
+        ankle, toe = (_joint(m, side, j) for j in ("Ankle", "Toe"))
         leg = float(np.linalg.norm(m.rest_positions[m.index(side + "Ankle")] - m.rest_positions[m.index(side + "Hip")]))
         down = np.zeros(m.n_frames, bool)
         for p in (ankle, toe):
