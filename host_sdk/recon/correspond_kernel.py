@@ -15,7 +15,7 @@ import numpy as np
 
 from .kernels import JIT, project_one, point_residuals, solve_point
 
-__all__ = ["new_points_kernel", "nearest_kernel"]
+__all__ = ["new_points_kernel", "nearest_kernel", "consensus_kernel"]
 
 
 @numba.njit(**JIT)
@@ -236,3 +236,74 @@ def new_points_kernel(uv, xn, start, free, K, dist, R, t, size, max_r2, epipolar
                 out[c, m] = d
         m += 1
     return out[:, :m], ghosts
+
+
+@numba.njit(**JIT)
+def consensus_kernel(uv, xn, K, dist, R, t, min_views, max_px):
+    """(C, N, 2) px and their undistorted normalised coordinates (NaN unseen) -> (C, N) bool: for
+    each point the largest set of its views that one 3D point fits within max_px, ties to the
+    smaller sum of squared residuals; no view at all when fewer than min_views agree.
+
+    Every pair of the point's views is a hypothesis: its point, the views that reproject within
+    max_px of it, refitted on them (dropping the worst while one is over). Dropping views one at a
+    time from all of them cannot do this: two views pulled off together (a spot merged with its
+    neighbour's in two cameras) bend the point towards themselves, so that the good views show the
+    larger residuals and go first, down to a pair that agrees with itself and is wrong.
+    """
+    C, N = uv.shape[0], uv.shape[1]
+    out = np.zeros((C, N), np.bool_)
+    have = np.empty(C, np.bool_)
+    use = np.empty(C, np.bool_)
+    X = np.empty(3)
+    res = np.empty(C)
+    for i in range(N):
+        for c in range(C):
+            have[c] = math.isfinite(xn[c, i, 0]) and math.isfinite(xn[c, i, 1]) and math.isfinite(uv[c, i, 0]) \
+                and math.isfinite(uv[c, i, 1])
+        best_n, best_ss = 0, np.inf
+        for a in range(C):
+            if not have[a]:
+                continue
+            for b in range(a + 1, C):
+                if not have[b]:
+                    continue
+                use[:] = False
+                use[a] = True
+                use[b] = True
+                if not solve_point(xn, i, use, K, R, t, X):
+                    continue
+                for c in range(C):
+                    use[c] = have[c]
+                point_residuals(uv, i, use, X, K, dist, R, t, res)
+                if not (res[a] <= max_px and res[b] <= max_px):
+                    continue  # the pair's own rays miss each other
+                n = 0
+                for c in range(C):
+                    use[c] = have[c] and res[c] <= max_px
+                    n += use[c]
+                if n < best_n:
+                    continue
+                solve_point(xn, i, use, K, R, t, X)
+                worst = point_residuals(uv, i, use, X, K, dist, R, t, res)
+                while worst > max_px and n > 2:
+                    drop, wr = -1, -1.0
+                    for c in range(C):
+                        if use[c] and res[c] > wr:
+                            drop, wr = c, res[c]
+                    use[drop] = False
+                    n -= 1
+                    solve_point(xn, i, use, K, R, t, X)
+                    worst = point_residuals(uv, i, use, X, K, dist, R, t, res)
+                if worst > max_px or n < best_n:
+                    continue
+                ss = 0.0
+                for c in range(C):
+                    if use[c]:
+                        ss += res[c] * res[c]
+                if n > best_n or ss < best_ss:
+                    best_n, best_ss = n, ss
+                    for c in range(C):
+                        out[c, i] = use[c]
+        if best_n < min_views:
+            out[:, i] = False
+    return out

@@ -25,11 +25,11 @@ from typing import Sequence
 
 import numpy as np
 
-from .correspond_kernel import nearest_kernel, new_points_kernel
+from .correspond_kernel import consensus_kernel, nearest_kernel, new_points_kernel
 from .errors import ReconError
 from .triangulation import CameraPack, Points3D, triangulate_many
 
-__all__ = ["CorrespondParams", "FramePoints", "correspond", "flatten"]
+__all__ = ["CorrespondParams", "FramePoints", "correspond", "flatten", "triangulate_consistent"]
 
 
 @dataclass(frozen=True)
@@ -112,6 +112,43 @@ def _join(tris: list[Points3D]) -> Points3D:
                     cat("angle_deg", 0), cat("weak", 0))
 
 
+def _put(tri: Points3D, rows: np.ndarray, sub: Points3D) -> None:
+    """Points rows of tri replaced by sub's (in place)."""
+    tri.points[rows] = sub.points
+    tri.residual_px[:, rows] = sub.residual_px
+    tri.used[:, rows] = sub.used
+    tri.residual_m[rows] = sub.residual_m
+    tri.angle_deg[rows] = sub.angle_deg
+    tri.weak[rows] = sub.weak
+
+
+def triangulate_consistent(obs: np.ndarray, pack: CameraPack, *, min_views: int = 2,
+                           max_px: float = CorrespondParams.max_px) -> Points3D:
+    """(C, N, 2) distorted pixels (NaN unobserved) -> Points3D over the largest consistent set of
+    each point's views: triangulate_many's leave-one-out, and where it dropped a view, the
+    consensus of every pair of views (correspond_kernel.consensus_kernel) when that keeps more
+    views, or as many with a smaller residual."""
+    tri = triangulate_many(obs, pack, min_views=min_views, max_px=max_px, warn=False)
+    seen = np.all(np.isfinite(obs), axis=2)
+    n_seen = seen.sum(axis=0)
+    redo = np.flatnonzero((n_seen >= min_views) & (tri.used.sum(axis=0) < n_seen))
+    if not redo.size:
+        return tri
+    sub = np.ascontiguousarray(obs[:, redo])
+    C, R = sub.shape[:2]
+    xn = pack.undistort(sub.reshape(-1, 2), np.arange(C + 1) * R).reshape(C, R, 2)
+    keep = consensus_kernel(sub, xn, pack.K, pack.dist, pack.R, pack.t, int(min_views), float(max_px))
+    alt = triangulate_many(np.where(keep[..., None], sub, np.nan), pack, min_views=min_views, max_px=max_px,
+                           warn=False)
+    old = _take(tri, redo)
+    n_old, n_alt = old.n_views * np.isfinite(old.points[:, 0]), alt.n_views * np.isfinite(alt.points[:, 0])
+    with np.errstate(invalid="ignore"):
+        better = (n_alt > n_old) | ((n_alt == n_old) & (n_alt > 0) & (alt.rms_px < old.rms_px))
+    if better.any():
+        _put(tri, redo[better], _take(alt, better))
+    return tri
+
+
 def correspond(centroids: Sequence[np.ndarray | None], pack: CameraPack, predicted: np.ndarray | None = None,
                params: CorrespondParams = CorrespondParams()) -> FramePoints:
     """Per camera (N_c, 2) px centroids (the pack's camera order), predicted (T, 3) m track positions
@@ -123,7 +160,7 @@ def correspond(centroids: Sequence[np.ndarray | None], pack: CameraPack, predict
     if predicted is not None and len(predicted) and start[-1]:
         pred = np.asarray(predicted, float).reshape(-1, 3)
         idx, _ = nearest_kernel(pack.project(pred), uv, start, free, params.seed_gate_px)
-        tri = triangulate_many(_gather(uv, idx), pack, min_views=2, max_px=params.max_px, warn=False)
+        tri = triangulate_consistent(_gather(uv, idx), pack, max_px=params.max_px)
         with np.errstate(invalid="ignore"):
             ok = np.linalg.norm(tri.points - pred, axis=1) <= params.seed_gate_m
         idx = np.where(tri.used & ok, idx, -1)
@@ -133,7 +170,7 @@ def correspond(centroids: Sequence[np.ndarray | None], pack: CameraPack, predict
                                     params.epipolar_px, params.gate_px, params.max_px, params.min_views,
                                     params.margin_px)
     if new.shape[1]:
-        tri = triangulate_many(_gather(uv, new), pack, min_views=2, max_px=params.max_px, warn=False)
+        tri = triangulate_consistent(_gather(uv, new), pack, max_px=params.max_px)
         ok = np.isfinite(tri.points[:, 0])
         parts.append((_take(tri, ok), np.where(tri.used, new, -1)[:, ok], np.full(int(ok.sum()), -1)))
     if not parts:

@@ -111,8 +111,12 @@ def assemble(results: list[FrameResult], labels: list[str], rate_hz: float, min_
 def process_take(take, calibration: Calibration, markerset: MarkerSet | str | None = "plug-in-gait-39", *,
                  rate_hz: float | None = None, max_spline: int = 10, cutoff_hz: float | None = None,
                  correspond_params: CorrespondParams = CorrespondParams(),
-                 progress: Callable[[int], None] | None = None) -> tuple[Markers3D, ProcessSummary]:
+                 progress: Callable[[int], None] | None = None,
+                 on_frame: Callable[[FrameResult], None] | None = None) -> tuple[Markers3D, ProcessSummary]:
     """A Take (host_sdk.io.take) + its calibration -> (labelled Markers3D, ProcessSummary).
+
+    on_frame, if given, sees every frameset's FrameResult (all its points, the unlabelled ones
+    and those of tracks too short to become columns).
 
     ReconError when the calibration's cameras are not the take's, when the take holds no
     detections, or when the marker set names no marker the take shows.
@@ -123,6 +127,9 @@ def process_take(take, calibration: Calibration, markerset: MarkerSet | str | No
         check_cutoff(cutoff_hz, rate)  # before the work, not after it
     recon = Reconstructor(calibration, markerset, rate_hz=rate, correspond_params=correspond_params)
     results = process_framesets(take.framesets(images=False), recon, progress)
+    if on_frame is not None:
+        for r in results:
+            on_frame(r)
     if not results:
         raise ReconError(f"take {take.path} has no 2D detections: record it with --detect "
                          "(mocap-rig record --detect), then process it")

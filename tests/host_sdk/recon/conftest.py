@@ -26,8 +26,9 @@ from hw_mocks.scene.wand import LFRAME_ARMS_M  # noqa: E402
 from recon_data import WALK_FRAMES, render_walk  # noqa: E402
 
 @pytest.fixture(scope="session")
-def world(tmp_path_factory):
-    """-> (true cameras, the calibrated cameras in the world frame)."""
+def calibrated(tmp_path_factory):
+    """-> (true cameras, the calibrated cameras in the world frame, the true cameras put in the
+    world by the L-frame they see: the world frame a perfect wand calibration would get)."""
     cams, scene, times, dets = rendered()
     n = int(np.sum(times < scene.part("wand").present[1]))
     d = tmp_path_factory.mktemp("chain")
@@ -36,8 +37,16 @@ def world(tmp_path_factory):
     result = calibrate_wand(label_wand_blobs(blobs_from_take(wand_take, MAX_WAND_BLOBS), WAND, start), start, WAND)
     lframe_take = Take.open(write_take(d / "lframe.take", cams, dets[n:], times[n:]))
     geometry = LFrameGeometry(*LFRAME_ARMS_M, marker_height_m=0.012)
-    solved, _, _ = ground_from_blobs(blobs_from_take(lframe_take, MAX_WAND_BLOBS), result.cameras, geometry)
-    return cams, solved
+    blobs = blobs_from_take(lframe_take, MAX_WAND_BLOBS)
+    solved, _, _ = ground_from_blobs(blobs, result.cameras, geometry)
+    true_by_lframe, _, _ = ground_from_blobs(blobs, cams, geometry)
+    return cams, solved, true_by_lframe
+
+
+@pytest.fixture(scope="session")
+def world(calibrated):
+    """-> (true cameras, the calibrated cameras in the world frame)."""
+    return calibrated[:2]
 
 
 @pytest.fixture(scope="session")
