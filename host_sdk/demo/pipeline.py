@@ -36,9 +36,6 @@ WAND_LENGTH_M = 0.5
 WAND_MIDDLE_M = 0.2
 LFRAME_ARMS_M = (0.4, 0.3)
 LFRAME_MARKER_HEIGHT_M = 0.012
-# A measured sample further than this from its marker's truth is a gross error (a wrong match or
-# merged blobs), counted apart, not averaged into the RMS (as the reconstruction's tests count ghosts).
-GROSS_MM = 10.0
 
 
 class DemoError(MocapRigError):
@@ -68,8 +65,8 @@ class DemoResult:
     sync_report: object = None
     calibration: object = None
     true_cameras: list | None = None
-    error_mm: np.ndarray | None = None        # (F, M) per labelled marker sample against the truth
-    floor_error_mm: np.ndarray | None = None  # (N,) the floor's errors
+    error_mm: np.ndarray | None = None        # (F, L) mm each measured labelled sample against the truth (NaN: filled)
+    floor_error_mm: np.ndarray | None = None  # (F, L) mm the floor's, the same layout
     footskate: dict | None = None
     markers: object = None
 
@@ -123,25 +120,27 @@ def run_demo(opts: DemoOptions, progress: Progress = _quiet) -> DemoResult:
     spec = f"sim:scene={opts.motion}" if opts.motion else "sim:scene=walk"
     _, _, truth = timed("actor take", _record, spec, opts, actor_path, opts.rate_hz, opts.seconds,
                         bar("actor take"), truth=True)
-    markers, summary = timed("reconstruction", _reconstruct, actor_path, cal, bar("reconstruction"))
+    frames: list = []
+    markers, summary = timed("reconstruction", _reconstruct, actor_path, cal, bar("reconstruction"), frames)
     res.markers = markers
     res.figures.update(frames=summary.frames, labelled_fraction=float(summary.labelled_fraction),
-                       ghosts=int(summary.ghosts), gaps_filled=int(summary.gaps_filled))
+                       points=int(summary.points), ghost_hypotheses_rejected=int(summary.ghosts),
+                       gaps_filled=int(summary.gaps_filled))
     if truth is not None:
-        from .truth import floor_errors, marker_errors
+        from .truth import compare, count_ghosts, floor_errors, marker_errors
 
-        res.error_mm = 1e3 * marker_errors(markers, truth)
-        labelled = [lab for lab in markers.labels if not lab.startswith("*")]
-        res.floor_error_mm = 1e3 * floor_errors(actor_path, true_cams, truth, labelled)
-        e = res.error_mm[np.isfinite(res.error_mm) & ~markers.filled[:, :res.error_mm.shape[1]]]
-        gross = e > GROSS_MM
-        res.figures.update(marker_rms_mm=float(np.sqrt(np.mean(e[~gross] ** 2))),
-                           marker_rms_floor_mm=float(np.sqrt(np.mean(res.floor_error_mm ** 2))),
-                           marker_samples=int(e.size), floor_samples=int(res.floor_error_mm.size),
-                           marker_gross_errors=int(gross.sum()),
-                           marker_rms_all_mm=float(np.sqrt(np.mean(e ** 2))))
+        err = marker_errors(markers, truth)
+        floor = floor_errors(actor_path, true_cams, truth, markers)
+        lframe_floor = floor_errors(actor_path, _lframe_world(wand_path, true_cams), truth, markers)
+        filled = markers.filled[:, :err.shape[1]]
+        res.error_mm = np.where(filled, np.nan, 1e3 * err)
+        res.floor_error_mm = 1e3 * floor
+        res.figures.update(compare(err, floor, filled, lframe_floor))
+        # ghost markers: reconstructed points that are no marker of the scene (issue 11: < 0.1 % of the points)
+        ghosts = count_ghosts(frames, truth)
+        res.figures.update(ghosts=ghosts, ghost_fraction=ghosts / summary.points if summary.points else 0.0)
     else:
-        res.figures.update(marker_rms_mm=None, marker_rms_floor_mm=None)
+        res.figures.update(marker_rms_mm=None, marker_rms_floor_mm=None, ghosts=None)
 
     motion, skeleton, solve_rms = timed("skeleton solve", _solve, markers)
     res.figures["solve_rms_mm"] = float(1e3 * np.nanmean(solve_rms))
@@ -229,18 +228,26 @@ def _calibrate_wand(path: Path, start: list, progress):
 def _ground(path: Path, cal, progress):
     from dataclasses import replace
 
+    world = _lframe_world(path, list(cal.cameras.values()), progress)
+    return replace(cal, cameras={**cal.cameras, **{c.name: c for c in world}})
+
+
+def _lframe_world(path: Path, cameras: list, progress=None) -> list:
+    """The wand take's L-frame + cameras -> the cameras in the world frame the L-frame gives them
+    (the true cameras so placed: the world a perfect wand calibration gets from this ground plane)."""
     from host_sdk.geometry.ground import LFrameGeometry, ground_from_blobs
     from host_sdk.geometry.observations import blobs_from_take
     from host_sdk.io.take import Take
 
     take = Take.open(path)
-    cams = [cal.cameras[n] for n in take.cameras]
-    world, _, _ = ground_from_blobs(blobs_from_take(take), cams,
+    by_name = {c.name: c for c in cameras}
+    world, _, _ = ground_from_blobs(blobs_from_take(take), [by_name[n] for n in take.cameras],
                                     LFrameGeometry(*LFRAME_ARMS_M, LFRAME_MARKER_HEIGHT_M), progress=progress)
-    return replace(cal, cameras={**cal.cameras, **{c.name: c for c in world}})
+    return world
 
 
-def _reconstruct(path: Path, cal, progress):
+def _reconstruct(path: Path, cal, progress, frames: list):
+    """-> process_take's (Markers3D, ProcessSummary); frames gets (seq, points) of every frameset."""
     from host_sdk.io.take import Take
     from host_sdk.recon.offline import process_take
 
@@ -252,7 +259,7 @@ def _reconstruct(path: Path, cal, progress):
         done[0] += n
         progress(done[0], total)
 
-    return process_take(take, cal, "plug-in-gait-39", progress=step)
+    return process_take(take, cal, "plug-in-gait-39", progress=step, on_frame=lambda r: frames.append((r.seq, r.points)))
 
 
 def _solve(markers):

@@ -16,7 +16,8 @@ import numpy as np
 
 from host_sdk.plots import pyplot, save_figure
 
-from .pipeline import GROSS_MM, DemoResult
+from .pipeline import DemoResult
+from .truth import GROSS_M
 
 __all__ = ["write_report", "summary_lines", "PLOTS"]
 
@@ -37,12 +38,18 @@ def summary_lines(res: DemoResult) -> list[str]:
             ("calibration RMS", f"{_fmt(f.get('calibration_rms_px'), '.4f')} px"),
             ("wand length", f"{_fmt(f.get('wand_length_mm'), '.2f')} mm mean, {_fmt(f.get('wand_length_sd_mm'))} mm SD"),
             ("camera position error", f"{_fmt(f.get('camera_position_error_mm'), '.2f')} mm at worst"),
-            ("labelled", f"{_fmt(100 * f['labelled_fraction'], '.2f')} % of points, {f.get('ghosts')} ghosts, "
+            ("labelled", f"{_fmt(100 * f['labelled_fraction'], '.2f')} % of {f.get('points')} points, "
                          f"{f.get('gaps_filled')} gaps filled over {f.get('frames')} frames"),
-            ("marker RMS vs truth", f"{_fmt(f.get('marker_rms_mm'), '.4f')} mm (floor "
-                                    f"{_fmt(f.get('marker_rms_floor_mm'), '.4f')} mm); {f.get('marker_gross_errors')} of "
-                                    f"{f.get('marker_samples')} samples off by > 10 mm, RMS with them "
-                                    f"{_fmt(f.get('marker_rms_all_mm'), '.3f')} mm"),
+            ("ghost markers", f"{f.get('ghosts')} points at no marker of the scene "
+                              f"({_fmt(100 * f['ghost_fraction'] if f.get('ghost_fraction') is not None else None, '.3f')} %); "
+                              f"{f.get('ghost_hypotheses_rejected')} two-view hypotheses rejected as ghosts"),
+            ("marker RMS vs truth", f"{_fmt(f.get('marker_rms_mm'), '.4f')} mm, floor "
+                                    f"{_fmt(f.get('marker_rms_floor_mm'), '.4f')} mm = "
+                                    f"{_fmt(f.get('marker_rms_ratio'), '.3f')}x over the same "
+                                    f"{f.get('compared_samples')} raw samples (no filled, no smoothed; the floor "
+                                    f"with the L-frame's world frame {_fmt(f.get('marker_rms_lframe_floor_mm'), '.4f')} mm); "
+                                    f"{f.get('marker_gross_errors')} of {f.get('marker_samples')} off by > "
+                                    f"{1e3 * GROSS_M:.0f} mm, RMS with them {_fmt(f.get('marker_rms_all_mm'), '.3f')} mm"),
             ("skeleton solve", f"{_fmt(f.get('solve_rms_mm'), '.2f')} mm marker RMS"),
             ("foot slide", f"{_fmt(f.get('foot_slide_mm_before'), '.2f')} mm -> "
                            f"{_fmt(f.get('foot_slide_mm_after'), '.4f')} mm mean during plants")]
@@ -57,17 +64,19 @@ def _plot_error(res: DemoResult, path: Path) -> None:
     plt = pyplot()
     fig, (ax_h, ax_m) = plt.subplots(1, 2, figsize=(11, 4))
     if res.error_mm is not None:
-        e = res.error_mm[np.isfinite(res.error_mm)]
-        e = e[e <= GROSS_MM]
-        hi = float(np.percentile(np.r_[e, res.floor_error_mm], 99.5)) if e.size else 1.0
+        # the samples both measured, as the figures compare them
+        both = np.isfinite(res.error_mm) & (res.error_mm <= 1e3 * GROSS_M) & np.isfinite(res.floor_error_mm)
+        e, fl = res.error_mm[both], res.floor_error_mm[both]
+        hi = float(np.percentile(np.r_[e, fl], 99.5)) if e.size else 1.0
         bins = np.linspace(0, hi, 60)
-        ax_h.hist(e, bins=bins, alpha=0.6, label=f"chain (RMS {res.figures['marker_rms_mm']:.3f} mm)")
-        ax_h.hist(res.floor_error_mm, bins=bins, alpha=0.6,
-                  label=f"floor: true cameras and matches (RMS {res.figures['marker_rms_floor_mm']:.3f} mm)")
+        ax_h.hist(e, bins=bins, alpha=0.6, label=f"chain (RMS {_fmt(res.figures['marker_rms_mm'])} mm)")
+        ax_h.hist(fl, bins=bins, alpha=0.6,
+                  label=f"floor: true cameras and matches (RMS {_fmt(res.figures['marker_rms_floor_mm'])} mm)")
         ax_h.set_xlabel("3D error against the simulation's truth (mm)")
         ax_h.set_ylabel("marker samples")
         ax_h.legend(fontsize=8)
-        rms = np.sqrt(np.nanmean(res.error_mm ** 2, axis=0))
+        with np.errstate(invalid="ignore"):
+            rms = np.sqrt(np.nanmean(np.where(res.error_mm <= 1e3 * GROSS_M, res.error_mm, np.nan) ** 2, axis=0))
         labels = [lab for lab in res.markers.labels if not lab.startswith("*")][:len(rms)]
         ax_m.bar(range(len(rms)), rms)
         ax_m.set_xticks(range(len(rms)), labels, rotation=90, fontsize=6)

@@ -57,8 +57,18 @@ def test_markers_are_near_the_truth_and_its_floor(short_demo):
     # as many labelled samples as the floor has markers seen by two cameras or more (it keeps only
     # detections within 1 px of their truth, so the chain may have a few more)
     assert d["marker_samples"] >= 0.97 * d["floor_samples"]
+    assert d["compared_samples"] >= 0.97 * d["floor_samples"]
     assert d["marker_rms_floor_mm"] > 0
-    assert d["marker_rms_mm"] <= 1.1 * d["marker_rms_floor_mm"]
+    assert d["marker_rms_ratio"] == pytest.approx(d["marker_rms_mm"] / d["marker_rms_floor_mm"], rel=1e-3)
+    # the short wand take's L-frame may set the world frame worse than the chain's own error: the
+    # bound then is the floor that world frame allows (the true cameras placed by that L-frame)
+    assert d["marker_rms_mm"] <= 1.1 * max(d["marker_rms_floor_mm"], d["marker_rms_lframe_floor_mm"])
+
+
+def test_ghost_markers_are_under_a_thousandth_of_the_points(short_demo):
+    _, d = short_demo
+    assert d["points"] > 0 and d["ghosts"] <= 1e-3 * d["points"]
+    assert d["ghost_fraction"] == pytest.approx(d["ghosts"] / d["points"])
 
 
 def test_footskate_cleanup_holds_planted_feet(short_demo):
@@ -121,6 +131,8 @@ def test_the_demo_defaults(tmp_path, capsys):
     d = _demo(tmp_path / "demo", capsys)
     assert d["sync_verdict"] == "PASS"
     assert d["marker_rms_mm"] <= 1.1 * d["marker_rms_floor_mm"]
+    assert d["marker_gross_errors"] <= 1e-3 * d["marker_samples"]
+    assert d["ghosts"] <= 1e-3 * d["points"]
     assert d["foot_slide_mm_after"] <= d["foot_slide_mm_before"] + 1e-6
 
 
