@@ -237,8 +237,12 @@ def point_residuals(uv, i, use, X, K, dist, R, t, res):
 
 
 @numba.njit(**JIT)
-def _triangulate_range(lo, hi, uv, xn, K, dist, R, t, min_views, max_px, points, residuals, used, ray_m, angle):
-    C = uv.shape[0]
+def _leave_one_out(i, uv1, xn1, K, dist, R, t, min_views, max_px, points, residuals, used, ray_m, angle):
+    """Point i alone, from its views uv1 (C, 1, 2) px and xn1 (C, 1, 2) normalised (NaN unseen):
+    the solve, then while a used camera's residual exceeds max_px and more than min_views remain,
+    the camera whose removal leaves the smallest worst residual is dropped. Writes row/column i of
+    the outputs only if the point ends within max_px (the block has written NaN there before)."""
+    C = uv1.shape[0]
     use = np.empty(C, np.bool_)
     trial = np.empty(C, np.bool_)
     X = np.empty(3)
@@ -246,59 +250,56 @@ def _triangulate_range(lo, hi, uv, xn, K, dist, R, t, min_views, max_px, points,
     res = np.empty(C)
     rt = np.empty(C)
     rays = np.empty((C, 3))
-    for i in range(lo, hi):
-        n = 0
+    n = 0
+    for c in range(C):
+        use[c] = math.isfinite(xn1[c, 0, 0]) and math.isfinite(xn1[c, 0, 1])
+        n += use[c]
+    if n < min_views or not solve_point(xn1, 0, use, K, R, t, X):
+        return
+    worst = point_residuals(uv1, 0, use, X, K, dist, R, t, res)
+    while max_px > 0 and worst > max_px and n > min_views:
+        best = np.inf
+        drop = -1
         for c in range(C):
-            use[c] = math.isfinite(xn[c, i, 0]) and math.isfinite(xn[c, i, 1])
-            n += use[c]
-        if n < min_views:
-            continue
-        if not solve_point(xn, i, use, K, R, t, X):
-            continue
-        worst = point_residuals(uv, i, use, X, K, dist, R, t, res)
-        while max_px > 0 and worst > max_px and n > min_views:
-            best = np.inf
-            drop = -1
-            for c in range(C):
-                if not use[c]:
-                    continue
-                for j in range(C):
-                    trial[j] = use[j]
-                trial[c] = False
-                if not solve_point(xn, i, trial, K, R, t, Xt):
-                    continue
-                w = point_residuals(uv, i, trial, Xt, K, dist, R, t, rt)
-                if w < best:
-                    best = w
-                    drop = c
-            if drop < 0:
-                break
-            use[drop] = False
-            n -= 1
-            solve_point(xn, i, use, K, R, t, X)
-            worst = point_residuals(uv, i, use, X, K, dist, R, t, res)
-        if max_px > 0 and worst > max_px:
-            continue
-        points[i, 0], points[i, 1], points[i, 2] = X[0], X[1], X[2]
-        # distance from each used ray, and each ray in world axes (R^T [x, y, 1], unit)
-        s = 0.0
-        for a in range(C):
-            if not use[a]:
+            if not use[c]:
                 continue
-            residuals[a, i] = res[a]
-            used[a, i] = True
-            dx, dy = xn[a, i, 0], xn[a, i, 1]
-            dn = math.sqrt(dx * dx + dy * dy + 1.0)
-            xc = R[a, 0, 0] * X[0] + R[a, 0, 1] * X[1] + R[a, 0, 2] * X[2] + t[a, 0]
-            yc = R[a, 1, 0] * X[0] + R[a, 1, 1] * X[1] + R[a, 1, 2] * X[2] + t[a, 1]
-            zc = R[a, 2, 0] * X[0] + R[a, 2, 1] * X[1] + R[a, 2, 2] * X[2] + t[a, 2]
-            # |X_c x ray| / |ray|: the distance from the ray, without the cancellation of |X_c|^2 - along^2
-            cx, cy, cz = yc - zc * dy, zc * dx - xc, xc * dy - yc * dx
-            s += (cx * cx + cy * cy + cz * cz) / (dn * dn)
-            for j in range(3):
-                rays[a, j] = (R[a, 0, j] * dx + R[a, 1, j] * dy + R[a, 2, j]) / dn
-        ray_m[i] = math.sqrt(max(s, 0.0) / n)
-        angle[i] = widest_angle(rays, use)
+            for j in range(C):
+                trial[j] = use[j]
+            trial[c] = False
+            if not solve_point(xn1, 0, trial, K, R, t, Xt):
+                continue
+            w = point_residuals(uv1, 0, trial, Xt, K, dist, R, t, rt)
+            if w < best:
+                best = w
+                drop = c
+        if drop < 0:
+            break
+        use[drop] = False
+        n -= 1
+        solve_point(xn1, 0, use, K, R, t, X)
+        worst = point_residuals(uv1, 0, use, X, K, dist, R, t, res)
+    if max_px > 0 and worst > max_px:
+        return
+    points[i, 0], points[i, 1], points[i, 2] = X[0], X[1], X[2]
+    # distance from each used ray, and each ray in world axes (R^T [x, y, 1], unit)
+    s = 0.0
+    for a in range(C):
+        if not use[a]:
+            continue
+        residuals[a, i] = res[a]
+        used[a, i] = True
+        dx, dy = xn1[a, 0, 0], xn1[a, 0, 1]
+        dn = math.sqrt(dx * dx + dy * dy + 1.0)
+        xc = R[a, 0, 0] * X[0] + R[a, 0, 1] * X[1] + R[a, 0, 2] * X[2] + t[a, 0]
+        yc = R[a, 1, 0] * X[0] + R[a, 1, 1] * X[1] + R[a, 1, 2] * X[2] + t[a, 1]
+        zc = R[a, 2, 0] * X[0] + R[a, 2, 1] * X[1] + R[a, 2, 2] * X[2] + t[a, 2]
+        # |X_c x ray| / |ray|: the distance from the ray, without the cancellation of |X_c|^2 - along^2
+        cx, cy, cz = yc - zc * dy, zc * dx - xc, xc * dy - yc * dx
+        s += (cx * cx + cy * cy + cz * cz) / (dn * dn)
+        for j in range(3):
+            rays[a, j] = (R[a, 0, j] * dx + R[a, 1, j] * dy + R[a, 2, j]) / dn
+    ray_m[i] = math.sqrt(max(s, 0.0) / n)
+    angle[i] = widest_angle(rays, use)
 
 
 _B = 128  # points per block: the block's scratch (rays (C, 3, B), sums (10, B)) stays in L1
@@ -353,8 +354,10 @@ def _row(a, k):
 
 
 @numba.njit(fastmath=_FAST, **JIT)
-def _block(lo, m, uv, xn, K, dist, R, t, obs, w, acc, X, res, rays, score):
-    """Points lo..lo+m-1 on every view they have, camera by camera across the block (no branch
+def _block(lo, m, uv, K, dist, R, t, obs, w, acc, X, res, rays, score):
+    """Points lo..lo+m-1 of uv (C, N, 2) px on every view they have, undistorted here into the
+    block's scratch (no (C, N, 2) array of normalised coordinates written and read back), camera
+    by camera across the block (no branch
     per point, so that each loop runs on the vector units): views w (C, B) 1/0, X (3, B), residuals
     res (C, B) px (NaN unused, 1e9 behind a camera), score (4, B): views, worst px, ray distance
     m (RMS), cos of the widest ray pair. Scratch is flat, row k of width _B at k * _B: a row
@@ -362,11 +365,13 @@ def _block(lo, m, uv, xn, K, dist, R, t, obs, w, acc, X, res, rays, score):
     read before its loop over j, so that the loop reads no camera array (which LLVM could not
     prove apart from the scratch it writes, and would then run point by point)."""
     C = uv.shape[0]
-    for c in range(C):  # planar copy obs (4C, _B): u, v, x, y of camera c in rows 4c..4c+3
+    for c in range(C):  # planar obs (4C, _B): u, v, and undistorted x, y of camera c in rows 4c..4c+3
+        ou, ov, ox, oy = _row(obs, 4 * c), _row(obs, 4 * c + 1), _row(obs, 4 * c + 2), _row(obs, 4 * c + 3)
         for j in range(m):
-            for k in range(2):
-                obs[(4 * c + k) * _B + j] = uv[c, lo + j, k]
-                obs[(4 * c + 2 + k) * _B + j] = xn[c, lo + j, k]
+            ou[j] = uv[c, lo + j, 0]
+            ov[j] = uv[c, lo + j, 1]
+        _undistort_run(ou[:m], ov[:m], ox[:m], oy[:m], K[c, 0, 0], K[c, 1, 1], K[c, 0, 2], K[c, 1, 2], K[c, 0, 1],
+                       dist[c, 0], dist[c, 1], dist[c, 2], dist[c, 3], dist[c, 4])
     acc[:] = 0.0
     for c in range(C):
         fx, fy = K[c, 0, 0], K[c, 1, 1]
@@ -455,68 +460,77 @@ def _block(lo, m, uv, xn, K, dist, R, t, obs, w, acc, X, res, rays, score):
 
 
 @numba.njit(**JIT)
-def _triangulate_blocks(b0, b1, uv, xn, K, dist, R, t, min_views, max_px, points, residuals, used, ray_m, angle):
-    """Blocks b0..b1-1 of _B points; a point over max_px with views to spare goes through the
-    per-point leave-one-out (_triangulate_range)."""
+def _triangulate_blocks(b0, b1, uv, K, dist, R, t, min_views, max_px, points, residuals, used, ray_m, angle):
+    """Blocks b0..b1-1 of _B points, every output element of them written (the outputs come
+    uninitialised: their first touch is here, on the thread that computes them); a point over
+    max_px with views to spare goes through the per-point leave-one-out (_leave_one_out)."""
     C, N = uv.shape[0], uv.shape[1]
     w, acc, X = np.empty(C * _B), np.empty(9 * _B), np.empty(3 * _B)
     res, rays, score = np.empty(C * _B), np.empty(3 * C * _B), np.empty(4 * _B)
     obs = np.empty(4 * C * _B)
     keep = np.empty(_B, np.bool_)
     retry = np.empty(_B, np.int64)
+    uv1, xn1 = np.empty((C, 1, 2)), np.empty((C, 1, 2))
     for blk in range(b0, b1):
         lo = blk * _B
         m = min(_B, N - lo)
-        _block(lo, m, uv, xn, K, dist, R, t, obs, w, acc, X, res, rays, score)
+        _block(lo, m, uv, K, dist, R, t, obs, w, acc, X, res, rays, score)
         n_retry = 0
         for j in range(m):
             n = score[0 * _B + j]
             over = max_px > 0 and score[1 * _B + j] > max_px
             keep[j] = n >= min_views and math.isfinite(X[0 * _B + j] + X[1 * _B + j] + X[2 * _B + j]) and not over
             if over and n > min_views:
-                retry[n_retry] = lo + j
+                retry[n_retry] = j
                 n_retry += 1
             if keep[j]:
                 points[lo + j, 0], points[lo + j, 1], points[lo + j, 2] = X[0 * _B + j], X[1 * _B + j], X[2 * _B + j]
                 ray_m[lo + j] = math.sqrt(max(score[2 * _B + j], 0.0) / n)
                 angle[lo + j] = math.degrees(math.acos(min(1.0, max(-1.0, score[3 * _B + j]))))
+            else:
+                points[lo + j, 0] = points[lo + j, 1] = points[lo + j, 2] = np.nan
+                ray_m[lo + j] = angle[lo + j] = np.nan
         for c in range(C):
             for j in range(m):
                 residuals[c, lo + j] = res[c * _B + j] if keep[j] else np.nan
                 used[c, lo + j] = keep[j] and w[c * _B + j] > 0.0
         for r in range(n_retry):
-            _triangulate_range(retry[r], retry[r] + 1, uv, xn, K, dist, R, t, min_views, max_px, points,
-                               residuals, used, ray_m, angle)
+            j = retry[r]
+            for c in range(C):  # the point's views as the block read them: x, y NaN where unseen
+                seen = w[c * _B + j] > 0.0
+                for k in range(2):
+                    uv1[c, 0, k] = uv[c, lo + j, k]
+                    xn1[c, 0, k] = obs[(4 * c + 2 + k) * _B + j] if seen else np.nan
+            _leave_one_out(lo + j, uv1, xn1, K, dist, R, t, min_views, max_px, points, residuals, used, ray_m, angle)
 
 
 @numba.njit(**JIT)
 def _alloc(C, N):
-    return (np.full((N, 3), np.nan), np.full((C, N), np.nan), np.zeros((C, N), np.bool_), np.full(N, np.nan),
-            np.full(N, np.nan))
+    return np.empty((N, 3)), np.empty((C, N)), np.empty((C, N), np.bool_), np.empty(N), np.empty(N)
 
 
 @numba.njit(**JIT)
-def _triangulate_serial(uv, xn, K, dist, R, t, min_views, max_px):
+def _triangulate_serial(uv, K, dist, R, t, min_views, max_px):
     points, residuals, used, ray_m, angle = _alloc(uv.shape[0], uv.shape[1])
-    _triangulate_blocks(0, (uv.shape[1] + _B - 1) // _B, uv, xn, K, dist, R, t, min_views, max_px, points,
+    _triangulate_blocks(0, (uv.shape[1] + _B - 1) // _B, uv, K, dist, R, t, min_views, max_px, points,
                         residuals, used, ray_m, angle)
     return points, residuals, used, ray_m, angle
 
 
 @numba.njit(parallel=True, **JIT)
-def _triangulate_parallel(uv, xn, K, dist, R, t, min_views, max_px):
+def _triangulate_parallel(uv, K, dist, R, t, min_views, max_px):
     C, N = uv.shape[0], uv.shape[1]
     points, residuals, used, ray_m, angle = _alloc(C, N)
     per = _CHUNK // _B
     n_blocks = (N + _B - 1) // _B
     for k in numba.prange((n_blocks + per - 1) // per):  # scratch arrays once per task, not per block
-        _triangulate_blocks(k * per, min(n_blocks, (k + 1) * per), uv, xn, K, dist, R, t, min_views, max_px,
+        _triangulate_blocks(k * per, min(n_blocks, (k + 1) * per), uv, K, dist, R, t, min_views, max_px,
                             points, residuals, used, ray_m, angle)
     return points, residuals, used, ray_m, angle
 
 
-def triangulate_kernel(uv, xn, K, dist, R, t, min_views, max_px):
-    """(C, N, 2) distorted pixels and their undistorted normalised coordinates (NaN unobserved)
+def triangulate_kernel(uv, K, dist, R, t, min_views, max_px):
+    """(C, N, 2) distorted pixels (NaN unobserved; any strides: each block copies its own points)
     -> points (N, 3) m, residuals (C, N) px (NaN where unused), used (C, N) bool, ray_m (N,) RMS
     distance of the point from its rays (m), angle (N,) largest angle between two used rays (deg).
 
@@ -524,4 +538,4 @@ def triangulate_kernel(uv, xn, K, dist, R, t, min_views, max_px):
     out) while one exceeds max_px px and more than min_views remain; a point still over is NaN.
     """
     fn = _triangulate_parallel if uv.shape[1] >= _PARALLEL else _triangulate_serial
-    return fn(uv, xn, K, dist, R, t, min_views, max_px)
+    return fn(uv, K, dist, R, t, min_views, max_px)

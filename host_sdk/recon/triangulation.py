@@ -127,10 +127,9 @@ def triangulate_many(obs: np.ndarray, cameras: CameraPack | Sequence[CameraModel
                          f"got shape {obs.shape}; stack one (N, 2) array per camera")
     if min_views < 2:
         raise ReconError(f"triangulate_many: min_views must be at least 2, got {min_views}")
-    C, N = obs.shape[:2]
-    xn = pack.undistort(obs.reshape(-1, 2), np.arange(C + 1) * N).reshape(C, N, 2)
-    pts, res, used, ray_m, angle = triangulate_kernel(np.ascontiguousarray(obs), xn, pack.K, pack.dist, pack.R,
-                                                      pack.t, int(min_views), float(max_px))
+    # undistortion happens inside the kernel, block by block, reading obs in place (any strides)
+    pts, res, used, ray_m, angle = triangulate_kernel(obs, pack.K, pack.dist, pack.R, pack.t, int(min_views),
+                                                      float(max_px))
     with np.errstate(invalid="ignore"):
         weak = np.isfinite(pts[:, 0]) & (angle < min_angle_deg)
     if warn and weak.any():
