@@ -451,12 +451,16 @@ def _block(lo, m, uv, K, dist, R, t, obs, w, acc, X, res, rays, score):
             ray0[j] = (r00 * dx + r10 * dy + r20) * inv_n
             ray1[j] = (r01 * dx + r11 * dy + r21) * inv_n
             ray2[j] = (r02 * dx + r12 * dy + r22) * inv_n
+    cos_min = _row(score, 3)
     for a in range(C):
+        a0, a1, a2, wa = _row(rays, 3 * a), _row(rays, 3 * a + 1), _row(rays, 3 * a + 2), _row(w, a)
         for b in range(a + 1, C):
+            # rows as views (see _row): indexed a * 3 * _B + j, every load of the pair loop was a gather
+            b0, b1, b2, wb = _row(rays, 3 * b), _row(rays, 3 * b + 1), _row(rays, 3 * b + 2), _row(w, b)
             for j in range(m):
-                d = rays[(a * 3 + 0) * _B + j] * rays[(b * 3 + 0) * _B + j] + rays[(a * 3 + 1) * _B + j] * rays[(b * 3 + 1) * _B + j] + rays[(a * 3 + 2) * _B + j] * rays[(b * 3 + 2) * _B + j]
-                both = (w[a * _B + j] > 0.0) & (w[b * _B + j] > 0.0)
-                score[3 * _B + j] = min(score[3 * _B + j], d if both else 1.0)
+                d = a0[j] * b0[j] + a1[j] * b1[j] + a2[j] * b2[j]
+                both = (wa[j] > 0.0) & (wb[j] > 0.0)
+                cos_min[j] = min(cos_min[j], d if both else 1.0)
 
 
 @numba.njit(**JIT)
@@ -491,9 +495,10 @@ def _triangulate_blocks(b0, b1, uv, K, dist, R, t, min_views, max_px, points, re
                 points[lo + j, 0] = points[lo + j, 1] = points[lo + j, 2] = np.nan
                 ray_m[lo + j] = angle[lo + j] = np.nan
         for c in range(C):
+            rc, wc = _row(res, c), _row(w, c)
             for j in range(m):
-                residuals[c, lo + j] = res[c * _B + j] if keep[j] else np.nan
-                used[c, lo + j] = keep[j] and w[c * _B + j] > 0.0
+                residuals[c, lo + j] = rc[j] if keep[j] else np.nan
+                used[c, lo + j] = keep[j] and wc[j] > 0.0
         for r in range(n_retry):
             j = retry[r]
             for c in range(C):  # the point's views as the block read them: x, y NaN where unseen
