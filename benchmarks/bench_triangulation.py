@@ -8,14 +8,18 @@ of each against the true points is printed beside its speed.
 
 aniposelib triangulates with jax (compiled per array shape): it runs once on the benchmark's own
 observations before timing, so no compile time counts against it; ours is warmed up the same way.
+Both take the same C-contiguous (C, N, 2) array, each on every core it is given (numba's threads,
+XLA's and OpenCV's pools: printed). The solvers take turns, one run each a round, and each keeps
+its best round: a change of the machine's load in the middle of the benchmark reaches all of them.
 
-    python benchmarks/bench_triangulation.py [--points 100000] [--missing 0.3] [--repeat 3]
+    python benchmarks/bench_triangulation.py [--points 100000] [--missing 0.3] [--repeat 5]
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import time
 import warnings
 
@@ -52,13 +56,23 @@ def anipose_group(cameras):
                                name=c.name) for c in cameras])
 
 
-def best_of(fn, repeat: int):
-    best, out = np.inf, None
+def best_of_turns(fns, repeat: int):
+    """Each of fns once a round for repeat rounds -> per fn its best time (s) and its output."""
+    best, outs = [np.inf] * len(fns), [None] * len(fns)
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            outs[i] = fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best, outs
+
+
+def threads() -> str:
+    import cv2
+    import numba
+
+    return (f"threads: numba {numba.get_num_threads()}, OpenCV {cv2.getNumThreads()}, XLA all "
+            f"{len(os.sched_getaffinity(0))} cores of this process")
 
 
 def rms_mm(P: np.ndarray, X: np.ndarray) -> float:
@@ -71,7 +85,7 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=100_000)
     ap.add_argument("--missing", type=float, default=0.3, help="share of views removed")
     ap.add_argument("--sigma", type=float, default=0.1, help="centroid noise, px")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5, help="rounds; each solver keeps its best")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     warnings.filterwarnings("ignore")
@@ -88,16 +102,16 @@ def main(argv=None) -> int:
     seed_dlt = lambda: triangulate(obs, cams, min_angle_deg=0.0)  # noqa: E731
     group = anipose_group(cams)
     peer = lambda: group.triangulate(obs, undistort=True)  # noqa: E731
-    for fn in (ours, ours_robust, peer):
+    solvers = (("host_sdk.recon.triangulate_many", ours),
+               ("  same, leave-one-out outlier rejection at 2 px", ours_robust),
+               ("host_sdk.geometry.triangulate (numpy DLT)", seed_dlt),
+               ("aniposelib CameraGroup.triangulate", peer))
+    for _, fn in solvers:
         fn()  # compile (numba, jax) outside the timing
-    rows = []
-    for name, fn in (("host_sdk.recon.triangulate_many", ours),
-                     ("  same, leave-one-out outlier rejection at 2 px", ours_robust),
-                     ("host_sdk.geometry.triangulate (numpy DLT)", seed_dlt),
-                     ("aniposelib CameraGroup.triangulate", peer)):
-        dt, out = best_of(fn, args.repeat)
-        P = out if isinstance(out, np.ndarray) else out.points
-        rows.append((name, dt, rms_mm(P, X)))
+    print(threads())
+    times, outs = best_of_turns([fn for _, fn in solvers], args.repeat)
+    rows = [(name, dt, rms_mm(out if isinstance(out, np.ndarray) else out.points, X))
+            for (name, _), dt, out in zip(solvers, times, outs)]
     t_peer = rows[-1][1]
     print(f"{'solver':50s} {'time ms':>9s} {'M points/s':>11s} {'vs aniposelib':>14s} {'RMS vs truth mm':>16s}")
     for name, dt, err in rows:

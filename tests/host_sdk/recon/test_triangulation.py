@@ -101,3 +101,17 @@ def test_shape_errors_say_what_to_stack():
         triangulate_many(np.zeros((3, 5, 2)), CAMS)
     with pytest.raises(ReconError, match="min_views"):
         triangulate_many(np.zeros((8, 5, 2)), CAMS, min_views=1)
+
+
+def test_strided_observations_are_read_in_place_with_the_same_result():
+    X = scene_points(700, seed=4)
+    obs = observe(X, 0.1)
+    obs[:, ::5] += 4.0 * (np.arange(len(CAMS)) == 2)[:, None, None]  # camera 2 off by 4 px on every 5th point
+    wide = np.full((len(CAMS), 2 * len(X), 2), 7.0)  # every other point of a wider array: a strided view
+    wide[:, ::2] = obs
+    view = wide[:, ::2]
+    assert not view.flags.c_contiguous
+    a, b = triangulate_many(view, CAMS, max_px=1.0), triangulate_many(obs, CAMS, max_px=1.0)
+    for f in ("points", "residual_px", "used", "residual_m", "angle_deg"):
+        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=f != "used"), f
+    assert not b.used[2, ::5].any() and b.used[2, 1::5].any()  # the outlying views dropped, the rest kept
