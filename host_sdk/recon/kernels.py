@@ -305,10 +305,12 @@ def _leave_one_out(i, uv1, xn1, K, dist, R, t, min_views, max_px, points, residu
 _B = 128  # points per block: the block's scratch (rays (C, 3, B), sums (10, B)) stays in L1
 
 
-@numba.njit(fastmath=_FAST, **JIT)
+@numba.njit(fastmath=_FAST, inline="always", **JIT)
 def _add_row(acc, j, r0, r1, r2, rhs):
     """One row (r0 r1 r2 | rhs) of point j's least-squares system into its normal-matrix sums
-    acc[0:6, j] (upper triangle) and acc[6:9, j] (right-hand side)."""
+    acc[0:6, j] (upper triangle) and acc[6:9, j] (right-hand side). Inlined by numba itself: left
+    to LLVM, the call stayed in the block's loops (with its error-status switch) and kept them off
+    the vector units (100k points 40 -> 30 ms CPU)."""
     acc[0 * _B + j] += r0 * r0
     acc[1 * _B + j] += r0 * r1
     acc[2 * _B + j] += r0 * r2
@@ -345,7 +347,7 @@ def _block_solve(acc, X, m, add):
             X[0 * _B + j], X[1 * _B + j], X[2 * _B + j] = d0, d1, d2
 
 
-@numba.njit(**JIT)
+@numba.njit(inline="always", **JIT)  # as _add_row
 def _row(a, k):
     """Row k of flat scratch a, as a view: a loop indexing it by j alone reads consecutive memory
     (an index k * _B + j with k unknown when compiling gets numba's wraparound for negative indices,

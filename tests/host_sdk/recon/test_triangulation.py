@@ -112,6 +112,8 @@ def test_strided_observations_are_read_in_place_with_the_same_result():
     view = wide[:, ::2]
     assert not view.flags.c_contiguous
     a, b = triangulate_many(view, CAMS, max_px=1.0), triangulate_many(obs, CAMS, max_px=1.0)
-    for f in ("points", "residual_px", "used", "residual_m", "angle_deg"):
-        assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=f != "used"), f
+    assert np.array_equal(a.used, b.used)
+    # the same arithmetic, but the vector loops' peel and remainder fall on other points (1e-13 px)
+    for f in ("points", "residual_px", "residual_m", "angle_deg"):
+        assert np.allclose(getattr(a, f), getattr(b, f), rtol=0, atol=1e-9, equal_nan=True), f
     assert not b.used[2, ::5].any() and b.used[2, 1::5].any()  # the outlying views dropped, the rest kept
