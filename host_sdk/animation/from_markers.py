@@ -25,7 +25,7 @@ from .motion import Motion
 from .skeleton import Skeleton, load_skeleton_toml
 from .solve import MarkerSet, load_markerset_toml, solve
 
-__all__ = ["Subject", "load_subject", "solve_markers", "DEFAULT_BVH_UNIT"]
+__all__ = ["Subject", "load_subject", "solve_markers", "world_to_skeleton", "DEFAULT_BVH_UNIT"]
 
 log = logging.getLogger(__name__)
 
@@ -75,13 +75,18 @@ def load_subject(markerset: str | Path, skeleton: str | Path | None = None, unit
     return Subject(sk, load_markerset_toml(markerset, sk), unit_m, notes)
 
 
-def solve_markers(markers: Markers3D, subject: Subject) -> tuple[Motion, np.ndarray]:
-    """Markers3D (F, M) in the rig's world -> (Motion of the subject's skeleton, marker RMS (F,) m)."""
-    up = subject.skeleton.up
+def world_to_skeleton(skeleton: Skeleton) -> np.ndarray | None:
+    """The turn (3, 3) from the rig's world (Z up) into the skeleton's axes: a Y-up skeleton's, or
+    None for a Z-up one; AnimationError for another up axis."""
+    up = skeleton.up
     if up not in (1, 2):
         raise AnimationError(f"skeleton up axis {'XYZ'[up]}: the solve takes a Y-up or Z-up skeleton")
-    to_skeleton = WORLD_TO_BVH if up == 1 else None
-    motion, rms = solve(subject.skeleton, subject.markerset, markers, to_skeleton)
+    return WORLD_TO_BVH if up == 1 else None
+
+
+def solve_markers(markers: Markers3D, subject: Subject) -> tuple[Motion, np.ndarray]:
+    """Markers3D (F, M) in the rig's world -> (Motion of the subject's skeleton, marker RMS (F,) m)."""
+    motion, rms = solve(subject.skeleton, subject.markerset, markers, world_to_skeleton(subject.skeleton))
     if not np.isfinite(rms).any():
         raise AnimationError(f"none of the {markers.n_frames} frames shows 3 or more of the marker set's markers: "
                              "nothing to solve; give markers labelled as the marker set names them")

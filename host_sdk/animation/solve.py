@@ -31,7 +31,7 @@ from .errors import AnimationError
 from .motion import Motion
 from .skeleton import Skeleton, read_toml
 
-__all__ = ["MarkerSet", "Z_UP_TO_Y_UP", "solve", "scale_to_static", "model_markers", "load_markerset_toml"]
+__all__ = ["MarkerSet", "SkeletonSolver", "Z_UP_TO_Y_UP", "solve", "scale_to_static", "model_markers", "load_markerset_toml"]
 
 log = logging.getLogger(__name__)
 
@@ -206,6 +206,53 @@ def _observations(markers: Markers3D, markerset: MarkerSet, to_skeleton: np.ndar
     return xyz if to_skeleton is None else xyz @ np.asarray(to_skeleton).T
 
 
+class SkeletonSolver:
+    """The per-frame solve of one subject, each frame starting from the one before: what ``solve``
+    runs over a take, and what a live loop calls once per frameset.
+
+    to_skeleton: (3, 3) turning the markers' world into the skeleton's axes (None: the same).
+    A frame with fewer than 3 markers seen keeps the previous pose (``step`` says so).
+    The caller limits BLAS to one thread around its loop (``threadpool_limits``): the per-frame
+    matrices are small and threaded BLAS only spins on them.
+    """
+
+    def __init__(self, skeleton: Skeleton, markerset: MarkerSet, to_skeleton: np.ndarray | None = None,
+                 pull: float = 1e-6, max_nfev: int = 30, jacobian: str = "analytic"):
+        if jacobian not in ("analytic", "sparse-fd"):
+            raise AnimationError(f"jacobian {jacobian!r}: use 'analytic' or 'sparse-fd'")
+        self.skeleton, self.markerset = skeleton, markerset
+        self.to_skeleton = None if to_skeleton is None else np.asarray(to_skeleton, float)
+        self.pull, self.max_nfev, self.jacobian = pull, max_nfev, jacobian
+        self.model = _Model(skeleton, markerset)
+        self.x: np.ndarray | None = None  # the last solution; None until a frame showed 3 markers
+
+    def observations(self, markers: Markers3D) -> np.ndarray:
+        """Markers3D (F, M') holding the marker set's labels -> (F, M, 3) m in the skeleton's axes."""
+        return _observations(markers, self.markerset, self.to_skeleton)
+
+    def step(self, obs: np.ndarray) -> tuple[np.ndarray, float]:
+        """One frame's observations (M, 3) m in the skeleton's axes (NaN unseen) -> (the pose x (n,),
+        marker RMS m; NaN when fewer than 3 markers were seen and the previous pose is kept)."""
+        seen = np.all(np.isfinite(obs), axis=1)
+        if seen.sum() < 3:
+            return (np.zeros(self.model.n) if self.x is None else self.x), float("nan")
+        x = self.x
+        if x is None:  # the first frame starts cold: more iterations
+            x = _frame(self.model, obs, _initial(self.model, obs), self.pull, 10 * self.max_nfev, self.jacobian)
+        self.x = x = _frame(self.model, obs, x, self.pull, self.max_nfev, self.jacobian)
+        mk, _, _ = self.model.markers(x)
+        return x, float(np.sqrt(np.mean(np.sum((mk[seen] - obs[seen]) ** 2, axis=1))))
+
+    def pose(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A pose x -> (joint positions (J, 3) m, world rotations (J, 3, 3)), in the skeleton's axes."""
+        pos, world, _ = self.model.pose(x)
+        return pos, world
+
+    def motion(self, xs: np.ndarray, frame_time: float) -> Motion:
+        """Poses (F, n) -> Motion."""
+        return _to_motion(self.model, np.asarray(xs, float).reshape(-1, self.model.n), frame_time)
+
+
 def solve(skeleton: Skeleton, markerset: MarkerSet, markers: Markers3D, to_skeleton: np.ndarray | None = None,
           pull: float = 1e-6, max_nfev: int = 30, jacobian: str = "analytic") -> tuple[Motion, np.ndarray]:
     """Markers3D (F, M) -> (Motion at the markers' rate, per-frame marker RMS residual (F,) m).
@@ -215,36 +262,17 @@ def solve(skeleton: Skeleton, markerset: MarkerSet, markers: Markers3D, to_skele
     the benchmark's peer).
     A frame with fewer than 3 markers seen keeps the previous frame's pose.
     """
-    if jacobian not in ("analytic", "sparse-fd"):
-        raise AnimationError(f"jacobian {jacobian!r}: use 'analytic' or 'sparse-fd'")
-    model = _Model(skeleton, markerset)
-    obs = _observations(markers, markerset, to_skeleton)
+    solver = SkeletonSolver(skeleton, markerset, to_skeleton, pull, max_nfev, jacobian)
+    obs = solver.observations(markers)
     F = markers.n_frames
-    xs = np.empty((F, model.n))
+    xs = np.empty((F, solver.model.n))
     rms = np.full(F, np.nan)
-    x = None
     # The per-frame matrices are small: threaded BLAS only spins on them (several times slower on
     # a busy machine), so the solve runs it on one thread.
     with threadpool_limits(limits=1, user_api="blas"):
         for f in range(F):
-            x = _solve_frame(model, obs[f], x, pull, max_nfev, xs, rms, f, jacobian)
-    return _to_motion(model, xs, 1.0 / markers.rate_hz), rms
-
-
-def _solve_frame(model: _Model, obs: np.ndarray, x: np.ndarray | None, pull: float, max_nfev: int,
-                 xs: np.ndarray, rms: np.ndarray, f: int, jacobian: str) -> np.ndarray:
-    """Solves frame f into xs[f] and rms[f] from the previous solution x; returns the new one."""
-    seen = np.all(np.isfinite(obs), axis=1)
-    if seen.sum() < 3:
-        xs[f] = np.zeros(model.n) if x is None else x
-        return x
-    if x is None:  # the first frame starts cold: more iterations
-        x = _frame(model, obs, _initial(model, obs), pull, 10 * max_nfev, jacobian)
-    x = _frame(model, obs, x, pull, max_nfev, jacobian)
-    xs[f] = x
-    mk, _, _ = model.markers(x)
-    rms[f] = float(np.sqrt(np.mean(np.sum((mk[seen] - obs[seen]) ** 2, axis=1))))
-    return x
+            xs[f], rms[f] = solver.step(obs[f])
+    return solver.motion(xs, 1.0 / markers.rate_hz), rms
 
 
 def _to_motion(model: _Model, xs: np.ndarray, frame_time: float) -> Motion:

@@ -48,6 +48,7 @@ STALL_S = 10.0
 LAG_MARGIN_S = 10.0
 LAG_FACTOR = 4.0
 OPEN_ENDED_S = 60.0
+REASONS_KEPT = 4096  # framesets whose missing cameras' reasons missing_reasons() still answers for
 
 
 def strobe_count(seconds: float, rate_hz: float) -> int:
@@ -177,6 +178,7 @@ class Capture:
         self.strobes_received = 0
         self.framesets_out = 0
         self.complete_out = 0
+        self._reasons: collections.OrderedDict[int, dict] = collections.OrderedDict()  # recent framesets' MISSING_*
         self.board_error: str | None = None
         self.interrupted = False
         self._started = False
@@ -426,6 +428,9 @@ class Capture:
             self.timing.frameset_out(e.frameset.strobe.seq, e.reasons, late)
             self.framesets_out += 1
             self.complete_out += not e.frameset.missing
+            self._reasons[e.frameset.strobe.seq] = dict(e.reasons)
+            if len(self._reasons) > REASONS_KEPT:
+                self._reasons.popitem(last=False)
             if self.take is not None:
                 self.take.write_frameset(e.frameset, reasons=e.reasons, flags=e.flags, raw=self.raw)
         if self.reconstructor is None:
@@ -473,6 +478,11 @@ class Capture:
         self._board_done = True
 
     # ------------------------------------------------------------------ status
+    def missing_reasons(self, seq: int) -> dict:
+        """camera -> MISSING_* (sync.types) of each camera the frameset of strobe seq went out
+        without ({} when complete); KeyError for a strobe not among the last REASONS_KEPT out."""
+        return self._reasons[seq]
+
     @property
     def status(self) -> dict:
         """camera -> "ok", "disconnected" or the error that ended it."""

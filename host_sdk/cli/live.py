@@ -1,10 +1,13 @@
 """`mocap-rig live`: capture with reconstruction running live, and serve the labelled 3D markers
-in the QTM RT protocol so that Qualisys clients read the rig unchanged.
+and the solved skeleton in the QTM RT protocol so that Qualisys clients read the rig unchanged.
 
-    mocap-rig live --rig RIG [--calibration CAL] [--markerset SET] [--serve 127.0.0.1:PORT] [--seconds S]
+    mocap-rig live --rig RIG [--calibration CAL] [--markerset SET] [--skeleton auto|none|FILE]
+                   [--serve 127.0.0.1:PORT] [--seconds S]
 
 Each frameset's markers (host_sdk.recon.Reconstructor inside host_sdk.capture.Capture) go to
-host_sdk.stream.RTServer, stamped with the strobe's mid-exposure time on the host clock.
+host_sdk.stream.RTServer, stamped with the strobe's mid-exposure time on the host clock, with
+the capture's 2D drop and out-of-sync rates, and (host_sdk.stream.live) the skeleton solved
+from them.
 Ctrl-C or SIGTERM ends it: the board is stopped, queued frames are sent, clients are let go.
 """
 
@@ -12,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import logging
 import signal
 import sys
@@ -38,12 +42,21 @@ def add_parser(sub) -> None:
                                                           "models, which only the simulated rig has)")
     p.add_argument("--markerset", default="plug-in-gait-39", metavar="SET",
                    help="marker set: a built-in name or a .toml file (default plug-in-gait-39)")
+    p.add_argument("--skeleton", default="auto", metavar="auto|none|FILE",
+                   help="the skeleton streamed (Skeleton component): auto, the marker set's own subject (default); "
+                        "none; or a skeleton .bvh/.toml with --skeleton-markers binding the markers to it")
+    p.add_argument("--skeleton-markers", metavar="TOML", help="with --skeleton FILE: the solve marker set "
+                                                               "([[markers]] label, segment, offset)")
     p.add_argument("--serve", default="127.0.0.1:22223", metavar="HOST:PORT",
                    help="where QTM RT clients connect (default 127.0.0.1:22223, QTM's little-endian port; "
                         "port 0: any free port, printed)")
     p.add_argument("--seconds", type=float, default=None, help="stop after this long (default: until Ctrl-C)")
     p.add_argument("--rate", type=float, default=None, help="strobe rate, Hz (default: the rig's)")
     p.add_argument("--cameras", type=int, default=None, help="simulated rig: number of cameras")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="simulated rig: inject a fault, e.g. drop:cam=2,rate=0.05 (repeatable; the 3D component's "
+                        "2D drop rate shows it)")
+    p.add_argument("--seed", type=int, default=None, help="simulated rig: seed")
     p.add_argument("--wait-clients", type=int, default=0, metavar="N",
                    help="start capturing once N clients stream (so that they get the take from its first frame)")
     p.add_argument("--queue", type=int, default=256, metavar="FRAMES",
@@ -117,6 +130,38 @@ def _cameras(rig, calibration_path: str | None):
     return [by_name[n] for n in rig.camera_names], ""
 
 
+def _live_skeleton(args, markerset):
+    """--skeleton -> host_sdk.stream.live.LiveSkeleton, or None (--skeleton none)."""
+    from host_sdk.animation.from_markers import load_subject, world_to_skeleton
+    from host_sdk.errors import MocapRigError
+    from host_sdk.stream.live import LiveSkeleton
+
+    if args.skeleton == "none":
+        if args.skeleton_markers:
+            raise UsageError("--skeleton-markers binds markers to a --skeleton FILE; drop it with --skeleton none")
+        return None
+    try:
+        if args.skeleton == "auto":
+            if args.skeleton_markers:
+                raise UsageError("--skeleton-markers needs --skeleton FILE (the skeleton it binds the markers to)")
+            subject = load_subject(args.markerset)
+        else:
+            if not args.skeleton_markers:
+                raise UsageError(f"--skeleton {args.skeleton}: give --skeleton-markers TOML binding the marker set's "
+                                 "labels to its segments, or --skeleton auto for the marker set's own subject")
+            subject = load_subject(args.skeleton_markers, args.skeleton)
+        lacking = [lab for lab in subject.markerset.labels if lab not in markerset.labels]
+        if lacking:
+            raise UsageError(f"the skeleton's markers {', '.join(lacking[:5])} are not labels of marker set "
+                             f"{args.markerset}; bind the skeleton to its labels, or give --skeleton none")
+        name = getattr(markerset, "name", None) or "subject"
+        return LiveSkeleton(str(name), subject.skeleton, subject.markerset, world_to_skeleton(subject.skeleton))
+    except UsageError:
+        raise
+    except MocapRigError as exc:
+        raise UsageError(f"--skeleton {args.skeleton}: {exc}") from None
+
+
 def run(args) -> int:
     from host_sdk.board.limits import check_strobe_timing
     from host_sdk.capture import Capture, CaptureError
@@ -124,6 +169,8 @@ def run(args) -> int:
     from host_sdk.recon import Reconstructor
     from host_sdk.recon.markerset import load_markerset
     from host_sdk.stream import RigParameters, RTServer, StreamFrame, frame_from_markers, parse_address
+    from host_sdk.stream.live import SkeletonPublisher
+    from host_sdk.stream.rates import FrameRates
     from host_sdk.track import KalmanModel, TrackParams
     from host_sdk.vision import RigDetector
 
@@ -144,14 +191,17 @@ def run(args) -> int:
             raise UsageError(f"--take {args.take} already exists; a take is never overwritten: choose another path")
     host, port = parse_address(args.serve)
     markerset = load_markerset(args.markerset)
-    params = RigParameters(list(markerset.labels), rate_hz=1.0)
+    skeleton = _live_skeleton(args, markerset)
+    params = RigParameters(list(markerset.labels), rate_hz=1.0,
+                           skeletons=() if skeleton is None else (skeleton.definition,))
     server = RTServer(params, host, port, queue_frames=args.queue).start()  # a port in use fails before the rig opens
     interrupted = False
-    cap = None
+    cap = publisher = None
     try:
         print(f"mocap-rig live: serving QTM RT protocol 1.25 on {server.address[0]}:{server.address[1]}",
               file=sys.stderr, flush=True)
-        with open_rig(_with_scene(args.rig), rate_hz=args.rate, cameras=args.cameras) as rig:
+        with open_rig(_with_scene(args.rig), rate_hz=args.rate, cameras=args.cameras, faults=args.fault,
+                      seed=args.seed) as rig:
             cams, cal_time = _cameras(rig, args.calibration)
             count = None if args.seconds is None else max(1, round(rig.rate_hz * args.seconds))
             params.rate_hz, params.cameras, params.calibration_time = rig.rate_hz, rig.camera_names, cal_time
@@ -167,14 +217,23 @@ def run(args) -> int:
                 writer = TakeWriter(args.take, rig=rig.description, cameras=rig.camera_names)
             cap = Capture(rig.board, rig.cameras, rate_hz=rig.rate_hz, count=count, take=writer, detector=detector,
                           reconstructor=LiveMarkers(recon))
+            rates = FrameRates(len(rig.camera_names), window=max(1, round(rig.rate_hz)))  # the last second
+            if skeleton is not None:
+                publisher = SkeletonPublisher(server, skeleton, rig.rate_hz)
             try:
                 with cap, _stop_on_signal(cap) as signalled:
                     for fs in cap.framesets():
                         t_us = mid_exposure_us(cap.clock, fs.strobe.t_board_us, exposure)
                         if fs.markers is None:  # reconstruction failed on it (logged): the frame goes out empty
-                            server.publish(StreamFrame(fs.strobe.seq, t_us, np.full((len(params.labels), 3), np.nan)))
+                            frame = StreamFrame(fs.strobe.seq, t_us, np.full((len(params.labels), 3), np.nan))
                         else:
-                            server.publish(frame_from_markers(fs.markers, params.labels, t_us))
+                            frame = frame_from_markers(fs.markers, params.labels, t_us)
+                        drop, unsynced = rates.add(cap.missing_reasons(fs.strobe.seq))
+                        frame = dataclasses.replace(frame, drop_rate=drop, out_of_sync_rate=unsynced)
+                        if publisher is None:
+                            server.publish(frame)
+                        else:
+                            publisher.put(frame, fs.markers)
                 interrupted = bool(signalled)
             except KeyboardInterrupt:
                 interrupted = True  # Ctrl-C or SIGTERM: the capture stopped the board on the way out
@@ -183,17 +242,26 @@ def run(args) -> int:
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        if publisher is not None:
+            publisher.close()  # every frameset put goes out before NoMoreData
         server.end()
         server.close()
     s = server.stats()
     out = {"framesets": 0 if cap is None else cap.framesets_out, "published": s["published"], "clients": s["clients"],
            "interrupted": interrupted, "take": args.take}
+    if publisher is not None:
+        out["skeleton"] = publisher.stats()
     if cap is not None:
         st = cap.stats()
         out.update(strobes=st["strobes"], complete_framesets=st["complete_framesets"], timing=st["timing"],
                    board_error=st["board_error"])
     lines = [f"streamed {out['published']} framesets of {out['framesets']}"
              + (" -- stopped by interrupt, board stopped" if interrupted else "")]
+    if publisher is not None:
+        k = out["skeleton"]
+        lines.append(f"skeleton: {k['solved']} framesets solved ({k['solve_ms_median']:.1f} ms median, "
+                     f"{k['solve_ms_p95']:.1f} ms p95 of a {k['period_ms']:.1f} ms period), {k['carried']} sent with "
+                     "the latest solved pose (the solve fell behind)")
     lines += [f"client {c['client']}: {c['sent']} frames sent, {c['dropped']} lost (read too slowly)"
               for c in s["clients"]]
     emit(out, args.json, lines)

@@ -3,13 +3,16 @@
 Every packet is a header ``size (uint32, header included), type (uint32)`` and a body. Text
 bodies (Command, XML, Error) end with a NUL. A Data packet's body is ``timestamp (int64, µs),
 frame number (uint32), component count (uint32)`` then each component as ``size (uint32,
-these 8 bytes included), type (uint32)`` and its data. The 3D components this server sends:
+these 8 bytes included), type (uint32)`` and its data. The components this server sends:
 
     3D           marker count (uint32), 2D drop rate (uint16), 2D out-of-sync rate (uint16),
-                 then per labelled marker x, y, z (float32, mm; NaN where unseen)
+                 then per labelled marker x, y, z (float32, mm; NaN where unseen). The rates are
+                 camera frames per thousand over the last second of framesets (StreamFrame's)
     3DRes        the same with a residual (float32, mm) after each z
     3DNoLabels   the same header, then per unlabelled marker x, y, z (float32, mm), id (uint32)
     3DNoLabelsRes  x, y, z, id, residual
+    Skeleton     skeleton count, then per skeleton its segments (host_sdk.stream.skeleton);
+                 Skeleton:global the same in world coordinates
 
 Pure functions over bytes and numpy arrays; the server (host_sdk.stream.server) frames them
 on its sockets.
@@ -24,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import StreamError
+from .skeleton import SegmentPoses, SkeletonDef, skeleton_component
 
 __all__ = ["PacketType", "Component", "COMPONENT_NAMES", "HEADER", "StreamFrame", "text_packet",
            "data_packet", "PacketReader"]
@@ -55,11 +59,19 @@ class Component(enum.IntEnum):
     D3_NO_LABELS = 2
     D3_RES = 9
     D3_NO_LABELS_RES = 10
+    SKELETON = 18
+    # Skeleton:global is type 18 on the wire; the bit above the type byte only tells the two apart here.
+    SKELETON_GLOBAL = 0x100 | 18
+
+    @property
+    def wire_type(self) -> int:
+        return int(self) & 0xFF
 
 
 # The names StreamFrames and GetCurrentFrame take (case-insensitive).
 COMPONENT_NAMES = {"3d": Component.D3, "3dres": Component.D3_RES, "3dnolabels": Component.D3_NO_LABELS,
-                   "3dnolabelsres": Component.D3_NO_LABELS_RES}
+                   "3dnolabelsres": Component.D3_NO_LABELS_RES, "skeleton": Component.SKELETON,
+                   "skeleton:global": Component.SKELETON_GLOBAL}
 
 
 @dataclass(frozen=True)
@@ -69,7 +81,9 @@ class StreamFrame:
     frame: the strobe number. t_us: the strobe's mid-exposure time on the host clock, µs.
     xyz: (M, 3) m of the labelled markers in the order GetParameters 3D lists them, NaN where
     unseen; residual: (M,) m or None. free_xyz: (K, 3) m unlabelled markers, free_id (K,) their
-    track ids, free_residual (K,) m or None.
+    track ids, free_residual (K,) m or None. drop_rate, out_of_sync_rate: the 3D components' 2D
+    figures, camera frames per thousand (0..1000). skeletons: (definition, poses or None when not
+    solved yet) per skeleton, in the order GetParameters Skeleton lists them.
     """
 
     frame: int
@@ -79,6 +93,9 @@ class StreamFrame:
     free_xyz: np.ndarray | None = None
     free_id: np.ndarray | None = None
     free_residual: np.ndarray | None = None
+    drop_rate: int = 0
+    out_of_sync_rate: int = 0
+    skeletons: tuple[tuple[SkeletonDef, SegmentPoses | None], ...] = ()
 
 
 def text_packet(kind: PacketType, text: str) -> bytes:
@@ -94,6 +111,9 @@ def _mm(a: np.ndarray | None, n: int) -> np.ndarray:
 
 
 def _component(kind: Component, frame: StreamFrame) -> bytes:
+    if kind in (Component.SKELETON, Component.SKELETON_GLOBAL):
+        body = skeleton_component(list(frame.skeletons), kind == Component.SKELETON_GLOBAL)
+        return _COMPONENT_HEAD.pack(_COMPONENT_HEAD.size + len(body), kind.wire_type) + body
     labelled = kind in (Component.D3, Component.D3_RES)
     with_res = kind in (Component.D3_RES, Component.D3_NO_LABELS_RES)
     if labelled:
@@ -115,10 +135,12 @@ def _component(kind: Component, frame: StreamFrame) -> bytes:
         rec["id"] = np.zeros(n, np.uint32) if frame.free_id is None else np.asarray(frame.free_id, np.uint32)
     if with_res:
         rec["res"] = _mm(res, n)
-    # 2D drop and out-of-sync rates: this rig drops no frame silently (a missing camera is
-    # reported per frameset by the capture), so both are 0 here.
-    body = _3D_HEAD.pack(n, 0, 0) + rec.tobytes()
+    body = _3D_HEAD.pack(n, _rate(frame.drop_rate), _rate(frame.out_of_sync_rate)) + rec.tobytes()
     return _COMPONENT_HEAD.pack(_COMPONENT_HEAD.size + len(body), int(kind)) + body
+
+
+def _rate(per_mille: int) -> int:
+    return int(min(1000, max(0, per_mille)))
 
 
 def data_packet(frame: StreamFrame, components: tuple[Component, ...]) -> bytes:

@@ -2,8 +2,9 @@
 
     xml = parameters_xml(["3d"], RigParameters(labels=[...], rate_hz=120, cameras=["cam0", ...]))
 
-Root ``QTM_Parameters_Ver_1.25``; ``General`` (frequency, capture time, the cameras) and
-``The_3D`` (axis upwards, calibration time, the labels). Only what the rig knows is filled in.
+Root ``QTM_Parameters_Ver_1.25``; ``General`` (frequency, capture time, the cameras),
+``The_3D`` (axis upwards, calibration time, the labels) and ``Skeletons`` (host_sdk.stream.skeleton;
+``Skeleton:global`` gives the rest pose in the world). Only what the rig knows is filled in.
 """
 
 from __future__ import annotations
@@ -13,25 +14,28 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 from .errors import StreamError
+from .skeleton import SkeletonDef, skeletons_xml
 
 __all__ = ["RigParameters", "parameters_xml", "PARAMETER_GROUPS", "PROTOCOL_VERSION"]
 
 PROTOCOL_VERSION = "1.25"
 # The groups GetParameters answers; any other named by the protocol gets an Error packet.
-PARAMETER_GROUPS = ("all", "general", "3d")
+PARAMETER_GROUPS = ("all", "general", "3d", "skeleton", "skeleton:global")
 
 
 @dataclass
 class RigParameters:
     """labels: the labelled markers, in the order of the 3D component. rate_hz: the strobe rate.
     capture_s: the take's planned length (None: until stopped). cameras: camera names.
-    calibration_time: when the calibration was made (ISO text) or ''."""
+    calibration_time: when the calibration was made (ISO text) or ''. skeletons: the skeletons
+    streamed (none: GetParameters Skeleton lists none)."""
 
     labels: Sequence[str]
     rate_hz: float
     capture_s: float | None = None
     cameras: Sequence[str] = field(default_factory=list)
     calibration_time: str = ""
+    skeletons: Sequence[SkeletonDef] = ()
 
 
 def _text(parent: ET.Element, tag: str, value) -> ET.Element:
@@ -79,4 +83,6 @@ def parameters_xml(groups: Sequence[str], p: RigParameters) -> str:
         _general(root, p)
     if "all" in want or "3d" in want:
         _the_3d(root, p)
+    if "all" in want or "skeleton" in want or "skeleton:global" in want:
+        skeletons_xml(root, list(p.skeletons), global_="skeleton:global" in want)
     return '<?xml version="1.0" encoding="utf-8"?>\n' + ET.tostring(root, encoding="unicode")

@@ -14,9 +14,9 @@ captures loses its oldest queued frames, counted per client (``stats()``, with t
 still queued when it hangs up), and never holds up ``publish`` or another client.
 
 Commands (case-insensitive): ``Version 1.25``, ``QTMVersion``, ``ByteOrder``, ``GetParameters
-All|General|3D``, ``StreamFrames AllFrames|Frequency:N|FrequencyDivisor:N <components>``,
+All|General|3D|Skeleton[:global]``, ``StreamFrames AllFrames|Frequency:N|FrequencyDivisor:N <components>``,
 ``StreamFrames Stop``, ``GetCurrentFrame <components>``; components 3D, 3DRes, 3DNoLabels,
-3DNoLabelsRes. Anything else is answered with an Error packet saying what this server does.
+3DNoLabelsRes, Skeleton, Skeleton:global. Anything else is answered with an Error packet saying what this server does.
 """
 
 from __future__ import annotations
@@ -222,12 +222,12 @@ class _Client:
 
     def _components(self, words: list[str]) -> tuple[Component, ...] | None:
         if not words:
-            self._error("no component named; give 3D, 3DRes, 3DNoLabels or 3DNoLabelsRes")
+            self._error("no component named; give 3D, 3DRes, 3DNoLabels, 3DNoLabelsRes, Skeleton or Skeleton:global")
             return None
         bad = [w for w in words if w.lower() not in COMPONENT_NAMES]
         if bad:
-            self._error(f"component {' '.join(bad)} not supported; this rig streams 3D, 3DRes, 3DNoLabels "
-                        "and 3DNoLabelsRes")
+            self._error(f"component {' '.join(bad)} not supported; this rig streams 3D, 3DRes, 3DNoLabels, "
+                        "3DNoLabelsRes, Skeleton and Skeleton:global")
             return None
         return tuple(COMPONENT_NAMES[w.lower()] for w in words)
 

@@ -41,6 +41,14 @@ def _start(*args: str) -> tuple[subprocess.Popen, int]:
     return proc, int(m.group(1))
 
 
+def world_calibration(tmp_path, cameras: int):
+    """The simulated rig's calibration in the world (its true intrinsics and poses), written as a user would."""
+    cal = tmp_path / "world.toml"
+    subprocess.run([*CLI, "sim", "intrinsics", "--rig", f"sim:cameras={cameras}", "--poses", "--out", str(cal)],
+                   check=True, capture_output=True, timeout=60)
+    return cal
+
+
 # 180 frames (6 s) of queue per client: a reader held up for a few seconds by a busy machine loses
 # nothing, while the stalled client, which takes 300 frames minus what its buffers hold, must lose some.
 
@@ -93,9 +101,7 @@ def _reprocess(take_path, calibration_path) -> dict:
 
 def test_live_sim_stream_read_by_qtm_rt_two_clients_and_a_stalled_one(tmp_path):
     frames = round(RATE * SECONDS)
-    cal = tmp_path / "world.toml"
-    subprocess.run([*CLI, "sim", "intrinsics", "--rig", f"sim:cameras={CAMERAS}", "--poses", "--out", str(cal)],
-                   check=True, capture_output=True, timeout=60)
+    cal = world_calibration(tmp_path, CAMERAS)
     take = tmp_path / "live.take"
     t_start_us = time.monotonic_ns() / 1e3
     proc, port = _start("--rig", "sim", "--cameras", str(CAMERAS), "--rate", str(RATE), "--seconds", str(SECONDS),
