@@ -1,12 +1,14 @@
-"""The live stream: labelled 3D markers per frameset in the QTM RT protocol (version 1.25).
+"""The live stream: labelled 3D markers and skeletons per frameset in the QTM RT protocol (version 1.25).
 
     from host_sdk.stream import RTServer, RigParameters, frame_from_markers
 
     with RTServer(RigParameters(labels, rate_hz=120), "127.0.0.1", 22223) as server:
         server.publish(frame_from_markers(fs.markers, labels, t_us))
 
-``packets`` encodes the protocol's packets, ``params`` the GetParameters XML, ``server`` serves
-the clients (``mocap-rig live`` is the command that runs it beside a capture).
+``packets`` encodes the protocol's packets, ``params`` the GetParameters XML, ``skeleton`` the
+Skeleton component and parameters, ``rates`` the 2D drop and out-of-sync rates, ``server`` serves
+the clients, ``live`` solves the skeleton beside a capture (``mocap-rig live`` is the command
+that runs them all).
 """
 
 from __future__ import annotations
@@ -20,10 +22,12 @@ from host_sdk.markers import Markers3D
 from .errors import StreamError
 from .packets import Component, StreamFrame
 from .params import PROTOCOL_VERSION, RigParameters
+from .rates import FrameRates
 from .server import DEFAULT_PORT, RTServer, parse_address
+from .skeleton import SegmentPoses, SkeletonDef
 
 __all__ = ["RTServer", "RigParameters", "StreamFrame", "StreamError", "Component", "frame_from_markers",
-           "parse_address", "DEFAULT_PORT", "PROTOCOL_VERSION"]
+           "parse_address", "DEFAULT_PORT", "PROTOCOL_VERSION", "FrameRates", "SegmentPoses", "SkeletonDef"]
 
 
 def frame_from_markers(markers: Markers3D, labels: Sequence[str], t_us: int, row: int = 0) -> StreamFrame:

@@ -13,6 +13,7 @@ import json
 import xml.etree.ElementTree as ET
 
 import numpy as np
+import pytest
 import qtm_rt
 from qtm_rt.packet import QRTPacket
 from scipy.spatial.transform import Rotation
@@ -28,7 +29,7 @@ from host_sdk.stream.rates import FrameRates
 from hw_mocks.scene import Scene
 from sync.types import MISSING_DROPPED, MISSING_TIMEOUT, MISSING_UNSYNCED
 
-from test_live_cli import EXPOSURE_S, _start, world_calibration
+from test_live_cli import CLI, EXPOSURE_S, _start, world_calibration
 
 # 4 cameras label the walk's markers well from 60 Hz (at 30 Hz too few are labelled to solve).
 RATE, SECONDS, CAMERAS, DROP = 60.0, 6.0, 4, 0.05
@@ -245,3 +246,19 @@ def test_live_streams_the_solved_skeleton_and_the_real_drop_rate(tmp_path):
     # reconstruction put a label on the wrong marker (the offline solve of the same markers errs
     # alike, above), not the solve's.
     assert np.median(err[~carried]) < 5.0 and np.mean(err[~carried] < 10.0) > 0.6
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--skeleton", "walker.bvh"], "give --skeleton-markers TOML"),
+    (["--skeleton-markers", "bind.toml"], "--skeleton-markers needs --skeleton FILE"),
+    (["--skeleton", "none", "--skeleton-markers", "bind.toml"], "drop it with --skeleton none"),
+    (["--skeleton", "missing.bvh", "--skeleton-markers", "missing.toml"], "missing.bvh"),
+])
+def test_a_bad_skeleton_option_is_one_line(args, message):
+    import subprocess
+
+    r = subprocess.run([*CLI, "live", "--rig", "sim", "--serve", "127.0.0.1:0", *args], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 1
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
