@@ -262,3 +262,40 @@ def test_a_bad_skeleton_option_is_one_line(args, message):
     assert r.returncode == 1
     assert message in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_free_running_camera_is_the_out_of_sync_rate():
+    """One camera of 3 ignores the trigger: a third of the camera frames follow no strobe."""
+    rate, seconds = 30.0, 4.0
+    frames = round(rate * seconds)
+    proc, port = _start("--rig", "sim", "--cameras", "3", "--rate", str(rate), "--seconds", str(seconds),
+                        "--skeleton", "none", "--wait-clients", "1", "--fault", "freerun:cam=1,hz=23", "--json")
+
+    async def read() -> list:
+        for _ in range(100):
+            conn = await qtm_rt.connect("127.0.0.1", port=port, version="1.25", timeout=10)
+            if conn is not None:
+                break
+            await asyncio.sleep(0.1)
+        got, done = [], asyncio.get_running_loop().create_future()
+
+        def on_packet(p):
+            info, _ = p.get_3d_markers()
+            got.append((info.drop_rate, info.out_of_sync_rate))
+            if p.framenumber >= frames - 1 and not done.done():
+                done.set_result(None)
+
+        await conn.stream_frames(frames="allframes", components=["3d"], on_packet=on_packet)
+        await asyncio.wait_for(done, 120)
+        conn.disconnect()
+        return got
+
+    try:
+        got = asyncio.run(read())
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert len(got) == frames
+    assert got[-round(rate):] == [(0, 333)] * round(rate)  # the last second: 1 of 3 cameras, none lost
