@@ -5,20 +5,20 @@ Pure integer arithmetic, so it runs unchanged on CPython and on MicroPython
 in whole system clock cycles: the state machines run with the integer clock
 divider 1, never a fractional divider, whose jitter would smear the edges.
 
-One state machine drives one strobe line. Words it pulls from its TX FIFO, in
-order: D (delay count), L (low count), N (strobes - 1, count mode), H (high
-count). The program, with the cycles each part takes::
+One state machine drives one strobe line. Words it is loaded with, in
+order (by the CPU before it runs, see Strober.prepare): D (delay count), L (low
+count), N (strobes - 1, count mode), H (high count). The program, with the
+cycles each part takes::
 
-    pull; mov x, osr          X = D
-    pull; mov isr, osr        ISR = L, reloaded every period
-    pull; mov y, osr          Y = N
-    pull                      OSR = H, reloaded every period
+    (loaded: X = D, ISR = L, Y = N, OSR = H)
     wait 1 pin 0              SYNC pin: all state machines leave on one cycle
   delay:
     jmp x-- delay             D + 1        (only once, before the first edge)
-  period:                     --- high phase: H + 4 cycles
+  period:                     --- high phase: H + 6 cycles
     set pins, 1               1            the rising edge
-    irq rel(0)                1            the CPU timestamps this edge
+    mov x, isr                1
+    push noblock              1            the edge's word: DMA timestamps it
+    mov isr, x                1            (push cleared ISR: L back)
     mov x, osr                1
   high:
     jmp x-- high              H + 1
@@ -29,21 +29,23 @@ count). The program, with the cycles each part takes::
     jmp x-- low               L + 1
     jmp pin again             1            taken in continuous mode (jmp pin = SYNC, high)
     jmp y-- period            1            count mode (jmp pin = own line, low): next period
-    push noblock                           N + 1 strobes done: tells the CPU
+    irq rel(0)                             N + 1 strobes done: tells the CPU
   done:
     jmp done
   again:
     nop                       1            continuous mode; wraps to period
 
-So a period is H + L + 9 cycles whichever mode, and the edges of lines with
+So a period is H + L + 11 cycles whichever mode, and the edges of lines with
 different delays keep the same phase for ever. The delay loop's fixed cycle
 is common to every line, so line c's rising edge comes D_c cycles after the
 line with D = 0. In count mode the jmp pin reads the line's own output, driven
 low L + 3 cycles before it reads; L >= 3 tolerates up to 6 cycles from output
-to input (the input synchroniser takes 2), hence the minimum low phase.
+to input (the input synchroniser takes 2), hence the minimum low phase. The
+push comes 2 cycles after the edge, and the timestamp DMA (firmware/pio.py)
+copies the µs timer a few cycles after that.
 """
 
-HIGH_OVERHEAD = 4  # cycles of the high phase outside its loop count H
+HIGH_OVERHEAD = 6  # cycles of the high phase outside its loop count H
 LOW_OVERHEAD = 5  # cycles of the low phase outside its loop count L
 PERIOD_OVERHEAD = HIGH_OVERHEAD + LOW_OVERHEAD
 MIN_LOW_COUNT = 3  # see the module docstring: count mode reads the line back

@@ -60,10 +60,10 @@ import leds
 import pio
 import transport
 
-# MicroPython releases: the timecode panel needs rp2.DMA, which came with 1.22.0
-# (ports/rp2/rp2_dma.c); older boards strobe, and a CONFIGURE asking for timecode is NACKed
+# MicroPython releases: the strobe timestamps (pio.py) and the timecode panel need rp2.DMA,
+# which came with 1.22.0 (ports/rp2/rp2_dma.c); on an older board every CONFIGURE is NACKed
 # with both versions named. BOOTSEL as the way out of serve() needs 1.20 (rp2.bootsel_button).
-TIMECODE_MIN_VERSION = (1, 22, 0)
+DMA_MIN_VERSION = (1, 22, 0)
 
 SPIN_US = 2000  # busy-wait this close to a scheduled start, for a start within a few µs
 OUT_BACKLOG = 1024  # take the core's output only while less than this waits for USB
@@ -102,6 +102,10 @@ def check(cfg, channels):
 
     Refusing here NACKs the CONFIGURE; a START already ACKed can no longer be refused.
     """
+    if not hasattr(rp2, "DMA"):
+        return ("strobe timestamps need MicroPython %d.%d.%d or later (rp2.DMA); this board runs %s: "
+                "flash a newer MicroPython (firmware/README.md)"
+                % (DMA_MIN_VERSION + (".".join(str(v) for v in sys.implementation.version[:3]),)))
     hz = machine.freq()
     try:
         pio_timing.plan(hz, cfg["period_ns"], cfg["pulse_ns"], cfg["delays_ns"][:channels])
@@ -111,10 +115,6 @@ def check(cfg, channels):
         return "timecode %d is neither off (0) nor on (1)" % cfg["timecode"]
     if not cfg["timecode"]:
         return None
-    if not hasattr(rp2, "DMA"):
-        return ("timecode needs MicroPython %d.%d.%d or later (rp2.DMA); this board runs %s: "
-                "flash a newer MicroPython, or configure timecode 0"
-                % (TIMECODE_MIN_VERSION + (".".join(str(v) for v in sys.implementation.version[:3]),)))
     if panel_state_machines(cfg["channel_mask"]) is None:
         return ("timecode needs the state machines of two disabled channels: enable at most %d "
                 "channels, not %d" % (N_STATE_MACHINES - 2, bin(cfg["channel_mask"]).count("1")))
@@ -205,7 +205,7 @@ def finish(run, strober, panel, now_us):
 
 def collect_edges(run, core, strober, ext, panel):
     """Edge timestamps -> core.strobe; edges without one -> core.overrun."""
-    done = run.count and strober.done()  # before draining: the last IRQ precedes it
+    done = run.count and strober.done()  # before draining: the last edge's stamp precedes it
     while True:
         raw = strober.pop()
         if raw < 0:

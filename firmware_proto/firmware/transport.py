@@ -21,6 +21,7 @@ import sys
 import micropython
 
 READ_MAX = 512  # bytes taken from the host per read() call
+PACKET = 64  # a full-speed bulk packet: the most one write sends at once
 
 
 class CdcTransport:
@@ -35,7 +36,6 @@ class CdcTransport:
         self._tx = select.poll()
         self._tx.register(sys.stdout, select.POLLOUT)
         self._pending = b""
-        self._one = bytearray(1)
 
     def read(self):
         """What the host has sent so far, without waiting (b"" if nothing)."""
@@ -57,25 +57,25 @@ class CdcTransport:
         return len(self._pending)
 
     def flush(self, budget=256):
-        """Send up to budget queued bytes, never waiting for the host.
+        """Send up to budget queued bytes, a USB packet's worth (64 bytes) per write.
 
-        POLLOUT says only that one byte is free in the CDC transmit FIFO, and a longer write
-        waits for the rest, up to MICROPY_HW_USB_CDC_TX_TIMEOUT (500 ms) without progress,
-        when the host holds the port open but does not read (shared/tinyusb/mp_usbd_cdc.c).
-        So one byte per POLLOUT: the loop never stalls and the edge ring never overflows.
-        The price: each byte may go out as a USB packet of its own (on the emulated board every
-        one does), and at 2 kHz the STROBES stream (8.5 kB/s) then takes most of the loop.
-        Writing 64 bytes per POLLOUT cut the emulated 2 kHz run's lost strobes from 4114 to 247
-        in 6 s but stalls the loop for a host that holds the port and stops reading
-        (tests/firmware_proto/test_firmware_boot.py), so it is not done."""
+        Each write is one call into the CDC driver, which puts the bytes in its transmit FIFO
+        and starts a USB packet at once (shared/tinyusb/mp_usbd_cdc.c, tud_cdc_write_flush):
+        written a byte per call, as this once did, every byte went out as a packet of its own,
+        and at 2 kHz the STROBES stream (8.5 kB/s) took most of the loop in USB interrupts and
+        calls. POLLOUT says only that one byte of the FIFO is free, and a write longer than
+        what is free waits for the host, up to MICROPY_HW_USB_CDC_TX_TIMEOUT (500 ms) without
+        progress; so a host that holds the port open but stops reading stalls this loop for
+        as long as it does not read (at most that), never more. The strobe timestamps do not
+        depend on the loop (pio.py's DMA ring keeps pio.STAMP_RING of them), so that costs
+        no edge: only the queue of strobes for such a host fills."""
         pending = self._pending
-        one = self._one
         sent = 0
         while sent < len(pending) and sent < budget and self._tx.poll(0):
-            one[0] = pending[sent]
-            if not self._out.write(one):
+            n = self._out.write(pending[sent:sent + min(PACKET, budget - sent)])
+            if not n:
                 break
-            sent += 1
+            sent += n
         if sent:
             self._pending = pending[sent:]
         return sent

@@ -95,6 +95,17 @@ loadUF2(mcu, readFileSync(opts.image));
 
 let cycle = 0; // system clock cycles since reset: the CPU's next instruction starts here
 let cpuActing = false; // inside a CPU instruction (its pin writes happen at `cycle`)
+// rp2040js's clock (the timer, DMA transfers, USB and every other alarm) is ticked to each cycle
+// the PIO steps, before it steps, so that what the PIO sets off (a push pacing a DMA channel that
+// copies the timer) sees the time of that cycle, as on the chip; ticked only after each CPU
+// instruction or WFE span, a DMA read of the timer at an edge would read the span's start or end.
+let clockCycle = 0;
+function clockTo(c) {
+  if (c > clockCycle) {
+    clock.tick((c - clockCycle) * CYCLE_NS);
+    clockCycle = c;
+  }
+}
 function edgeCycle() {
   return cpuActing ? cycle : pioNow;
 }
@@ -217,6 +228,7 @@ function stepMachine(e) {
 function advancePio(from, until, untilCpuWakes) {
   while (nextDue < until) {
     pioNow = Math.max(nextDue, from);
+    clockTo(pioNow);
     for (const e of active) if (e.due <= pioNow) stepMachine(e);
     recomputeNextDue();
     if (untilCpuWakes && !core.waiting) return pioNow + 1;
@@ -287,7 +299,16 @@ mcu.usbCtrl.onEndpointRead = (endpoint, size) => {
   }
 };
 cdc.onDeviceConnected = () => status({ event: 'enumerated', cycle });
-cdc.onSerialData = (buffer) => process.stdout.write(Buffer.from(buffer));
+// The board's bytes go out once a batch: one pipe write per USB packet (one per byte, when the
+// firmware wrote byte by byte) cost the emulator more wall-clock time than the board's CPU.
+let serialOut = [];
+cdc.onSerialData = (buffer) => serialOut.push(Buffer.from(buffer));
+function flushSerial() {
+  if (serialOut.length) {
+    process.stdout.write(Buffer.concat(serialOut));
+    serialOut = [];
+  }
+}
 
 process.stdin.on('data', (chunk) => {
   hostBytes.push(chunk);
@@ -304,18 +325,19 @@ function runBatch() {
       // WFE/WFI: nothing for the CPU until an alarm (timer, USB) or a PIO interrupt.
       const n = Math.max(1, Math.ceil(clock.nanosToNextAlarm / CYCLE_NS));
       const reached = advancePio(cycle, cycle + n, true);
-      clock.tick((reached - cycle) * CYCLE_NS);
       cycle = reached;
+      clockTo(cycle);
     } else {
       cpuActing = true;
       const n = core.executeInstruction();
       cpuActing = false;
       if (nextDue < cycle + n) advancePio(cycle, cycle + n, false);
       cycle += n;
-      clock.tick(n * CYCLE_NS);
+      clockTo(cycle);
     }
   }
   flushEdges();
+  flushSerial();
   if (stopped) return;
   const wallNs = Number(process.hrtime.bigint() - started);
   const ahead = cycle * CYCLE_NS - wallNs;
@@ -327,6 +349,7 @@ function finish(reason) {
   if (stopped) return;
   stopped = true;
   flushEdges();
+  flushSerial();
   if (edgesFd !== null) closeSync(edgesFd);
   const wall = Number(process.hrtime.bigint() - started) / 1e9;
   status({ event: 'stopped', reason, cycle, board_s: cycle / SYS_HZ, wall_s: wall });

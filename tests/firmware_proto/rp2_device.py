@@ -18,9 +18,12 @@ What is modelled is what the firmware depends on, as MicroPython's rp2 port does
   which runs Python's exec() on it: counted in ``encodes``.
 - time: one simulated µs clock; every call into a model costs CALL_US.
 
-Strobe edges: while SYNC is high, the reference state machine's hard IRQ handler runs every
-``edge_period_us`` (the run's period as the test configures it), and the count run's state
-machines report done (rx_fifo) a period after their last edge, as pio.strobe pushes after the
+Strobe edges: while SYNC is high, an edge comes every ``edge_period_us`` (the run's period as
+the test configures it): every active line rises, and a DMA channel paced by a state
+machine's RX DREQ (pio.strobe pushes at each edge) has its CHAIN_TO channel copy the µs timer
+(TIMERAWL) to that channel's write address, which advances and wraps in its ring, as the
+RP2040's DMA does. The count run's state machines set their IRQ flag (read through
+machine.mem32, PIO IRQ register) a period after their last edge, as pio.strobe does after the
 last low phase; each line's level is logged so a test can see a pulse cut short.
 """
 
@@ -40,6 +43,9 @@ RX_RING = 512
 TX_TIMEOUT_MS = 500  # MICROPY_HW_USB_CDC_TX_TIMEOUT (ports/rp2/mphalport.h)
 SYNC_GPIO = 10  # main.SYNC_PIN: the state machines leave their wait when the CPU raises it
 USB_BYTES_PER_MS = 1000  # what a reading host takes per USB frame (far above our rates)
+TIMERAWL = 0x40054028
+PIO_IRQ = (0x50200030, 0x50300030)
+PIO_RX_DREQS = (4, 5, 6, 7, 12, 13, 14, 15)
 
 
 class Halt(BaseException):
@@ -80,6 +86,8 @@ class Rp2Device:
         self.bootsel = lambda dev: False
         self.files = {}
         self.modules = {}
+        self.dmas = []  # every rp2.DMA made
+        self.stamps = 0  # edges the timestamp DMA wrote
 
     # ------------------------------------------------------------ the host side
 
@@ -176,17 +184,17 @@ class Rp2Device:
         k = self.edges_fired
         self.edges_fired += 1
         pulse_us = self.pulse_us
+        self.lines_update()  # the last pulse fell first, though both come at this step
         for sm in self.sms.values():
             if sm.active_ and sm.pin is not None:
                 self.set_level(sm.pin, 1)
                 sm.pulse_end = self.us + pulse_us
-        ref = [sm for sm in self.sms.values() if sm.handler is not None]
-        if ref:
-            self.in_irq = True
-            try:
-                ref[0].handler(ref[0])
-            finally:
-                self.in_irq = False
+        for dma in self.dmas:
+            if dma.enabled and dma.ctrl.get("treq_sel") in PIO_RX_DREQS:
+                chained = [d for d in self.dmas if d.enabled and d.channel == dma.ctrl.get("chain_to")]
+                for d in chained:
+                    d.transfer(self.us % (1 << 32))
+                    self.stamps += 1
         if self.count and self.edges_fired >= self.count:
             self.next_edge = None
             for sm in self.sms.values():
@@ -363,7 +371,18 @@ def fake_modules(dev):
     ma.Pin = Pin
     ma.freq = lambda: 125_000_000
     ma.unique_id = lambda: b"\xe6\x61\x38\x52\x83\x2c\x4b\x29"
-    ma.mem32 = {}
+    class Mem32(dict):
+        """RAM as words; the PIO IRQ registers read the count run's done flags."""
+
+        def __getitem__(self, addr):
+            dev.step()
+            if addr in PIO_IRQ:
+                block = PIO_IRQ.index(addr)
+                return sum(1 << (sm.id % 4) for sm in dev.sms.values()
+                           if sm.id // 4 == block and sm.done_at is not None and dev.us >= sm.done_at)
+            return self.get(addr, 0)
+
+    ma.mem32 = Mem32()
 
     # ---- rp2
     r = M("rp2")
@@ -423,13 +442,6 @@ def fake_modules(dev):
                 self.active_ = bool(v)
             return self.active_
 
-        def irq(self, handler=None, trigger=0, hard=False):
-            dev.step()
-            self.handler = handler
-
-        def rx_fifo(self):
-            dev.step()
-            return 1 if self.done_at is not None and dev.us >= self.done_at else 0
 
     r.PIO = PIO
     r.asm_pio = asm_pio
@@ -438,21 +450,43 @@ def fake_modules(dev):
     r.bootsel_button = lambda: bool(dev.step() or dev.bootsel(dev))
     if dev.has_dma:
         class DMA:
+            """A channel: config() keeps its settings; pack_ctrl gives them back as a dict."""
+
             def __init__(self):
                 dev.step()
+                self.channel = len(dev.dmas)
                 self.count = 0xFFFFFFFF
+                self.read = self.write = 0
+                self.ctrl = {}
+                self.enabled = False
+                dev.dmas.append(self)
 
             def pack_ctrl(self, **kw):
-                return 0
+                return dict(kw)
 
-            def config(self, **kw):
+            def config(self, read=None, write=None, count=None, ctrl=None, trigger=False):
                 dev.step()
+                self.read = read if isinstance(read, int) or read is None else uc.addressof(read)
+                self.write = write if isinstance(write, int) or write is None else uc.addressof(write)
+                self.ctrl = ctrl or {}
+                self.enabled = True
+                self._base = self.write
+
+            def transfer(self, value):
+                """One word from read (the timer) to write; the write address advances in its ring."""
+                assert self.read == TIMERAWL, hex(self.read)
+                ma.mem32[self.write] = value
+                size = 1 << self.ctrl.get("ring_size", 0) if self.ctrl.get("ring_sel") else 0
+                nxt = self.write + 4
+                self.write = (self.write & ~(size - 1)) | (nxt & (size - 1)) if size else nxt
 
             def active(self, v=None):
-                return False
+                if v is not None:
+                    self.enabled = bool(v)
+                return self.enabled
 
             def close(self):
-                pass
+                self.enabled = False
 
         r.DMA = DMA
 
@@ -509,7 +543,15 @@ def fake_modules(dev):
     se.poll = _Poll
 
     uc = M("uctypes")
-    uc.addressof = lambda obj: 0x20010000 + (id(obj) & 0xFFF0)
+    placed = {}  # id(obj) -> (obj, address): each buffer its own RAM, as the heap gives it
+
+    def addressof(obj):
+        if id(obj) not in placed:
+            end = max([a + len(o) for o, a in placed.values()], default=0x20010004)
+            placed[id(obj)] = (obj, end + 4)
+        return placed[id(obj)][1]
+
+    uc.addressof = addressof
 
     return {"micropython": mp, "time": tm, "machine": ma, "rp2": r, "sys": sy, "select": se,
             "uctypes": uc, "binascii": binascii, "array": importlib.import_module("array")}

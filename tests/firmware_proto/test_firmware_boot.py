@@ -121,23 +121,26 @@ def test_a_count_run_s_last_pulse_is_as_long_as_the_others():
     assert [seq for seq, _ in strobes] == [0, 1, 2, 3, 4]
 
 
-def test_timecode_on_a_micropython_without_rp2_dma_is_refused_not_a_crash():
+def test_a_micropython_without_rp2_dma_refuses_every_configure_and_keeps_serving():
+    # The strobe timestamps are DMA's (pio.py): without rp2.DMA (before 1.22) no run can start.
     dev = Rp2Device(has_dma=False, version=(1, 21, 0))
     t_end = session(dev, T0, configure(2, timecode=1), P.make("START", 3, at_us=0),
-                    configure(4, timecode=0), P.make("START", 5, at_us=0), P.make("STOP", 6))
+                    configure(4, timecode=0), P.make("START", 5, at_us=0), P.make("PING", 6, host_time=1))
     dev.bootsel = lambda d: d.us > t_end + 300_000
     dev.boot()
     assert dev.files == {}  # no /crash.txt
     by_req = {m.req: m for m in replies(dev) if m.req}
-    assert by_req[2].name == "NACK" and by_req[2].code == P.ERR_BAD_VALUE
-    assert b"MicroPython 1.22.0 or later" in by_req[2].reason and b"runs 1.21.0" in by_req[2].reason
-    assert by_req[3].name == "NACK" and by_req[3].code == P.ERR_NOT_CONFIGURED
-    assert [by_req[r].name for r in (4, 5, 6)] == ["ACK", "ACK", "ACK"]  # strobes still run
-    assert rises(dev, 2)
+    for req in (2, 4):
+        assert by_req[req].name == "NACK" and by_req[req].code == P.ERR_BAD_VALUE
+        assert b"MicroPython 1.22.0 or later" in by_req[req].reason and b"runs 1.21.0" in by_req[req].reason
+    for req in (3, 5):
+        assert by_req[req].name == "NACK" and by_req[req].code == P.ERR_NOT_CONFIGURED
+    assert by_req[6].name == "PONG" and rises(dev, 2) == []
 
 
-def test_a_host_that_stops_reading_does_not_stall_the_loop_or_lose_edges():
-    # The host keeps the port open (DTR) but reads nothing for 300 ms: the CDC FIFO fills.
+def test_a_host_that_stops_reading_loses_no_edge_and_gets_every_strobe_at_its_edge_s_time():
+    # The host keeps the port open (DTR) but reads nothing for 300 ms: the CDC FIFO fills, and
+    # a write waits for room (transport.py) while the DMA ring keeps stamping the edges.
     dev = Rp2Device()
     dev.edge_period_us, dev.pulse_us = 1000, 200
     t_start = session(dev, T0, configure(2, pulse_ns=200_000), P.make("START", 3, at_us=0))
@@ -160,6 +163,7 @@ def test_a_host_that_stops_reading_does_not_stall_the_loop_or_lose_edges():
     strobes = [s for m in replies(dev) if m.name == "STROBES" for s in P.strobe_list(m)]
     assert len(strobes) == status.strobes == len(rises(dev, 2)) > 550
     assert [seq for seq, _ in strobes] == list(range(len(strobes)))
+    assert [t for _, t in strobes] == rises(dev, 2)  # the stamps are the edges' µs
 
 
 def test_the_led_is_written_on_a_change_only_and_no_pio_text_is_assembled_in_a_run():

@@ -67,8 +67,8 @@ def test_the_check_finds_a_call_the_board_does_not_have(tmp_path, monkeypatch):
     # The same files with one wrong keyword and one wrong method: the check must say so.
     pio = board_files(tmp_path) / "pio.py"
     text = pio.read_text()
-    assert "sm.active(1)" in text and "hard=True)" in text
-    pio.write_text(text.replace("sm.active(1)", "sm.activate(1)").replace("hard=True)", "hard=True, rising=1)"))
+    assert "sm.active(1)" in text and "trigger=True," in text
+    pio.write_text(text.replace("sm.active(1)", "sm.activate(1)").replace("trigger=True,", "trigger=True, rising=1,"))
     out, status = check("rpi-pico", tmp_path, monkeypatch)
     assert status == 1
     assert '"StateMachine" has no attribute "activate"' in out

@@ -3,6 +3,7 @@ budget checked against the program in firmware/pio.py (lifted from its source: i
 imports rp2 and machine). main.py's edge bookkeeping is in test_firmware_main.py."""
 
 import ast
+import re
 from fractions import Fraction
 from pathlib import Path
 
@@ -16,15 +17,15 @@ F125 = 125_000_000  # RP2040 default: 8 ns per cycle
 
 def test_program_overhead_constants():
     # The cycle budget documented in the module docstring.
-    assert T.HIGH_OVERHEAD == 4 and T.LOW_OVERHEAD == 5 and T.PERIOD_OVERHEAD == 9
-    assert T.MIN_HIGH_CYCLES == 4 and T.MIN_LOW_CYCLES == 8
+    assert T.HIGH_OVERHEAD == 6 and T.LOW_OVERHEAD == 5 and T.PERIOD_OVERHEAD == 11
+    assert T.MIN_HIGH_CYCLES == 6 and T.MIN_LOW_CYCLES == 8
 
 
 def test_1khz_100us_at_125mhz():
     t = T.plan(F125, 1_000_000, 100_000)
     assert (t.period_cycles, t.high_cycles, t.low_cycles) == (125_000, 12_500, 112_500)
-    # H + 4 high cycles, L + 5 low cycles.
-    assert (t.high_count, t.low_count) == (12_496, 112_495)
+    # H + 6 high cycles, L + 5 low cycles.
+    assert (t.high_count, t.low_count) == (12_494, 112_495)
     assert t.high_count + t.low_count + T.PERIOD_OVERHEAD == t.period_cycles
     assert (t.period_ps, t.pulse_ps) == (1_000_000_000, 100_000_000)
     assert (t.period_error_ps, t.pulse_error_ps) == (0, 0)
@@ -36,7 +37,7 @@ def test_240hz_rounds_to_nearest_cycle():
     t = T.plan(F125, 4_166_667, 1_000_000)
     assert t.period_cycles == 520_833
     assert t.period_ps == 4_166_664_000 and t.period_error_ps == -3_000
-    assert (t.high_count, t.low_count) == (124_996, 520_833 - 125_000 - 5)
+    assert (t.high_count, t.low_count) == (124_994, 520_833 - 125_000 - 5)
 
 
 def test_30hz_rounds_up():
@@ -71,9 +72,9 @@ def test_delays():
 
 def test_fifo_words_order_and_count():
     t = T.plan(F125, 1_000_000, 100_000, [16, 0])
-    # D, L, N, H: the order the program pulls them.
-    assert t.fifo_words(0) == [2, 112_495, 0, 12_496]
-    assert t.fifo_words(1, count=10) == [0, 112_495, 9, 12_496]
+    # D, L, N, H: the order Strober.prepare loads them.
+    assert t.fifo_words(0) == [2, 112_495, 0, 12_494]
+    assert t.fifo_words(1, count=10) == [0, 112_495, 9, 12_494]
     assert t.fifo_words(1, count=1)[2] == 0
     assert t.fifo_words(1, count=2 ** 32)[2] == 0xFFFFFFFF
     with pytest.raises(ValueError, match="32-bit strobe counter"):
@@ -92,14 +93,14 @@ def test_reference_line():
 
 
 def test_minimum_sizes_accepted():
-    # 4 high + 8 low cycles = 12 cycles = 96 ns at 125 MHz.
-    t = T.plan(F125, 96, 32)
+    # 6 high + 8 low cycles = 14 cycles = 112 ns at 125 MHz.
+    t = T.plan(F125, 112, 48)
     assert (t.high_count, t.low_count) == (0, T.MIN_LOW_COUNT)
 
 
 @pytest.mark.parametrize("period, pulse, match", [
-    (88, 32, "period 88 ns is 11 cycles"),
-    (1000, 24, "pulse 24 ns is 3 cycles"),
+    (104, 48, "period 104 ns is 13 cycles"),
+    (1000, 40, "pulse 40 ns is 5 cycles"),
     (1000, 940, "leaves 7 low cycles"),
     (1000, 0, "pulse_ns must be an integer >= 1"),
     (0, 10, "period_ns must be an integer >= 1"),
@@ -170,7 +171,8 @@ def test_missed_edges():
 # strobe() program is lifted out of the source and run against a recorder, and
 # the recorded program runs on a small cycle-level model of a PIO state machine
 # (1 cycle per instruction, stalls on pull and wait, inputs seen through a
-# synchroniser of `latency` cycles). This checks the cycle budget in
+# synchroniser of `latency` cycles), its registers loaded first as
+# Strober.prepare does (pio._LOAD, also lifted). This checks the cycle budget in
 # pio_timing's docstring against the program as written.
 
 PIO_SOURCE = Path(T.__file__).resolve().parent / "firmware" / "pio.py"
@@ -206,11 +208,22 @@ def recorded_program():
     return prog
 
 
+def preload():
+    """Where Strober.prepare puts each word of fifo_words before the state machine runs: the
+    destinations of pio._LOAD's `mov(…, osr)` after each pull, the last word left in the OSR."""
+    tree = ast.parse(PIO_SOURCE.read_text())
+    (node,) = [n for n in tree.body if isinstance(n, ast.Assign) and getattr(n.targets[0], "id", None) == "_LOAD"]
+    texts = [call.args[0].value for call in node.value.elts]
+    return [re.fullmatch(r"mov\((\w+), osr\)", text).group(1) for text in texts] + ["osr"]
+
+
 def simulate(prog, words, cycles, jmp_pin="sync", sync_at=5, latency=2, sync_until=None):
     """Run one state machine; returns rise, fall, irq and push cycles."""
     instrs, labels = prog["instrs"], prog["labels"]
     reg = {"x": 0, "y": 0, "isr": 0, "osr": 0}
-    tx = list(words)
+    for dest, word in zip(preload(), words):
+        reg["osr"] = reg[dest] = word
+    tx = []
     level, out = 0, []
     ev = {"rise": [], "fall": [], "irq": [], "push": []}
     pc = 0
@@ -262,6 +275,7 @@ def simulate(prog, words, cycles, jmp_pin="sync", sync_at=5, latency=2, sync_unt
             ev["irq"].append(c)
         elif kind == "push":
             ev["push"].append(c)
+            reg["isr"] = 0  # a push clears the ISR, full FIFO or not
         else:
             assert kind == "nop", op
         out.append(level)
@@ -272,10 +286,11 @@ def simulate(prog, words, cycles, jmp_pin="sync", sync_at=5, latency=2, sync_unt
 def test_program_fits_and_uses_known_instructions():
     prog = recorded_program()
     assert len(prog["instrs"]) <= 32  # one PIO block's instruction memory
-    assert {i[0] for i in prog["instrs"]} <= {"pull", "mov", "wait", "jmp", "set", "irq", "push", "nop"}
-    # Four pulls, in the order of Timing.fifo_words: D -> x, L -> isr, N -> y, H stays in osr.
-    pulls = [prog["instrs"][i + 1] for i, op in enumerate(prog["instrs"]) if op[0] == "pull"]
-    assert pulls[:3] == [("mov", "x", "osr"), ("mov", "isr", "osr"), ("mov", "y", "osr")]
+    # Beside the timecode panel's 11 instructions (leds.py) in one block's 32.
+    assert len(prog["instrs"]) + 11 <= 32
+    assert {i[0] for i in prog["instrs"]} <= {"mov", "wait", "jmp", "set", "irq", "push", "nop"}
+    # Loaded in the order of Timing.fifo_words: D -> x, L -> isr, N -> y, H stays in osr.
+    assert preload() == ["x", "isr", "y", "osr"]
 
 
 @pytest.mark.parametrize("mode_count", [0, 3])
@@ -290,12 +305,12 @@ def test_program_cycle_budget(mode_count):
         rises, falls = ev["rise"], ev["fall"]
         assert [b - a for a, b in zip(rises, rises[1:])] == [t.period_cycles] * (len(rises) - 1)
         assert [f - r for r, f in zip(rises, falls)] == [t.high_cycles] * len(falls)
-        assert ev["irq"] == [r + 1 for r in rises]
+        assert ev["push"] == [r + 2 for r in rises]  # each edge's word for the timestamp DMA
         if mode_count:
-            assert len(rises) == mode_count and len(ev["push"]) == 1
-            assert ev["push"][0] > falls[-1] + t.low_cycles - T.LOW_OVERHEAD
+            assert len(rises) == mode_count and len(ev["irq"]) == 1
+            assert ev["irq"][0] > falls[-1] + t.low_cycles - T.LOW_OVERHEAD
         else:
-            assert len(rises) >= 9 and ev["push"] == []
+            assert len(rises) >= 9 and ev["irq"] == []
     # Line 1's delay shifts every edge by its delay count, and only by that.
     assert [b - a for a, b in zip(runs[0]["rise"], runs[1]["rise"])] == [t.delay_counts[1]] * len(runs[1]["rise"])
 
@@ -304,7 +319,7 @@ def test_program_cycle_budget(mode_count):
 def test_count_mode_at_minimum_low_time_survives_input_latency(latency):
     t = T.plan(1_000_000_000, T.MIN_HIGH_CYCLES + T.MIN_LOW_CYCLES, T.MIN_HIGH_CYCLES, [0])
     ev = simulate(recorded_program(), t.fifo_words(0, 4), 200, "self", latency=latency)
-    assert len(ev["rise"]) == 4 and len(ev["push"]) == 1
+    assert len(ev["rise"]) == 4 and len(ev["irq"]) == 1
     rises = ev["rise"]
     assert [b - a for a, b in zip(rises, rises[1:])] == [t.period_cycles] * 3
 
@@ -314,7 +329,7 @@ def test_continuous_mode_stops_at_a_period_end_when_sync_drops():
     # SYNC drop end the run cleanly at the end of the period under way.
     t = T.plan(1_000_000_000, 40, 13, [0])
     ev = simulate(recorded_program(), t.fifo_words(0), 400, "sync", sync_until=150)
-    (push,) = ev["push"]
-    assert len(ev["rise"]) == len(ev["fall"]) and ev["rise"][-1] < 150 + 2 < push
-    assert push - ev["rise"][-1] <= t.period_cycles
+    (done,) = ev["irq"]
+    assert len(ev["rise"]) == len(ev["fall"]) and ev["rise"][-1] < 150 + 2 < done
+    assert done - ev["rise"][-1] <= t.period_cycles
 
