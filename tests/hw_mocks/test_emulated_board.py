@@ -27,9 +27,9 @@ PROBLEM = harness_problem()
 if PROBLEM and not os.environ.get("CI"):
     pytestmark = pytest.mark.skip(reason=PROBLEM)
 
-# What the firmware promises for its timestamps (firmware/README.md, "Timestamps"): the edge to
-# 1 µs plus the hard-IRQ latency; the real-board tests allow the same 50 µs.
-LATENCY_BOUND_US = 50
+# What the firmware promises for its timestamps (firmware/README.md, "Timestamps"): the µs timer
+# as a DMA channel copied it a few cycles after the edge, so the edge to within 1 µs.
+STAMP_BOUND_US = 1
 # A run's 8 lines with delays that are not whole cycles (8 ns at 125 MHz): rounded by the PIO.
 DELAYS_S = [0.0, 1e-6, 2.5e-6, 0.1e-6, 0.0, 7e-6, 3.004e-6, 0.013e-6]
 US_PER_CYCLE = 1e6 / SYS_HZ
@@ -149,16 +149,17 @@ def test_thousand_strobes_at_1khz_none_lost_and_the_pins_keep_time(emu, board):
         assert set(skew.tolist()) == {plan.delay_counts[c] - plan.delay_counts[0]}, f"CH{c} skew"
     assert abs(plan.period_error_ps) <= 4000  # half a cycle
 
-    # Timestamps: each STROBES time is the delay-0 instant of that edge plus the IRQ latency.
+    # Timestamps: each STROBES time is the delay-0 instant of that edge, to the µs.
     ref = plan.reference_line(cfg["channel_mask"])
     delay0_us = (rising[ref] - plan.delay_counts[ref]) * US_PER_CYCLE
     reported = np.array([s.t_board_us for s in strobes], dtype=float)
     lag = reported - delay0_us
-    assert lag.min() >= -1, f"a timestamp precedes its edge by {-lag.min():.2f} µs"
-    assert lag.max() <= LATENCY_BOUND_US, f"a timestamp lags its edge by {lag.max():.2f} µs"
-    # Intervals between timestamps: the pins' exact period, off by the latency's jitter alone.
+    worst = np.abs(lag).argmax()
+    assert abs(lag[worst]) <= STAMP_BOUND_US, (
+        f"strobe {worst}'s timestamp is {lag[worst]:+.3f} µs off its edge (median {np.median(lag):+.3f} µs)")
+    # Intervals between timestamps: the pins' exact period, off by the µs rounding alone.
     interval_error = np.diff(reported) - np.diff(rising[ref]) * US_PER_CYCLE
-    assert np.abs(interval_error).max() <= lag.max() - lag.min() + 1
+    assert np.abs(interval_error).max() < 1
 
 
 PANEL_FIRST_PIN = 11  # main.py: leds.TimecodePanel(11): phase LEDs GP11..18, SER 20, SRCLK 21, RCLK 22
