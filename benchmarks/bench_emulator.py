@@ -4,8 +4,10 @@ strobe timestamps sit against the edges on its pins.
 The peer is the physical board, which runs one second of board time per second: the ratio is
 board seconds per wall-clock second of the emulator (hw_mocks/emulator) running the committed
 image, idle, strobing 1 line, strobing 8 lines, and 6 lines with the LED timecode panel. For
-the 8-line run the timestamps the firmware reported are held against the emulated pins' edges
-(the lag is the hard-IRQ latency of firmware/pio.py).
+the 8-line run at 1 kHz and a 1-line run at 480 Hz (whose 2083.336 µs period puts the edges at
+every phase of the µs timer) the timestamps the firmware reported are held against the
+emulated pins' edges: the physical limit is the timer's 1 µs resolution (firmware/pio.py
+latches it by DMA at each edge).
 
     python benchmarks/bench_emulator.py          # needs Node and `npm ci --prefix hw_mocks/emulator`
 """
@@ -40,20 +42,28 @@ def run(emu: EmulatedBoard, board: TriggerBoard, label: str, **cfg) -> np.ndarra
     return strobes
 
 
+def stamp_lag(emu: EmulatedBoard, t: np.ndarray, label: str) -> np.ndarray:
+    """Prints how the latest run's timestamps t (µs) sit against CH0's edges; returns the edges' cycles."""
+    edges = emu.edges()
+    rise = edges.rising(STROBE_BASE_PIN)
+    rise = rise[rise >= edges.rising(SYNC_PIN)[-1]]
+    lag = t - rise * 1e6 / SYS_HZ
+    print(f"timestamp - edge ({label:14s}) min {lag.min():+.3f} µs, median {np.median(lag):+.3f} µs, "
+          f"max {lag.max():+.3f} µs, worst |{np.abs(lag).max():.3f}| µs (limit: the timer's 1 µs)")
+    return rise
+
+
 def main() -> None:
     with EmulatedBoard() as emu:
         with TriggerBoard(SerialTransport(emu.wait_serving()), timeout=30.0) as board:
             run(emu, board, "idle (firmware main loop)")
             run(emu, board, "1 line, 1000 strobes at 1 kHz", rate_hz=1000, count=1000, channels=[0])
             t = run(emu, board, "8 lines, 1000 strobes at 1 kHz", rate_hz=1000, count=1000)
-            edges = emu.edges()
-            rise = edges.rising(STROBE_BASE_PIN)
-            rise = rise[rise >= edges.rising(SYNC_PIN)[-1]]
-            lag = t - rise * 1e6 / SYS_HZ
-            print(f"timestamp - edge (8 lines, 1 kHz)   min {lag.min():.2f} µs, median {np.median(lag):.2f} µs, "
-                  f"max {lag.max():.2f} µs, spread {lag.max() - lag.min():.2f} µs")
+            rise = stamp_lag(emu, t, "8 lines, 1 kHz")
             period_cycles = set(np.diff(rise).tolist())
             print(f"edge period (cycles)               {sorted(period_cycles)} (plan 125000)")
+            t = run(emu, board, "1 line, 500 strobes at 480 Hz", rate_hz=480, count=500, channels=[0])
+            stamp_lag(emu, t, "1 line, 480 Hz")
             run(emu, board, "6 lines + timecode, 100 at 500 Hz", rate_hz=500, count=100, channels=range(6),
                 timecode=True)
 

@@ -73,6 +73,11 @@ IDLE_POLL_MS = 250  # BOOTSEL poll interval while idle (reading it stalls flash 
 # grows its queue (a list of tuples) to a 12 KB block that the heap, fragmented by the link's
 # buffers, cannot give after a few seconds of a 2 kHz run: a MemoryError ended the firmware.
 EVENT_QUEUE = 512
+# A STROBES frame goes out once its oldest strobe is this old (or it holds 60). Encoding a frame
+# (CRC and COBS, byte by byte in Python) costs the loop about as much whether it holds 2 strobes
+# or 20: at the core's default of 1 ms a 2 kHz run made a frame of 2 per pass, and the loop,
+# busy encoding them, fell behind the edges (the board's CPU, not its USB link, was the limit).
+BATCH_LATENCY_US = 5000
 
 
 class Run:
@@ -240,6 +245,7 @@ def serve(link, strober, panel):
 
     core = C.BoardCore(board_id=b"mocap-rig-" + binascii.hexlify(machine.unique_id()),
                        channels=strober.channels, clock_hz=machine.freq(), clock=now, max_events=EVENT_QUEUE,
+                       batch_latency_us=BATCH_LATENCY_US,
                        validate=lambda cfg: check(cfg, strober.channels), halt=halt)
     core.announce()
     try:

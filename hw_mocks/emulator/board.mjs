@@ -4,8 +4,9 @@
 //                  [--trace-usb]
 //
 // stdin carries the host's bytes to the board's USB CDC port and stdout the board's bytes back;
-// stderr carries one JSON object a line about the run (enumerated, stats; with --trace-usb the
-// cycle at which each OUT packet of host bytes reached the board). With --edges, every
+// stderr carries one JSON object a line about the run (enumerated; stats each board second: IN
+// packets, bytes, the CPU's sleeping share; with --trace-usb the cycle at which each OUT packet of
+// host bytes reached the board). With --edges, every
 // level change of GP2..GP22 (strobe lines, SYNC, timecode panel) and GP25 (LED) is appended to
 // EDGES as "cycle gpio level" (level 1, 0, or z when no longer driven), cycles counted from reset
 // at the system clock. The emulator keeps its board time no faster than the wall clock unless
@@ -17,7 +18,7 @@
 // from raspberrypi/pico-bootrom at 00a4a19114195e20fb817bdfbca1165e157eef37, BSD-3-Clause, as
 // rp2040js's demo carries it); its SHA-256 is checked at start.
 import { createHash } from 'node:crypto';
-import { closeSync, openSync, readFileSync, writeSync } from 'node:fs';
+import { closeSync, openSync, readFileSync, writeFileSync, writeSync } from 'node:fs';
 import { GPIOPinState, RP2040, USBCDC } from 'rp2040js';
 
 const BOOTROM_SHA256 = '90b31e108faedfa6bbcfcc33ba05dac61e645108cfbbdc385f8dafc71fde44ae';
@@ -302,7 +303,20 @@ cdc.onDeviceConnected = () => status({ event: 'enumerated', cycle });
 // The board's bytes go out once a batch: one pipe write per USB packet (one per byte, when the
 // firmware wrote byte by byte) cost the emulator more wall-clock time than the board's CPU.
 let serialOut = [];
-cdc.onSerialData = (buffer) => serialOut.push(Buffer.from(buffer));
+// Figures for each board second (a 'stats' line): the board's IN packets and their bytes, and the
+// cycles its CPU slept in WFE/WFI (what the main loop left over).
+const stats = { inPackets: 0, inBytes: 0, sleptCycles: 0, since: 0 };
+cdc.onSerialData = (buffer) => {
+  stats.inPackets++;
+  stats.inBytes += buffer.length;
+  serialOut.push(Buffer.from(buffer));
+};
+function reportStats() {
+  const span = cycle - stats.since;
+  status({ event: 'stats', cycle, board_s: span / SYS_HZ, in_packets: stats.inPackets, in_bytes: stats.inBytes,
+           cpu_asleep: Number((stats.sleptCycles / span).toFixed(4)) });
+  Object.assign(stats, { inPackets: 0, inBytes: 0, sleptCycles: 0, since: cycle });
+}
 function flushSerial() {
   if (serialOut.length) {
     process.stdout.write(Buffer.concat(serialOut));
@@ -321,10 +335,12 @@ let stopped = false;
 function runBatch() {
   const target = cycle + BATCH_CYCLES;
   while (cycle < target) {
+    if (profile) sample();
     if (core.waiting) {
       // WFE/WFI: nothing for the CPU until an alarm (timer, USB) or a PIO interrupt.
       const n = Math.max(1, Math.ceil(clock.nanosToNextAlarm / CYCLE_NS));
       const reached = advancePio(cycle, cycle + n, true);
+      stats.sleptCycles += reached - cycle;
       cycle = reached;
       clockTo(cycle);
     } else {
@@ -338,6 +354,7 @@ function runBatch() {
   }
   flushEdges();
   flushSerial();
+  if (cycle - stats.since >= SYS_HZ) reportStats();
   if (stopped) return;
   const wallNs = Number(process.hrtime.bigint() - started);
   const ahead = cycle * CYCLE_NS - wallNs;
@@ -345,9 +362,25 @@ function runBatch() {
   else setImmediate(runBatch);
 }
 
+// --profile FILE: the CPU's PC sampled every PROFILE_EVERY cycles, written to FILE at exit as
+// "address count" lines (map them to functions with the image's ELF: nm, addr2line).
+const PROFILE_EVERY = 997;
+const profile = opts.profile ? new Map() : null;
+let nextSample = PROFILE_EVERY;
+function sample() {
+  if (cycle >= nextSample) {
+    nextSample = cycle + PROFILE_EVERY;
+    const pc = core.waiting ? 0 : core.PC;
+    profile.set(pc, (profile.get(pc) ?? 0) + 1);
+  }
+}
+
 function finish(reason) {
   if (stopped) return;
   stopped = true;
+  if (profile) {
+    writeFileSync(opts.profile, [...profile].map(([pc, n]) => `${pc.toString(16)} ${n}\n`).join(''));
+  }
   flushEdges();
   flushSerial();
   if (edgesFd !== null) closeSync(edgesFd);

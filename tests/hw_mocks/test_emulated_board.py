@@ -108,8 +108,9 @@ def test_timecode_with_the_default_channels_is_accepted(board):
     assert board.configure(rate_hz=500, timecode=True)["channel_mask"] == 0x3F
 
 
-def test_continuous_run_stops_and_every_edge_was_reported(emu, board):
-    board.configure(rate_hz=500, channels=[0])
+def test_continuous_run_stops_and_every_edge_was_reported_at_its_time(emu, board):
+    # 480 Hz: 260 417 cycles, 2083.336 µs, so the edges fall at every phase of the µs timer.
+    board.configure(rate_hz=480, channels=[0])
     board.start()
     got = []
     while len(got) < 20:
@@ -121,11 +122,14 @@ def test_continuous_run_stops_and_every_edge_was_reported(emu, board):
     rising, _ = run_edges(emu, sync_rise(emu))
     assert all(len(r) == 0 for r in rising[1:]), "a disabled line moved"
     last_reported = got[-1].t_board_us / US_PER_CYCLE
-    unreported = rising[0][rising[0] > last_reported + 0.5 * 250_000]
+    unreported = rising[0][rising[0] > last_reported + 0.5 * 260_417]
     assert len(rising[0]) == len(got), (
         f"{len(unreported)} edges on CH0 after the last reported strobe were never reported; "
         f"the lines stopped {(emu.edges().falling(SYNC_PIN)[-1] - last_reported) * US_PER_CYCLE / 1e3:.1f} "
         "ms after it")
+    lag = np.array([s.t_board_us for s in got]) - rising[0] * US_PER_CYCLE
+    assert np.ptp(np.mod(rising[0] * US_PER_CYCLE, 1)) > 0.5  # the µs phases were swept
+    assert np.abs(lag).max() <= STAMP_BOUND_US, lag
 
 
 def test_thousand_strobes_at_1khz_none_lost_and_the_pins_keep_time(emu, board):
