@@ -166,6 +166,25 @@ def test_thousand_strobes_at_1khz_none_lost_and_the_pins_keep_time(emu, board):
     assert np.abs(interval_error).max() < 1
 
 
+def test_host_requests_during_a_1khz_run_cost_it_no_strobe(emu, board):
+    """PINGs all through a 1000-strobe run: with the edges stamped by an interrupt handler, each
+    PING the loop handled cost about one edge (an overrun); the DMA stamps need no CPU."""
+    before = board.status()
+    board.configure(rate_hz=1000, count=1000, channels=[0])
+    board.start()
+    strobes, pings = [], 0
+    deadline = time.monotonic() + 20 * HOST_TIMEOUT_S
+    while board.status().state != "IDLE" and time.monotonic() < deadline:
+        board.ping()
+        pings += 1
+        strobes += board.read_strobes(timeout=0)
+    strobes += list(board.strobes(timeout=HOST_TIMEOUT_S))
+    st = board.status()
+    assert pings >= 10, "too few PINGs reached the board during the run to tell"
+    assert st.overruns == before.overruns and st.events_lost == before.events_lost
+    assert [s.seq for s in strobes] == list(range(1000))
+
+
 PANEL_FIRST_PIN = 11  # main.py: leds.TimecodePanel(11): phase LEDs GP11..18, SER 20, SRCLK 21, RCLK 22
 
 
