@@ -27,9 +27,9 @@ PROBLEM = harness_problem()
 if PROBLEM and not os.environ.get("CI"):
     pytestmark = pytest.mark.skip(reason=PROBLEM)
 
-# What the firmware promises for its timestamps (firmware/README.md, "Timestamps"): the edge to
-# 1 µs plus the hard-IRQ latency; the real-board tests allow the same 50 µs.
-LATENCY_BOUND_US = 50
+# What the firmware promises for its timestamps (firmware/README.md, "Timestamps"): the µs timer
+# as a DMA channel copied it a few cycles after the edge, so the edge to within 1 µs.
+STAMP_BOUND_US = 1
 # A run's 8 lines with delays that are not whole cycles (8 ns at 125 MHz): rounded by the PIO.
 DELAYS_S = [0.0, 1e-6, 2.5e-6, 0.1e-6, 0.0, 7e-6, 3.004e-6, 0.013e-6]
 US_PER_CYCLE = 1e6 / SYS_HZ
@@ -108,8 +108,9 @@ def test_timecode_with_the_default_channels_is_accepted(board):
     assert board.configure(rate_hz=500, timecode=True)["channel_mask"] == 0x3F
 
 
-def test_continuous_run_stops_and_every_edge_was_reported(emu, board):
-    board.configure(rate_hz=500, channels=[0])
+def test_continuous_run_stops_and_every_edge_was_reported_at_its_time(emu, board):
+    # 480 Hz: 260 417 cycles, 2083.336 µs, so the edges fall at every phase of the µs timer.
+    board.configure(rate_hz=480, channels=[0])
     board.start()
     got = []
     while len(got) < 20:
@@ -121,11 +122,14 @@ def test_continuous_run_stops_and_every_edge_was_reported(emu, board):
     rising, _ = run_edges(emu, sync_rise(emu))
     assert all(len(r) == 0 for r in rising[1:]), "a disabled line moved"
     last_reported = got[-1].t_board_us / US_PER_CYCLE
-    unreported = rising[0][rising[0] > last_reported + 0.5 * 250_000]
+    unreported = rising[0][rising[0] > last_reported + 0.5 * 260_417]
     assert len(rising[0]) == len(got), (
         f"{len(unreported)} edges on CH0 after the last reported strobe were never reported; "
         f"the lines stopped {(emu.edges().falling(SYNC_PIN)[-1] - last_reported) * US_PER_CYCLE / 1e3:.1f} "
         "ms after it")
+    lag = np.array([s.t_board_us for s in got]) - rising[0] * US_PER_CYCLE
+    assert np.ptp(np.mod(rising[0] * US_PER_CYCLE, 1)) > 0.5  # the µs phases were swept
+    assert np.abs(lag).max() <= STAMP_BOUND_US, lag
 
 
 def test_thousand_strobes_at_1khz_none_lost_and_the_pins_keep_time(emu, board):
@@ -149,16 +153,36 @@ def test_thousand_strobes_at_1khz_none_lost_and_the_pins_keep_time(emu, board):
         assert set(skew.tolist()) == {plan.delay_counts[c] - plan.delay_counts[0]}, f"CH{c} skew"
     assert abs(plan.period_error_ps) <= 4000  # half a cycle
 
-    # Timestamps: each STROBES time is the delay-0 instant of that edge plus the IRQ latency.
+    # Timestamps: each STROBES time is the delay-0 instant of that edge, to the µs.
     ref = plan.reference_line(cfg["channel_mask"])
     delay0_us = (rising[ref] - plan.delay_counts[ref]) * US_PER_CYCLE
     reported = np.array([s.t_board_us for s in strobes], dtype=float)
     lag = reported - delay0_us
-    assert lag.min() >= -1, f"a timestamp precedes its edge by {-lag.min():.2f} µs"
-    assert lag.max() <= LATENCY_BOUND_US, f"a timestamp lags its edge by {lag.max():.2f} µs"
-    # Intervals between timestamps: the pins' exact period, off by the latency's jitter alone.
+    worst = np.abs(lag).argmax()
+    assert abs(lag[worst]) <= STAMP_BOUND_US, (
+        f"strobe {worst}'s timestamp is {lag[worst]:+.3f} µs off its edge (median {np.median(lag):+.3f} µs)")
+    # Intervals between timestamps: the pins' exact period, off by the µs rounding alone.
     interval_error = np.diff(reported) - np.diff(rising[ref]) * US_PER_CYCLE
-    assert np.abs(interval_error).max() <= lag.max() - lag.min() + 1
+    assert np.abs(interval_error).max() < 1
+
+
+def test_host_requests_during_a_1khz_run_cost_it_no_strobe(emu, board):
+    """PINGs all through a 1000-strobe run: with the edges stamped by an interrupt handler, each
+    PING the loop handled cost about one edge (an overrun); the DMA stamps need no CPU."""
+    before = board.status()
+    board.configure(rate_hz=1000, count=1000, channels=[0])
+    board.start()
+    strobes, pings = [], 0
+    deadline = time.monotonic() + 20 * HOST_TIMEOUT_S
+    while board.status().state != "IDLE" and time.monotonic() < deadline:
+        board.ping()
+        pings += 1
+        strobes += board.read_strobes(timeout=0)
+    strobes += list(board.strobes(timeout=HOST_TIMEOUT_S))
+    st = board.status()
+    assert pings >= 10, "too few PINGs reached the board during the run to tell"
+    assert st.overruns == before.overruns and st.events_lost == before.events_lost
+    assert [s.seq for s in strobes] == list(range(1000))
 
 
 PANEL_FIRST_PIN = 11  # main.py: leds.TimecodePanel(11): phase LEDs GP11..18, SER 20, SRCLK 21, RCLK 22
