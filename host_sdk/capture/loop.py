@@ -167,7 +167,7 @@ class Capture:
         self.clock = BoardClock()
         self.assoc = OnlineAssociator(self.clock, self.params, cameras=self.names)
         self.asm = FrameSetAssembler(self.names, self.assoc, deadline_ns=round(deadline_s * 1e9), on_frame=on_frame)
-        self.timing = TimingMonitor(self.names, self.rate_hz, deadline_s)
+        self.timing = TimingMonitor(self.names, self.rate_hz, deadline_s, memory_s=self.params.strobe_memory_s)
         if detector is not None and callable(getattr(detector, "for_rate", None)):
             detector.for_rate(self.rate_hz)  # a tracking detector steps one strobe period per frame
         self._wake = threading.Event()
@@ -372,8 +372,12 @@ class Capture:
                 self._next_ping = now + self.ping_interval_s
             self._collect()
             now_ns = time.monotonic_ns()
-            self.asm.advance(now_ns)
-            out = self._out(self.asm.poll(self._deadline_clock(now_ns), deadlines=deadlines))
+            # The associator's time, too, runs on a lagging camera's clock: on the wall clock it
+            # would give up strobes whose frames are still being rendered (Dropped, then evicted:
+            # the lock lost, the rest of the take unplaced as if the camera ran free).
+            clock_ns = self._deadline_clock(now_ns)
+            self.asm.advance(clock_ns)
+            out = self._out(self.asm.poll(clock_ns, deadlines=deadlines))
             self._flush_side()
             if self.take is not None:
                 self.take.tick()  # sync_ms holds while no frameset goes out, too
@@ -401,7 +405,9 @@ class Capture:
         for g in self.grabbers:
             items = g.drain()
             if items:
-                self.timing.frames_drained(g.camera_name, items[0].frame.t_host_ns, now_ns)
+                # what the associator's time has reached: the newest strobe, or the deadline clock
+                rig_ns = max(self._last_strobe_ns, self._deadline_clock(now_ns))
+                self.timing.frames_drained(g.camera_name, [it.frame.t_host_ns for it in items], now_ns, rig_ns)
                 if g.camera_name in self._stream_ns:
                     self._stream_ns[g.camera_name] = max(f.frame.t_host_ns for f in items)
                     self._progress_ns[g.camera_name] = now_ns

@@ -120,3 +120,86 @@ def test_frames_later_than_the_deadline_are_late_never_device_drops(tmp_path):
         assert {s for s, why in missing.items() if why == MISSING_DROPPED} <= lost_by_device(truth[n], cam)
         assert set(missing.values()) <= {MISSING_DROPPED, MISSING_TIMEOUT}
         assert c["missing"] == 240 - c["placed"]
+
+
+def run_rendered(monkeypatch, *, deadline_s: float | None, slowdown: float, count: int = 240):
+    """Two cameras that say they lag real time (as a rendered scene's do), handed on `slowdown`
+    times slower than real time, with the associator's strobe memory cut to ~2 deadlines:
+    the lag then outruns the memory deterministically, whatever the machine's load."""
+    import dataclasses
+
+    import host_sdk.capture.loop as loop
+    from sync.camclock import SyncParams
+
+    monkeypatch.setattr(loop, "LAG_MARGIN_S", 0.3)
+    monkeypatch.setattr(loop, "LAG_FACTOR", 0.0)
+    seen = []
+    with SimRig.from_spec("sim:cameras=2,rate=120", seed=3) as rig:
+        board = TriggerBoard.open(rig.board_url)
+        cams = [LaggingCamera(open_camera(f"sim://{n}", rig=rig), slowdown) for n in rig.camera_names]
+        for c in cams:
+            c.info = dataclasses.replace(c.info, lags_real_time=True)
+        with board, Capture(board, cams, rate_hz=120, count=count, deadline_s=deadline_s, on_event=seen.append,
+                            params=SyncParams(strobe_memory_s=0.5)) as cap:
+            memory_s = cap.params.strobe_memory_s
+            got = list(cap.framesets())
+        truth = {n: dict(rig.camera(n).exposures) for n in rig.camera_names}
+        stats = cap.stats()
+    return got, truth, {c.info.name: c for c in cams}, stats, seen, memory_s
+
+
+def test_a_camera_lagging_far_past_the_strobe_memory_keeps_its_lock_and_every_frame(monkeypatch):
+    # 2 s of strobes handed on at a quarter of real time: the last frames come 6 s behind, past the
+    # 2.5 s of strobes the associator keeps (evicted a second at a time). Its time follows the
+    # camera's frames, not the wall clock, so no strobe is given up before its frame came (on the
+    # wall clock: the lock lost after ~1.2 s of strobes, the rest of the take unplaced).
+    got, truth, cams, stats, events, memory_s = run_rendered(monkeypatch, deadline_s=None, slowdown=3.0)
+    assert memory_s < 3.0
+    assert [fs.strobe.seq for fs in got] == list(range(240))
+    assert not [e for e in events if e["kind"] not in ("locked",)], events
+    for n, cam in cams.items():
+        assert cam.max_lag_ns > 1e9 * (memory_s + 2)  # the premise: frames came later than strobes are kept
+        placed = {fs.strobe.seq: fs.frames[n] for fs in got if n in fs.frames}
+        assert all(truth[n][f.seq] == s for s, f in placed.items()), n
+        assert set(placed) == set(range(240)), n
+        c = stats["cameras"][n]
+        assert c["status"] == "ok" and c["placed"] == c["delivered"] == 240 and c["unexpected"] == 0, c
+        assert c["beyond_memory"] == 0 and c["behind_s_max"] < memory_s
+    assert stats["complete_framesets"] == 240 and stats["timing"] == "ok"
+
+
+def test_frames_further_behind_the_strobes_than_their_memory_make_the_take_late(monkeypatch):
+    # A 0.3 s deadline keeps strobes 0.9 s; the strobes run up to 1.5 s ahead of the frames
+    # handed on at a quarter of real time: the take says "late", with the figures and a warning.
+    import logging
+
+    records = []
+
+    class Keep(logging.Handler):
+        def emit(self, record):
+            records.append(record.getMessage())
+
+    h = Keep(logging.WARNING)
+    logging.getLogger("host_sdk.capture").addHandler(h)
+    try:
+        got, truth, cams, stats, events, memory_s = run_rendered(monkeypatch, deadline_s=0.3, slowdown=3.0)
+    finally:
+        logging.getLogger("host_sdk.capture").removeHandler(h)
+    assert abs(memory_s - 0.9) < 1e-9
+    assert stats["timing"] == "late"
+    for n in cams:
+        c = stats["cameras"][n]
+        assert c["timing"] == "late" and c["beyond_memory"] > 0 and c["behind_s_max"] > memory_s, c
+        assert c["dropped_device"] == 0, c  # the host fell behind, not the camera
+        assert any(f"camera {n} is " in r and "behind the strobes" in r for r in records), records
+
+
+def test_frames_behind_the_strobe_memory_are_counted_from_their_stamps():
+    from host_sdk.capture.health import TimingMonitor
+
+    mon = TimingMonitor(["a", "b"], rate_hz=40, deadline_s=0.5, memory_s=2.0)
+    mon.frames_drained("a", [0, 500_000_000, 1_000_000_000], now_ns=9_000_000_000, rig_ns=2_600_000_000)
+    mon.frames_drained("b", [1_000_000_000], now_ns=9_000_000_000, rig_ns=2_600_000_000)
+    s = mon.stats()
+    assert s["a"]["beyond_memory"] == 2 and s["a"]["timing"] == "late" and s["a"]["behind_s_max"] == 2.6
+    assert s["b"]["beyond_memory"] == 0 and s["b"]["timing"] == "ok" and s["b"]["lag_s_max"] == 8.0
