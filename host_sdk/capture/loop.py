@@ -41,9 +41,11 @@ log = logging.getLogger(__name__)
 # Cameras that lag real time (a rendered simulated scene) are waited for on their own clock: a
 # frameset's deadline runs on the host stamp of the newest frame such a camera has handed over,
 # not on the wall clock, so a slow renderer makes a take slow, never incomplete. One that hands
-# over nothing for STALL_S is stalled, and the wall clock rules again. The associator keeps
-# strobes for the longest lag expected: LAG_MARGIN_S plus a few times the take's length (a
-# renderer at a quarter of real time), a minute's worth when open-ended.
+# over nothing for STALL_S is stalled, and the wall clock rules again. The associator's time
+# follows the same clock, so its strobes need only cover how far the board's strobes run ahead
+# of such a camera's frames (at most the take's length, however slow the renderer): it keeps
+# them LAG_MARGIN_S plus a few times the take's length, a minute's worth when open-ended; frames
+# further behind than that are counted and make the take late (host_sdk.capture.health).
 STALL_S = 10.0
 LAG_MARGIN_S = 10.0
 LAG_FACTOR = 4.0
