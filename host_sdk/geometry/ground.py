@@ -7,6 +7,11 @@ out), triangulated with the wand calibration's cameras, told apart by their geom
 least-squares similarity (Umeyama) maps them onto their nominal floor positions; that transform
 moves every camera into the world frame. The wand already fixed the scale, so by default only a
 rotation and translation are applied and the L-frame's own scale is reported as a check.
+
+That first pose is then refined against every camera's rays at once (``refine_lframe_pose``): the
+known L-frame shape is placed so that it reprojects onto each camera's centroids, averaged over the
+frames, in the least-squares sense: three independently triangulated points would let each
+marker's error bend the frame's shape, and the rigid fit keeps the arms at their known lengths.
 """
 
 from __future__ import annotations
@@ -17,13 +22,15 @@ from dataclasses import dataclass, replace
 from typing import Callable, Sequence
 
 import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from .camera import CameraModel
 from .errors import CalibrationError, GeometryError
 from .triangulate import triangulate
 
 __all__ = ["LFrameGeometry", "Similarity", "fit_similarity", "order_lframe", "marker_points", "find_lframe",
-           "ground_transform", "apply_similarity", "ground_from_blobs"]
+           "ground_transform", "refine_lframe_pose", "apply_similarity", "ground_from_blobs"]
 
 log = logging.getLogger(__name__)
 
@@ -186,6 +193,60 @@ def ground_transform(measured: np.ndarray, geometry: LFrameGeometry, with_scale:
     return S
 
 
+def lframe_centroids(blobs: np.ndarray, cameras: Sequence[CameraModel], X: np.ndarray, gate_px: float = 2.0
+                     ) -> np.ndarray:
+    """(C, F, K, 2) blobs, (M, 3) markers in the cameras' frame -> (C, M, 2) each marker's centroid
+    in each camera, the mean over the frames where one blob, and only one, lies within gate_px of
+    its projection (NaN where none did: hidden, or crowded by another blob)."""
+    C, F = blobs.shape[:2]
+    out = np.full((C, len(X), 2), np.nan)
+    for c, cam in enumerate(cameras):
+        uv = cam.project(X)                                                  # (M, 2)
+        d = np.linalg.norm(blobs[c][:, None] - uv[None, :, None], axis=3)    # (F, M, K)
+        d = np.where(np.isfinite(d), d, np.inf)
+        near = d <= gate_px
+        one = near.sum(axis=2) == 1                                          # (F, M)
+        j = np.argmin(d, axis=2)
+        picked = np.take_along_axis(blobs[c], j.reshape(F, -1, 1).repeat(2, axis=2), axis=1)  # (F, M, 2)
+        picked[~one] = np.nan
+        n = np.isfinite(picked[..., 0]).sum(axis=0)                         # (M,)
+        out[c] = np.where(n[:, None] > 0, np.nansum(picked, axis=0) / np.maximum(n, 1)[:, None], np.nan)
+    return out
+
+
+def refine_lframe_pose(blobs: np.ndarray, cameras: Sequence[CameraModel], geometry: LFrameGeometry,
+                       S: Similarity, gate_px: float = 2.0) -> Similarity:
+    """(C, F, K, 2) blobs of the static L-frame, a first Similarity (cameras' frame -> world) ->
+    the Similarity whose inverse places the L-frame's nominal shape (scaled by 1 / S.scale) where
+    all cameras' centroids, averaged over the frames, reproject best (6 degrees of freedom).
+
+    S is returned unchanged when fewer than two cameras see each marker (nothing to refine).
+    """
+    nominal = geometry.nominal()
+    R0, t0 = S.R.T, -S.R.T @ S.t / S.scale             # X_cam = R0 @ nominal / s + t0
+    obs = lframe_centroids(blobs, cameras, (nominal / S.scale) @ R0.T + t0, gate_px)
+    seen = np.all(np.isfinite(obs), axis=2)            # (C, M)
+    if np.any(seen.sum(axis=0) < 2):
+        log.info("L-frame: a marker is seen by fewer than two cameras; the triangulated pose is kept")
+        return S
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        X = (nominal / S.scale) @ (Rotation.from_rotvec(p[:3]).as_matrix() @ R0).T + t0 + p[3:]
+        return np.concatenate([(cam.project(X) - obs[c])[seen[c]].ravel() for c, cam in enumerate(cameras)])
+
+    sol = least_squares(residual, np.zeros(6), x_scale=np.r_[1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3], method="lm")
+    if not np.all(np.isfinite(sol.fun)):
+        log.info("L-frame: the rigid fit left the image; the triangulated pose is kept")
+        return S
+    Rq = Rotation.from_rotvec(sol.x[:3]).as_matrix() @ R0
+    tq = t0 + sol.x[3:]
+    log.info("L-frame: rigid fit to %d camera-marker centroids, reprojection RMS %.4f px, moved %.4f deg",
+             int(seen.sum()), float(np.sqrt(np.mean(sol.fun ** 2))),
+             float(np.degrees(np.linalg.norm(sol.x[:3]))))
+    # X_cam = Rq @ nominal / s + tq  <=>  nominal = s Rq^T X_cam - s Rq^T tq
+    return Similarity(S.scale, Rq.T, -S.scale * Rq.T @ tq)
+
+
 def apply_similarity(cameras: Sequence[CameraModel], S: Similarity) -> list[CameraModel]:
     """Cameras in the old frame -> the same cameras in the new frame X_new = s R X_old + t."""
     out = []
@@ -198,12 +259,13 @@ def apply_similarity(cameras: Sequence[CameraModel], S: Similarity) -> list[Came
 
 
 def ground_from_blobs(blobs: np.ndarray, cameras: Sequence[CameraModel], geometry: LFrameGeometry,
-                      with_scale: bool = False, progress: Callable[[str, int, int], None] | None = None
-                      ) -> tuple[list[CameraModel], Similarity, np.ndarray]:
+                      with_scale: bool = False, progress: Callable[[str, int, int], None] | None = None,
+                      refine: bool = True) -> tuple[list[CameraModel], Similarity, np.ndarray]:
     """(C, F, K, 2) blobs of a static L-frame over F frames + wand-frame cameras ->
     (cameras in the world frame, the similarity, (3, 3) markers in the world: corner, +X, +Y).
 
-    Each frame is triangulated and ordered on its own; the median over frames is fitted.
+    Each frame is triangulated and ordered on its own; the median over frames is fitted, then
+    refined with every camera's rays jointly (refine_lframe_pose) unless refine is False.
     progress(what, done, total), if given, is called after each frame.
     """
     blobs = np.asarray(blobs, float)
@@ -222,5 +284,7 @@ def ground_from_blobs(blobs: np.ndarray, cameras: Sequence[CameraModel], geometr
         raise CalibrationError(f"no frame of {blobs.shape[1]} shows the L-frame; the last one: {why}")
     X = np.median(np.stack(per_frame), axis=0)
     S = ground_transform(X, geometry, with_scale=with_scale)
+    if refine:
+        S = refine_lframe_pose(blobs, cameras, geometry, S)
     return apply_similarity(cameras, S), S, S.apply(X)
 

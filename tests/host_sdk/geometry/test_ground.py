@@ -118,3 +118,19 @@ def test_ground_on_an_intrinsics_file_says_so(tmp_path, capsys):
     with pytest.raises(ValueError, match=r"intrinsics\.toml holds no camera poses .* run `calibrate wand` first"):
         cli(capsys, "ground", "--take", take, "--calibration", intrinsics)
     assert (tmp_path / "intrinsics.toml").read_bytes() == before
+
+
+def test_rigid_fit_recovers_the_lframe_pose_from_every_camera_at_once():
+    """Exact centroids of the L-frame, a first pose off by 0.05 deg and 2 mm: the joint fit of the
+    known shape to all cameras' rays lands on the true pose (the cameras' frame is the world)."""
+    from host_sdk.geometry.ground import refine_lframe_pose
+    truth, _, _, _, _ = ring_calibration()
+    exact = np.stack([cam.project(GEOMETRY.nominal()) for cam in truth])[:, None]
+    blobs = np.broadcast_to(exact, (len(truth), 3, 3, 2)).copy()
+    off = Similarity(1.0, Rotation.from_rotvec(np.radians([0.03, -0.04, 0.02])).as_matrix(), np.array([0.002, -0.001, 0.001]))
+    S = refine_lframe_pose(blobs, truth, GEOMETRY, off)
+    assert np.degrees(Rotation.from_matrix(S.R).magnitude()) < 1e-6
+    assert np.linalg.norm(S.t) < 1e-8
+    # a marker no camera sees leaves the first pose as it was
+    blobs[:, :, 1] = np.nan
+    assert refine_lframe_pose(blobs, truth, GEOMETRY, off) is off
